@@ -1,0 +1,52 @@
+"""Write output files so that a crash never leaves a half file that looks whole.
+
+Everything is written to a temporary name beside the target and renamed on success.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from .errors import UserError
+
+
+def prepare_parent(path: str | os.PathLike, *, key: str | None = None) -> Path:
+    """Create the parent folders of ``path``; a clear :class:`UserError` when that is impossible."""
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:
+        raise UserError(f"cannot create the folder {p.parent}: a file stands in its way ({exc.strerror})",
+                        file=str(p), key=key) from None
+    except OSError as exc:
+        raise UserError(f"cannot create the folder {p.parent}: {exc.strerror}", file=str(p), key=key) from None
+    if p.is_dir():
+        raise UserError("is a folder, expected a file name", file=str(p), key=key)
+    return p
+
+
+@contextlib.contextmanager
+def temp_path(path: str | os.PathLike, *, key: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds, else delete it."""
+    p = prepare_parent(path, key=key)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    os.close(fd)
+    tmp_p = Path(tmp)
+    try:
+        yield tmp_p
+        os.replace(tmp_p, p)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_p.unlink()
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str, *, key: str | None = None) -> Path:
+    """Atomically write ``text`` to ``path``."""
+    with temp_path(path, key=key) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)

@@ -1,0 +1,130 @@
+"""Command line: ``cosim run | import-osm | sweep | report``.
+
+A :class:`~cosim.errors.UserError` becomes one line on stderr and exit code 2 (``--debug`` shows the
+traceback); anything else is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+from .errors import UserError
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="run one search trial",
+                       description="Run one search trial. With no scenario, the built-in lab grid.")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: built-in lab grid)")
+    p.add_argument("--seed", type=int, default=1, help="world seed: target start and turns, SUMO (default 1)")
+    p.add_argument("--agent-seed", type=int, default=None, help="cameras, filters, planners (default: --seed)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. --set agents.count=4 (repeatable)")
+    p.add_argument("--rrd", help="write a Rerun recording to this file")
+    p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
+    p.add_argument("--summary", help="write the summary JSON to this file")
+    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop the trial after this much wall-clock time")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args) -> int:
+    from .sim import main_run
+
+    return main_run(args)
+
+
+def _add_import(sub) -> None:
+    p = sub.add_parser("import-osm", help="import an OpenStreetMap city into a SUMO network",
+                       description="Import OSM data (a file, a bounding box from Overpass, or a recipe) "
+                                   "into a clean SUMO network in the cache folder.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--recipe", help="a network recipe TOML (networks/*.toml)")
+    src.add_argument("--osm", help="an OSM XML file (.osm, .osm.xml, .osm.gz, .osm.bz2)")
+    src.add_argument("--bbox", help="download this bounding box: south,west,north,east in degrees")
+    p.add_argument("--crop", dest="crop_bbox", help="with --osm: crop to south,west,north,east")
+    p.add_argument("--name", help="network name (file NAME.net.xml in the cache)")
+    p.add_argument("--out", help="output folder (default: the cache folder)")
+    p.add_argument("--overpass-url", default=None, help="Overpass API endpoint for --bbox")
+    p.add_argument("--timeout", type=float, default=120.0, help="download timeout, seconds")
+    p.add_argument("--max-mb", type=float, default=64.0, help="download size cap, MB")
+    p.add_argument("--lefthand", action="store_true", help="left-hand traffic")
+    p.add_argument("--keep-tls", action="store_true", help="keep traffic lights (default: discard)")
+    p.set_defaults(func=_cmd_import)
+
+
+def _cmd_import(args) -> int:
+    from .osm import main_import
+
+    return main_import(args)
+
+
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)")
+    p.add_argument("sweep", nargs="?", help="sweep TOML file")
+    p.add_argument("--db", help="SQLite results store")
+    p.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
+    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS")
+    p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"), help="print the cosim run command of a row")
+    p.add_argument("--export", help="write the store to a .csv or .parquet file")
+    p.add_argument("--force", action="store_true", help="use a DB made by another sweep file")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _cmd_sweep(args) -> int:
+    from .sweep import main_sweep
+
+    return main_sweep(args)
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="figures and tables from a sweep's results store")
+    p.add_argument("db", help="SQLite results store")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args) -> int:
+    from .stats import main_report
+
+    return main_report(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"cosim {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of user errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_import(sub)
+    _add_sweep(sub)
+    _add_report(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    # allow --debug after the sub-command too
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    args = parser.parse_args(argv)
+    args.debug = debug
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        if debug:
+            raise
+        print(f"cosim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,346 @@
+"""Road network: a SUMO ``.net.xml`` loaded into compact arrays that everything else shares.
+
+Model
+-----
+The paper's map (§2.2) is a directed graph M = (V, E): vertices are junctions, edges road segments.
+We keep the passenger-usable, non-internal SUMO edges of the largest strongly connected part of the
+*edge successor graph* (edge a -> edge b when SUMO has a connection from a to b), so that a target
+that follows the connections can never strand itself. U-turns exist exactly where SUMO has a
+turnaround connection; a one-way street is never driven backwards.
+
+Geometry: each edge's polyline runs from its from-junction's centre, along SUMO's edge shape, to its
+to-junction's centre, so that consecutive edges meet and an edge's length ``length[e]`` includes the
+half junctions at its ends (in SUMO the junction areas belong to internal edges). A position on the
+network is ``(edge, s)``, with ``0 <= s <= length[edge]`` metres from the start of the polyline.
+
+Successors are in CSR form: the successors of edge ``e`` are ``succ[succ_ptr[e]:succ_ptr[e+1]]``;
+the out-edges of junction ``v`` (used by the UAVs, which fly and are not bound by turn
+restrictions) are ``node_out[node_out_ptr[v]:node_out_ptr[v+1]]``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+
+VCLASS = "passenger"
+
+
+def _csr(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    ptr = np.zeros(len(lists) + 1, dtype=np.int64)
+    ptr[1:] = np.cumsum([len(x) for x in lists])
+    flat = np.fromiter((v for x in lists for v in x), dtype=np.int32, count=int(ptr[-1]))
+    return ptr, flat
+
+
+@dataclass(eq=False)
+class RoadNetwork:
+    """Arrays describing the drivable network (see the module docstring)."""
+
+    path: Path
+    edge_ids: list[str]
+    from_node: np.ndarray  # int32[E]
+    to_node: np.ndarray  # int32[E]
+    length: np.ndarray  # float64[E], metres
+    speed_limit: np.ndarray  # float64[E], m/s
+    shape_ptr: np.ndarray  # int64[E+1] into shape_xy
+    shape_xy: np.ndarray  # float64[M, 2]
+    shape_cum: np.ndarray  # float64[M], distance from the start of its edge
+    succ_ptr: np.ndarray  # int64[E+1]
+    succ: np.ndarray  # int32[K]
+    node_ids: list[str]
+    node_xy: np.ndarray  # float64[V, 2]
+    node_out_ptr: np.ndarray  # int64[V+1]
+    node_out: np.ndarray  # int32[...]
+    proj: str | None = None  # PROJ string, if the network is geo-referenced
+    offset: tuple[float, float] = (0.0, 0.0)  # SUMO netOffset: net xy = projected xy + offset
+    dropped_edges: int = 0  # passenger edges outside the largest strongly connected part
+    index: dict[str, int] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.index = {eid: i for i, eid in enumerate(self.edge_ids)}
+        lens = np.diff(self.shape_ptr)
+        self._edge_of_point = np.repeat(np.arange(self.n_edges, dtype=np.int64), lens)
+        self._edge_offset = np.concatenate([[0.0], np.cumsum(self.length)[:-1]])
+        # strictly increasing global arc length (segment ends shifted by a tiny epsilon per point)
+        self._global_cum = self._edge_offset[self._edge_of_point] + self.shape_cum
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def n_edges(self) -> int:
+        return len(self.edge_ids)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.node_ids)
+
+    @cached_property
+    def out_degree(self) -> np.ndarray:
+        return np.diff(self.succ_ptr).astype(np.int64)
+
+    @cached_property
+    def total_length(self) -> float:
+        return float(self.length.sum())
+
+    @cached_property
+    def bbox(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of all edge polylines, metres."""
+        xy = self.shape_xy
+        return (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
+
+    @cached_property
+    def size_m(self) -> float:
+        """Map size: the diagonal of the bounding box (used by ``comms.radius_frac``)."""
+        x0, y0, x1, y1 = self.bbox
+        return math.hypot(x1 - x0, y1 - y0)
+
+    # -------------------------------------------------------------- geometry
+    def positions(self, edge: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Ground points ``(..., 2)`` of network positions ``(edge, s)`` (vectorized, any shape)."""
+        edge = np.asarray(edge, dtype=np.int64)
+        s = np.asarray(s, dtype=np.float64)
+        g = self._edge_offset[edge] + np.clip(s, 0.0, self.length[edge])
+        i = np.searchsorted(self._global_cum, g, side="right") - 1
+        lo = self.shape_ptr[edge]
+        hi = self.shape_ptr[edge + 1] - 2
+        i = np.clip(i, lo, hi)
+        p0 = self.shape_xy[i]
+        p1 = self.shape_xy[i + 1]
+        seg = self.shape_cum[i + 1] - self.shape_cum[i]
+        t = np.where(seg > 0, (g - self._global_cum[i]) / np.where(seg > 0, seg, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)[..., None]
+        return p0 + t * (p1 - p0)
+
+    def polyline(self, e: int) -> np.ndarray:
+        """The polyline ``(n, 2)`` of edge ``e``."""
+        return self.shape_xy[self.shape_ptr[e]:self.shape_ptr[e + 1]]
+
+    def successors(self, e: int) -> np.ndarray:
+        return self.succ[self.succ_ptr[e]:self.succ_ptr[e + 1]]
+
+    def out_edges(self, v: int) -> np.ndarray:
+        return self.node_out[self.node_out_ptr[v]:self.node_out_ptr[v + 1]]
+
+    def nearest_nodes(self, xy: np.ndarray) -> np.ndarray:
+        """Indices of junctions ordered by distance from point ``xy``."""
+        d = np.hypot(self.node_xy[:, 0] - xy[0], self.node_xy[:, 1] - xy[1])
+        return np.argsort(d, kind="stable")
+
+    def locate(self, xy: tuple[float, float], edge: int) -> float:
+        """Arc length ``s`` on ``edge`` of the polyline point nearest to ``xy``."""
+        pts = self.polyline(edge)
+        cum = self.shape_cum[self.shape_ptr[edge]:self.shape_ptr[edge + 1]]
+        a, b = pts[:-1], pts[1:]
+        ab = b - a
+        l2 = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", np.asarray(xy) - a, ab) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+        proj = a + t[:, None] * ab
+        k = int(np.argmin(np.hypot(*(proj - np.asarray(xy)).T)))
+        return float(cum[k] + t[k] * math.sqrt(l2[k]))
+
+    def edges_near(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """Boolean mask of the edges whose polyline passes within ``radius_m`` of any point in ``xy``.
+
+        ``xy`` is ``(k, 2)``. Used for the collision cost κ_e of eq. 38.
+        """
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        mask = np.zeros(self.n_edges, dtype=bool)
+        if len(xy) == 0:
+            return mask
+        a = self.shape_xy[:-1]
+        b = self.shape_xy[1:]
+        valid = self._edge_of_point[:-1] == self._edge_of_point[1:]
+        ab = b - a
+        l2 = np.einsum("ij,ij->i", ab, ab)
+        l2s = np.where(l2 > 0, l2, 1.0)
+        for p in xy:
+            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / l2s, 0.0, 1.0)
+            d2 = np.sum((a + t[:, None] * ab - p) ** 2, axis=1)
+            hit = valid & (d2 < radius_m * radius_m)
+            mask[self._edge_of_point[:-1][hit]] = True
+        return mask
+
+    # ------------------------------------------------------------------- geo
+    @cached_property
+    def _transformer(self):
+        if not self.proj:
+            raise UserError("the network carries no projection (not geo-referenced)", file=str(self.path))
+        import pyproj
+
+        return pyproj.Proj(self.proj)
+
+    @property
+    def has_geo(self) -> bool:
+        return bool(self.proj)
+
+    def xy_to_lonlat(self, x, y):
+        """Network metres -> (lon, lat) degrees (vectorized)."""
+        x = np.asarray(x, dtype=float) - self.offset[0]
+        y = np.asarray(y, dtype=float) - self.offset[1]
+        lon, lat = self._transformer(x, y, inverse=True)
+        return np.asarray(lon), np.asarray(lat)
+
+    def lonlat_to_xy(self, lon, lat):
+        """(lon, lat) degrees -> network metres (vectorized)."""
+        x, y = self._transformer(np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
+        return np.asarray(x) + self.offset[0], np.asarray(y) + self.offset[1]
+
+    # -------------------------------------------------------------- networkx
+    def digraph(self):
+        """networkx ``DiGraph`` of junctions; arc attribute ``edge`` (index) and ``length``.
+
+        Where two SUMO edges join the same pair of junctions the shorter one is kept.
+        """
+        import networkx as nx
+
+        g = nx.DiGraph()
+        g.add_nodes_from(range(self.n_nodes))
+        for e in np.argsort(-self.length, kind="stable"):
+            g.add_edge(int(self.from_node[e]), int(self.to_node[e]), edge=int(e), length=float(self.length[e]))
+        return g
+
+    def edge_graph(self):
+        """networkx ``DiGraph`` whose nodes are edge indices and arcs the successor relation.
+
+        The arc a -> b has ``length`` = length of b, so a shortest path measures distance driven.
+        """
+        import networkx as nx
+
+        g = nx.DiGraph()
+        g.add_nodes_from(range(self.n_edges))
+        for a in range(self.n_edges):
+            for b in self.successors(a):
+                g.add_edge(a, int(b), length=float(self.length[b]))
+        return g
+
+
+def _read_meta(path: Path) -> dict:
+    meta = path.with_name(path.name.replace(".net.xml", ".meta.json"))
+    if meta.exists():
+        try:
+            return json.loads(meta.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+    return {}
+
+
+def load_network(path: str | Path) -> RoadNetwork:
+    """Load a SUMO ``.net.xml`` (optionally gzipped) into a :class:`RoadNetwork`.
+
+    Raises :class:`UserError` for a missing, truncated or non-SUMO file, or one without a strongly
+    connected set of passenger edges.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise UserError("network file does not exist", file=str(path))
+    import sumolib
+
+    try:
+        net = sumolib.net.readNet(str(path), withInternal=False, withPrograms=False, withLatestPrograms=False)
+    except (ET.ParseError, Exception) as exc:  # sumolib raises xml.sax errors or others
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UserError(f"not a readable SUMO network ({msg})", file=str(path)) from None
+    edges = [e for e in net.getEdges(withInternal=False) if e.getFunction() != "internal" and e.allows(VCLASS)]
+    if not edges:
+        raise UserError("the network has no edges that passenger cars may use", file=str(path))
+    pos = {e.getID(): i for i, e in enumerate(edges)}
+    succ_lists: list[list[int]] = []
+    for e in edges:
+        nxt = []
+        for o, conns in e.getOutgoing().items():
+            j = pos.get(o.getID())
+            if j is None:
+                continue
+            if any(c.getFromLane().allows(VCLASS) and c.getToLane().allows(VCLASS) for c in conns):
+                nxt.append(j)
+        succ_lists.append(sorted(set(nxt)))
+
+    # largest strongly connected component of the edge successor graph
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ptr, flat = _csr(succ_lists)
+    adj = csr_matrix((np.ones(len(flat)), flat, ptr), shape=(len(edges), len(edges)))
+    ncomp, labels = connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels, minlength=ncomp)
+    keep_label = int(np.argmax(sizes))
+    keep = [i for i in range(len(edges)) if labels[i] == keep_label]
+    if len(keep) < 2:
+        raise UserError("the network has no strongly connected set of passenger edges "
+                        "(a car could not drive around it)", file=str(path))
+    remap = {old: new for new, old in enumerate(keep)}
+    kept_edges = [edges[i] for i in keep]
+
+    node_index: dict[str, int] = {}
+    node_xy: list[tuple[float, float]] = []
+
+    def nid(node) -> int:
+        k = node.getID()
+        if k not in node_index:
+            node_index[k] = len(node_xy)
+            x, y = node.getCoord()[:2]
+            node_xy.append((float(x), float(y)))
+        return node_index[k]
+
+    from_node = np.empty(len(kept_edges), dtype=np.int32)
+    to_node = np.empty(len(kept_edges), dtype=np.int32)
+    shapes: list[np.ndarray] = []
+    speed = np.empty(len(kept_edges))
+    for i, e in enumerate(kept_edges):
+        from_node[i] = nid(e.getFromNode())
+        to_node[i] = nid(e.getToNode())
+        pts = [tuple(p[:2]) for p in e.getShape()]
+        a = node_xy[from_node[i]]
+        b = node_xy[to_node[i]]
+        if math.dist(a, pts[0]) > 1e-6:
+            pts.insert(0, a)
+        if math.dist(b, pts[-1]) > 1e-6:
+            pts.append(b)
+        arr = np.asarray(pts, dtype=np.float64)
+        # drop repeated points so every segment has positive length
+        keep_pt = np.concatenate([[True], np.hypot(*np.diff(arr, axis=0).T) > 1e-9])
+        arr = arr[keep_pt]
+        if len(arr) < 2:
+            arr = np.vstack([arr, arr[-1] + 1e-3])
+        shapes.append(arr)
+        speed[i] = e.getSpeed()
+    shape_ptr = np.zeros(len(shapes) + 1, dtype=np.int64)
+    shape_ptr[1:] = np.cumsum([len(s) for s in shapes])
+    shape_xy = np.vstack(shapes)
+    cums = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(s, axis=0).T))]) for s in shapes]
+    shape_cum = np.concatenate(cums)
+    length = np.array([c[-1] for c in cums])
+
+    succ_ptr, succ = _csr([[remap[j] for j in succ_lists[i] if j in remap] for i in keep])
+    n_nodes = len(node_xy)
+    out_lists: list[list[int]] = [[] for _ in range(n_nodes)]
+    for i in range(len(kept_edges)):
+        out_lists[from_node[i]].append(i)
+    node_out_ptr, node_out = _csr(out_lists)
+
+    proj = None
+    offset = (0.0, 0.0)
+    if net.hasGeoProj():
+        proj = net._location.get("projParameter")  # sumolib keeps the <location> attributes here
+        off = net.getLocationOffset()
+        offset = (float(off[0]), float(off[1]))
+    else:
+        meta = _read_meta(path)
+        if meta.get("proj"):
+            proj = meta["proj"]
+    ids = [None] * n_nodes
+    for k, v in node_index.items():
+        ids[v] = k
+    return RoadNetwork(
+        path=path, edge_ids=[e.getID() for e in kept_edges], from_node=from_node, to_node=to_node,
+        length=length, speed_limit=speed, shape_ptr=shape_ptr, shape_xy=shape_xy, shape_cum=shape_cum,
+        succ_ptr=succ_ptr, succ=succ, node_ids=ids, node_xy=np.asarray(node_xy), node_out_ptr=node_out_ptr,
+        node_out=node_out, proj=proj, offset=offset, dropped_edges=len(edges) - len(kept_edges))
