@@ -1,0 +1,395 @@
+"""UAV path planning (paper §4): the C_opt information cost, collision cost, and P-edge paths.
+
+A UAV flies over the junction graph: from junction ``v`` it may take any out-edge of ``v``
+(``net.out_edges(v)``); turn restrictions (``net.succ``) bind the car, not a flying UAV, but an
+edge's direction does. A plan is a chain of directed edges starting at the UAV's junction.
+
+Planners (all made by :func:`make_planner`, all with ``plan(node, pmf, kappa_mask)``)
+------------------------------------------------------------------------------------
+``"mi"``
+    The paper's planner: per-edge cost I_e + κ_e (eq. 37–38) from the UAV's own edge pmf, and the
+    exact minimum-cost *path* of ``horizon_edges`` edges (eq. 39). The paper says it runs
+    Dijkstra, but Dijkstra finds shortest paths to a destination, not the cheapest path of a fixed
+    number of edges; with P ≤ 5 the exact minimiser is cheap to find by enumeration with
+    branch-and-bound (:func:`best_path`), so we solve eq. 39 as written.
+``"random"`` and ``"random_goal"``
+    The paper's baseline is described in one sentence as UAVs moving "randomly" with no filter
+    and no fusion. It has two readings, both provided:
+
+    * ``"random"`` — a random walk: at every edge end a uniformly random out-edge of the junction
+      (edges flagged by the collision mask are avoided when an unflagged one exists; that is the
+      only use of the mask). ``plan`` returns one edge.
+    * ``"random_goal"`` — random waypoints: a uniformly random goal edge, reached by the shortest
+      junction path (by length) and then the goal edge itself; on arrival a new goal is drawn.
+      ``plan`` returns the remaining edges of the current route; the route is planner state, so
+      use one planner object per UAV. The collision mask is ignored (no information is used).
+
+``edge_target``
+    ``"edge"`` (default) is eq. 37 as printed: each edge's mass aims at C_opt. ``"path"`` follows
+    the author's public code: each edge aims at C_opt / P, so the P edges of a path together cover
+    C_opt.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from .network import RoadNetwork
+
+#: relative tolerance under which two path costs count as a tie
+TIE_RTOL = 1e-12
+
+PLANNER_KINDS = ("mi", "random", "random_goal")
+EDGE_TARGETS = ("edge", "path")
+
+
+# ------------------------------------------------------------------------------------ eq. 35–36
+def _check_rates(alpha: float, beta: float) -> None:
+    for name, x in (("alpha", alpha), ("beta", beta)):
+        if not (0.0 <= x < 1.0) or not math.isfinite(x):
+            raise ValueError(f"{name}={x!r} must lie in [0, 1)")
+    if alpha + beta >= 1.0:
+        raise ValueError(f"alpha + beta = {alpha + beta!r} must be < 1 (the sensor must be informative)")
+
+
+def _xlogx(x: float) -> float:
+    return 0.0 if x == 0.0 else x * math.log(x)
+
+
+def c_opt(alpha: float, beta: float) -> float:
+    """Footprint probability mass that maximises the sensor's mutual information (eq. 35–36).
+
+    .. math::
+        C_{opt} = \\frac{1 - \\alpha(\\gamma + 1)}{(1 - \\alpha - \\beta)(\\gamma + 1)}, \\quad
+        \\gamma = \\left[\\frac{\\alpha^\\alpha (1-\\alpha)^{1-\\alpha}}
+                               {\\beta^\\beta (1-\\beta)^{1-\\beta}}\\right]^{1/(1-\\alpha-\\beta)}
+
+    Parameters
+    ----------
+    alpha : float
+        False-positive rate, P(z=1 | target outside the footprint) (eq. 30).
+    beta : float
+        False-negative rate, P(z=0 | target inside the footprint) (eq. 31).
+
+    Returns
+    -------
+    float
+        C_opt in (0, 1); 0.5 for a symmetric sensor (α = β), ≈ 0.481 for (0.01, 0.05).
+
+    Raises
+    ------
+    ValueError
+        If α or β is outside [0, 1) or α + β ≥ 1.
+    """
+    _check_rates(alpha, beta)
+    log_gamma = ((_xlogx(alpha) + _xlogx(1.0 - alpha)) - (_xlogx(beta) + _xlogx(1.0 - beta))) / (1.0 - alpha - beta)
+    g1 = math.exp(log_gamma) + 1.0
+    return (1.0 - alpha * g1) / ((1.0 - alpha - beta) * g1)
+
+
+def _h(p: np.ndarray) -> np.ndarray:
+    """Binary entropy in nats (0 at p ∈ {0, 1})."""
+    p = np.asarray(p, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = -(p * np.log(p) + (1.0 - p) * np.log1p(-p))
+    return np.where((p <= 0.0) | (p >= 1.0), 0.0, out)
+
+
+def binary_mi(c: float | np.ndarray, alpha: float, beta: float) -> float | np.ndarray:
+    """Mutual information (nats) between "target in footprint" x ~ Bernoulli(c) and the reading z.
+
+    I(x; z) = H(z) − H(z | x), with P(z=1) = c(1−β) + (1−c)α and
+    H(z | x) = c·H_b(β) + (1−c)·H_b(α) (eq. 30–33). Eq. 35 is the maximiser of this over c.
+
+    Parameters
+    ----------
+    c : float or array
+        Probability mass inside the footprint, C(S) of eq. 34.
+    alpha, beta : float
+        False-positive and false-negative rates.
+    """
+    _check_rates(alpha, beta)
+    c = np.asarray(c, dtype=float)
+    p1 = c * (1.0 - beta) + (1.0 - c) * alpha
+    out = _h(p1) - (c * _h(beta) + (1.0 - c) * _h(alpha))
+    return float(out) if out.ndim == 0 else out
+
+
+# ------------------------------------------------------------------------------------ eq. 37–38
+def edge_costs(mass: np.ndarray, target: float, kappa_mask: np.ndarray, collision_cost: float) -> np.ndarray:
+    """Per-edge planning cost I_e + κ_e (eq. 37 and 38).
+
+    .. math:: \\mathcal{I}_e = \\left|\\sum_{k:\\theta^k\\in e} w^k - \\text{target}\\right|, \\qquad
+              \\kappa_e = c \\text{ if } e \\text{ meets a collision ball, else } 0
+
+    Parameters
+    ----------
+    mass : float[E]
+        The UAV's edge pmf (particle weight per edge; sums to 1).
+    target : float
+        C_opt (``edge_target="edge"``) or C_opt / P (``edge_target="path"``).
+    kappa_mask : bool[E]
+        Edges that pass within the collision radius of another UAV (``RoadNetwork.edges_near``).
+    collision_cost : float
+        The constant c of eq. 38 (≥ 0).
+
+    Returns
+    -------
+    float[E]
+        Non-negative edge costs.
+    """
+    mass = np.asarray(mass, dtype=float)
+    kappa_mask = np.asarray(kappa_mask, dtype=bool)
+    if mass.shape != kappa_mask.shape or mass.ndim != 1:
+        raise ValueError(f"mass {mass.shape} and kappa_mask {kappa_mask.shape} must be equal 1-d shapes")
+    if collision_cost < 0:
+        raise ValueError(f"collision_cost={collision_cost!r} must be >= 0")
+    return np.abs(mass - target) + np.where(kappa_mask, float(collision_cost), 0.0)
+
+
+# ---------------------------------------------------------------------------------------- eq. 39
+def best_path(net: RoadNetwork, start_node: int, costs: np.ndarray, horizon: int,
+              rng: np.random.Generator) -> np.ndarray:
+    """Exact minimum-cost path of ``horizon`` edges from ``start_node`` (eq. 39).
+
+    minimize Σ_{e∈P} (κ_e + I_e) subject to P forming a path: a chain of directed edges
+    e_1 … e_P (``from_node[e_{i+1}] == to_node[e_i]``, ``from_node[e_1] == start_node``) whose
+    vertices v_0 … v_P are all distinct except that v_P may equal v_0 (paper §4). If no path of
+    ``horizon`` edges exists, the longest possible one of minimum cost is returned (empty if the
+    junction has no out-edges); a path that returns to the start cannot be extended, so such a
+    closed path shorter than ``horizon`` competes only when no full-length path exists.
+
+    Depth-first enumeration with branch-and-bound (valid because costs are ≥ 0). Costs equal
+    within ``TIE_RTOL`` relative are ties, broken uniformly with ``rng``.
+
+    Parameters
+    ----------
+    net : RoadNetwork
+    start_node : int
+        Junction index where the UAV is.
+    costs : float[E]
+        Non-negative edge costs (:func:`edge_costs`).
+    horizon : int
+        P ≥ 1, the number of edges.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    int32[k]
+        Edge indices, k = horizon unless no such path exists.
+    """
+    if horizon < 1:
+        raise ValueError(f"horizon={horizon!r} must be >= 1")
+    costs = np.asarray(costs, dtype=float)
+    if costs.shape != (net.n_edges,):
+        raise ValueError(f"costs has shape {costs.shape}, expected ({net.n_edges},)")
+    if np.any(costs < 0) or not np.all(np.isfinite(costs)):
+        raise ValueError("edge costs must be finite and >= 0 (branch-and-bound relies on it)")
+    start = int(start_node)
+    ptr, out_all, to_all = net.node_out_ptr, net.node_out, net.to_node
+    cache: dict[int, tuple[list[int], list[int], list[float]]] = {}
+
+    def outs(v: int) -> tuple[list[int], list[int], list[float]]:
+        got = cache.get(v)
+        if got is None:
+            es = out_all[ptr[v]:ptr[v + 1]]
+            got = (es.tolist(), to_all[es].tolist(), costs[es].tolist())
+            cache[v] = got
+        return got
+
+    best_len = 0
+    best_cost = math.inf
+    cands: list[tuple[float, list[int]]] = []  # (cost, path) of length best_len within tolerance
+    edges: list[int] = []
+    visited = {start}
+
+    def consider(c: float) -> None:
+        nonlocal best_len, best_cost, cands
+        k = len(edges)
+        if k > best_len or (k == best_len and c < best_cost - TIE_RTOL * best_cost):
+            best_len, best_cost, cands = k, c, [(c, edges.copy())]
+        elif k == best_len and c <= best_cost + TIE_RTOL * best_cost:
+            cands.append((c, edges.copy()))
+            best_cost = min(best_cost, c)
+
+    def dfs(v: int, c: float) -> None:
+        depth = len(edges)
+        if depth == horizon:
+            consider(c)
+            return
+        extended = False
+        for e, w, ce in zip(*outs(v)):
+            if w in visited and w != start:
+                continue  # a vertex may repeat only as the final return to the start
+            extended = True
+            nc = c + ce
+            if best_len == horizon and nc > best_cost + TIE_RTOL * best_cost:
+                continue  # bound: costs are >= 0, so this branch cannot beat the best full path
+            edges.append(e)
+            if w == start:  # closed path: it cannot be extended, so it ends here (maybe short)
+                consider(nc)
+            else:
+                visited.add(w)
+                dfs(w, nc)
+                visited.discard(w)
+            edges.pop()
+        if not extended:
+            consider(c)  # dead end before the horizon: a maximal shorter path
+
+    dfs(start, 0.0)
+    if best_len == 0:
+        return np.empty(0, dtype=np.int32)
+    tol = TIE_RTOL * best_cost
+    ties = [p for c, p in cands if c <= best_cost + tol]
+    pick = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
+    return np.asarray(pick, dtype=np.int32)
+
+
+# ------------------------------------------------------------------------------------- planners
+class Planner(Protocol):
+    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+        """Next edges (int32, a chain starting at junction ``node``) for a UAV at ``node``."""
+        ...
+
+
+class MIPlanner:
+    """The paper's planner: :func:`best_path` over :func:`edge_costs` (eq. 37–39).
+
+    ``collision_cost`` defaults to 10. Every I_e ≤ max(C_opt, 1 − C_opt) < 1, so for P ≤ 5 a
+    path's information cost is below 5 < 10: one flagged edge always costs more than any
+    difference in information, i.e. c > P·max I_e (the requirement of eq. 38 applied to a path).
+    """
+
+    def __init__(self, net: RoadNetwork, *, horizon_edges: int = 3, edge_target: str = "edge",
+                 collision_cost: float = 10.0, alpha: float = 0.01, beta: float = 0.05,
+                 rng: np.random.Generator):
+        if edge_target not in EDGE_TARGETS:
+            raise ValueError(f"unknown edge_target {edge_target!r}; expected one of {EDGE_TARGETS}")
+        if horizon_edges < 1:
+            raise ValueError(f"horizon_edges={horizon_edges!r} must be >= 1")
+        self.net = net
+        self.horizon = int(horizon_edges)
+        self.edge_target = edge_target
+        self.collision_cost = float(collision_cost)
+        self.c_opt = c_opt(alpha, beta)
+        self.target = self.c_opt if edge_target == "edge" else self.c_opt / self.horizon
+        self.rng = rng
+
+    def costs(self, pmf: np.ndarray, kappa_mask: np.ndarray) -> np.ndarray:
+        return edge_costs(pmf, self.target, kappa_mask, self.collision_cost)
+
+    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+        if pmf is None:
+            raise ValueError("the 'mi' planner needs the UAV's edge pmf")
+        return best_path(self.net, node, self.costs(pmf, kappa_mask), self.horizon, self.rng)
+
+
+class RandomWalkPlanner:
+    """Naive baseline, random-walk reading: a uniformly random out-edge at every edge end.
+
+    Out-edges flagged in ``kappa_mask`` are avoided when an unflagged one exists (collision
+    avoidance only); ``pmf`` is ignored. Returns one edge.
+    """
+
+    def __init__(self, net: RoadNetwork, *, rng: np.random.Generator):
+        self.net = net
+        self.rng = rng
+
+    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+        out = self.net.out_edges(int(node))
+        if len(out) == 0:
+            return np.empty(0, dtype=np.int32)
+        free = out[~np.asarray(kappa_mask, dtype=bool)[out]]
+        choices = free if len(free) else out
+        return np.asarray([choices[int(self.rng.integers(len(choices)))]], dtype=np.int32)
+
+
+class RandomGoalPlanner:
+    """Naive baseline, random-waypoint reading: shortest route to a uniformly random goal edge.
+
+    The route is the shortest junction path (by length, scipy Dijkstra from the current junction)
+    to the goal's from-junction, then the goal edge itself. ``plan`` returns the remaining edges
+    of the route. Call it after the UAV has flown at least one of the returned edges (at every
+    edge end, or at the end of the returned route), with the junction reached: the planner finds
+    that junction on the route after the previous position, earliest first (a route may pass a
+    junction twice when the goal edge leads back onto it). At the route's end, or off the route,
+    a new goal is drawn.
+    ``pmf`` and ``kappa_mask`` are ignored. Keep one object per UAV.
+    """
+
+    def __init__(self, net: RoadNetwork, *, rng: np.random.Generator):
+        from scipy.sparse import csr_matrix
+
+        self.net = net
+        self.rng = rng
+        n = net.n_nodes
+        # shortest parallel edge per junction pair; lengths clamped > 0 (csgraph drops zeros)
+        order = np.argsort(-net.length, kind="stable")
+        pair_edge: dict[tuple[int, int], int] = {}
+        for e in order.tolist():
+            pair_edge[(int(net.from_node[e]), int(net.to_node[e]))] = e
+        self._pair_edge = pair_edge
+        rows = np.fromiter((u for u, _ in pair_edge), dtype=np.int64, count=len(pair_edge))
+        cols = np.fromiter((v for _, v in pair_edge), dtype=np.int64, count=len(pair_edge))
+        w = np.maximum(net.length[np.fromiter(pair_edge.values(), dtype=np.int64, count=len(pair_edge))], 1e-9)
+        self._graph = csr_matrix((w, (rows, cols)), shape=(n, n))
+        self.route: list[int] = []
+        self.goal: int | None = None
+        self._k = 0  # index of the UAV's current junction in the route's vertex sequence
+
+    def _new_route(self, node: int) -> None:
+        from scipy.sparse.csgraph import dijkstra
+
+        dist, pred = dijkstra(self._graph, directed=True, indices=node, return_predecessors=True)
+        reachable = np.isfinite(dist[self.net.from_node])
+        if not reachable.any():
+            self.route, self.goal, self._k = [], None, 0
+            return
+        cand = np.flatnonzero(reachable)  # uniform over goal edges the UAV can reach
+        goal = int(cand[int(self.rng.integers(len(cand)))])
+        path_nodes = [int(self.net.from_node[goal])]
+        while path_nodes[-1] != node:
+            path_nodes.append(int(pred[path_nodes[-1]]))
+        path_nodes.reverse()
+        route = [self._pair_edge[(a, b)] for a, b in zip(path_nodes[:-1], path_nodes[1:])]
+        route.append(goal)
+        self.route, self.goal, self._k = route, goal, 0
+
+    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+        node = int(node)
+        if self.route:
+            verts = [int(self.net.from_node[self.route[0]])] + [int(self.net.to_node[e]) for e in self.route]
+            # the UAV flew >= 1 edge since the last call: its junction is later on the route
+            j = next((i for i in range(self._k + 1, len(self.route)) if verts[i] == node), None)
+            if j is None:  # arrived (end of route) or off the route
+                self._new_route(node)
+            else:
+                self._k = j
+        else:
+            self._new_route(node)
+        return np.asarray(self.route[self._k:], dtype=np.int32)
+
+
+def make_planner(kind: str, net: RoadNetwork, *, horizon_edges: int = 3, edge_target: str = "edge",
+                 collision_cost: float = 10.0, alpha: float = 0.01, beta: float = 0.05,
+                 rng: np.random.Generator) -> Planner:
+    """Create a planner (``"mi"``, ``"random"`` or ``"random_goal"``; see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind`` or ``edge_target``, or invalid α, β, horizon.
+    """
+    if edge_target not in EDGE_TARGETS:
+        raise ValueError(f"unknown edge_target {edge_target!r}; expected one of {EDGE_TARGETS}")
+    if kind == "mi":
+        return MIPlanner(net, horizon_edges=horizon_edges, edge_target=edge_target,
+                         collision_cost=collision_cost, alpha=alpha, beta=beta, rng=rng)
+    if kind == "random":
+        return RandomWalkPlanner(net, rng=rng)
+    if kind == "random_goal":
+        return RandomGoalPlanner(net, rng=rng)
+    raise ValueError(f"unknown planner kind {kind!r}; expected one of {PLANNER_KINDS}")
