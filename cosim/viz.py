@@ -1,0 +1,451 @@
+"""Rerun recorder: an optional observer that draws a trial in 3D, on a map and as time series.
+
+This is the only module of cosim that imports ``rerun`` (0.41). It reads the state it is handed and
+never changes it; it draws no random numbers (the recording id, when not given, is a ``uuid4`` from
+the operating system, which touches no generator of the trial), so switching it on or off cannot change
+a single draw of a trial.
+
+Entities (all times on the ``sim_time`` duration timeline, seconds)::
+
+    world                       ViewCoordinates RIGHT_HAND_Z_UP                  static
+    world/map/roads             LineStrips3D, one strip per edge, z = 0          static
+    world/target                Boxes3D (centre + heading)                       log_tick
+    world/uav/{i}               Boxes3D (the UAV's position)                     log_tick
+    world/uav/{i}/footprint     LineStrips3D, the closed ground rectangle        log_tick
+    world/uav/{i}/path          LineStrips3D, the planned path at altitude       log_paths
+    world/uav/{i}/particles     Points3D, a strided subsample coloured by weight log_particles
+    world/uav/{i}/pmf           LineStrips3D, one strip per edge: geometry static,
+                                colours (edge pmf) per call                      log_pmf
+    world/comms                 LineStrips3D, one segment per linked UAV pair    log_tick
+    map/roads                   GeoLineStrings                                   static (geo nets)
+    map/target                  GeoPoints                                        log_tick (geo nets)
+    map/uavs                    GeoPoints, one per UAV                           log_tick (geo nets)
+    map/footprints              GeoLineStrings, one per UAV                      log_tick (geo nets)
+    scalars/entropy             Scalars, one series per UAV                      log_scalars
+    scalars/true_edge_mass      Scalars, one series per UAV                      log_scalars
+    scalars/disagreement        Scalars, Δ(k) of Prop. 3                         log_scalars
+    events                      TextLog                                          log_event
+
+Size: styles (colours, radii, labels, the pmf strips' geometry) are logged once as static data, so a
+call sends only what changes: positions, or for a pmf one RGBA colour per edge (quantized to a small
+palette, which the file's compression squeezes well). Everything is float32 / uint8 and one batch per
+call; Rerun's batcher coalesces consecutive rows into chunks, so ``send_columns`` is not needed for
+data that arrives one time step at a time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import tempfile
+from pathlib import Path
+from types import TracebackType
+from typing import Iterable, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .atomic import prepare_parent
+
+TIMELINE = "sim_time"
+_FLUSH_TIMEOUT_S = 120.0
+_log = logging.getLogger(__name__)
+
+# tab10, one colour per UAV (cycled)
+_PALETTE = np.array([
+    [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
+    [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207],
+], dtype=np.uint8)
+_TARGET_RGB = (230, 30, 30)
+_ROAD_RGB = (90, 90, 90)
+
+# viridis anchors; a 256-entry lookup table is interpolated from them
+_VIRIDIS = np.array([
+    [68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
+    [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37],
+], dtype=np.float64)
+_N_LEVELS = 32  # pmf colours are quantized to this many levels (small palette, compresses well)
+_PMF_DECADES = 3.0  # pmf colour scale: log10(p / max p) from -_PMF_DECADES (dark) to 0 (bright)
+
+
+def _lut(n: int) -> np.ndarray:
+    """``uint8[n, 3]`` viridis-like colour table (no matplotlib needed)."""
+    x = np.linspace(0.0, 1.0, len(_VIRIDIS))
+    q = np.linspace(0.0, 1.0, n)
+    return np.stack([np.interp(q, x, _VIRIDIS[:, c]) for c in range(3)], axis=1).round().astype(np.uint8)
+
+
+_LUT256 = _lut(256)
+_LUT_PMF = _lut(_N_LEVELS)
+
+
+def uav_color(i: int) -> np.ndarray:
+    """RGB ``uint8[3]`` of UAV ``i``."""
+    return _PALETTE[i % len(_PALETTE)]
+
+
+def weight_colors(w: np.ndarray) -> np.ndarray:
+    """RGB ``uint8[N, 3]`` for particle weights: linear in ``w / max(w)`` (all equal -> one colour)."""
+    w = np.asarray(w, dtype=np.float64)
+    top = float(np.max(w)) if w.size else 0.0
+    v = w / top if top > 0 and np.isfinite(top) else np.ones_like(w)
+    idx = np.clip(np.nan_to_num(v, nan=0.0) * 255.0, 0, 255).astype(np.intp)
+    return _LUT256[idx]
+
+
+def pmf_colors(pmf: np.ndarray) -> np.ndarray:
+    """RGBA ``uint8[E, 4]`` for an edge pmf: log scale over ``_PMF_DECADES`` below the top edge.
+
+    Edges below that range are drawn faint (alpha 40) so the high-mass part of the belief stands out.
+    """
+    p = np.nan_to_num(np.asarray(pmf, dtype=np.float64), nan=0.0)
+    top = float(p.max()) if p.size else 0.0
+    out = np.empty((p.size, 4), dtype=np.uint8)
+    if top <= 0:
+        out[:, :3] = _LUT_PMF[0]
+        out[:, 3] = 40
+        return out
+    with np.errstate(divide="ignore"):
+        v = 1.0 + np.log10(np.maximum(p / top, 1e-300)) / _PMF_DECADES
+    level = np.clip(np.floor(v * (_N_LEVELS - 1) + 0.5), 0, _N_LEVELS - 1).astype(np.intp)
+    out[:, :3] = _LUT_PMF[level]
+    out[:, 3] = np.where(v > 0, 255, 40).astype(np.uint8)
+    return out
+
+
+def subsample_indices(n: int, k: int) -> np.ndarray:
+    """``k`` evenly strided indices of ``range(n)`` (all of them when ``n <= k``); deterministic."""
+    if n <= k:
+        return np.arange(n, dtype=np.intp)
+    return (np.arange(k, dtype=np.int64) * n // k).astype(np.intp)
+
+
+def _map_zoom(size_m: float, lat_deg: float) -> float:
+    """Web-map zoom level that shows about ``size_m`` metres across a ~800 px view."""
+    size_m = max(size_m, 1.0)
+    metres_per_tile_z0 = 40_075_016.686 * math.cos(math.radians(lat_deg))
+    return float(min(19.0, max(1.0, math.log2(metres_per_tile_z0 * (800 / 256) / (1.3 * size_m)))))
+
+
+class Recorder:
+    """One Rerun recording of one trial (file, viewer, or both).
+
+    Parameters
+    ----------
+    net
+        The :class:`~cosim.network.RoadNetwork` of the trial.
+    n_uavs
+        Number of UAVs (entities ``world/uav/0 .. n_uavs-1``).
+    rrd_path
+        Where the ``.rrd`` file ends up. Data go to a temporary ``.part`` file beside it (parent
+        folders are created) that :meth:`close` renames onto ``rrd_path``; an exception inside a
+        ``with Recorder(...)`` block deletes it, so a failed trial never leaves a file that looks whole.
+    spawn
+        Open a Rerun viewer and stream to it (as well as to the file, if ``rrd_path`` is given).
+    app_id, recording_id
+        Rerun application and recording ids (``recording_id`` defaults to a fresh uuid4).
+    particle_subsample
+        At most this many particles per UAV per :meth:`log_particles` call (evenly strided).
+    uav_altitude_m
+        Height at which planned paths are drawn.
+
+    Raises
+    ------
+    ValueError
+        With neither ``rrd_path`` nor ``spawn`` (the caller should not build a Recorder then), or
+        ``n_uavs < 1`` or ``particle_subsample < 1``.
+    """
+
+    def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
+                 app_id: str = "cosim", recording_id: str | None = None,
+                 particle_subsample: int = 500, uav_altitude_m: float = 20.0) -> None:
+        if rrd_path is None and not spawn:
+            raise ValueError("Recorder needs rrd_path or spawn=True (without either, do not build one)")
+        if int(n_uavs) < 1:
+            raise ValueError(f"n_uavs must be >= 1, got {n_uavs}")
+        if int(particle_subsample) < 1:
+            raise ValueError(f"particle_subsample must be >= 1, got {particle_subsample}")
+        self.net = net
+        self.n_uavs = int(n_uavs)
+        self.particle_subsample = int(particle_subsample)
+        self.uav_altitude_m = float(uav_altitude_m)
+        self.geo = bool(getattr(net, "has_geo", False))
+        self.rrd_path: Path | None = Path(rrd_path) if rrd_path is not None else None
+        self.spawn = bool(spawn)
+        self._tmp: Path | None = None
+        self._closed = False
+        self._map_logged = False
+
+        # per-edge strips (float32), shared by the roads and every UAV's pmf
+        xy = np.asarray(net.shape_xy, dtype=np.float32)
+        self._xyz = np.concatenate([xy, np.zeros((len(xy), 1), np.float32)], axis=1)
+        self._split = np.asarray(net.shape_ptr[1:-1], dtype=np.int64)
+
+        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
+        if not self.rec.is_enabled():
+            # RERUN=off in the environment: every call would be dropped and the file left empty
+            raise RuntimeError("Rerun logging is disabled (environment variable RERUN=off); "
+                               "unset it to record")
+        blueprint = self._blueprint()
+        try:
+            if self.rrd_path is not None:
+                p = prepare_parent(self.rrd_path)
+                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+                os.close(fd)
+                self._tmp = Path(tmp)
+            if spawn and self._tmp is not None:
+                # viewer and file: spawn without connecting, then tee the stream into both sinks
+                self.rec.spawn(connect=False)
+                self.rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self._tmp)))
+            elif spawn:
+                self.rec.spawn()
+            else:
+                self.rec.save(str(self._tmp))
+            # default *and* active: a viewer that already knows app_id would otherwise keep its old layout
+            self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            self._log_styles()
+        except BaseException:
+            self.abort()
+            raise
+
+    # ------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def close(self) -> None:
+        """Flush, finalize the file (footer) and rename it onto ``rrd_path``. Idempotent."""
+        if self._closed:
+            return
+        try:
+            self.rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:
+            if not self.spawn:
+                self.abort()  # the file did not get all its data: it must not look whole
+                raise
+            # with a viewer, a failed flush is the gRPC side (viewer closed or never reachable);
+            # the file sink is independent and is still finalized below
+            _log.warning("cosim.viz: could not flush to the Rerun viewer (%s); the file is kept", exc)
+        self._closed = True
+        self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
+        if self._tmp is not None and self.rrd_path is not None:
+            os.replace(self._tmp, self.rrd_path)
+            self._tmp = None
+
+    def abort(self) -> None:
+        """Stop recording and delete the temporary file; nothing appears at ``rrd_path``. Idempotent."""
+        self._closed = True
+        with contextlib.suppress(Exception):
+            self.rec.disconnect()
+        if self._tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self._tmp.unlink()
+            self._tmp = None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # --------------------------------------------------------------- helpers
+    def _time(self, t: float) -> None:
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+        self.rec.set_time(TIMELINE, duration=float(t))
+
+    def _strips(self, z: float = 0.0) -> list[np.ndarray]:
+        xyz = self._xyz
+        if z:
+            xyz = xyz.copy()
+            xyz[:, 2] = z
+        return np.split(xyz, self._split)
+
+    def _lat_lon(self, xy: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` network metres -> ``(..., 2)`` (lat, lon) degrees, float64 (geo needs it)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        lon, lat = self.net.xy_to_lonlat(xy[..., 0], xy[..., 1])
+        return np.stack([np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)], axis=-1)
+
+    def _blueprint(self) -> rrb.Blueprint:
+        x0, y0, x1, y1 = self.net.bbox
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        size = max(math.hypot(x1 - x0, y1 - y0), 10.0)
+        view3d = rrb.Spatial3DView(
+            origin="world", name="World 3D",
+            eye_controls=rrb.EyeControls3D(position=[cx, cy - 0.9 * size, 0.8 * size],
+                                           look_target=[cx, cy, 0.0], eye_up=[0.0, 0.0, 1.0]))
+        series = rrb.Vertical(
+            rrb.TimeSeriesView(origin="scalars/entropy", name="Entropy of edge pmf"),
+            rrb.TimeSeriesView(origin="scalars/true_edge_mass", name="Mass on the target's edge"),
+            rrb.TimeSeriesView(origin="scalars/disagreement", name="Team disagreement Δ(k)"),
+        )
+        left = rrb.Vertical(view3d, rrb.TextLogView(origin="events", name="Events"), row_shares=[3, 1])
+        if self.geo:
+            lat_lon = self._lat_lon(np.array([cx, cy]))
+            mapview = rrb.MapView(origin="map", name="City map", zoom=_map_zoom(size, float(lat_lon[0])),
+                                  background=rrb.MapProvider.OpenStreetMap)
+            right = rrb.Vertical(mapview, series, row_shares=[1, 1])
+        else:
+            right = series
+        return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]), collapse_panels=True)
+
+    def _log_styles(self) -> None:
+        """Static styles, so that timed calls only carry what changes."""
+        rec = self.rec
+        U = self.n_uavs
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("world/target", rr.Boxes3D(half_sizes=[[2.3, 1.0, 0.8]], colors=[_TARGET_RGB],
+                                           labels=["target"], fill_mode=rr.components.FillMode.Solid), static=True)
+        rec.log("world/comms", rr.LineStrips3D.from_fields(colors=[(0, 200, 255)],
+                                                           radii=rr.Radius.ui_points(1.5)), static=True)
+        for i in range(U):
+            c = uav_color(i)
+            base = f"world/uav/{i}"
+            rec.log(base, rr.Boxes3D(half_sizes=[[1.5, 1.5, 0.4]], colors=[c], labels=[f"uav {i}"],
+                                     fill_mode=rr.components.FillMode.Solid), static=True)
+            rec.log(f"{base}/footprint", rr.LineStrips3D.from_fields(colors=[c], radii=rr.Radius.ui_points(2.0)),
+                    static=True)
+            rec.log(f"{base}/path", rr.LineStrips3D.from_fields(colors=[c], radii=rr.Radius.ui_points(1.5)),
+                    static=True)
+            rec.log(f"{base}/particles", rr.Points3D.from_fields(radii=rr.Radius.ui_points(2.0)), static=True)
+        names = [f"uav {i}" for i in range(U)]
+        colors = [uav_color(i) for i in range(U)]
+        rec.log("scalars/entropy", rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log("scalars/true_edge_mass", rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log("scalars/disagreement", rr.SeriesLines(names=["Δ(k)"], colors=[(0, 0, 0)]), static=True)
+        if self.geo:
+            rec.log("map/target", rr.GeoPoints.from_fields(colors=[_TARGET_RGB], radii=rr.Radius.ui_points(7.0)),
+                    static=True)
+            rec.log("map/uavs", rr.GeoPoints.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0)), static=True)
+            rec.log("map/footprints", rr.GeoLineStrings.from_fields(colors=colors, radii=rr.Radius.ui_points(2.0)),
+                    static=True)
+
+    # ------------------------------------------------------------------ data
+    def log_map(self) -> None:
+        """Static map: roads as 3D line strips at z = 0 (and GeoLineStrings on a geo-referenced net).
+
+        Also the per-UAV pmf strips' geometry (colours come with each :meth:`log_pmf`).
+        """
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+        rec = self.rec
+        rec.log("world/map/roads", rr.LineStrips3D(self._strips(), colors=[_ROAD_RGB],
+                                                    radii=rr.Radius.ui_points(1.0)), static=True)
+        for i in range(self.n_uavs):
+            # each UAV's belief a little higher than the previous one's, above the roads
+            rec.log(f"world/uav/{i}/pmf", rr.LineStrips3D(self._strips(0.2 * (i + 1)),
+                                                          radii=rr.Radius.ui_points(3.0)), static=True)
+        if self.geo:
+            ll = self._lat_lon(self.net.shape_xy)
+            rec.log("map/roads", rr.GeoLineStrings(lat_lon=np.split(ll, self._split), colors=[_ROAD_RGB],
+                                                   radii=rr.Radius.ui_points(1.5)), static=True)
+        self._map_logged = True
+
+    def log_tick(self, t: float, *, target_xy, target_heading: float, uav_xyz, footprints,
+                 links: Iterable[Sequence[int]]) -> None:
+        """Poses at time ``t``.
+
+        Parameters
+        ----------
+        target_xy
+            ``(2,)`` target position, metres.
+        target_heading
+            Target heading, radians counter-clockwise from +x (east).
+        uav_xyz
+            ``(U, 3)`` UAV positions, metres.
+        footprints
+            ``(U, 4, 2)`` ground corners of each camera footprint, in order around the rectangle.
+        links
+            ``(i, j)`` pairs of UAVs within communication range.
+        """
+        self._time(t)
+        rec = self.rec
+        txy = np.asarray(target_xy, dtype=np.float32).reshape(2)
+        uav = np.asarray(uav_xyz, dtype=np.float32).reshape(self.n_uavs, 3)
+        fp = np.asarray(footprints, dtype=np.float32).reshape(self.n_uavs, 4, 2)
+        rec.log("world/target", rr.Boxes3D.from_fields(
+            centers=[[txy[0], txy[1], 0.8]],
+            rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=float(target_heading))]))
+        loops = np.concatenate([fp, fp[:, :1]], axis=1)  # (U, 5, 2), closed
+        loops3 = np.concatenate([loops, np.full((self.n_uavs, 5, 1), 0.15, np.float32)], axis=2)
+        for i in range(self.n_uavs):
+            rec.log(f"world/uav/{i}", rr.Boxes3D.from_fields(centers=uav[i:i + 1]))
+            rec.log(f"world/uav/{i}/footprint", rr.LineStrips3D.from_fields(strips=loops3[i:i + 1]))
+        pairs = np.asarray([tuple(p) for p in links], dtype=np.intp).reshape(-1, 2)
+        rec.log("world/comms", rr.LineStrips3D.from_fields(strips=uav[pairs] if len(pairs) else []))
+        if self.geo:
+            rec.log("map/target", rr.GeoPoints.from_fields(positions=self._lat_lon(txy)[None, :]))
+            rec.log("map/uavs", rr.GeoPoints.from_fields(positions=self._lat_lon(uav[:, :2])))
+            rec.log("map/footprints", rr.GeoLineStrings.from_fields(line_strings=list(self._lat_lon(loops))))
+
+    def log_paths(self, t: float, uav: int, path_edges) -> None:
+        """Planned path of UAV ``uav`` (edge indices, in order) as one strip at the flight altitude."""
+        self._time(t)
+        edges = np.asarray(path_edges, dtype=np.int64).reshape(-1)
+        if edges.size == 0:
+            self.rec.log(f"world/uav/{uav}/path", rr.LineStrips3D.from_fields(strips=[]))
+            return
+        ptr = np.asarray(self.net.shape_ptr)
+        idx = np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in edges])
+        pts = self._xyz[idx].copy()
+        pts[:, 2] = self.uav_altitude_m
+        self.rec.log(f"world/uav/{uav}/path", rr.LineStrips3D.from_fields(strips=[pts]))
+
+    def log_particles(self, t: float, uav: int, xy, w) -> None:
+        """A deterministic subsample of UAV ``uav``'s particles, coloured by weight.
+
+        ``xy`` is ``(N, 2)`` metres, ``w`` ``(N,)`` weights. At most ``particle_subsample`` points,
+        evenly strided over the particle index (no random numbers).
+        """
+        self._time(t)
+        xy = np.asarray(xy)
+        w = np.asarray(w)
+        idx = subsample_indices(len(xy), self.particle_subsample)
+        pts = np.empty((len(idx), 3), dtype=np.float32)
+        pts[:, :2] = xy[idx]
+        pts[:, 2] = 0.5
+        self.rec.log(f"world/uav/{uav}/particles",
+                     rr.Points3D.from_fields(positions=pts, colors=weight_colors(w[idx])))
+
+    def log_pmf(self, t: float, uav: int, pmf) -> None:
+        """UAV ``uav``'s edge pmf ``(E,)`` as the colours of its road strips (one batch).
+
+        The strips themselves are static (logged by :meth:`log_map`, which this calls if needed).
+        """
+        if not self._map_logged:
+            self.log_map()
+        self._time(t)
+        p = np.asarray(pmf).reshape(-1)
+        if p.size != self.net.n_edges:
+            raise ValueError(f"pmf has {p.size} entries, the network {self.net.n_edges} edges")
+        self.rec.log(f"world/uav/{uav}/pmf", rr.LineStrips3D.from_fields(colors=pmf_colors(p)))
+
+    def log_scalars(self, t: float, *, entropy, true_edge_mass, disagreement: float) -> None:
+        """Per-UAV entropy of the edge pmf and mass on the target's true edge (``(U,)`` each), and the
+        team disagreement Δ(k) of Prop. 3."""
+        self._time(t)
+        rec = self.rec
+        rec.log("scalars/entropy", rr.Scalars(np.asarray(entropy, dtype=np.float64).reshape(self.n_uavs)))
+        rec.log("scalars/true_edge_mass",
+                rr.Scalars(np.asarray(true_edge_mass, dtype=np.float64).reshape(self.n_uavs)))
+        rec.log("scalars/disagreement", rr.Scalars([float(disagreement)]))
+
+    _LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
+
+    def log_event(self, t: float, text: str, level: str = "INFO") -> None:
+        """A line in the event log (detections, fusions). ``level``: TRACE, DEBUG, INFO, WARN, ERROR,
+        CRITICAL (``WARNING`` is accepted as WARN)."""
+        self._time(t)
+        lv = str(level).upper()
+        lv = "WARN" if lv == "WARNING" else lv
+        if lv not in self._LEVELS:
+            raise ValueError(f"unknown log level {level!r}; use one of {', '.join(self._LEVELS)}")
+        self.rec.log("events", rr.TextLog(str(text), level=lv))
