@@ -1,0 +1,89 @@
+"""Radio: who hears whom, and the messages that carry beliefs between UAVs.
+
+At every comms tick each UAV broadcasts one message — its edge pmf as float32 non-zero bins (edge
+indices int32 + values float32) and its pose — to every UAV within the comm radius ``r_d``; each
+delivery is lost independently with ``loss_prob``. All messages of a tick are built from a snapshot
+taken before any fusion, so the order in which UAVs fuse does not matter across UAVs; each receiver
+then fuses its own pmf with each received one in sender-id order (eq. 27) and reweights its
+particles once with the result (eq. 28).
+
+Accounting: ``messages_sent[i]`` counts deliveries attempted by sender i (one per receiver in
+range, lost or not), ``bytes_sent[i]`` their payload: 8 bytes per non-zero bin plus a 32-byte
+header (sender id, time, pose x, y, z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+HEADER_BYTES = 32
+
+
+@dataclass
+class Message:
+    sender: int
+    edges: np.ndarray  # int32
+    mass: np.ndarray  # float32
+    pose: np.ndarray  # (3,)
+
+    @property
+    def nbytes(self) -> int:
+        return HEADER_BYTES + self.edges.nbytes + self.mass.nbytes
+
+    def dense(self, n_edges: int) -> np.ndarray:
+        p = np.zeros(n_edges)
+        p[self.edges] = self.mass
+        return p
+
+
+def in_range(xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """Symmetric boolean matrix ``(U, U)``: pairs within ``radius_m`` (horizontal), diagonal False."""
+    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
+    m = d <= radius_m
+    np.fill_diagonal(m, False)
+    return m
+
+
+class Radio:
+    """The team's radio links (one generator for message loss)."""
+
+    def __init__(self, n_uavs: int, radius_m: float, loss_prob: float, rng: np.random.Generator):
+        self.U = int(n_uavs)
+        self.radius_m = float(radius_m)
+        self.loss_prob = float(loss_prob)
+        self.rng = rng
+        self.messages_sent = np.zeros(self.U, dtype=np.int64)
+        self.bytes_sent = np.zeros(self.U, dtype=np.int64)
+        self.received = np.zeros(self.U, dtype=np.int64)
+
+    def links(self, xy: np.ndarray) -> list[tuple[int, int]]:
+        m = in_range(xy, self.radius_m)
+        i, j = np.nonzero(np.triu(m, 1))
+        return list(zip(i.tolist(), j.tolist()))
+
+    def exchange(self, xyz: np.ndarray, pmfs: np.ndarray) -> list[list[Message]]:
+        """Broadcast every UAV's pmf snapshot; returns, per receiver, its messages in sender order."""
+        reach = in_range(xyz[:, :2], self.radius_m)
+        inbox: list[list[Message]] = [[] for _ in range(self.U)]
+        if not reach.any():
+            return inbox
+        if self.loss_prob > 0:
+            lost = self.rng.random((self.U, self.U)) < self.loss_prob
+        else:
+            lost = None
+        for j in range(self.U):
+            receivers = np.nonzero(reach[j])[0]
+            if receivers.size == 0:
+                continue
+            nz = np.nonzero(pmfs[j] > 0)[0].astype(np.int32)
+            msg = Message(j, nz, pmfs[j, nz].astype(np.float32), xyz[j].copy())
+            self.messages_sent[j] += receivers.size
+            self.bytes_sent[j] += receivers.size * msg.nbytes
+            for i in receivers:
+                if lost is not None and lost[j, i]:
+                    continue
+                inbox[i].append(msg)
+                self.received[i] += 1
+        return inbox

@@ -1,0 +1,60 @@
+"""Optimal fusion of two edge pmfs under the squared Hellinger distance (paper §3.2).
+
+``fuse(p, q)`` is r* of eq. 13 (eq. 27 per edge): the pmf that minimises
+g(p, q, r) = H²(p, r) + H²(q, r) (eq. 10). It is a barycentre of the two beliefs, not a product of
+evidence: it avoids double counting shared information but dilutes what one UAV saw alone.
+
+The paper's agents exchange particle sets; eq. 27-28 only use the edge histogram E_w (eq. 6), so our
+messages carry the sparse edge pmf (float32 non-zero bins) and the sender's pose, which is all the
+receiver needs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def hellinger(p: np.ndarray, q: np.ndarray) -> float:
+    """Hellinger distance H(p, q) of eq. 8 (in [0, 1])."""
+    bc = float(np.sum(np.sqrt(np.asarray(p, float) * np.asarray(q, float))))
+    return float(np.sqrt(max(0.0, 1.0 - bc)))
+
+
+def hellinger2(p: np.ndarray, q: np.ndarray) -> float:
+    """Squared Hellinger distance, eq. 9: 1 - Σ sqrt(p q)."""
+    return max(0.0, 1.0 - float(np.sum(np.sqrt(np.asarray(p, float) * np.asarray(q, float)))))
+
+
+def g_cost(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> float:
+    """g(p, q, r) = H²(p, r) + H²(q, r), eq. 10-12."""
+    return hellinger2(p, r) + hellinger2(q, r)
+
+
+def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """r*(i) = (sqrt p(i) + sqrt q(i))² / (2 + 2 Σ_j sqrt(p(j) q(j))) — eq. 13 / eq. 27.
+
+    Bins where both pmfs are zero stay zero; if both pmfs are all zero the result is all zero
+    (the paper's convention).
+    """
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    l = (np.sqrt(p) + np.sqrt(q)) ** 2
+    total = l.sum()  # equals 2 + 2 Σ sqrt(pq) for normalised p, q (eq. 23 = eq. 13)
+    if total <= 0:
+        return np.zeros_like(l)
+    return l / total
+
+
+def disagreement(pmfs: np.ndarray) -> float:
+    """Team disagreement Δ(k) = Σ_i Σ_j H²(E_i, E_j) of Proposition 3, for pmfs ``(U, E)``."""
+    s = np.sqrt(np.clip(pmfs, 0.0, None))
+    bc = s @ s.T
+    return float(np.clip(1.0 - bc, 0.0, None).sum())
+
+
+def entropy(pmfs: np.ndarray) -> np.ndarray:
+    """Shannon entropy (nats) of each row of ``pmfs``."""
+    p = np.clip(pmfs, 0.0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = -np.where(p > 0, p * np.log(p), 0.0).sum(axis=-1)
+    return h

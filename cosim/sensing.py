@@ -1,0 +1,85 @@
+"""Downward cameras: ground footprints and Bernoulli detections with false positives and negatives.
+
+Footprint: a rectangle centred below the UAV, rotated by its yaw (the heading of flight). Its size
+along the heading comes from the vertical field of view, across the heading from the horizontal one:
+``along = 2 h tan(fov_v / 2)``, ``across = 2 h tan(fov_h / 2)``. At the lab grid's 20 m and the
+default ``fov_deg = [64, 50]`` it is 25.0 m across by 18.7 m along, a little under a 30 m block; at
+the city scenarios' 40 m, 50.0 x 37.3 m. The footprint size decides every result.
+
+Detector (eq. 30-33): α is the false-positive rate, β the false-negative rate:
+``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def footprint_half_sizes(altitude_m: np.ndarray | float, fov_deg: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Half sizes (along heading, across heading) of the ground footprint, metres."""
+    h = np.asarray(altitude_m, dtype=float)
+    along = h * math.tan(math.radians(fov_deg[1]) / 2.0)
+    across = h * math.tan(math.radians(fov_deg[0]) / 2.0)
+    return along, across
+
+
+def footprint_corners(xy: np.ndarray, yaw: np.ndarray, altitude_m: np.ndarray,
+                      fov_deg: tuple[float, float]) -> np.ndarray:
+    """Corners ``(U, 4, 2)`` of the footprints of UAVs at ``xy (U, 2)`` with ``yaw (U,)``."""
+    along, across = footprint_half_sizes(altitude_m, fov_deg)
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd = np.stack([c, s], axis=-1) * np.asarray(along)[..., None]
+    left = np.stack([-s, c], axis=-1) * np.asarray(across)[..., None]
+    return np.stack([xy + fwd + left, xy - fwd + left, xy - fwd - left, xy + fwd - left], axis=-2)
+
+
+def in_footprint(points: np.ndarray, xy: np.ndarray, yaw: np.ndarray, altitude_m: np.ndarray,
+                 fov_deg: tuple[float, float]) -> np.ndarray:
+    """Whether ground points fall inside each UAV's footprint.
+
+    Parameters
+    ----------
+    points : ``(U, N, 2)`` (each UAV's own points, e.g. its particles) or ``(U, 2)`` (one point each).
+    xy, yaw, altitude_m : ``(U, 2)``, ``(U,)``, ``(U,)``.
+
+    Returns
+    -------
+    bool array ``(U, N)`` or ``(U,)``.
+    """
+    along, across = footprint_half_sizes(altitude_m, fov_deg)
+    c, s = np.cos(yaw), np.sin(yaw)
+    if points.ndim == 3:
+        dx = points[..., 0] - xy[:, None, 0]
+        dy = points[..., 1] - xy[:, None, 1]
+        c, s = c[:, None], s[:, None]
+        along, across = np.asarray(along)[:, None], np.asarray(across)[:, None]
+    else:
+        dx = points[:, 0] - xy[:, 0]
+        dy = points[:, 1] - xy[:, 1]
+    u = dx * c + dy * s
+    v = -dx * s + dy * c
+    return (np.abs(u) <= along) & (np.abs(v) <= across)
+
+
+class Cameras:
+    """The team's cameras: one Bernoulli draw per UAV per frame from the trial's camera generator."""
+
+    def __init__(self, alpha: float, beta: float, fov_deg: tuple[float, float], rng: np.random.Generator):
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self.fov_deg = (float(fov_deg[0]), float(fov_deg[1]))
+        self.rng = rng
+
+    def observe(self, target_inside: np.ndarray) -> np.ndarray:
+        """Detections ``z (U,)`` in {0, 1} given whether the target is inside each footprint (eq. 30-33)."""
+        p1 = np.where(target_inside, 1.0 - self.beta, self.alpha)
+        return (self.rng.random(target_inside.shape[0]) < p1).astype(np.int8)
+
+    def likelihood(self, z: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """``p(z | particle)`` for particles ``inside (U, N)`` the footprints, given detections ``z (U,)``."""
+        z1 = (z == 1)[:, None]
+        p_in = np.where(z1, 1.0 - self.beta, self.beta)
+        p_out = np.where(z1, self.alpha, 1.0 - self.alpha)
+        return np.where(inside, p_in, p_out)

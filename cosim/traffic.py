@@ -1,0 +1,280 @@
+"""Traffic: SUMO (through libsumo) drives the target car, and optional background traffic.
+
+The target follows the paper's model (§5.1): at every junction it takes one of the allowed next
+edges uniformly at random, forever. SUMO has no such mode, so we choose the next edge ourselves with
+the trial's world generator as soon as the car enters an edge (SUMO then sees the turn coming and
+slows for it) and extend its route with ``vehicle.setRoute([current, next])``. Internal ``:junction``
+edges are skipped; while the car crosses a junction its *true edge* is the last normal edge.
+
+libsumo runs one simulation per process and a second ``start()`` silently reloads the running one;
+:class:`Traffic` makes that explicit (a second live instance raises) and closes SUMO on exit. The
+first start of a process costs a few hundred milliseconds; :meth:`Traffic.reset` reloads SUMO with
+``simulation.load`` for the next trial, which is much cheaper (sweeps reuse it).
+
+Only this module imports libsumo.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+from .network import RoadNetwork
+
+log = logging.getLogger(__name__)
+
+TARGET_ID = "target"
+TARGET_TYPE = "target_t"
+
+
+def _import_libsumo():
+    """Import libsumo, turning its pyarrow version notice (printed on stdout) into a debug log line.
+
+    libsumo prints a warning when the installed pyarrow (pulled by rerun-sdk) differs from the one it
+    was built with; we use none of SUMO's Arrow/Parquet outputs, so it is harmless (see README).
+    """
+    if "libsumo" in sys.modules:
+        return sys.modules["libsumo"]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        import libsumo  # noqa: PLC0415
+    if buf.getvalue().strip():
+        log.debug("libsumo: %s", buf.getvalue().strip())
+    return libsumo
+
+
+def sumo_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("eclipse-sumo")
+    except Exception:  # pragma: no cover - metadata missing
+        return "unknown"
+
+
+@dataclass
+class TargetPose:
+    """Where the target is: ground point, heading (rad, counter-clockwise from +x), true edge, s."""
+
+    x: float
+    y: float
+    heading: float
+    edge: int  # index into the RoadNetwork; last normal edge while on a junction
+    s: float  # metres along our polyline of ``edge``
+    speed: float
+    on_junction: bool
+
+
+class Traffic:
+    """One SUMO simulation with the target car (context manager).
+
+    Parameters
+    ----------
+    net : the road network (its ``path`` is the SUMO net file).
+    dt : SUMO step length, seconds (``sim.dt``).
+    """
+
+    _live: "Traffic | None" = None  # libsumo is process-global: at most one live instance
+
+    def __init__(self, net: RoadNetwork, dt: float):
+        self.net = net
+        self.dt = float(dt)
+        self._libsumo = None
+        self._route_counter = 0
+        self._last_edge = -1
+        self._pending_next = -1
+        self.reinsertions = 0
+        self.turns = 0
+        self.edge_sequence: list[int] = []  # normal edges entered by the target, in order (kept short)
+        self.keep_sequence = False
+        self._trips_file: str | None = None
+        self._rng: np.random.Generator | None = None
+        self._max_speed = 0.0
+
+    # ------------------------------------------------------------ lifecycle
+    def _args(self, seed: int, background: int, max_time_s: float) -> list[str]:
+        args = ["-n", str(self.net.path), "--step-length", f"{self.dt:.6g}", "--time-to-teleport", "-1",
+                "--seed", str(int(seed)), "--no-step-log", "true", "--no-warnings", "true",
+                "--duration-log.disable", "true", "--begin", "0",
+                "--collision.action", "warn", "--device.rerouting.probability", "0"]
+        if background > 0:
+            args += ["-r", self._make_trips(seed, background, max_time_s)]
+        return args
+
+    def _make_trips(self, seed: int, count: int, max_time_s: float) -> str:
+        """Background traffic from SUMO's own randomTrips.py; about ``count`` cars on the road at once."""
+        import sumo
+
+        script = Path(sumo.SUMO_HOME) / "tools" / "randomTrips.py"
+        if not script.exists():
+            raise UserError(f"SUMO's randomTrips.py not found at {script}", key="traffic.background_vehicles")
+        # a car drives about half the map diagonal at ~8 m/s; Little's law: N = rate * duration
+        trip_s = max(10.0, 0.5 * self.net.size_m / 8.0)
+        period = trip_s / count
+        fd, out = tempfile.mkstemp(prefix="cosim-trips-", suffix=".rou.xml")
+        os.close(fd)
+        cmd = [sys.executable, str(script), "-n", str(self.net.path), "-o", out, "--seed", str(int(seed)),
+               "-b", "0", "-e", f"{max_time_s:g}", "--period", f"{period:.6g}", "--fringe-factor", "1",
+               "--vclass", "passenger", "--validate", "--min-distance", "50", "--prefix", "bg"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            raise RuntimeError(f"randomTrips.py failed: {proc.stderr.strip()[-400:]}")
+        if self._trips_file:
+            with contextlib.suppress(OSError):
+                os.unlink(self._trips_file)
+        self._trips_file = out
+        return out
+
+    def start(self, *, seed: int, rng: np.random.Generator, max_speed_mps: float,
+              background_vehicles: int = 0, max_time_s: float = 3600.0) -> TargetPose:
+        """Start (or, if this instance already runs, reload) SUMO and insert the target."""
+        if Traffic._live is not None and Traffic._live is not self:
+            raise RuntimeError("a SUMO simulation is already running in this process (libsumo allows one); "
+                               "close it first or reuse it with Traffic.reset()")
+        libsumo = _import_libsumo()
+        args = self._args(seed, background_vehicles, max_time_s)
+        if self._libsumo is None:
+            libsumo.start(["sumo"] + args)
+            self._libsumo = libsumo
+            Traffic._live = self
+        else:
+            libsumo.load(args)
+        return self._insert_target(rng, max_speed_mps)
+
+    reset = start  # a running instance reloads SUMO (libsumo ``load``) instead of starting a new one
+
+    def close(self) -> None:
+        if self._libsumo is not None:
+            with contextlib.suppress(Exception):
+                self._libsumo.close()
+            self._libsumo = None
+        if Traffic._live is self:
+            Traffic._live = None
+        if self._trips_file:
+            with contextlib.suppress(OSError):
+                os.unlink(self._trips_file)
+            self._trips_file = None
+
+    def __enter__(self) -> "Traffic":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -------------------------------------------------------------- target
+    def _insert_target(self, rng: np.random.Generator, max_speed_mps: float) -> TargetPose:
+        ls = self._libsumo
+        self._rng = rng
+        self._max_speed = float(max_speed_mps)
+        self._last_edge = -1
+        self.reinsertions = 0
+        self.turns = 0
+        self.edge_sequence = []
+        if TARGET_TYPE not in ls.vehicletype.getIDList():
+            ls.vehicletype.copy("DEFAULT_VEHTYPE", TARGET_TYPE)
+        ls.vehicletype.setMaxSpeed(TARGET_TYPE, self._max_speed)
+        ls.vehicletype.setSpeedFactor(TARGET_TYPE, 1.0)
+        ls.vehicletype.setParameter(TARGET_TYPE, "speedDev", "0")
+        ls.vehicletype.setColor(TARGET_TYPE, (255, 0, 0, 255))
+        # start: an edge drawn in proportion to its length, a point drawn uniformly along it
+        p = self.net.length / self.net.length.sum()
+        e = int(rng.choice(self.net.n_edges, p=p))
+        frac = float(rng.uniform(0.1, 0.9))
+        self._add_target(e, frac)
+        ls.simulationStep()
+        pose = self.pose()
+        if pose is None:
+            raise RuntimeError(f"SUMO did not insert the target on edge {self.net.edge_ids[e]}")
+        return pose
+
+    def _add_target(self, e: int, frac: float) -> None:
+        ls = self._libsumo
+        eid = self.net.edge_ids[e]
+        lane_len = ls.lane.getLength(f"{eid}_0")
+        self._route_counter += 1
+        rid = f"target_route_{self._route_counter}"
+        ls.route.add(rid, [eid])
+        ls.vehicle.add(TARGET_ID, rid, typeID=TARGET_TYPE, depart="now", departLane="best",
+                       departPos=f"{frac * lane_len:.3f}", departSpeed="0")
+        self._last_edge = -1
+
+    def _reinsert(self) -> None:
+        """The target vanished from SUMO (arrived, teleported, collided): put it back where it was."""
+        self.reinsertions += 1
+        e = self._last_edge if self._last_edge >= 0 else 0
+        self._add_target(e, 0.5)
+        self._libsumo.simulationStep()
+
+    def step(self) -> TargetPose:
+        """Advance SUMO one ``dt`` and return the target's pose."""
+        self._libsumo.simulationStep()
+        pose = self.pose()
+        if pose is None:
+            log.warning("target vanished from SUMO; reinserting it")
+            self._reinsert()
+            pose = self.pose()
+            if pose is None:
+                raise RuntimeError("could not reinsert the target into SUMO")
+        return pose
+
+    def pose(self) -> TargetPose | None:
+        ls = self._libsumo
+        v = ls.vehicle
+        try:
+            road = v.getRoadID(TARGET_ID)
+        except ls.TraCIException:
+            return None
+        if road == "":
+            return None
+        x, y = v.getPosition(TARGET_ID)
+        angle = v.getAngle(TARGET_ID)
+        speed = v.getSpeed(TARGET_ID)
+        heading = math.radians(90.0 - angle)
+        on_junction = road.startswith(":")
+        if not on_junction:
+            e = self.net.index.get(road, -1)
+            if e < 0:
+                raise RuntimeError(f"target drove onto edge {road} which is not in the road network")
+            if e != self._last_edge:
+                self._enter_edge(e, road)
+            lane_len = ls.lane.getLength(v.getLaneID(TARGET_ID))
+            frac = min(1.0, max(0.0, v.getLanePosition(TARGET_ID) / lane_len)) if lane_len > 0 else 0.0
+            s = self._s_on_edge(e, frac)
+        else:
+            e = self._last_edge
+            s = float(self.net.length[e])
+        return TargetPose(float(x), float(y), heading, e, s, float(speed), on_junction)
+
+    def _s_on_edge(self, e: int, frac: float) -> float:
+        """Map SUMO's lane fraction onto our junction-to-junction polyline (the lane is its middle part)."""
+        L = float(self.net.length[e])
+        pts = self.net.polyline(e)
+        head = math.dist(self.net.node_xy[self.net.from_node[e]], pts[1]) if len(pts) > 2 else 0.0
+        tail = math.dist(pts[-2], self.net.node_xy[self.net.to_node[e]]) if len(pts) > 2 else 0.0
+        mid = max(0.0, L - head - tail)
+        return min(L, head + frac * mid)
+
+    def _enter_edge(self, e: int, road: str) -> None:
+        """The target entered normal edge ``e``: choose its next edge uniformly among SUMO's successors."""
+        self._last_edge = e
+        if self.keep_sequence:
+            self.edge_sequence.append(e)
+        succ = self.net.successors(e)
+        nxt = int(succ[int(self._rng.integers(len(succ)))])
+        self.turns += 1
+        self._libsumo.vehicle.setRoute(TARGET_ID, [road, self.net.edge_ids[nxt]])
+
+    @property
+    def time_s(self) -> float:
+        return float(self._libsumo.simulation.getTime())

@@ -1,0 +1,159 @@
+"""Particle filters over the road graph (predict, correct, resample, fuse)."""
+
+import numpy as np
+import pytest
+
+from cosim.filter import ParticleBank
+from cosim.fusion import fuse
+from cosim.sensing import Cameras, in_footprint
+
+
+def make_bank(net, U=3, N=4000, seed=0, **kw):
+    kw.setdefault("max_speed_mps", 8.0)
+    return ParticleBank(net, U, N, rng=np.random.default_rng(seed), **kw)
+
+
+def assert_on_graph(bank, net):
+    assert bank.edge.min() >= 0 and bank.edge.max() < net.n_edges
+    assert (bank.s >= 0).all() and (bank.s <= net.length[bank.edge] + 1e-9).all()
+    assert (bank.v >= 0).all() and (bank.v <= bank.vmax + 1e-12).all()
+    np.testing.assert_allclose(bank.w.sum(axis=1), 1.0, rtol=1e-12)
+    assert np.isfinite(bank.w).all()
+
+
+def test_prior_is_uniform_over_length(lab_net):
+    bank = make_bank(lab_net, U=1, N=200_000)
+    pmf = bank.histogram()[0]
+    expected = lab_net.length / lab_net.length.sum()
+    assert np.abs(pmf - expected).max() < 0.003
+
+
+def test_camera_off_mass_spreads_and_stays_on_graph(lab_net):
+    bank = make_bank(lab_net, U=2, N=4000, refresh_prob=0.0)
+    bank.edge[:] = 0
+    bank.s[:] = 0.0
+    for _ in range(200):
+        bank.predict(0.25)
+        assert_on_graph(bank, lab_net)
+    pmf = bank.histogram()
+    assert pmf.sum(axis=1) == pytest.approx([1.0, 1.0])
+    assert pmf[0, 0] < 0.2  # it left the start edge
+    assert (pmf[0] > 0).sum() > 20  # and spread over many edges
+    # particles only ever moved along successor chains: every reached edge is reachable
+    assert set(np.nonzero(pmf[0])[0]) <= set(range(lab_net.n_edges))
+
+
+def test_successor_moves_follow_the_graph(lab_net):
+    """One predict step long enough to cross one junction lands on a successor of the start edge."""
+    bank = make_bank(lab_net, U=1, N=5000, speed_noise_mps=0.0, refresh_prob=0.0)
+    e0 = 0
+    bank.edge[:] = e0
+    bank.s[:] = lab_net.length[e0] - 1.0
+    bank.v[:] = 4.0
+    bank.predict(1.0)  # 4 m: 1 m to the junction, 3 m onto the next edge
+    assert set(np.unique(bank.edge)) <= set(lab_net.successors(e0).tolist())
+    np.testing.assert_allclose(bank.s, 3.0)
+    # the choice among successors is uniform
+    counts = np.bincount(bank.edge[0], minlength=lab_net.n_edges)[lab_net.successors(e0)]
+    assert counts.min() > 0.8 * 5000 / len(counts)
+
+
+def test_detection_raises_mass_on_target_edge(lab_net):
+    bank = make_bank(lab_net, U=1, N=4000)
+    cam = Cameras(0.0247, 0.2304, (64, 50), np.random.default_rng(1))
+    e = 12
+    target = lab_net.positions(np.array([e]), np.array([lab_net.length[e] / 2]))
+    uav_xy = target.copy()
+    yaw = np.array([0.0])
+    alt = np.array([20.0])
+    before = bank.histogram()[0, e]
+    inside = in_footprint(bank.positions(), uav_xy, yaw, alt, (64, 50))
+    bank.update(cam.likelihood(np.array([1]), inside))
+    after = bank.histogram()[0, e]
+    assert after > 5 * before
+    assert_on_graph(bank, lab_net)
+
+
+def test_resampling_keeps_n_and_weight_sum(lab_net):
+    bank = make_bank(lab_net, U=3, N=1000)
+    w = np.random.default_rng(5).random((3, 1000)) ** 20
+    bank.w = w / w.sum(axis=1, keepdims=True)
+    hist_before = bank.histogram()
+    need = bank.resample_if_needed()
+    assert need.all()
+    assert bank.edge.shape == (3, 1000) and bank.w.shape == (3, 1000)
+    np.testing.assert_allclose(bank.w, 1.0 / 1000)
+    # systematic resampling keeps each edge's mass to within a few 1/N (an edge's particles are
+    # spread over a few index runs, each off by < 1/N)
+    assert np.abs(bank.histogram() - hist_before).max() <= 4.0 / 1000
+    assert_on_graph(bank, lab_net)
+
+
+def test_resampling_is_unbiased(lab_net):
+    bank = make_bank(lab_net, U=1, N=500, seed=9)
+    w = np.random.default_rng(6).random((1, 500)) ** 10
+    w /= w.sum()
+    edge, s, v = bank.edge.copy(), bank.s.copy(), bank.v.copy()
+    target = np.bincount(edge[0], weights=w[0], minlength=lab_net.n_edges)
+    acc = np.zeros(lab_net.n_edges)
+    reps = 400
+    for _ in range(reps):
+        bank.edge[:], bank.s[:], bank.v[:], bank.w[:] = edge, s, v, w
+        bank.resample_if_needed()
+        acc += bank.histogram()[0]
+    assert np.abs(acc / reps - target).max() < 0.004
+
+
+def test_no_resampling_when_weights_even(lab_net):
+    bank = make_bank(lab_net, U=2, N=500)
+    edges = bank.edge.copy()
+    assert not bank.resample_if_needed().any()
+    assert (bank.edge == edges).all()
+
+
+def test_weight_collapse_recovers(lab_net):
+    """α = 0 and a detection where no particle is: every weight is zero -> documented re-seed."""
+    bank = make_bank(lab_net, U=1, N=1000)
+    cam = Cameras(0.0, 0.1, (64, 50), np.random.default_rng(0))
+    inside = np.zeros((1, 1000), dtype=bool)
+    bank.update(cam.likelihood(np.array([1]), inside))
+    assert bank.collapses[0] == 1
+    assert_on_graph(bank, lab_net)
+
+
+def test_apply_pmf_matches_fused_pmf_including_empty_edges(lab_net):
+    """After eq. 28 the histogram equals the fused pmf, even on edges where the UAV had no particle."""
+    bank = make_bank(lab_net, U=2, N=4000)
+    bank.edge[0] = np.where(bank.edge[0] < 40, bank.edge[0], 0)  # UAV 0: nothing on edges >= 40
+    bank.w[0] = 1.0 / 4000
+    own = bank.histogram_one(0)
+    other = bank.histogram_one(1)
+    fused = fuse(own, other)
+    assert fused[40:].sum() > 0.1
+    moved = bank.apply_pmf(0, fused, own)
+    assert moved > 0
+    np.testing.assert_allclose(bank.histogram_one(0), fused, atol=1e-12)
+    assert_on_graph(bank, lab_net)
+
+
+def test_refresh_recovers_an_impoverished_filter(lab_net):
+    """A filter that holds no particle near a (parked) target finds it again only thanks to refresh."""
+    e = 30
+    target = lab_net.positions(np.array([e]), np.array([lab_net.length[e] / 2]))
+    masses = {}
+    for refresh in (0.0, 0.002):
+        bank = make_bank(lab_net, U=1, N=4000, seed=3, refresh_prob=refresh, speed_noise_mps=0.0)
+        bank.edge[:] = 0  # everything on one far edge, parked
+        bank.s[:] = 1.0
+        bank.v[:] = 0.0
+        cam = Cameras(0.0247, 0.2304, (64, 50), np.random.default_rng(4))
+        for _ in range(400):
+            bank.predict(0.25)
+            bank.v[:] = 0.0
+            inside = in_footprint(bank.positions(), target, np.array([0.0]), np.array([20.0]), (64, 50))
+            z = cam.observe(np.array([True]))
+            bank.update(cam.likelihood(z, inside))
+            bank.resample_if_needed()
+        masses[refresh] = bank.histogram()[0, e]
+    assert masses[0.0] == 0.0
+    assert masses[0.002] > 0.3

@@ -1,0 +1,95 @@
+"""Fusion (eq. 10-13, 27) and the convergence of pairwise fusion (Proposition 3)."""
+
+import numpy as np
+import pytest
+
+from cosim.fusion import disagreement, entropy, fuse, g_cost, hellinger, hellinger2
+
+
+def random_pmf(rng, n, zeros=0.0):
+    p = rng.random(n) ** 3
+    if zeros:
+        p[rng.random(n) < zeros] = 0.0
+        if p.sum() == 0:
+            p[0] = 1.0
+    return p / p.sum()
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_fuse_matches_eq13(seed):
+    rng = np.random.default_rng(seed)
+    p, q = random_pmf(rng, 50), random_pmf(rng, 50)
+    expected = (np.sqrt(p) + np.sqrt(q)) ** 2 / (2 + 2 * np.sum(np.sqrt(p * q)))
+    np.testing.assert_allclose(fuse(p, q), expected, rtol=1e-12, atol=1e-15)
+    assert fuse(p, q).sum() == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fuse_minimises_g(seed):
+    """No random pmf r does better than r* on g(p, q, r) (eq. 10); r* is within Prop. 2's bound."""
+    rng = np.random.default_rng(100 + seed)
+    p, q = random_pmf(rng, 20, zeros=0.2), random_pmf(rng, 20, zeros=0.2)
+    r_star = fuse(p, q)
+    best = g_cost(p, q, r_star)
+    for _ in range(2000):
+        r = random_pmf(rng, 20, zeros=0.3 * rng.random())
+        assert g_cost(p, q, r) >= best - 1e-12
+    # small perturbations around r* do not help either (local optimality)
+    for _ in range(200):
+        r = np.clip(r_star + rng.normal(0, 1e-3, 20), 0, None)
+        r /= r.sum()
+        assert g_cost(p, q, r) >= best - 1e-12
+    assert 0.0 <= best <= 2 - np.sqrt(2) + 1e-12
+
+
+def test_prop2_bound_is_tight_for_disjoint_pmfs():
+    p = np.array([1.0, 0, 0, 0])
+    q = np.array([0, 0, 1.0, 0])
+    r = fuse(p, q)
+    np.testing.assert_allclose(r, [0.5, 0, 0.5, 0])
+    assert g_cost(p, q, r) == pytest.approx(2 - np.sqrt(2))
+
+
+def test_zero_bins():
+    p = np.array([0.5, 0.5, 0.0, 0.0])
+    q = np.array([0.0, 0.5, 0.5, 0.0])
+    r = fuse(p, q)
+    assert r[3] == 0.0 and r[0] > 0 and r[2] > 0
+    assert np.all(np.isfinite(r)) and r.sum() == pytest.approx(1.0)
+    assert fuse(p, p) == pytest.approx(p)  # idempotent
+    assert np.all(fuse(np.zeros(3), np.zeros(3)) == 0)
+
+
+def test_hellinger_properties():
+    rng = np.random.default_rng(7)
+    p, q = random_pmf(rng, 30), random_pmf(rng, 30)
+    h8 = np.sqrt(0.5 * np.sum((np.sqrt(p) - np.sqrt(q)) ** 2))  # eq. 8
+    assert hellinger(p, q) == pytest.approx(h8)
+    assert hellinger2(p, q) == pytest.approx(h8 ** 2)
+    assert hellinger(p, p) == pytest.approx(0.0, abs=1e-7)
+    assert hellinger(np.array([1.0, 0]), np.array([0, 1.0])) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pairwise_fusion_drives_disagreement_to_zero(seed):
+    """Proposition 3: repeated pairwise fusion over a connected comm graph drives Δ(k) to 0."""
+    rng = np.random.default_rng(seed)
+    U, E = 6, 40
+    pmfs = np.array([random_pmf(rng, E, zeros=0.3) for _ in range(U)])
+    edges = [(i, i + 1) for i in range(U - 1)]  # a path graph: connected, far from complete
+    deltas = [disagreement(pmfs)]
+    for _ in range(200):
+        i, j = edges[rng.integers(len(edges))]
+        r = fuse(pmfs[i], pmfs[j])
+        pmfs[i] = r
+        pmfs[j] = r
+        deltas.append(disagreement(pmfs))
+    assert deltas[0] > 1.0
+    assert deltas[-1] < 1e-3 * deltas[0]
+    brute = sum(hellinger2(pmfs[a], pmfs[b]) for a in range(U) for b in range(U))
+    assert disagreement(pmfs) == pytest.approx(brute, abs=1e-9)
+
+
+def test_entropy():
+    assert entropy(np.array([[0.5, 0.5, 0.0]]))[0] == pytest.approx(np.log(2))
+    assert entropy(np.array([[1.0, 0.0]]))[0] == pytest.approx(0.0)

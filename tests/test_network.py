@@ -1,0 +1,113 @@
+"""Road-network arrays from real SUMO nets (netgenerate and netconvert)."""
+
+import subprocess
+import textwrap
+
+import numpy as np
+import pytest
+
+from cosim.cache import sumo_binary
+from cosim.errors import UserError
+from cosim.network import load_network
+
+
+def test_lab_grid_shape(lab_net):
+    net = lab_net
+    assert net.n_nodes == 25
+    assert net.n_edges == 80  # 2 x 40 directed streets
+    assert net.bbox[2] - net.bbox[0] == pytest.approx(123.2, abs=0.5)
+    # junction-to-junction polylines: 30 m blocks (+ lane offset)
+    assert np.all((net.length > 29.9) & (net.length < 31.0))
+    for e in range(net.n_edges):
+        succ = net.successors(e)
+        assert len(succ) >= 1
+        assert np.all(net.from_node[succ] == net.to_node[e])
+    # polylines start and end at the junctions
+    for e in range(net.n_edges):
+        pl = net.polyline(e)
+        np.testing.assert_allclose(pl[0], net.node_xy[net.from_node[e]])
+        np.testing.assert_allclose(pl[-1], net.node_xy[net.to_node[e]])
+
+
+def test_positions_interpolate_along_polylines(lab_net):
+    net = lab_net
+    e = np.arange(net.n_edges)
+    p0 = net.positions(e, np.zeros(net.n_edges))
+    p1 = net.positions(e, net.length)
+    np.testing.assert_allclose(p0, net.node_xy[net.from_node], atol=1e-9)
+    np.testing.assert_allclose(p1, net.node_xy[net.to_node], atol=1e-9)
+    mid = net.positions(e, net.length / 2)
+    # arc length from start to the midpoint equals half the length
+    for k in range(0, net.n_edges, 7):
+        s = net.locate(tuple(mid[k]), k)
+        assert s == pytest.approx(net.length[k] / 2, abs=1e-6)
+
+
+def test_geo_anchor(lab_net):
+    from cosim.cache import BUILTIN_GRIDS
+
+    lon, lat = lab_net.xy_to_lonlat(0.0, 0.0)
+    assert (float(lon), float(lat)) == pytest.approx(BUILTIN_GRIDS["lab_grid"].anchor_lonlat, abs=1e-9)
+    x, y = lab_net.lonlat_to_xy(*lab_net.xy_to_lonlat(100.0, 50.0))
+    assert abs(x - 100.0) < 0.01 and abs(y - 50.0) < 0.01
+
+
+def _netconvert(tmp_path, nodes, edges):
+    nod = tmp_path / "n.nod.xml"
+    edg = tmp_path / "n.edg.xml"
+    nod.write_text(textwrap.dedent(nodes))
+    edg.write_text(textwrap.dedent(edges))
+    out = tmp_path / "n.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "-n", str(nod), "-e", str(edg), "-o", str(out)],
+                   check=True, capture_output=True)
+    return out
+
+
+def test_dead_end_and_disconnected_pieces_are_dropped(tmp_path):
+    """Only the largest strongly connected part survives: a one-way dead end and an island go."""
+    net_file = _netconvert(tmp_path, """
+        <nodes>
+          <node id="a" x="0" y="0"/><node id="b" x="100" y="0"/>
+          <node id="c" x="100" y="100"/><node id="d" x="0" y="100"/>
+          <node id="dead" x="200" y="0"/>
+          <node id="i1" x="500" y="500"/><node id="i2" x="600" y="500"/>
+        </nodes>""", """
+        <edges>
+          <edge id="ab" from="a" to="b"/><edge id="bc" from="b" to="c"/>
+          <edge id="cd" from="c" to="d"/><edge id="da" from="d" to="a"/>
+          <edge id="b_dead" from="b" to="dead"/>
+          <edge id="i12" from="i1" to="i2"/><edge id="i21" from="i2" to="i1"/>
+        </edges>""")
+    net = load_network(net_file)
+    assert sorted(net.edge_ids) == ["ab", "bc", "cd", "da"]
+    assert net.dropped_edges == 3
+    assert all(len(net.successors(e)) >= 1 for e in range(net.n_edges))
+
+
+def test_one_way_never_reversed(tmp_path):
+    net_file = _netconvert(tmp_path, """
+        <nodes>
+          <node id="a" x="0" y="0"/><node id="b" x="100" y="0"/><node id="c" x="100" y="100"/>
+        </nodes>""", """
+        <edges>
+          <edge id="ab" from="a" to="b"/><edge id="bc" from="b" to="c"/><edge id="ca" from="c" to="a"/>
+        </edges>""")
+    net = load_network(net_file)
+    for e in range(net.n_edges):
+        for s in net.successors(e):
+            assert net.from_node[s] == net.to_node[e]
+            assert net.to_node[s] != net.from_node[e]  # no way back along a one-way street
+
+
+@pytest.mark.parametrize("content", ["", "<net><edge id='x'", "<html><body>nope</body></html>"])
+def test_bad_network_files(tmp_path, content):
+    p = tmp_path / "bad.net.xml"
+    p.write_text(content)
+    with pytest.raises(UserError) as exc:
+        load_network(p)
+    assert "bad.net.xml" in str(exc.value)
+
+
+def test_missing_network_file(tmp_path):
+    with pytest.raises(UserError, match="does not exist"):
+        load_network(tmp_path / "nope.net.xml")

@@ -1,0 +1,57 @@
+"""Camera footprints and the detector's false-positive (α) and false-negative (β) rates."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cosim.sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
+
+
+def test_footprint_size_at_lab_altitude():
+    along, across = footprint_half_sizes(20.0, (64.0, 50.0))
+    assert 2 * across == pytest.approx(2 * 20 * math.tan(math.radians(32)))  # ~25.0 m
+    assert 2 * along == pytest.approx(2 * 20 * math.tan(math.radians(25)))  # ~18.65 m
+    assert 24.9 < 2 * across < 25.1 and 18.5 < 2 * along < 18.8
+
+
+def test_in_footprint_rotates_with_yaw():
+    xy = np.array([[0.0, 0.0], [0.0, 0.0]])
+    yaw = np.array([0.0, math.pi / 2])
+    alt = np.array([20.0, 20.0])
+    along, across = footprint_half_sizes(20.0, (64, 50))
+    # a point just inside along the heading of UAV 0 (x axis) is outside UAV 1's (heading y: x is across)
+    pts = np.array([[[along - 0.1, 0.0], [0.0, across - 0.1], [along + 0.1, 0.0], [0.0, across + 0.1]],
+                    [[along - 0.1, 0.0], [0.0, across - 0.1], [across - 0.1, 0.0], [across + 0.1, 0.0]]])
+    inside = in_footprint(pts, xy, yaw, alt, (64, 50))
+    assert inside[0].tolist() == [True, True, False, False]
+    assert inside[1].tolist() == [True, False, True, False]
+    corners = footprint_corners(xy, yaw, alt, (64, 50))
+    assert corners.shape == (2, 4, 2)
+    # corners lie on the boundary: nudged towards the centre they are inside
+    nudged = corners * 0.99
+    assert in_footprint(nudged, xy, yaw, alt, (64, 50)).all()
+    assert not in_footprint(corners * 1.01, xy, yaw, alt, (64, 50)).any()
+
+
+def test_detector_rates():
+    """P(z=1 | inside) = 1 - β and P(z=1 | outside) = α (eq. 30-33)."""
+    alpha, beta = 0.05, 0.2
+    cam = Cameras(alpha, beta, (64, 50), np.random.default_rng(3))
+    n = 200_000
+    inside = np.zeros(n, dtype=bool)
+    inside[: n // 2] = True
+    z = cam.observe(inside)
+    p_in = z[inside].mean()
+    p_out = z[~inside].mean()
+    se = math.sqrt(0.25 / (n / 2))
+    assert abs(p_in - (1 - beta)) < 5 * se
+    assert abs(p_out - alpha) < 5 * se
+
+
+def test_likelihood_table():
+    cam = Cameras(0.01, 0.05, (64, 50), np.random.default_rng(0))
+    z = np.array([1, 0])
+    inside = np.array([[True, False], [True, False]])
+    lk = cam.likelihood(z, inside)
+    np.testing.assert_allclose(lk, [[0.95, 0.01], [0.05, 0.99]])
