@@ -1,0 +1,176 @@
+"""cosim.stats: estimators against hand calculations and scipy, and the report on synthetic stores."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+
+import numpy as np
+import pytest
+from scipy.stats import mannwhitneyu
+
+from cosim import stats
+from cosim.cli import main as cli_main
+from cosim.sweep import ResultsStore
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def make_store(path, samples: dict[str, np.ndarray], *, max_time_s=900.0, params=None, failed=None):
+    """A results store with one row per sample value (>= max_time_s means censored)."""
+    params = params or {}
+    with ResultsStore(path) as st:
+        st.put_configs([dict({"name": n, "position": i, "max_time_s": max_time_s, "camera_rate_hz": 4.0},
+                             **params.get(n, {})) for i, n in enumerate(samples)])
+        rows = []
+        for n, xs in samples.items():
+            for k, x in enumerate(np.asarray(xs, float)):
+                cap = x < max_time_s
+                rows.append({"config": n, "trial": k, "status": "captured" if cap else "censored",
+                             "captured": int(cap), "acquisition_time_s": float(x) if cap else None,
+                             "max_time_s": max_time_s, "sim_time_s": float(min(x, max_time_s))})
+            for k in range(failed.get(n, 0) if failed else 0):
+                rows.append({"config": n, "trial": 10_000 + k, "status": "failed", "error": "boom"})
+        st.put_many(rows)
+        st.set_meta({"sweep_name": "synthetic", "master_seed": 1})
+    return path
+
+
+# ---------------------------------------------------------------------- estimators
+def test_kaplan_meier_by_hand():
+    # times 1, 2+, 3, 3, 5+ (+ = censored): S(1) = 4/5, S(3) = 4/5 * (1 - 2/3) = 4/15
+    t, s = stats.kaplan_meier([1, 2, 3, 3, 5], [True, False, True, True, False])
+    assert t.tolist() == [0, 1, 3]
+    assert np.allclose(s, [1, 0.8, 0.8 / 3])
+    assert stats.km_quantile(t, s, 0.5) == 3
+    # no censoring: KM is one minus the empirical CDF
+    x = np.array([4.0, 1.0, 2.0, 2.0])
+    t, s = stats.kaplan_meier(x, np.ones(4, bool))
+    assert np.allclose(s, [1, 0.75, 0.25, 0.0])
+    t, s = stats.kaplan_meier([7.0, 8.0], [False, False])  # nothing observed
+    assert s.tolist() == [1.0] and math.isnan(stats.km_quantile(t, s))
+
+
+def test_holm_by_hand():
+    adj = stats.holm(np.array([0.01, 0.04, 0.03, 0.005]))
+    assert np.allclose(adj, [0.03, 0.06, 0.06, 0.02])
+    assert np.allclose(stats.holm(np.array([0.5, np.nan])), [1.0, 1.0])
+
+
+@pytest.mark.parametrize("n1,n2", [(3, 5), (9, 12), (40, 40), (120, 300)])
+def test_rank_sum_matches_scipy(n1, n2):
+    rng = np.random.default_rng(n1 * 1000 + n2)
+    a = np.round(rng.exponential(10, n1))  # rounded: ties
+    b = np.round(rng.exponential(13, n2))
+    a[:1] = b[:2] = 900.0  # censored ties
+    for x, y in ((a, b), (b, a)):
+        want = mannwhitneyu(x, y, alternative="greater").pvalue
+        got = stats.mwu_greater(stats._Sample(x), stats._Sample(y))
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
+
+
+def test_ks_bootstrap_is_calibrated_and_rejects_another_model():
+    """Fitted-parameter KS: under the model, p is ~uniform (about 5 % below 0.05); far from it, p is small."""
+    T = 900.0
+    low_e = low_g = 0
+    rates = []
+    for s in range(40):
+        x = np.random.default_rng(s).exponential(120.0, 200)
+        cap = x < T
+        e = stats.ks_exponential(np.minimum(x, T), cap, T, rng=np.random.default_rng(100 + s), B=99)
+        g = stats.ks_geometric(np.minimum(x, T), cap, T, 0.25, rng=np.random.default_rng(200 + s), B=99)
+        rates.append(e["rate"])
+        low_e += e["p"] < 0.05
+        low_g += g["p"] < 0.05
+    assert np.mean(rates) == pytest.approx(1 / 120, rel=0.05)
+    assert low_e <= 7 and low_g <= 7  # 5 % of 40 is 2; binomial tail well below 7
+    # a narrow uniform is far from any exponential / geometric
+    u = np.random.default_rng(9).uniform(100, 120, 200)
+    assert stats.ks_exponential(u, np.ones(200, bool), T, rng=np.random.default_rng(3))["p"] < 0.05
+    assert stats.ks_geometric(u, np.ones(200, bool), T, 0.25, rng=np.random.default_rng(4))["p"] < 0.05
+
+
+# ---------------------------------------------------------------------- report
+def test_report_marks_exactly_the_faster_pairs(tmp_path):
+    rng = np.random.default_rng(11)
+    slow = rng.exponential(300.0, 60)
+    slow[:5] = 900.0  # some censored
+    fast = rng.exponential(30.0, 60)
+    db = make_store(tmp_path / "s.db", {"Fast": fast, "SlowA": slow, "SlowB": slow.copy()}, failed={"SlowB": 2})
+    out = tmp_path / "rep"
+    assert cli_main(["report", str(db), "--out", str(out)]) == 0
+    res = stats.report(db, out)
+    names = res["names"]
+    assert names == ["Fast", "SlowA", "SlowB"]
+    expected = {("SlowA", "Fast"), ("SlowB", "Fast")}
+    got = {(names[i], names[j]) for i, j in zip(*np.nonzero(res["reject"]))}
+    got_holm = {(names[i], names[j]) for i, j in zip(*np.nonzero(res["reject_holm"]))}
+    assert got == expected and got_holm == expected
+    for stem in ("fig7_boxes", "fig8_wilcoxon", "fig8_wilcoxon_holm", "km"):
+        png = (out / f"{stem}.png").read_bytes()
+        assert png.startswith(PNG) and len(png) > 2000
+        assert (out / f"{stem}.svg").stat().st_size > 1000
+    with open(out / "wilcoxon_matrix.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == ["row \\ column", "Fast", "SlowA", "SlowB"]
+    assert rows[2] == ["SlowA", "o", "", "."] and rows[3] == ["SlowB", "o", ".", ""]
+    with open(out / "wilcoxon_pairs.csv", newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 6
+    summ = {r["config"]: r for r in res["summary"]}
+    assert summ["SlowB"]["failed"] == 2 and summ["SlowB"]["n"] == 60
+    assert summ["SlowA"]["capture_rate"] == pytest.approx((slow < 900).mean())
+    assert summ["SlowA"]["mean_captured_s"] == pytest.approx(slow[slow < 900].mean())
+    assert summ["Fast"]["median_s"] == pytest.approx(np.median(fast))
+    md = (out / "report.md").read_text()
+    assert "censored" in md and "fig8_wilcoxon.png" in md and "| SlowB |" in md
+    assert (out / "ks.csv").exists() and (out / "summary.csv").exists()
+
+
+def test_report_fig7_layout_and_censored_quantiles(tmp_path):
+    """Paper-style names and parameters: grouped by team size, 'R' for random, '>=' for censored quantiles."""
+    rng = np.random.default_rng(3)
+    samples, params = {}, {}
+    for a in (2, 4):
+        for d in (0.05, 1.0):
+            for p in (1, 3):
+                samples[f"A{a}D{round(100 * d)}P{p}"] = rng.exponential(400 / (a * p * (1 + d)), 30)
+        samples[f"A{a}Rand"] = np.full(30, 120.0)  # all censored
+    params = {n: stats._from_name(n) for n in samples}
+    params = {n: {"agents": v["agents"], "planner": v["planner"], "horizon_edges": v.get("horizon_edges"),
+                  "comm_radius_frac": v.get("comm_radius_frac")} for n, v in params.items()}
+    db = make_store(tmp_path / "p.db", samples, max_time_s=120.0, params=params)
+    res = stats.report(db, tmp_path / "rep")
+    data = stats.load(db)
+    assert [g for g, _ in stats._groups(data)] == ["2 agents", "4 agents"]
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| A2Rand | 30 | 0 % |" in md and ">= 120.0" in md
+    i, j = res["names"].index("A2Rand"), res["names"].index("A4Rand")
+    assert res["p"][i, j] == 1.0 and not res["reject"][i, j]  # all ties: no evidence
+    assert (tmp_path / "rep" / "fig7_boxes.png").read_bytes().startswith(PNG)
+
+
+def test_report_errors(tmp_path, capsys):
+    assert cli_main(["report", str(tmp_path / "missing.db"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "junk.db").write_text("not sqlite at all, " * 100)
+    assert cli_main(["report", str(tmp_path / "junk.db"), "--out", str(tmp_path / "o")]) == 2
+    empty = make_store(tmp_path / "e.db", {})
+    assert cli_main(["report", str(empty), "--out", str(tmp_path / "o")]) == 2
+    assert "no finished trials" in capsys.readouterr().err
+
+
+def test_report_on_100k_rows_is_fast(tmp_path):
+    rng = np.random.default_rng(0)
+    names = [f"A{a}D{d}P{p}" for a in (2, 4, 6) for d in (5, 20, 100) for p in (1, 3, 5)] + \
+            ["A2Rand", "A4Rand", "A6Rand"]
+    per = 100_000 // len(names) + 1
+    samples = {n: np.round(rng.exponential(50 + 10 * i, per), 2) for i, n in enumerate(names)}
+    params = {n: stats._from_name(n) for n in names}
+    db = make_store(tmp_path / "big.db", samples, params=params)
+    with ResultsStore(db, create=False) as st:
+        assert st.count() >= 100_000
+    t0 = time.perf_counter()
+    stats.report(db, tmp_path / "rep")
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 60, f"report on 100k rows took {elapsed:.1f} s"
