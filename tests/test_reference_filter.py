@@ -1,0 +1,130 @@
+"""The plain reference filter (tools/reference_filter.py) as an oracle for the batched ParticleBank.
+
+Both consume their generators in the same order (see the reference's docstring), so from the same
+state and two ``default_rng(seed)`` they must give the same particles and edge histograms:
+
+* U = 1 with the full model (speed noise, refresh, resampling): identical, frame after frame;
+* U = 4 (batched): identical when speed_noise = 0 and refresh = 0 and at most one junction is
+  crossed per frame; the reference filters are stepped stage by stage in UAV order, which is the
+  order in which the bank draws for its rows.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.filter import ParticleBank
+from cosim.sensing import Cameras, in_footprint
+
+_SPEC = importlib.util.spec_from_file_location(
+    "reference_filter", Path(__file__).resolve().parent.parent / "tools" / "reference_filter.py")
+reference_filter = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(reference_filter)
+ReferenceFilter = reference_filter.ReferenceFilter
+
+ALPHA, BETA, FOV, ALT = 0.0247, 0.2304, (64.0, 50.0), 20.0
+
+
+def _poses(net, U, frames, seed):
+    """A fixed sequence of UAV poses (on junctions, random yaw) and detections for the test."""
+    rng = np.random.default_rng(seed)
+    nodes = rng.integers(0, net.n_nodes, size=(frames, U))
+    xy = net.node_xy[nodes]
+    yaw = rng.uniform(-math.pi, math.pi, size=(frames, U))
+    z = (rng.random((frames, U)) < 0.15).astype(np.int8)
+    return xy, yaw, z
+
+
+def _bank_frame(bank, cams, dt, z, xy, yaw):
+    bank.predict(dt)
+    inside = in_footprint(bank.positions(), xy, yaw, np.full(bank.U, ALT), FOV)
+    bank.update(cams.likelihood(z, inside))
+    bank.resample_if_needed()
+    return bank.histogram()
+
+
+def test_single_uav_full_model_identical(lab_net):
+    N, frames, dt = 4000, 60, 0.25
+    bank = ParticleBank(lab_net, 1, N, max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.002,
+                        rng=np.random.default_rng(11))
+    ref = ReferenceFilter(lab_net, N, max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.002,
+                          rng=np.random.default_rng(11))
+    # the same prior from the same draws
+    np.testing.assert_array_equal(bank.edge[0], ref.edge)
+    np.testing.assert_array_equal(bank.s[0], ref.s)
+    cams = Cameras(ALPHA, BETA, FOV, np.random.default_rng(0))
+    xy, yaw, z = _poses(lab_net, 1, frames, 5)
+    for f in range(frames):
+        h_bank = _bank_frame(bank, cams, dt, z[f], xy[f], yaw[f])[0]
+        h_ref = ref.step(dt, int(z[f, 0]), xy[f, 0], float(yaw[f, 0]), ALT, alpha=ALPHA, beta=BETA, fov_deg=FOV)
+        np.testing.assert_array_equal(bank.edge[0], ref.edge, err_msg=f"frame {f}")
+        np.testing.assert_allclose(bank.s[0], ref.s, rtol=0, atol=1e-9, err_msg=f"frame {f}")
+        np.testing.assert_allclose(h_bank, h_ref, rtol=0, atol=1e-12, err_msg=f"frame {f}")
+    assert bank.resamples[0] == ref.resamples > 5  # resampling really happened, in the same frames
+    assert ref.collapses == bank.collapses[0] == 0
+
+
+def test_positions_and_footprint_match_cosim(lab_net):
+    rng = np.random.default_rng(3)
+    ref = ReferenceFilter(lab_net, 2000, max_speed_mps=8.0, rng=rng)
+    pts = ref.positions()
+    exact = getattr(lab_net, "positions_exact", lab_net.positions)
+    np.testing.assert_allclose(pts, exact(ref.edge, ref.s), rtol=0, atol=1e-9)
+    # RoadNetwork.positions may use a lookup table sampled every LUT_STEP_M metres along each edge:
+    # exact on straight parts, corners cut by less than LUT_STEP_M / 2
+    import cosim.network
+
+    tol = getattr(cosim.network, "LUT_STEP_M", 0.0) / 2 + 1e-9
+    assert np.abs(pts - lab_net.positions(ref.edge, ref.s)).max() <= tol
+    xy, yaw = lab_net.node_xy[7], 0.7
+    mine = ref.in_footprint(pts, xy, yaw, ALT, FOV)
+    theirs = in_footprint(pts[None], xy[None], np.array([yaw]), np.array([ALT]), FOV)[0]
+    np.testing.assert_array_equal(mine, theirs)
+    assert 0 < mine.sum() < mine.size
+
+
+def test_batched_bank_matches_per_uav_reference(lab_net):
+    U, N, frames, dt, vmax = 4, 4000, 40, 0.25, 8.0
+    assert vmax * dt < lab_net.length.min()  # at most one junction per particle per frame
+    bank = ParticleBank(lab_net, U, N, max_speed_mps=vmax, speed_noise_mps=0.0, refresh_prob=0.0,
+                        rng=np.random.default_rng(21))
+    stream = np.random.default_rng(21)
+    stream.random((U, N))  # the bank's prior draws (positions, then speeds), so the streams line up
+    stream.random((U, N))
+    refs = [ReferenceFilter.from_bank(bank, i, stream) for i in range(U)]
+    cams = Cameras(ALPHA, BETA, FOV, np.random.default_rng(0))
+    xy, yaw, z = _poses(lab_net, U, frames, 9)
+    for f in range(frames):
+        h_bank = _bank_frame(bank, cams, dt, z[f], xy[f], yaw[f])
+        for r in refs:
+            r.predict(dt)
+        for i, r in enumerate(refs):
+            inside = r.in_footprint(r.positions(), xy[f, i], float(yaw[f, i]), ALT, FOV)
+            r.update(r.likelihood(int(z[f, i]), inside, ALPHA, BETA))
+        for r in refs:
+            r.resample_if_needed()
+        for i, r in enumerate(refs):
+            np.testing.assert_array_equal(bank.edge[i], r.edge, err_msg=f"frame {f} UAV {i}")
+            np.testing.assert_allclose(h_bank[i], r.histogram(), rtol=0, atol=1e-12,
+                                       err_msg=f"frame {f} UAV {i}")
+    assert np.array_equal(bank.resamples, [r.resamples for r in refs])
+    assert bank.resamples.sum() > 0
+
+
+@pytest.mark.parametrize("z", [0, 1])
+def test_collapse_recovers_like_the_bank(lab_net, z):
+    """alpha = 0 and a detection far from every particle: both re-seed the prior from the same draws."""
+    N = 500
+    bank = ParticleBank(lab_net, 1, N, max_speed_mps=8.0, rng=np.random.default_rng(4))
+    ref = ReferenceFilter(lab_net, N, max_speed_mps=8.0, rng=np.random.default_rng(4))
+    lik = np.zeros(N) if z else np.full(N, np.nan)
+    bank.update(lik[None])
+    ref.update(lik)
+    assert bank.collapses[0] == ref.collapses == 1
+    np.testing.assert_array_equal(bank.edge[0], ref.edge)
+    np.testing.assert_allclose(bank.histogram()[0], ref.histogram(), rtol=0, atol=1e-12)
