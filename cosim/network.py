@@ -32,6 +32,7 @@ import numpy as np
 from .errors import UserError
 
 VCLASS = "passenger"
+LUT_STEP_M = 0.5  # resolution of the s -> (x, y) lookup table
 
 
 def _csr(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
@@ -70,8 +71,29 @@ class RoadNetwork:
         lens = np.diff(self.shape_ptr)
         self._edge_of_point = np.repeat(np.arange(self.n_edges, dtype=np.int64), lens)
         self._edge_offset = np.concatenate([[0.0], np.cumsum(self.length)[:-1]])
-        # strictly increasing global arc length (segment ends shifted by a tiny epsilon per point)
+        # non-decreasing global arc length over all polylines, for one searchsorted
         self._global_cum = self._edge_offset[self._edge_of_point] + self.shape_cum
+        self._build_lut()
+
+    def _build_lut(self) -> None:
+        """Resample every polyline at <= LUT_STEP_M spacing: s -> (x, y) is then O(1) per point.
+
+        Samples are evenly spaced along each edge, so a polyline's corners are cut by less than
+        LUT_STEP_M / 2; on straight parts the lookup is exact.
+        """
+        samples = []
+        for e in range(self.n_edges):
+            cum = self.shape_cum[self.shape_ptr[e]:self.shape_ptr[e + 1]]
+            n = max(2, int(np.ceil(self.length[e] / LUT_STEP_M)) + 1)
+            samples.append(np.linspace(0.0, self.length[e], n))
+        n_per = np.array([len(x) for x in samples], dtype=np.int64)
+        self._lut_ptr = np.concatenate([[0], np.cumsum(n_per)])
+        self._lut_inv_step = (n_per - 1) / np.maximum(self.length, 1e-12)
+        self._lut_last = n_per - 2
+        edge_rep = np.repeat(np.arange(self.n_edges), n_per)
+        xy = self.positions_exact(edge_rep, np.concatenate(samples))
+        self._lut_x = np.ascontiguousarray(xy[:, 0])
+        self._lut_y = np.ascontiguousarray(xy[:, 1])
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -104,7 +126,26 @@ class RoadNetwork:
 
     # -------------------------------------------------------------- geometry
     def positions(self, edge: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Ground points ``(..., 2)`` of network positions ``(edge, s)`` (vectorized, any shape)."""
+        """Ground points ``(..., 2)`` of network positions ``(edge, s)`` (vectorized, any shape).
+
+        Uses the per-edge lookup table (samples every <= LUT_STEP_M metres along each edge): the
+        polyline's corners are cut by less than LUT_STEP_M / 2; straight parts are exact.
+        """
+        edge = np.asarray(edge, dtype=np.int64)
+        f = np.asarray(s, dtype=np.float64) * self._lut_inv_step[edge]
+        i = np.minimum(f.astype(np.int64), self._lut_last[edge])
+        np.maximum(i, 0, out=i)
+        t = np.clip(f - i, 0.0, 1.0)
+        j = self._lut_ptr[edge] + i
+        out = np.empty(edge.shape + (2,))
+        x0 = self._lut_x.take(j)
+        y0 = self._lut_y.take(j)
+        out[..., 0] = x0 + t * (self._lut_x.take(j + 1) - x0)
+        out[..., 1] = y0 + t * (self._lut_y.take(j + 1) - y0)
+        return out
+
+    def positions_exact(self, edge: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Ground points of ``(edge, s)`` on the exact polylines (slower than :meth:`positions`)."""
         edge = np.asarray(edge, dtype=np.int64)
         s = np.asarray(s, dtype=np.float64)
         g = self._edge_offset[edge] + np.clip(s, 0.0, self.length[edge])

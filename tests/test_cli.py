@@ -1,0 +1,103 @@
+"""The command line: the default run, result lines, and user errors (exit 2, key named, no traceback)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cosim(*args, cwd=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=timeout, env=os.environ.copy())
+
+
+def test_default_run_from_any_folder(tmp_path):
+    """`cosim run` with no scenario works outside the repository (built-in lab grid, cached net)."""
+    summary = tmp_path / "a" / "b" / "s.json"
+    proc = cosim("run", "--seed", "2", "--summary", str(summary), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Captured" in proc.stdout or "Not captured" in proc.stdout
+    assert "real time" in proc.stdout
+    s = json.loads(summary.read_text())
+    assert s["scenario"] == "lab_grid" and s["config"]["network"]["name"] == "lab_grid"
+    assert s["status"] in ("captured", "censored")
+    assert not list(summary.parent.glob("*.part"))
+    assert not proc.stdout.lower().count("warning")  # libsumo's pyarrow notice is not on stdout
+
+
+@pytest.mark.parametrize("override,key", [
+    ("camera.alpha=0.9", "camera.alpha"),
+    ("camera.beta=-0.1", "camera.beta"),
+    ("agents.count=0", "agents.count"),
+    ("agents.speed_mps=-3", "agents.speed_mps"),
+    ("comms.radius_m=-1", "comms.radius_m"),
+    ("planner.horizon_edges=0", "planner.horizon_edges"),
+    ("planner.kind=greedy", "planner.kind"),
+    ("camera.rate_hz=3", "camera.rate_hz"),
+    ("agents.count=two", "agents.count"),
+    ("agents.colour=red", "agents.colour"),
+    ("network.file=/nonexistent/x.net.xml", "network.file"),
+    ("network.name=nowhere_city", "network.name"),
+])
+def test_bad_values_exit_2_naming_the_key(override, key, capsys):
+    code = main(["run", "--set", override, "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert key in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_bad_scenario_file_names_file_and_key(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[camera]\nalpha = "high"\n')
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "camera.alpha" in err
+    bad.write_text("[camera\nalpha = 1\n")
+    assert main(["run", str(bad)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_missing_network_says_how_to_import(capsys):
+    assert main(["run", "--set", "network.name=aguascalientes_centro_missing"]) == 2
+    assert "cosim import-osm" in capsys.readouterr().err
+
+
+def test_output_folder_blocked_by_a_file(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["run", "--summary", str(tmp_path / "file" / "s.json"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "a file stands in its way" in err
+    assert main(["run", "--rrd", str(tmp_path / "file" / "r.rrd"), "--quiet"]) == 2
+
+
+def test_scenario_files_in_repo_are_valid():
+    from cosim.scenario import load_scenario
+
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        try:
+            sc = load_scenario(path)
+        except Exception as exc:  # a scenario on a network that must be imported first is fine
+            assert "import-osm" in str(exc), (path, exc)
+            continue
+        assert sc.name
+
+
+def test_paper_sim_grid_scenario_values():
+    from cosim.planner import c_opt
+    from cosim.scenario import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios" / "paper_sim_grid.toml")
+    assert (sc.camera.alpha, sc.camera.beta) == (0.01, 0.05)
+    assert c_opt(sc.camera.alpha, sc.camera.beta) == pytest.approx(0.481, abs=5e-4)
+    assert sc.agents.count == 4 and sc.agents.speed_mps == 10.0 and sc.target.max_speed_mps == 4.0
+    assert sc.comms.radius_frac == 1.0 and sc.planner.horizon_edges == 3 and sc.filter.particles == 4000

@@ -1,0 +1,119 @@
+"""Whole trials on real SUMO: acquisition, determinism, recordings, and that the filter matters."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from cosim.scenario import load_scenario
+from cosim.sim import TrialRunner, make_streams, run_trial
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def strip_timing(summary):
+    s = dict(summary)
+    s.pop("timing")
+    return s
+
+
+@pytest.fixture(scope="module")
+def runner():
+    with TrialRunner() as r:
+        yield r
+
+
+def test_lab_grid_trial_reaches_acquisition(runner):
+    sc = load_scenario(ROOT / "scenarios" / "lab_grid.toml")
+    s = runner.run(sc, seed=1)
+    assert s["status"] == "captured" and s["captured"]
+    assert 0 < s["acquisition_time_s"] <= sc.sim.max_time_s
+    assert s["steps"] == round(s["sim_time_s"] / sc.sim.dt)
+    assert s["captured_by"] in (0, 1)
+    assert len(s["agents"]) == 2
+    for a in s["agents"]:
+        assert a["distance_m"] > 0
+        assert a["messages_sent"] >= 0 and a["bytes_sent"] >= 0
+    assert set(s["versions"]) >= {"cosim", "sumo", "numpy", "rerun-sdk"}
+    assert s["config"]["camera"]["alpha"] == 0.0247
+    json.dumps(s, allow_nan=False)  # no NaN reaches a summary
+
+
+def test_same_seed_same_summary_and_different_seeds_differ(runner):
+    sc = load_scenario(None, ["agents.count=3", "comms.radius_frac=1.0", "sim.max_time_s=120"])
+    a = strip_timing(runner.run(sc, seed=4))
+    b = strip_timing(runner.run(sc, seed=4))
+    runner.close()  # libsumo: one simulation per process
+    fresh = strip_timing(run_trial(sc, seed=4))  # a new SUMO start gives the same as a reloaded one
+    assert a == b == fresh
+    c = strip_timing(runner.run(sc, seed=5))
+    assert c != a
+    d = strip_timing(runner.run(sc, seed=4, agent_seed=99))
+    assert d != a and d["seed"] == 4 and d["agent_seed"] == 99
+
+
+def test_world_and_agent_streams_are_independent():
+    s1 = make_streams(1, 2, 3)
+    s2 = make_streams(1, 3, 3)
+    assert s1.target.random() == s2.target.random()  # same world seed: same target
+    assert s1.sumo_seed == s2.sumo_seed
+    assert s1.camera.random() != s2.camera.random()
+
+
+def test_comms_radius_zero_means_no_messages(runner):
+    sc = load_scenario(None, ["agents.count=2", "comms.radius_m=0", "sim.max_time_s=60", "camera.enabled=false"])
+    s = runner.run(sc, seed=2)
+    assert s["status"] == "censored" and s["acquisition_time_s"] is None
+    assert all(a["messages_sent"] == 0 and a["fusions"] == 0 for a in s["agents"])
+    sc = load_scenario(None, ["agents.count=2", "comms.radius_frac=1.0", "sim.max_time_s=60", "camera.enabled=false"])
+    s = runner.run(sc, seed=2)
+    # 4 Hz, every tick in range: one message each way per tick
+    assert all(a["messages_sent"] == 240 and a["fusions"] == 240 for a in s["agents"])
+    assert all(a["bytes_sent"] > 240 * 32 for a in s["agents"])
+
+
+def test_recorder_does_not_change_the_run(runner, tmp_path):
+    sc = load_scenario(None, ["sim.max_time_s=60"])
+    plain = strip_timing(runner.run(sc, seed=3))
+    rrd = tmp_path / "sub" / "run.rrd"
+    recorded = strip_timing(runner.run(sc, seed=3, rrd=str(rrd)))
+    assert plain == recorded
+    assert rrd.exists() and rrd.stat().st_size > 1000
+    assert not list(rrd.parent.glob("*.part"))
+
+
+def _rerun():
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+def test_rrd_from_a_trial_verifies_and_holds_the_entities(tmp_path):
+    rrd = tmp_path / "trial.rrd"
+    summary = tmp_path / "out" / "s.json"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--seed", "1", "--set", "sim.max_time_s=30",
+                           "--set", "camera.enabled=false", "--rrd", str(rrd), "--summary", str(summary), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(summary.read_text())["status"] == "censored"
+    v = subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stderr
+    out = subprocess.run([_rerun(), "rrd", "print", "-v", str(rrd)], capture_output=True, text=True, timeout=120).stdout
+    for entity in ("/world/map/roads", "/world/target", "/world/uav/0", "/world/uav/1/footprint",
+                   "/world/uav/0/path", "/world/uav/0/particles", "/world/uav/1/pmf", "/world/comms",
+                   "/scalars/entropy", "/scalars/true_edge_mass", "/scalars/disagreement", "/map/uavs"):
+        assert entity in out, entity
+
+
+def acquisition_times(kind, seeds, extra):
+    times = []
+    with TrialRunner() as r:
+        for seed in seeds:
+            sc = load_scenario(None, [f"planner.kind={kind}"] + extra)
+            s = r.run(sc, seed=seed)
+            assert s["status"] in ("captured", "censored")
+            times.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
+    return np.array(times)
