@@ -279,8 +279,10 @@ def toml_value(v: Any) -> str:
         if not math.isfinite(v):
             return {math.inf: "inf", -math.inf: "-inf"}.get(v, "nan")
         return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # a TOML basic string
+    if isinstance(v, str):  # a TOML basic string: escape quotes, backslashes and control characters
+        body = "".join(f"\\u{ord(ch):04x}" if ord(ch) < 0x20 or ord(ch) == 0x7F
+                       else "\\" + ch if ch in '"\\' else ch for ch in v)
+        return f'"{body}"'
     if isinstance(v, list):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
@@ -739,7 +741,7 @@ def run_dask(tasks: Iterator[dict[str, Any]], on_record, *, address: str) -> Non
             except Exception:  # noqa: BLE001
                 return 2
 
-        ac = as_completed()
+        ac = as_completed(loop=client.loop)
         owner: dict[Any, dict[str, Any]] = {}
         tasks = iter(tasks)
         exhausted = False
