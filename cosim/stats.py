@@ -382,7 +382,7 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
                 c = boxes[i]
                 ax.annotate(f"{100 * c.captured.mean():.0f}%", (pos[i], 1.0), xycoords=("data", "axes fraction"),
                             ha="center", va="bottom", fontsize=6, rotation=90 if len(keep) > 8 else 0)
-        if math.isfinite(T):
+        if math.isfinite(T) and any((~c.captured).any() for c in cs):  # the limit, where censored trials sit
             ax.axhline(T, color="0.4", lw=0.8, ls="--")
         ax.set_xticks(ticks)
         ax.set_xticklabels(labels, rotation=0 if structured else 90)
@@ -398,7 +398,8 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
         fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, bbox_to_anchor=(1.0, 1.0),
                    ncol=len(handles))
     note = ("boxes: 0.25/0.5/0.75 quantiles, whiskers: range; "
-            f"censored trials counted at max_time_s = {T:g} s (dashed line); % above a box = capture rate")
+            f"censored trials counted at max_time_s = {T:g} s (dashed line); % above a box = capture rate"
+            f" ({sum(int((~c.captured).sum()) for c in data)} censored)")
     fig.text(0.01, 0.01, note, fontsize=7, ha="left", va="bottom")
     fig.tight_layout(rect=(0, 0.04, 1, 0.94))
     try:
