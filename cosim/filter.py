@@ -24,9 +24,82 @@ Edge histogram E_w(i, e) (eq. 6): one ``np.bincount`` over all UAVs.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from .network import RoadNetwork
+
+_EMPTY2 = np.zeros((0, 0))
+
+
+@numba.njit(cache=True)
+def _move(edge, s, v, noise, u_turn, dt, vmax, sigma_sqrt_dt, length, succ_ptr, succ, deg):  # pragma: no cover
+    """Road-graph motion of all particles in place (see :meth:`ParticleBank.predict`)."""
+    U, N = edge.shape
+    use_noise = noise.shape[0] > 0
+    for i in range(U):
+        for k in range(N):
+            vv = v[i, k]
+            if use_noise:
+                vv = abs(vv + noise[i, k] * sigma_sqrt_dt)  # reflect at 0
+                if vv > vmax:
+                    vv = 2.0 * vmax - vv  # reflect at v_max
+                vv = min(max(vv, 0.0), vmax)
+                v[i, k] = vv
+            e = edge[i, k]
+            ss = s[i, k] + vv * dt
+            u = u_turn[i, k]
+            while ss > length[e]:
+                ss -= length[e]
+                d = deg[e]
+                x = u * d
+                j = int(x)
+                if j >= d:
+                    j = d - 1
+                u = x - j
+                e = succ[succ_ptr[e] + j]
+            edge[i, k] = e
+            s[i, k] = ss
+
+
+@numba.njit(cache=True)
+def _observe(edge, s, w, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw, half_along,
+             half_across, lk_in, lk_out):  # pragma: no cover
+    """Multiply weights by the camera likelihood in place; returns each UAV's new weight sum."""
+    U, N = edge.shape
+    tot = np.zeros(U)
+    for i in range(U):
+        acc = 0.0
+        for k in range(N):
+            e = edge[i, k]
+            f = s[i, k] * lut_inv_step[e]
+            j = int(f)
+            if j > lut_last[e]:
+                j = lut_last[e]
+            if j < 0:
+                j = 0
+            t = f - j
+            if t < 0.0:
+                t = 0.0
+            elif t > 1.0:
+                t = 1.0
+            q = lut_ptr[e] + j
+            x = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
+            y = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
+            dx = x - cx[i]
+            dy = y - cy[i]
+            a = dx * cos_yaw[i] + dy * sin_yaw[i]
+            b = -dx * sin_yaw[i] + dy * cos_yaw[i]
+            if abs(a) <= half_along[i] and abs(b) <= half_across[i]:
+                ww = w[i, k] * lk_in[i]
+            else:
+                ww = w[i, k] * lk_out[i]
+            w[i, k] = ww
+            acc += ww
+        tot[i] = acc
+    return tot
 
 
 class ParticleBank:
@@ -87,55 +160,71 @@ class ParticleBank:
 
     # -------------------------------------------------------------- predict
     def predict(self, dt: float) -> None:
-        """Propagate every particle ``dt`` seconds with the road-graph motion model."""
+        """Propagate every particle ``dt`` seconds with the road-graph motion model.
+
+        Random numbers, in this order: ``standard_normal((U, N))`` for the speeds (if σ > 0),
+        ``random((U, N))`` for the junction choices (one uniform per particle: when a particle crosses
+        several junctions in one frame the fractional remainder ``u·deg − j`` serves as the next
+        uniform, which is again uniform and independent of the choice ``j``), then, if
+        ``refresh_prob > 0``, ``binomial(U·N, p)`` particles chosen by
+        ``choice(U·N, k, replace=False)`` re-drawn uniformly (``random(k)`` position, ``random(k)``
+        speed).
+        """
         shape = self.v.shape
-        if self.sigma > 0:
-            v = self.v + self.rng.standard_normal(shape) * (self.sigma * np.sqrt(dt))
-            v = np.abs(v)  # reflect at 0
-            v = np.where(v > self.vmax, 2 * self.vmax - v, v)  # reflect at v_max
-            self.v = np.clip(v, 0.0, self.vmax)
-        s = self.s + self.v * dt
-        e = self.edge
-        length = self.net.length
-        over = s > length[e]
-        while over.any():
-            idx = np.nonzero(over)
-            ee = e[idx]
-            s[idx] -= length[ee]
-            u = self.rng.random(ee.shape[0])
-            pick = self._succ_ptr[ee] + (u * self._deg[ee]).astype(np.int64)
-            e[idx] = self._succ[pick]
-            sub = s[idx] > length[e[idx]]
-            over = np.zeros(shape, dtype=bool)
-            over[idx[0][sub], idx[1][sub]] = True
-        self.s = s
-        self.edge = e
+        noise = self.rng.standard_normal(shape) if self.sigma > 0 else None
+        u_turn = self.rng.random(shape)
+        _move(self.edge, self.s, self.v, noise if noise is not None else _EMPTY2, u_turn, float(dt), self.vmax,
+              self.sigma * math.sqrt(dt) if noise is not None else 0.0, self.net.length, self._succ_ptr, self._succ,
+              self._deg)
         if self.refresh_prob > 0:
-            jump = self.rng.random(shape) < self.refresh_prob
-            n = int(jump.sum())
-            if n:
-                ne, ns = self._uniform_positions(n)
-                self.edge[jump] = ne
-                self.s[jump] = ns
-                self.v[jump] = self.rng.random(n) * self.vmax
+            total = self.U * self.N
+            k = int(self.rng.binomial(total, self.refresh_prob))
+            if k:
+                flat = self.rng.choice(total, size=k, replace=False)
+                ne, ns = self._uniform_positions(k)
+                rows, cols = np.divmod(flat, self.N)
+                self.edge[rows, cols] = ne
+                self.s[rows, cols] = ns
+                self.v[rows, cols] = self.rng.random(k) * self.vmax
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:
         """Ground points ``(U, N, 2)`` of all particles."""
         return self.net.positions(self.edge, self.s)
 
+    def observe(self, z: np.ndarray, uav_xy: np.ndarray, yaw: np.ndarray, half_along: np.ndarray,
+                half_across: np.ndarray, alpha: float, beta: float) -> None:
+        """Camera correction of every filter in one pass (eq. 3 with eq. 30-33).
+
+        Equivalent to ``update(Cameras.likelihood(z, in_footprint(positions(), ...)))`` without the
+        ``(U, N)`` temporaries: a particle inside UAV i's footprint is weighted by ``1-β`` (z=1) or
+        ``β`` (z=0), one outside by ``α`` (z=1) or ``1-α`` (z=0); then weights are renormalised.
+        """
+        z1 = np.asarray(z) == 1
+        lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
+        lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
+        net = self.net
+        tot = _observe(self.edge, self.s, self.w, net._lut_ptr, net._lut_inv_step, net._lut_last, net._lut_x,
+                       net._lut_y, np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
+                       np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
+                       np.broadcast_to(np.asarray(half_along, dtype=np.float64), (self.U,)).copy(),
+                       np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out)
+        self._normalise(tot)
+
     def update(self, likelihood: np.ndarray) -> None:
         """Bayes correction (eq. 3) with ``likelihood (U, N)``; recovers from weight collapse."""
-        w = self.w * likelihood
-        tot = w.sum(axis=1)
+        self.w *= likelihood
+        self._normalise(self.w.sum(axis=1))
+
+    def _normalise(self, tot: np.ndarray) -> None:
+        """Divide each UAV's weights by their sum ``tot``; a UAV whose weights all vanished restarts."""
         bad = ~(tot > 0) | ~np.isfinite(tot)
         if bad.any():
             for i in np.nonzero(bad)[0]:
                 self.collapses[i] += 1
-                self.uniform_prior(int(i))
-                w[i] = self.w[i]  # the likelihood was of the old positions: start afresh, uniform
-            tot = w.sum(axis=1)
-        self.w = w / tot[:, None]
+                self.uniform_prior(int(i))  # the likelihood was of the old positions: start afresh, uniform
+            tot = np.where(bad, 1.0, tot)
+        self.w /= tot[:, None]
 
     def n_eff(self) -> np.ndarray:
         return 1.0 / np.sum(self.w * self.w, axis=1)

@@ -38,7 +38,7 @@ from .filter import ParticleBank
 from .fusion import disagreement, entropy, fuse
 from .network import RoadNetwork, load_network
 from .scenario import Scenario, load_scenario
-from .sensing import Cameras, footprint_corners, in_footprint
+from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
 from .traffic import Traffic, sumo_version
 from .uav import UAVTeam
 
@@ -267,8 +267,8 @@ class _Trial:
         if self.bank is not None and sc.camera.enabled:
             bank = self.bank
             bank.predict(frame_dt)
-            inside_p = in_footprint(bank.positions(), team.xy, team.yaw, team.xyz[:, 2], self.cameras.fov_deg)
-            bank.update(self.cameras.likelihood(z, inside_p))
+            along, across = footprint_half_sizes(team.xyz[:, 2], self.cameras.fov_deg)
+            bank.observe(z, team.xy, team.yaw, along, across, self.cameras.alpha, self.cameras.beta)
             bank.resample_if_needed()
             self.pmf = bank.histogram()
         elif self.bank is not None:

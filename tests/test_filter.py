@@ -157,3 +157,25 @@ def test_refresh_recovers_an_impoverished_filter(lab_net):
         masses[refresh] = bank.histogram()[0, e]
     assert masses[0.0] == 0.0
     assert masses[0.002] > 0.3
+
+
+def test_observe_equals_update_with_camera_likelihood(lab_net):
+    """The fused camera kernel gives the same weights as the plain footprint test + likelihood."""
+    from cosim.sensing import footprint_half_sizes
+
+    a = make_bank(lab_net, U=3, N=3000, seed=8)
+    b = make_bank(lab_net, U=3, N=3000, seed=8)
+    rng = np.random.default_rng(2)
+    cam = Cameras(0.03, 0.2, (64, 50), rng)
+    for frame in range(5):
+        xy = rng.random((3, 2)) * 120
+        yaw = rng.random(3) * 6.28
+        alt = np.array([20.0, 25.0, 30.0])
+        z = np.array([1, 0, frame % 2])
+        inside = in_footprint(b.positions(), xy, yaw, alt, (64, 50))
+        b.update(cam.likelihood(z, inside))
+        along, across = footprint_half_sizes(alt, (64, 50))
+        a.observe(z, xy, yaw, along, across, 0.03, 0.2)
+        np.testing.assert_allclose(a.w, b.w, rtol=1e-10)
+        a.predict(0.25)
+        b.predict(0.25)
