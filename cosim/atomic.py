@@ -38,6 +38,11 @@ def temp_path(path: str | os.PathLike, *, key: str | None = None) -> Iterator[Pa
     tmp_p = Path(tmp)
     try:
         yield tmp_p
+        if tmp_p.exists():
+            # mkstemp makes 0600 files: give the result the permissions of a normally created file
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp_p, 0o666 & ~umask)
         os.replace(tmp_p, p)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
