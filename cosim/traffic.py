@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import traci.constants as tc  # variable ids only (ships with libsumo)
 
 from .errors import UserError
 from .network import RoadNetwork
@@ -36,6 +37,8 @@ log = logging.getLogger(__name__)
 
 TARGET_ID = "target"
 TARGET_TYPE = "target_t"
+_VAR_ROAD, _VAR_POS, _VAR_ANGLE = tc.VAR_ROAD_ID, tc.VAR_POSITION, tc.VAR_ANGLE
+_VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION
 
 
 def _import_libsumo():
@@ -101,6 +104,7 @@ class Traffic:
         self._trips_file: str | None = None
         self._rng: np.random.Generator | None = None
         self._max_speed = 0.0
+        self._lane_len: dict[str, float] = {}
 
     # ------------------------------------------------------------ lifecycle
     def _args(self, seed: int, background: int, max_time_s: float) -> list[str]:
@@ -143,6 +147,7 @@ class Traffic:
             raise RuntimeError("a SUMO simulation is already running in this process (libsumo allows one); "
                                "close it first or reuse it with Traffic.reset()")
         libsumo = _import_libsumo()
+        self._lane_len = {}
         args = self._args(seed, background_vehicles, max_time_s)
         if self._libsumo is None:
             libsumo.start(["sumo"] + args)
@@ -207,6 +212,8 @@ class Traffic:
         ls.route.add(rid, [eid])
         ls.vehicle.add(TARGET_ID, rid, typeID=TARGET_TYPE, depart="now", departLane="best",
                        departPos=f"{frac * lane_len:.3f}", departSpeed="0")
+        # one call per step reads everything the pose needs
+        ls.vehicle.subscribe(TARGET_ID, [_VAR_ROAD, _VAR_POS, _VAR_ANGLE, _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS])
         self._last_edge = -1
 
     def _reinsert(self) -> None:
@@ -232,15 +239,17 @@ class Traffic:
         ls = self._libsumo
         v = ls.vehicle
         try:
-            road = v.getRoadID(TARGET_ID)
+            res = v.getSubscriptionResults(TARGET_ID)
         except ls.TraCIException:
             return None
+        if not res:
+            return None
+        road = res[_VAR_ROAD]
         if road == "":
             return None
-        x, y = v.getPosition(TARGET_ID)
-        angle = v.getAngle(TARGET_ID)
-        speed = v.getSpeed(TARGET_ID)
-        heading = math.radians(90.0 - angle)
+        x, y = res[_VAR_POS]
+        heading = math.radians(90.0 - res[_VAR_ANGLE])
+        speed = res[_VAR_SPEED]
         on_junction = road.startswith(":")
         if not on_junction:
             e = self.net.index.get(road, -1)
@@ -248,8 +257,11 @@ class Traffic:
                 raise RuntimeError(f"target drove onto edge {road} which is not in the road network")
             if e != self._last_edge:
                 self._enter_edge(e, road)
-            lane_len = ls.lane.getLength(v.getLaneID(TARGET_ID))
-            frac = min(1.0, max(0.0, v.getLanePosition(TARGET_ID) / lane_len)) if lane_len > 0 else 0.0
+            lane = res[_VAR_LANE]
+            lane_len = self._lane_len.get(lane)
+            if lane_len is None:
+                lane_len = self._lane_len[lane] = ls.lane.getLength(lane)
+            frac = min(1.0, max(0.0, res[_VAR_LANEPOS] / lane_len)) if lane_len > 0 else 0.0
             s = self._s_on_edge(e, frac)
         else:
             e = self._last_edge

@@ -20,11 +20,73 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .network import RoadNetwork
 
 ALTITUDE_TAU_S = 1.0
+
+
+@numba.njit(cache=True)
+def _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr, lut_inv_step, lut_last,
+         lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb, tau):  # pragma: no cover
+    """One tick of every UAV's flight, in place; returns which UAVs need a plan (see UAVTeam.step)."""
+    U = edge.shape[0]
+    need = np.zeros(U, dtype=np.bool_)
+    for i in range(U):
+        x0 = xyz[i, 0]
+        y0 = xyz[i, 1]
+        e = edge[i]
+        if e >= 0:
+            ss = s[i] + step + carry[i]
+            carry[i] = 0.0
+            if ss >= length[e]:  # at an edge's end the UAV replans (a new path at every junction)
+                carry[i] = ss - length[e]
+                ss = length[e]
+                need[i] = True
+            s[i] = ss
+            f = ss * lut_inv_step[e]
+            j = int(f)
+            if j > lut_last[e]:
+                j = lut_last[e]
+            t = min(max(f - j, 0.0), 1.0)
+            q = lut_ptr[e] + j
+            x = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
+            y = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
+        else:  # flying straight to its start junction, or waiting there for a first plan
+            tx = node_xy[node[i], 0]
+            ty = node_xy[node[i], 1]
+            d = math.hypot(tx - x0, ty - y0)
+            if d <= step:
+                x = tx
+                y = ty
+                need[i] = True
+            else:
+                x = x0 + (tx - x0) * (step / d)
+                y = y0 + (ty - y0) * (step / d)
+        dx = x - x0
+        dy = y - y0
+        moved = math.hypot(dx, dy)
+        distance_m[i] += moved
+        if moved > 1e-9:
+            yaw[i] = math.atan2(dy, dx)
+        xyz[i, 0] = x
+        xyz[i, 1] = y
+    # altitude: climb to the avoidance altitude while another UAV is within r_c (first-order, saturated)
+    for i in range(U):
+        near = False
+        if r_c > 0:
+            for j in range(U):
+                if j != i and math.hypot(xyz[i, 0] - xyz[j, 0], xyz[i, 1] - xyz[j, 1]) < r_c:
+                    near = True
+                    break
+        avoiding[i] = near
+        target = avoid_alt[i] if near else cruise
+        dz = (target - xyz[i, 2]) * (dt / tau)
+        lim = climb * dt
+        xyz[i, 2] += min(max(dz, -lim), lim)
+    return need
 
 
 def start_nodes(net: RoadNetwork, count: int) -> np.ndarray:
@@ -113,53 +175,12 @@ class UAVTeam:
 
     def step(self, dt: float) -> np.ndarray:
         """Fly ``dt`` seconds; returns the UAVs that reached the end of an edge and need a plan."""
-        old = self.xyz[:, :2].copy()
-        step = self.speed * dt
-        need = np.zeros(self.U, dtype=bool)
-        on_edge = self.edge >= 0
-        if on_edge.any():
-            idx = np.nonzero(on_edge)[0]
-            s = self.s[idx] + step + self.carry[idx]
-            self.carry[idx] = 0.0
-            L = self.net.length[self.edge[idx]]
-            # at an edge's end the UAV replans (paper: a new path at every junction)
-            done = s >= L
-            if done.any():
-                di = idx[done]
-                self.carry[di] = s[done] - L[done]
-                s[done] = L[done]
-                need[di] = True
-            self.s[idx] = s
-            self.xyz[idx, :2] = self.net.positions(self.edge[idx], s)
-        off = ~on_edge
-        if off.any():
-            for i in np.nonzero(off)[0]:
-                tgt = self.net.node_xy[self.node[i]]
-                d = math.dist(self.xyz[i, :2], tgt)
-                if d <= step:
-                    self.xyz[i, :2] = tgt
-                    need[i] = True
-                else:
-                    self.xyz[i, :2] += (tgt - self.xyz[i, :2]) * (step / d)
-        moved = self.xyz[:, :2] - old
-        dist = np.hypot(moved[:, 0], moved[:, 1])
-        self.distance_m += dist
-        turn = dist > 1e-9
-        self.yaw[turn] = np.arctan2(moved[turn, 1], moved[turn, 0])
-        self._altitude(dt)
-        # a UAV at its junction with no edge yet (start) keeps asking for a plan
-        need |= (self.edge < 0) & (np.hypot(*(self.xyz[:, :2] - self.net.node_xy[self.node]).T) < 1e-9)
+        net = self.net
+        need = _fly(self.edge, self.s, self.carry, self.node, self.xyz, self.yaw, self.distance_m, self.avoiding,
+                    self.speed * dt, float(dt), net.length, net._lut_ptr, net._lut_inv_step, net._lut_last,
+                    net._lut_x, net._lut_y, net.node_xy, self.r_c, self.cruise, self.avoid_alt, self.climb,
+                    ALTITUDE_TAU_S)
         return np.nonzero(need)[0]
-
-    def _altitude(self, dt: float) -> None:
-        if self.U > 1 and self.r_c > 0:
-            xy = self.xyz[:, :2]
-            d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-            np.fill_diagonal(d, np.inf)
-            self.avoiding = (d < self.r_c).any(axis=1)
-        target = np.where(self.avoiding, self.avoid_alt, self.cruise)
-        dz = np.clip((target - self.xyz[:, 2]) * (dt / ALTITUDE_TAU_S), -self.climb * dt, self.climb * dt)
-        self.xyz[:, 2] += dz
 
     def planned_edges(self, i: int) -> list[int]:
         """The current edge and the rest of the plan of UAV ``i``."""
