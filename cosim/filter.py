@@ -204,8 +204,8 @@ class ParticleBank:
         lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
         lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
         net = self.net
-        tot = _observe(self.edge, self.s, self.w, net._lut_ptr, net._lut_inv_step, net._lut_last, net._lut_x,
-                       net._lut_y, np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
+        tot = _observe(self.edge, self.s, self.w, *net.lut,
+                       np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
                        np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
                        np.broadcast_to(np.asarray(half_along, dtype=np.float64), (self.U,)).copy(),
                        np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out)

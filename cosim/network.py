@@ -26,6 +26,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,16 @@ from .errors import UserError
 
 VCLASS = "passenger"
 LUT_STEP_M = 0.5  # resolution of the s -> (x, y) lookup table
+
+
+class PositionTable(NamedTuple):
+    """Per-edge samples of the polylines (see :attr:`RoadNetwork.lut`)."""
+
+    ptr: np.ndarray  # int64[E+1] into x, y
+    inv_step: np.ndarray  # float64[E]: samples per metre along each edge
+    last: np.ndarray  # int64[E]: index of the last segment of each edge's samples
+    x: np.ndarray
+    y: np.ndarray
 
 
 def _csr(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
@@ -73,27 +84,29 @@ class RoadNetwork:
         self._edge_offset = np.concatenate([[0.0], np.cumsum(self.length)[:-1]])
         # non-decreasing global arc length over all polylines, for one searchsorted
         self._global_cum = self._edge_offset[self._edge_of_point] + self.shape_cum
-        self._build_lut()
 
-    def _build_lut(self) -> None:
-        """Resample every polyline at <= LUT_STEP_M spacing: s -> (x, y) is then O(1) per point.
+    @cached_property
+    def lut(self) -> "PositionTable":
+        """The s -> (x, y) lookup table, built on first use.
 
-        Samples are evenly spaced along each edge, so a polyline's corners are cut by less than
-        LUT_STEP_M / 2; on straight parts the lookup is exact.
+        Every polyline is resampled at <= LUT_STEP_M spacing, so a polyline's corners are cut by less
+        than LUT_STEP_M / 2 and straight parts are exact. Built vectorized, in chunks of points.
         """
-        samples = []
-        for e in range(self.n_edges):
-            cum = self.shape_cum[self.shape_ptr[e]:self.shape_ptr[e + 1]]
-            n = max(2, int(np.ceil(self.length[e] / LUT_STEP_M)) + 1)
-            samples.append(np.linspace(0.0, self.length[e], n))
-        n_per = np.array([len(x) for x in samples], dtype=np.int64)
-        self._lut_ptr = np.concatenate([[0], np.cumsum(n_per)])
-        self._lut_inv_step = (n_per - 1) / np.maximum(self.length, 1e-12)
-        self._lut_last = n_per - 2
-        edge_rep = np.repeat(np.arange(self.n_edges), n_per)
-        xy = self.positions_exact(edge_rep, np.concatenate(samples))
-        self._lut_x = np.ascontiguousarray(xy[:, 0])
-        self._lut_y = np.ascontiguousarray(xy[:, 1])
+        n_per = np.maximum(2, np.ceil(self.length / LUT_STEP_M).astype(np.int64) + 1)
+        ptr = np.concatenate([[0], np.cumsum(n_per)]).astype(np.int64)
+        step = self.length / (n_per - 1)
+        total = int(ptr[-1])
+        x = np.empty(total)
+        y = np.empty(total)
+        chunk = 1 << 20
+        for a in range(0, total, chunk):
+            k = np.arange(a, min(a + chunk, total))
+            e = np.searchsorted(ptr, k, side="right") - 1
+            xy = self.positions_exact(e, (k - ptr[e]) * step[e])
+            x[k] = xy[:, 0]
+            y[k] = xy[:, 1]
+        return PositionTable(ptr=ptr, inv_step=(n_per - 1) / np.maximum(self.length, 1e-12), last=n_per - 2,
+                             x=x, y=y)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -131,17 +144,18 @@ class RoadNetwork:
         Uses the per-edge lookup table (samples every <= LUT_STEP_M metres along each edge): the
         polyline's corners are cut by less than LUT_STEP_M / 2; straight parts are exact.
         """
+        lut = self.lut
         edge = np.asarray(edge, dtype=np.int64)
-        f = np.asarray(s, dtype=np.float64) * self._lut_inv_step[edge]
-        i = np.minimum(f.astype(np.int64), self._lut_last[edge])
+        f = np.asarray(s, dtype=np.float64) * lut.inv_step[edge]
+        i = np.minimum(f.astype(np.int64), lut.last[edge])
         np.maximum(i, 0, out=i)
         t = np.clip(f - i, 0.0, 1.0)
-        j = self._lut_ptr[edge] + i
+        j = lut.ptr[edge] + i
         out = np.empty(edge.shape + (2,))
-        x0 = self._lut_x.take(j)
-        y0 = self._lut_y.take(j)
-        out[..., 0] = x0 + t * (self._lut_x.take(j + 1) - x0)
-        out[..., 1] = y0 + t * (self._lut_y.take(j + 1) - y0)
+        x0 = lut.x.take(j)
+        y0 = lut.y.take(j)
+        out[..., 0] = x0 + t * (lut.x.take(j + 1) - x0)
+        out[..., 1] = y0 + t * (lut.y.take(j + 1) - y0)
         return out
 
     def positions_exact(self, edge: np.ndarray, s: np.ndarray) -> np.ndarray:

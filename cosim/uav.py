@@ -177,8 +177,8 @@ class UAVTeam:
         """Fly ``dt`` seconds; returns the UAVs that reached the end of an edge and need a plan."""
         net = self.net
         need = _fly(self.edge, self.s, self.carry, self.node, self.xyz, self.yaw, self.distance_m, self.avoiding,
-                    self.speed * dt, float(dt), net.length, net._lut_ptr, net._lut_inv_step, net._lut_last,
-                    net._lut_x, net._lut_y, net.node_xy, self.r_c, self.cruise, self.avoid_alt, self.climb,
+                    self.speed * dt, float(dt), net.length, *net.lut, net.node_xy, self.r_c, self.cruise,
+                    self.avoid_alt, self.climb,
                     ALTITUDE_TAU_S)
         return np.nonzero(need)[0]
 

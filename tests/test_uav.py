@@ -55,8 +55,8 @@ def test_climbs_to_avoidance_altitude_when_close(lab_net):
     parked = np.array([-1, -1])  # both waiting at their positions (step 0): only the altitude loop acts
     for _ in range(200):
         _fly(parked, team.s, team.carry, team.node, team.xyz, team.yaw, team.distance_m, team.avoiding,
-             0.0, 0.05, lab_net.length, lab_net._lut_ptr, lab_net._lut_inv_step, lab_net._lut_last, lab_net._lut_x,
-             lab_net._lut_y, lab_net.node_xy, team.r_c, team.cruise, team.avoid_alt, team.climb, 1.0)
+             0.0, 0.05, lab_net.length, *lab_net.lut, lab_net.node_xy, team.r_c, team.cruise, team.avoid_alt,
+             team.climb, 1.0)
     assert team.avoiding.all()
     assert team.xyz[0, 2] == pytest.approx(23.0, abs=0.05)
     assert team.xyz[1, 2] == pytest.approx(26.0, abs=0.05)
