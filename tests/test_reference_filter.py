@@ -4,9 +4,14 @@ Both consume their generators in the same order (see the reference's docstring),
 state and two ``default_rng(seed)`` they must give the same particles and edge histograms:
 
 * U = 1 with the full model (speed noise, refresh, resampling): identical, frame after frame;
-* U = 4 (batched): identical when speed_noise = 0 and refresh = 0 and at most one junction is
-  crossed per frame; the reference filters are stepped stage by stage in UAV order, which is the
-  order in which the bank draws for its rows.
+* U = 1 with long frames (several junctions per particle per frame): identical;
+* U = 4 (batched): identical when speed_noise = 0 and refresh = 0; the reference filters are
+  stepped stage by stage in UAV order, which is the order in which the bank draws for its rows.
+
+The bank is corrected the way the run loop does it (``ParticleBank.observe`` when it exists, else
+``update(likelihood(in_footprint(positions())))``). Its positions may come from a lookup table that
+cuts polyline corners by < LUT_STEP_M / 2, the reference's from the exact polylines; with these
+seeds no particle sits that close to a footprint border at a corner, so the decisions agree.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import numpy as np
 import pytest
 
 from cosim.filter import ParticleBank
-from cosim.sensing import Cameras, in_footprint
+from cosim.sensing import Cameras, footprint_half_sizes, in_footprint
 
 _SPEC = importlib.util.spec_from_file_location(
     "reference_filter", Path(__file__).resolve().parent.parent / "tools" / "reference_filter.py")
@@ -42,14 +47,20 @@ def _poses(net, U, frames, seed):
 
 def _bank_frame(bank, cams, dt, z, xy, yaw):
     bank.predict(dt)
-    inside = in_footprint(bank.positions(), xy, yaw, np.full(bank.U, ALT), FOV)
-    bank.update(cams.likelihood(z, inside))
+    alts = np.full(bank.U, ALT)
+    if hasattr(bank, "observe"):
+        along, across = footprint_half_sizes(alts, FOV)
+        bank.observe(z, xy, yaw, along, across, cams.alpha, cams.beta)
+    else:
+        inside = in_footprint(bank.positions(), xy, yaw, alts, FOV)
+        bank.update(cams.likelihood(z, inside))
     bank.resample_if_needed()
     return bank.histogram()
 
 
-def test_single_uav_full_model_identical(lab_net):
-    N, frames, dt = 4000, 60, 0.25
+@pytest.mark.parametrize("dt", [0.25, 9.0])
+def test_single_uav_full_model_identical(lab_net, dt):
+    N, frames = 4000, 60
     bank = ParticleBank(lab_net, 1, N, max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.002,
                         rng=np.random.default_rng(11))
     ref = ReferenceFilter(lab_net, N, max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.002,
@@ -90,7 +101,6 @@ def test_positions_and_footprint_match_cosim(lab_net):
 
 def test_batched_bank_matches_per_uav_reference(lab_net):
     U, N, frames, dt, vmax = 4, 4000, 40, 0.25, 8.0
-    assert vmax * dt < lab_net.length.min()  # at most one junction per particle per frame
     bank = ParticleBank(lab_net, U, N, max_speed_mps=vmax, speed_noise_mps=0.0, refresh_prob=0.0,
                         rng=np.random.default_rng(21))
     stream = np.random.default_rng(21)

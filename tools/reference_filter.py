@@ -12,17 +12,21 @@ It does not call ParticleBank, ``RoadNetwork.positions`` or :mod:`cosim.sensing`
 Random numbers: it draws from its generator in exactly the order ParticleBank does for U = 1:
 
 * prior: ``random(N)`` (position along the network), ``random(N)`` (speed);
-* predict: ``standard_normal(N)`` (if sigma > 0), then one ``random(k)`` per pass of the junction
-  loop (k = particles still past their edge's end, in index order), then, if refresh_prob > 0,
-  ``random(N)`` (who jumps), ``random(n)`` (where), ``random(n)`` (speed);
+* predict: ``standard_normal(N)`` (if sigma > 0), ``random(N)`` (one junction uniform per particle;
+  a particle that crosses several junctions in one frame reuses the remainder ``u deg - j``), then,
+  if refresh_prob > 0, ``binomial(N, p)`` = k, ``choice(N, k, replace=False)`` (who jumps),
+  ``random(k)`` (where), ``random(k)`` (speed);
 * update: nothing, except a collapse, which re-draws the prior;
 * resampling: ``random(1)``.
 
 So a ParticleBank with U = 1 and a ReferenceFilter started from the same state with two
 ``np.random.default_rng(seed)`` give the same particles and histograms. With U > 1 the bank draws
-each stage for all UAVs at once; the streams still line up when sigma = 0, refresh_prob = 0, no
-particle crosses two junctions in one frame, and the reference filters are stepped stage by stage
-(all predicts, then all updates, then all resamplings) — see ``tests/test_reference_filter.py``.
+each stage for all UAVs at once; the streams still line up when sigma = 0 and refresh_prob = 0 and
+the reference filters are stepped stage by stage (all predicts, then all updates, then all
+resamplings) — see ``tests/test_reference_filter.py``.
+
+Positions: the reference interpolates on the exact polylines; ``RoadNetwork.positions`` may use a
+lookup table that cuts polyline corners by less than its sample step / 2 (exact on straight parts).
 """
 
 from __future__ import annotations
@@ -101,20 +105,25 @@ class ReferenceFilter:
             self.v = np.clip(v, 0.0, self.vmax)
         s = self.s + self.v * dt
         e = self.edge.copy()
+        u = self.rng.random(self.N)  # one junction uniform per particle
         past = np.nonzero(s > self.length[e])[0]
         while past.size:  # carry the overshoot onto a uniformly chosen successor, as often as needed
-            s[past] -= self.length[e[past]]
-            u = self.rng.random(past.size)
-            e[past] = self.succ[self.succ_ptr[e[past]] + (u * self.deg[e[past]]).astype(np.int64)]
+            ep = e[past]
+            s[past] -= self.length[ep]
+            d = self.deg[ep]
+            x = u[past] * d
+            j = np.minimum(x.astype(np.int64), d - 1)
+            u[past] = x - j  # the remainder is again uniform, independent of j: the next junction's draw
+            e[past] = self.succ[self.succ_ptr[ep] + j]
             past = past[s[past] > self.length[e[past]]]
         self.s = s
         self.edge = e
         if self.refresh_prob > 0:
-            jump = self.rng.random(self.N) < self.refresh_prob
-            n = int(jump.sum())
-            if n:
-                self.edge[jump], self.s[jump] = self.uniform_points(n)
-                self.v[jump] = self.rng.random(n) * self.vmax
+            k = int(self.rng.binomial(self.N, self.refresh_prob))
+            if k:
+                who = self.rng.choice(self.N, size=k, replace=False)
+                self.edge[who], self.s[who] = self.uniform_points(k)
+                self.v[who] = self.rng.random(k) * self.vmax
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:

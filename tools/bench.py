@@ -1,0 +1,673 @@
+"""Benchmarks of cosim: filter step, reference filter, fusion, planning, whole trials, sweeps, memory, scale.
+
+    python tools/bench.py [--quick] [--only KEY[,KEY]] [--json PATH]
+
+Keys (the JSON has exactly these, nested by net and configuration):
+
+filter_step_us            {net: us}  one UAV's frame (predict + camera update + resampling when due +
+                          edge histogram), N = 4000, per UAV when 4 UAVs are stepped together (ParticleBank)
+reference_filter_step_us  {net: us}  the same frames with tools/reference_filter.py, one UAV at a time
+fusion_us                 {net: us}  one pairwise fusion: both edge histograms + eq. 27 + eq. 28 reweighting
+plan_us                   {net: {"P1"|"P3"|"P5": us}}  one MIPlanner.plan call (median over start junctions)
+rtf                       {net: {config: x}}  simulated time / loop wall time over several seeds, viz off
+time_share                {net: {config: {sumo, filters, fusion, planning, other}}}  cProfile of one trial
+rtf_rrd                   {net: {config: x}}  as rtf with a Rerun recording (rrd=...)
+rrd_mb_per_uav_min        {net: {config: MB}}  .rrd size (10^6 bytes) per UAV per simulated minute
+trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.sweep.run_local), with start-up
+peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (RUSAGE_CHILDREN)
+scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
+
+Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
+10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
+exists, else from overrides. Whole trials run with camera on and several fixed seeds (a trial that
+captures early contributes its short simulated time; rtf is total simulated time / total loop time).
+Missing networks: the Aguascalientes nets are imported with ``cosim.osm`` into the cache when that
+module exists; a net that still cannot be had is skipped with a note (null in the JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import math
+import os
+import platform
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from reference_filter import ReferenceFilter  # noqa: E402
+
+KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale")
+GROUPS = ("sumo", "filters", "fusion", "planning", "other")
+MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
+TRIAL_NET = "aguascalientes_centro"
+TRIAL_CONFIGS = ("A2D100P3", "A4D100P3", "A6D100P5")
+SCALE_NET = "grid30"
+PAPER_TOML = ROOT / "scenarios" / "aguascalientes_paper.toml"
+PAPER_OVERRIDES = ["camera.alpha=0.01", "camera.beta=0.05", "agents.speed_mps=10.0", "target.max_speed_mps=4.0",
+                   "agents.altitude_m=40.0"]
+NOTES: list[str] = []
+
+
+def note(msg: str) -> None:
+    NOTES.append(msg)
+    print(f"note: {msg}", file=sys.stderr, flush=True)
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ============================================================ networks
+_NETS: dict = {}
+
+
+def get_net(name: str):
+    """The RoadNetwork ``name`` (importing the Aguascalientes nets via cosim.osm), or None with a note."""
+    if name in _NETS:
+        return _NETS[name]
+    from cosim.cache import network_path, resolve_network
+    from cosim.errors import UserError
+    from cosim.network import load_network
+
+    net = None
+    path = network_path(name)
+    if not path.exists():
+        recipe = ROOT / "networks" / f"{name}.toml"
+        try:
+            import cosim.osm as osm
+        except ImportError:
+            osm = None
+        if osm is not None and recipe.exists() and hasattr(osm, "import_recipe"):
+            log(f"importing {name} from {recipe.relative_to(ROOT)} into the cache ...")
+            try:
+                osm.import_recipe(str(recipe))
+            except UserError as exc:
+                note(f"{name}: import failed ({exc}); skipped")
+    try:
+        net = load_network(resolve_network(name))
+    except UserError as exc:
+        note(f"{name}: not available ({exc}); skipped")
+    _NETS[name] = net
+    return net
+
+
+def net_altitude(name: str) -> float:
+    return 20.0 if name == "lab_grid" else 40.0
+
+
+# ============================================================ timing helpers
+def median_us(samples_s: list[float]) -> float:
+    return statistics.median(samples_s) * 1e6
+
+
+def _poses(net, U, frames, seed):
+    rng = np.random.default_rng(seed)
+    nodes = rng.integers(0, net.n_nodes, size=(frames, U))
+    yaw = rng.uniform(-math.pi, math.pi, size=(frames, U))
+    z = (rng.random((frames, U)) < 0.05).astype(np.int8)
+    return net.node_xy[nodes], yaw, z
+
+
+# ============================================================ 1-2. filter step
+def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[float | None, float | None, dict]:
+    from cosim.filter import ParticleBank
+    from cosim.sensing import Cameras, footprint_half_sizes, in_footprint
+
+    net = get_net(name)
+    if net is None:
+        return None, None, {}
+    U, N, dt, vmax = 4, 4000, 0.25, 8.0
+    alpha, beta, fov, alt = 0.01, 0.05, (64.0, 50.0), net_altitude(name)
+    total = warmup + repeats * frames
+    xy, yaw, z = _poses(net, U, total, 1)
+    alts = np.full(U, alt)
+    cams = Cameras(alpha, beta, fov, np.random.default_rng(0))
+    kw = dict(max_speed_mps=vmax, speed_noise_mps=1.0, refresh_prob=0.002, resample_threshold=0.5)
+
+    bank = ParticleBank(net, U, N, rng=np.random.default_rng(7), **kw)
+
+    def bank_frame(f):  # as cosim.sim._Trial._camera_frame does it
+        bank.predict(dt)
+        if hasattr(bank, "observe"):
+            along, across = footprint_half_sizes(alts, fov)
+            bank.observe(z[f], xy[f], yaw[f], along, across, alpha, beta)
+        else:
+            inside = in_footprint(bank.positions(), xy[f], yaw[f], alts, fov)
+            bank.update(cams.likelihood(z[f], inside))
+        bank.resample_if_needed()
+        return bank.histogram()
+
+    refs = [ReferenceFilter(net, N, rng=np.random.default_rng(100 + i), **kw) for i in range(U)]
+
+    def ref_frame(f):
+        return [r.step(dt, int(z[f, i]), xy[f, i], float(yaw[f, i]), alt, alpha=alpha, beta=beta, fov_deg=fov)
+                for i, r in enumerate(refs)]
+
+    out = []
+    for frame in (bank_frame, ref_frame):
+        for f in range(warmup):
+            frame(f)
+        reps = []
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            for f in range(warmup + r * frames, warmup + (r + 1) * frames):
+                frame(f)
+            reps.append((time.perf_counter() - t0) / (frames * U))
+        out.append(median_us(reps))
+    info = {"resamples_bank": int(bank.resamples.sum()), "resamples_ref": int(sum(r.resamples for r in refs)),
+            "frames": total}
+    return out[0], out[1], info
+
+
+# ============================================================ 3. fusion
+def bench_fusion(name: str, calls: int) -> float | None:
+    from cosim.filter import ParticleBank
+    from cosim.fusion import fuse
+    from cosim.sensing import Cameras, in_footprint
+
+    net = get_net(name)
+    if net is None:
+        return None
+    U, N = 2, 4000
+    bank = ParticleBank(net, U, N, max_speed_mps=4.0, refresh_prob=0.002, rng=np.random.default_rng(3))
+    cams = Cameras(0.01, 0.05, (64.0, 50.0), np.random.default_rng(0))
+    xy, yaw, z = _poses(net, U, 40, 2)
+    for f in range(40):  # two beliefs that differ: each UAV has looked at different places
+        bank.predict(0.25)
+        inside = in_footprint(bank.positions(), xy[f], yaw[f], np.full(U, net_altitude(name)), (64.0, 50.0))
+        bank.update(cams.likelihood(np.zeros(U, dtype=np.int8), inside))
+        bank.resample_if_needed()
+    state = [a.copy() for a in (bank.edge, bank.s, bank.v, bank.w)]
+    samples = []
+    for k in range(calls):
+        bank.edge[:], bank.s[:], bank.v[:], bank.w[:] = state
+        i, j = k % 2, 1 - k % 2
+        t0 = time.perf_counter()
+        own = bank.histogram_one(i)
+        other = bank.histogram_one(j)
+        bank.apply_pmf(i, fuse(own, other), own)
+        samples.append(time.perf_counter() - t0)
+    return median_us(samples[max(1, calls // 10):])
+
+
+# ============================================================ 4. planning
+def bench_plan(name: str, calls: int) -> dict | None:
+    from cosim.filter import ParticleBank
+    from cosim.planner import make_planner
+
+    net = get_net(name)
+    if net is None:
+        return None
+    bank = ParticleBank(net, 1, 4000, max_speed_mps=4.0, rng=np.random.default_rng(5))
+    for _ in range(8):
+        bank.predict(0.25)
+    pmf = bank.histogram()[0]
+    kappa = np.zeros(net.n_edges, dtype=bool)
+    nodes = np.random.default_rng(6).integers(0, net.n_nodes, size=calls)
+    out = {}
+    for P in (1, 3, 5):
+        pl = make_planner("mi", net, horizon_edges=P, alpha=0.01, beta=0.05, rng=np.random.default_rng(P))
+        for v in nodes[: max(1, calls // 10)]:
+            pl.plan(int(v), pmf, kappa)
+        samples = []
+        for v in nodes:
+            t0 = time.perf_counter()
+            pl.plan(int(v), pmf, kappa)
+            samples.append(time.perf_counter() - t0)
+        out[f"P{P}"] = median_us(samples)
+    return out
+
+
+# ============================================================ scenarios and trials
+def parse_config(cfg: str) -> tuple[int, float, int]:
+    """``A4D100P3`` -> (4 UAVs, radius_frac 1.0, horizon 3)."""
+    a = cfg.index("A"), cfg.index("D"), cfg.index("P")
+    return int(cfg[a[0] + 1:a[1]]), int(cfg[a[1] + 1:a[2]]) / 100.0, int(cfg[a[2] + 1:])
+
+
+def scenario(net_name: str, cfg: str, max_time_s: float, extra: list[str] = ()):
+    from cosim.scenario import load_scenario
+
+    n, frac, P = parse_config(cfg)
+    over = [f"agents.count={n}", f"comms.radius_frac={frac}", f"planner.horizon_edges={P}",
+            f"sim.max_time_s={max_time_s}", f'network.name="{net_name}"', *extra]
+    if PAPER_TOML.exists():
+        return load_scenario(PAPER_TOML, over)
+    return load_scenario(None, PAPER_OVERRIDES + over)
+
+
+_RUNNER = None
+
+
+def runner():
+    global _RUNNER
+    if _RUNNER is None:
+        from cosim.sim import TrialRunner
+
+        _RUNNER = TrialRunner()
+    return _RUNNER
+
+
+def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
+    """Run ``sc`` for each seed (one TrialRunner); rtf = total simulated / total loop wall time."""
+    sim = wall = 0.0
+    caps = 0
+    rrd_bytes = 0
+    uav_min = 0.0
+    for s in seeds:
+        rrd = None if rrd_dir is None else os.path.join(rrd_dir, f"{sc.name}-{s}.rrd")
+        summ = runner().run(sc, seed=s, agent_seed=1000 + s, rrd=rrd)
+        if summ["status"] == "failed":
+            raise RuntimeError(f"trial failed: {summ.get('error')}")
+        tm = summ["timing"]
+        sim += summ["sim_time_s"]
+        wall += tm["loop_wall_time_s"]
+        caps += bool(summ["captured"])
+        uav_min += sc.agents.count * summ["sim_time_s"] / 60.0
+        if rrd is not None:
+            rrd_bytes += os.path.getsize(rrd)
+            os.unlink(rrd)
+    return {"rtf": sim / wall if wall > 0 else None, "sim_s": sim, "wall_s": wall, "captured": caps,
+            "trials": len(seeds), "rrd_mb_per_uav_min": (rrd_bytes / 1e6 / uav_min) if rrd_dir and uav_min else None}
+
+
+# ------------------------------------------------------------ profile attribution
+#: stage entry points of the run loop (cosim/sim.py unless a file is named) -> group
+STAGES = {("cosim/traffic.py", "step"): "sumo", ("cosim/sim.py", "_camera_frame"): "filters",
+          ("cosim/sim.py", "_comms"): "fusion", ("cosim/sim.py", "_plan"): "planning"}
+
+
+def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
+    """Shares of the loop's time per stage, from the cumulative times of the stage entry points.
+
+    sumo = ``Traffic.step`` (cosim.traffic + libsumo); filters = ``_Trial._camera_frame`` (cosim.filter,
+    cosim.sensing, RoadNetwork.positions); fusion = ``_Trial._comms`` (cosim.comms, cosim.fusion and
+    ParticleBank.apply_pmf / histogram after fusing); planning = ``_Trial._plan`` (cosim.planner and the
+    kappa mask, RoadNetwork.edges_near); other = the rest of ``_Trial.run`` minus ``_setup`` (UAV
+    kinematics in cosim.uav, the loop itself). These stages do not nest, so the shares add up to 1.
+    """
+    raw = stats.stats
+    ct = dict.fromkeys(GROUPS, 0.0)
+    loop = 0.0
+    setup_keys = [f for f in raw if f[0].replace("\\", "/").endswith("cosim/sim.py") and f[2] == "_setup"]
+    run_keys = {c for f in setup_keys for c in raw[f][4]}  # _Trial.run: the caller of _setup
+    for f, (cc, nc, tt, cum, callers) in raw.items():
+        fn = f[0].replace("\\", "/")
+        for (mod, name), g in STAGES.items():
+            if fn.endswith(mod) and f[2] == name:
+                ct[g] += cum
+        if f in run_keys:
+            loop += cum
+    loop -= sum(raw[f][3] for f in setup_keys)
+    ct["other"] = max(0.0, loop - sum(ct[g] for g in GROUPS if g != "other"))
+    loop = loop or 1.0
+    shares = {g: ct[g] / loop for g in GROUPS}
+    per_tick = {g: 1e6 * ct[g] / max(1, ticks) for g in GROUPS}  # profiled us per tick of sim.dt
+    total = sum(v[2] for v in raw.values()) or 1.0
+    top = sorted(((tt, cum, nc, f) for f, (cc, nc, tt, cum, _) in raw.items()), reverse=True)[:15]
+    rows = [{"own_share": tt / total, "cum_share": cum / total, "calls": nc, "func": f"{Path(f[0]).name}:{f[1]}:{f[2]}"}
+            for tt, cum, nc, f in top]
+    return shares, per_tick, rows
+
+
+def stage_times(sc, seeds) -> tuple[dict, dict, dict]:
+    """Shares of loop time per stage, measured by wrapping the stage entry points with perf_counter.
+
+    Same stages as :func:`attribute`, but without cProfile's per-call overhead (which inflates the
+    Python-call-heavy stages, SUMO's pose queries and UAV kinematics, several-fold). Returns shares,
+    wall us per tick of sim.dt, and the run summaries' totals.
+    """
+    from cosim import sim as cosim_sim
+    from cosim import traffic as cosim_traffic
+
+    acc = dict.fromkeys(GROUPS + ("setup", "run"), 0.0)
+    spots = [(cosim_traffic.Traffic, "step", "sumo"), (cosim_sim._Trial, "_camera_frame", "filters"),
+             (cosim_sim._Trial, "_comms", "fusion"), (cosim_sim._Trial, "_plan", "planning"),
+             (cosim_sim._Trial, "_setup", "setup"), (cosim_sim._Trial, "run", "run")]
+    saved = []
+    for cls, name, g in spots:
+        orig = cls.__dict__[name]
+
+        def timed(*a, _orig=orig, _g=g, **k):
+            t0 = time.perf_counter()
+            try:
+                return _orig(*a, **k)
+            finally:
+                acc[_g] += time.perf_counter() - t0
+
+        saved.append((cls, name, orig))
+        setattr(cls, name, timed)
+    ticks = 0
+    sim = 0.0
+    try:
+        for s in seeds:
+            summ = runner().run(sc, seed=s, agent_seed=1000 + s)
+            ticks += summ["steps"]
+            sim += summ["sim_time_s"]
+    finally:
+        for cls, name, orig in saved:
+            setattr(cls, name, orig)
+    loop = acc["run"] - acc["setup"]
+    acc["other"] = max(0.0, loop - sum(acc[g] for g in GROUPS if g != "other"))
+    loop = loop or 1.0
+    return ({g: acc[g] / loop for g in GROUPS}, {g: 1e6 * acc[g] / max(1, ticks) for g in GROUPS},
+            {"ticks": ticks, "sim_s": sim, "loop_s": loop})
+
+
+def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
+    """cProfile over the trials of ``seeds`` (the same seeds as the rtf runs), attributed by stage."""
+    prof = cProfile.Profile()
+    ticks = 0
+    for s in seeds:
+        prof.enable()
+        summ = runner().run(sc, seed=s, agent_seed=1000 + s)
+        prof.disable()
+        ticks += summ["steps"]
+    return attribute(pstats.Stats(prof), ticks)
+
+
+# ============================================================ 7. sweep
+def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
+    tasks = [{"config": sc.name, "trial": k, "master_seed": 0, "world_seed": k, "agent_seed": 1000 + k,
+              "scenario": sc, "trial_timeout_s": None} for k in range(trials)]
+    recs = []
+    try:
+        from cosim.sweep import run_local
+        how = "cosim.sweep.run_local"
+    except ImportError:
+        run_local = None
+        how = "ProcessPoolExecutor (cosim.sweep absent)"
+    t0 = time.perf_counter()
+    if run_local is not None:
+        run_local(iter(tasks), recs.append, workers=workers)
+    else:  # pragma: no cover - fallback while cosim.sweep does not exist
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+            recs = list(ex.map(_pool_task, tasks))
+    wall = time.perf_counter() - t0
+    summ = [r["summary"] for r in recs if r.get("summary")]
+    fails = sum(r.get("status") == "failed" for r in recs)
+    starts = [s["timing"]["startup_s"] for s in summ if s["timing"].get("startup_s") is not None]
+    by_worker: dict = {}
+    for r in recs:
+        if r.get("summary"):
+            by_worker.setdefault(r.get("worker"), []).append(r["summary"]["timing"]["startup_s"])
+    later = [x for v in by_worker.values() for x in v[1:]]  # a worker's first trial loads net + SUMO
+    sim = [s["sim_time_s"] for s in summ]
+    tpm = len(recs) / wall * 60.0
+    return {"trials_per_min": tpm, "trials": len(recs), "failed": fails, "workers": workers, "runner": how,
+            "wall_s": wall, "mean_sim_time_s": statistics.fmean(sim) if sim else None,
+            "startup_s_median": statistics.median(later or starts) if starts else None,
+            "startup_s_max_warm": max(later) if later else None,
+            "startup_s_first": max(v[0] for v in by_worker.values()) if by_worker else None,
+            "minutes_for_3600": 3600 / tpm}
+
+
+def _pool_task(task):  # pragma: no cover - only for the fallback
+    from cosim.sweep import run_task
+
+    return run_task(task)
+
+
+# ============================================================ 8. peak RSS
+_CHILD = """
+import json, sys
+from cosim.scenario import load_scenario
+from cosim.sim import TrialRunner
+a = json.loads(sys.argv[1])
+sc = load_scenario(a["path"], a["over"])
+with TrialRunner() as r:
+    s = r.run(sc, seed=a["seed"], agent_seed=1000 + a["seed"])
+print(s["status"], s["sim_time_s"])
+"""
+_WRAP = """
+import resource, subprocess, sys
+subprocess.run([sys.executable, "-c", sys.argv[1], sys.argv[2]], check=True, stdout=subprocess.DEVNULL)
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+"""
+
+
+def bench_rss(net_name: str, cfg: str, max_time_s: float) -> float:
+    n, frac, P = parse_config(cfg)
+    over = [f"agents.count={n}", f"comms.radius_frac={frac}", f"planner.horizon_edges={P}",
+            f"sim.max_time_s={max_time_s}", f'network.name="{net_name}"']
+    path = str(PAPER_TOML) if PAPER_TOML.exists() else None
+    if path is None:
+        over = PAPER_OVERRIDES + over
+    arg = json.dumps({"path": path, "over": over, "seed": 0})
+    out = subprocess.run([sys.executable, "-c", _WRAP, _CHILD, arg], check=True, capture_output=True, text=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0  # ru_maxrss is KiB on Linux
+
+
+# ============================================================ main
+def machine() -> dict:
+    info = {"python": platform.python_version(), "numpy": np.__version__, "platform": platform.platform()}
+    try:
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        for line in lscpu.splitlines():
+            k, _, v = line.partition(":")
+            if k.strip() in ("Model name", "CPU(s)", "Thread(s) per core", "L2 cache", "L3 cache"):
+                info[k.strip()] = v.strip()
+    except OSError:
+        pass
+    try:
+        import numba
+
+        info["numba"] = numba.__version__
+    except ImportError:
+        pass
+    from cosim.sim import versions
+
+    info.update(versions())
+    return info
+
+
+def fmt(v, unit=""):
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return (f"{v:,.0f}" if abs(v) >= 100 else f"{v:,.2f}") + unit
+    return str(v) + unit
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, shorter trials (a smoke run)")
+    ap.add_argument("--only", help="comma-separated keys: " + ",".join(KEYS))
+    ap.add_argument("--json", help="write the figures here (atomically)")
+    args = ap.parse_args(argv)
+    only = set(KEYS) if not args.only else {k.strip() for k in args.only.split(",") if k.strip()}
+    unknown = only - set(KEYS)
+    if unknown:
+        ap.error(f"unknown key(s) {', '.join(sorted(unknown))}; known: {', '.join(KEYS)}")
+    q = args.quick
+    res: dict = {}
+    extra: dict = {"filter_info": {}, "top": {}, "trials": {}, "per_tick": {}}
+    T = 30.0 if q else 120.0  # sim.max_time_s of whole trials
+    seeds = list(range(2 if q else 5))
+    t_all = time.perf_counter()
+
+    if only & {"filter_step_us", "reference_filter_step_us"}:
+        res["filter_step_us"], res["reference_filter_step_us"] = {}, {}
+        for name in MICRO_NETS:
+            log(f"filter step on {name} ...")
+            a, b, info = bench_filter(name, repeats=3 if q else 7, frames=10 if q else 40, warmup=5 if q else 20)
+            res["filter_step_us"][name], res["reference_filter_step_us"][name] = a, b
+            extra["filter_info"][name] = info
+    if "fusion_us" in only:
+        res["fusion_us"] = {}
+        for name in MICRO_NETS:
+            log(f"fusion on {name} ...")
+            res["fusion_us"][name] = bench_fusion(name, calls=30 if q else 200)
+    if "plan_us" in only:
+        res["plan_us"] = {}
+        for name in MICRO_NETS:
+            log(f"planning on {name} ...")
+            res["plan_us"][name] = bench_plan(name, calls=30 if q else 200)
+
+    trial_net = get_net(TRIAL_NET) if only & {"rtf", "time_share", "rtf_rrd", "rrd_mb_per_uav_min",
+                                               "trials_per_min", "peak_rss_mb"} else None
+    if only & {"rtf", "time_share", "rtf_rrd", "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb"} \
+            and trial_net is None:
+        note(f"{TRIAL_NET} is not available: whole-trial figures skipped")
+    if trial_net is not None:
+        # warm-up: network load, SUMO start, any JIT compilation
+        runner().run(scenario(TRIAL_NET, "A2D100P3", 5.0), seed=99)
+        if "rtf" in only:
+            res["rtf"] = {TRIAL_NET: {}}
+            for cfg in TRIAL_CONFIGS:
+                log(f"rtf {cfg} on {TRIAL_NET} ({len(seeds)} seeds, max {T:g} s) ...")
+                r = run_trials(scenario(TRIAL_NET, cfg, T), seeds)
+                res["rtf"][TRIAL_NET][cfg] = r["rtf"]
+                extra["trials"][f"rtf {cfg}"] = r
+        if "time_share" in only:
+            res["time_share"] = {TRIAL_NET: {}}
+            for cfg in TRIAL_CONFIGS:
+                log(f"profile {cfg} on {TRIAL_NET} ...")
+                share, per_tick, _ = stage_times(scenario(TRIAL_NET, cfg, T), seeds)
+                res["time_share"][TRIAL_NET][cfg] = share
+                extra["per_tick"][f"{TRIAL_NET} {cfg}"] = per_tick
+                _, _, top = profile_trial(scenario(TRIAL_NET, cfg, T), seeds)
+                extra["top"][f"{TRIAL_NET} {cfg}"] = top
+        if only & {"rtf_rrd", "rrd_mb_per_uav_min"}:
+            res["rtf_rrd"], res["rrd_mb_per_uav_min"] = {TRIAL_NET: {}}, {TRIAL_NET: {}}
+            with tempfile.TemporaryDirectory(prefix="cosim-bench-") as d:
+                for cfg in TRIAL_CONFIGS:
+                    log(f"rtf with --rrd {cfg} on {TRIAL_NET} ...")
+                    r = run_trials(scenario(TRIAL_NET, cfg, T), seeds[:1] if q else seeds[:3], rrd_dir=d)
+                    res["rtf_rrd"][TRIAL_NET][cfg] = r["rtf"]
+                    res["rrd_mb_per_uav_min"][TRIAL_NET][cfg] = r["rrd_mb_per_uav_min"]
+                    extra["trials"][f"rrd {cfg}"] = r
+        if "trials_per_min" in only:
+            log(f"2-worker sweep of A4D100P3 on {TRIAL_NET} ...")
+            res["trials_per_min"] = {TRIAL_NET: {"A4D100P3": bench_sweep(scenario(TRIAL_NET, "A4D100P3", T),
+                                                                         trials=6 if q else 20)}}
+        if "peak_rss_mb" in only:
+            res["peak_rss_mb"] = {TRIAL_NET: {}}
+            for cfg in ("A4D100P3", "A6D100P5"):
+                log(f"peak RSS {cfg} on {TRIAL_NET} ...")
+                res["peak_rss_mb"][TRIAL_NET][cfg] = bench_rss(TRIAL_NET, cfg, T)
+    if "scale" in only:
+        net = get_net(SCALE_NET)
+        if net is None:
+            res["scale"] = {SCALE_NET: None}
+        else:
+            Ts = 10.0 if q else 30.0
+            res["scale"] = {SCALE_NET: {}}
+            runner().run(scenario(SCALE_NET, "A2D100P3", 2.0), seed=99)
+            base = None
+            for label, cfg, extra_over in (("A4 N4000", "A4D100P3", []), ("A20 N4000", "A20D100P3", []),
+                                           ("A50 N4000", "A50D100P3", []),
+                                           ("A4 N20000", "A4D100P3", ["filter.particles=20000"])):
+                log(f"scale {label} on {SCALE_NET} (max {Ts:g} s) ...")
+                sc = scenario(SCALE_NET, cfg, Ts, extra_over)
+                r = run_trials(sc, [0])
+                share, per_tick, _ = stage_times(sc, [0])
+                extra["per_tick"][f"{SCALE_NET} {label}"] = per_tick
+                _, _, top = profile_trial(sc, [0])
+                ms = {g: share[g] * 1000.0 / r["rtf"] for g in GROUPS}  # wall ms per simulated second
+                row = {"rtf": r["rtf"], "edges": net.n_edges, "wall_ms_per_sim_s": ms, "time_share": share}
+                if base is None:
+                    base = ms
+                else:
+                    row["growth_vs_A4_N4000"] = {g: (ms[g] / base[g]) if base[g] > 0 else None for g in GROUPS}
+                res["scale"][SCALE_NET][label] = row
+                extra["top"][f"{SCALE_NET} {label}"] = top
+
+    out = {k: res[k] for k in KEYS if k in res}
+    report(out, extra)
+    log(f"total bench time {time.perf_counter() - t_all:.0f} s")
+    if args.json:
+        from cosim.atomic import write_text
+
+        write_text(args.json, json.dumps(out, indent=2, allow_nan=False) + "\n", key="--json")
+        log(f"wrote {args.json}")
+    return 0
+
+
+def report(out: dict, extra: dict) -> None:
+    print("machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()))
+    rows = []
+    fs, rf = out.get("filter_step_us", {}), out.get("reference_filter_step_us", {})
+    for net in fs:
+        ratio = (rf[net] / fs[net]) if fs.get(net) and rf.get(net) else None
+        rows.append(("filter_step_us", net, fmt(fs[net], " us"), ""))
+        rows.append(("reference_filter_step_us", net, fmt(rf.get(net), " us"),
+                     f"ratio {fmt(ratio)} (target >= 5): {'met' if ratio and ratio >= 5 else 'NOT met'}"))
+    for net, v in out.get("fusion_us", {}).items():
+        rows.append(("fusion_us", net, fmt(v, " us"), ""))
+    for net, v in out.get("plan_us", {}).items():
+        rows.append(("plan_us", net, "n/a" if v is None else "  ".join(f"{k} {fmt(x, ' us')}" for k, x in v.items()),
+                     ""))
+    targets = {"A4D100P3": 1000.0, "A6D100P5": 300.0}
+    for net, d in out.get("rtf", {}).items():
+        for cfg, v in d.items():
+            t = targets.get(cfg)
+            rows.append(("rtf", f"{net} {cfg}", fmt(v, "x"),
+                         "" if t is None else f"target >= {t:g}: {'met' if v and v >= t else 'NOT met'}"))
+    for net, d in out.get("time_share", {}).items():
+        for cfg, sh in d.items():
+            rows.append(("time_share", f"{net} {cfg}", " ".join(f"{g} {100 * sh[g]:.0f}%" for g in GROUPS), ""))
+    for net, d in out.get("rtf_rrd", {}).items():
+        for cfg, v in d.items():
+            base = out.get("rtf", {}).get(net, {}).get(cfg)
+            rel = (v / base) if v and base else None
+            rows.append(("rtf_rrd", f"{net} {cfg}", fmt(v, "x"),
+                         f"{fmt(rel)} x rtf (target >= 0.3): {'met' if rel and rel >= 0.3 else 'NOT met / n/a'}"))
+    for net, d in out.get("rrd_mb_per_uav_min", {}).items():
+        for cfg, v in d.items():
+            rows.append(("rrd_mb_per_uav_min", f"{net} {cfg}", fmt(v, " MB"),
+                         f"target <= 2: {'met' if v is not None and v <= 2 else 'NOT met'}"))
+    for net, d in out.get("trials_per_min", {}).items():
+        for cfg, v in d.items():
+            rows.append(("trials_per_min", f"{net} {cfg}", fmt(v["trials_per_min"]),
+                         f"3600 trials in {v['minutes_for_3600']:.1f} min (target <= 30): "
+                         f"{'met' if v['minutes_for_3600'] <= 30 else 'NOT met'}; warm start-up median "
+                         f"{fmt(v['startup_s_median'], ' s')} (target <= 0.1), first {fmt(v['startup_s_first'], ' s')}"))
+    for net, d in out.get("peak_rss_mb", {}).items():
+        for cfg, v in d.items():
+            rows.append(("peak_rss_mb", f"{net} {cfg}", fmt(v, " MB"), ""))
+    for net, d in (out.get("scale") or {}).items():
+        for label, row in (d or {}).items():
+            g = row.get("growth_vs_A4_N4000")
+            rows.append(("scale", f"{net} {label}", fmt(row["rtf"], "x"),
+                         "ms/sim-s " + " ".join(f"{k} {fmt(x)}" for k, x in row["wall_ms_per_sim_s"].items())
+                         + ("" if not g else "; growth " + " ".join(f"{k} {fmt(x)}x" for k, x in g.items()))))
+    w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
+    print()
+    for r in rows:
+        print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:>{w[2]}}  {r[3]}")
+    for k, info in extra["filter_info"].items():
+        if info:
+            print(f"filter frames on {k}: {info}")
+    for k, r in extra["trials"].items():
+        print(f"trials {k}: {r['trials']} trials, {r['captured']} captured, {r['sim_s']:.0f} s simulated "
+              f"in {r['wall_s']:.1f} s loop wall")
+    for k, pt in extra["per_tick"].items():
+        print(f"wall us per tick of sim.dt {k}: " + " ".join(f"{g} {fmt(x)}" for g, x in pt.items()))
+    for k, top in extra["top"].items():
+        print(f"\nprofile {k}: top own time")
+        for t in top[:10]:
+            print(f"  {100 * t['own_share']:5.1f}% own {100 * t['cum_share']:5.1f}% cum {t['calls']:>9}  "
+                  f"{t['func']}")
+    for n in NOTES:
+        print(f"note: {n}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
