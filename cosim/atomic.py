@@ -29,24 +29,40 @@ def prepare_parent(path: str | os.PathLike, *, key: str | None = None) -> Path:
     return p
 
 
-@contextlib.contextmanager
-def temp_path(path: str | os.PathLike, *, key: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds, else delete it."""
+def reserve_temp(path: str | os.PathLike, *, key: str | None = None) -> Path:
+    """Create (empty) and return a temporary file beside ``path`` for :func:`commit` or :func:`discard`."""
     p = prepare_parent(path, key=key)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
     os.close(fd)
-    tmp_p = Path(tmp)
-    try:
-        yield tmp_p
-        if tmp_p.exists():
-            # mkstemp makes 0600 files: give the result the permissions of a normally created file
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp_p, 0o666 & ~umask)
-        os.replace(tmp_p, p)
-    except BaseException:
+    return Path(tmp)
+
+
+def commit(tmp: Path, path: str | os.PathLike) -> None:
+    """Rename the finished temporary file onto ``path`` (with a normally created file's permissions)."""
+    if tmp.exists():
+        # mkstemp makes 0600 files: give the result the permissions of a normally created file
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
+def discard(tmp: Path | None) -> None:
+    """Delete a temporary file that must not become the result."""
+    if tmp is not None:
         with contextlib.suppress(FileNotFoundError):
-            tmp_p.unlink()
+            tmp.unlink()
+
+
+@contextlib.contextmanager
+def temp_path(path: str | os.PathLike, *, key: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds, else delete it."""
+    tmp = reserve_temp(path, key=key)
+    try:
+        yield tmp
+        commit(tmp, path)
+    except BaseException:
+        discard(tmp)
         raise
 
 

@@ -21,7 +21,6 @@ recorder draws nothing, so it cannot change a run.
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import time
@@ -32,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .comms import Radio, in_range
+from .comms import Radio
 from .errors import UserError
 from .filter import ParticleBank
 from .fusion import disagreement, entropy, fuse

@@ -39,7 +39,6 @@ import contextlib
 import logging
 import math
 import os
-import tempfile
 from pathlib import Path
 from types import TracebackType
 from typing import Iterable, Sequence
@@ -48,7 +47,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .atomic import prepare_parent
+from .atomic import commit, discard, reserve_temp
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0
@@ -192,10 +191,7 @@ class Recorder:
         blueprint = self._blueprint()
         try:
             if self.rrd_path is not None:
-                p = prepare_parent(self.rrd_path)
-                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
-                os.close(fd)
-                self._tmp = Path(tmp)
+                self._tmp = reserve_temp(self.rrd_path)
             if spawn and self._tmp is not None:
                 # viewer and file: spawn without connecting, then tee the stream into both sinks
                 self.rec.spawn(connect=False)
@@ -238,7 +234,7 @@ class Recorder:
         self._closed = True
         self.rec.disconnect()  # drops the sinks: the file sink writes its footer and closes
         if self._tmp is not None and self.rrd_path is not None:
-            os.replace(self._tmp, self.rrd_path)
+            commit(self._tmp, self.rrd_path)
             self._tmp = None
 
     def abort(self) -> None:
@@ -246,10 +242,8 @@ class Recorder:
         self._closed = True
         with contextlib.suppress(Exception):
             self.rec.disconnect()
-        if self._tmp is not None:
-            with contextlib.suppress(FileNotFoundError):
-                self._tmp.unlink()
-            self._tmp = None
+        discard(self._tmp)
+        self._tmp = None
 
     @property
     def closed(self) -> bool:
