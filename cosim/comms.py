@@ -33,8 +33,12 @@ class Message:
         return HEADER_BYTES + self.edges.nbytes + self.mass.nbytes
 
     def dense(self, n_edges: int) -> np.ndarray:
-        p = np.zeros(n_edges)
-        p[self.edges] = self.mass
+        """The pmf as a dense float64 vector (built once: every receiver shares the message)."""
+        p = self.__dict__.get("_dense")
+        if p is None or p.shape[0] != n_edges:
+            p = np.zeros(n_edges)
+            p[self.edges] = self.mass
+            self.__dict__["_dense"] = p
         return p
 
 

@@ -283,8 +283,9 @@ class ParticleBank:
                 missing, counts = missing[keep], counts[keep]
             moved = int(counts.sum())
             if moved:
-                # relocate the lowest-weight particles (ties by index: deterministic)
-                victims = np.argsort(self.w[i] * fused[e] / np.where(own[e] > 0, own[e], 1.0), kind="stable")[:moved]
+                # relocate the lowest-weight particles (argpartition: O(N), deterministic)
+                post = self.w[i] * fused[e] / np.where(own[e] > 0, own[e], 1.0)
+                victims = np.argpartition(post, moved - 1)[:moved] if moved < self.N else np.arange(self.N)
                 new_e = np.repeat(missing, counts).astype(np.int32)
                 self.edge[i, victims] = new_e
                 self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
