@@ -1,0 +1,62 @@
+"""A whole trial on a real imported city, with a geo-referenced recording (issue: real cities)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.osm import import_recipe, osm_search_path
+from cosim.scenario import load_scenario
+from cosim.sim import run_trial
+
+REPO = Path(__file__).resolve().parents[1]
+HAVE_OSM = any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path())
+pytestmark = pytest.mark.skipif(not HAVE_OSM, reason="../shared/osm (real OSM extracts) not found beside the "
+                                                     "repository; set COSIM_OSM_PATH")
+
+
+def _rerun() -> str:
+    exe = Path(sys.executable).parent / "rerun"
+    return str(exe) if exe.exists() else "rerun"
+
+
+@pytest.fixture(scope="module")
+def centro(cosim_cache):
+    return import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
+
+
+def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(centro, tmp_path):
+    rrd = tmp_path / "ags.rrd"
+    summary = tmp_path / "ags.json"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(REPO / "scenarios" / "aguascalientes_paper.toml"),
+                           "--seed", "3", "--rrd", str(rrd), "--summary", str(summary), "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "captured" and s["acquisition_time_s"] > 0
+    assert s["config"]["network"]["name"] == "aguascalientes_centro"
+    assert len(s["agents"]) == 4
+    # the comm radius is the whole map: every UAV hears every other at every comms tick
+    assert s["comm_radius_m"] == pytest.approx(s["map_size_m"])
+    assert subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, timeout=120).returncode == 0
+    out = subprocess.run([_rerun(), "rrd", "print", "-vvv", str(rrd)], capture_output=True, text=True,
+                         timeout=120).stdout
+    for entity in ("/map/roads", "/map/uavs", "/map/target", "/map/footprints", "/world/map/roads"):
+        assert entity in out, entity
+    assert "GeoLineStrings" in out and "GeoPoints" in out
+    assert re.search(r"┆ \[Map\]\s+┆", out), "no map view in the blueprint"
+    assert re.search(r"┆ \[3D\]\s+┆", out), "no 3D view in the blueprint"
+
+
+def test_city_trials_are_deterministic(centro):
+    sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml", ["sim.max_time_s=60", "agents.count=2"])
+    a = run_trial(sc, seed=8)
+    b = run_trial(sc, seed=8)
+    a.pop("timing")
+    b.pop("timing")
+    assert a == b
