@@ -106,6 +106,16 @@ class _Progress:
             print("\r" + " " * 70 + "\r", end="", file=sys.stderr, flush=True)
 
 
+def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | None = None) -> None:
+    """A listed start position must lie over the map: within its bounding box grown by 10 % of its size."""
+    x0, y0, x1, y1 = net.bbox
+    m = 0.1 * net.size_m
+    for i, (x, y) in enumerate(start):
+        if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m):
+            raise UserError(f"position {i} ({x:g}, {y:g}) is off the network (its map spans x {x0:.0f}..{x1:.0f} m, "
+                            f"y {y0:.0f}..{y1:.0f} m)", file=source, key="agents.start")
+
+
 class TrialRunner:
     """Runs trials; keeps loaded networks and one SUMO instance for reuse (one runner per process)."""
 
@@ -202,6 +212,7 @@ class _Trial:
         start = None
         if sc.agents.start is not None:
             start = np.asarray(sc.agents.start, dtype=float)
+            check_start_positions(net, start, sc.source)
         self.team = UAVTeam(net, U, speed_mps=sc.agents.speed_mps, altitude_m=sc.agents.altitude_m,
                             collision_radius_m=sc.agents.collision_radius_m,
                             avoidance_step_m=sc.agents.avoidance_step_m, climb_rate_mps=sc.agents.climb_rate_mps,

@@ -224,8 +224,14 @@ class Traffic:
         self._libsumo.simulationStep()
 
     def step(self) -> TargetPose:
-        """Advance SUMO one ``dt`` and return the target's pose."""
-        self._libsumo.simulationStep()
+        """Advance SUMO one ``dt`` and return the target's pose (reinserting a vanished target)."""
+        ls = self._libsumo
+        try:
+            ls.simulationStep()
+        except ls.TraCIException:
+            # the subscription of a vehicle SUMO removed fails the step's update; anything else is an error
+            if TARGET_ID in ls.vehicle.getIDList():
+                raise
         pose = self.pose()
         if pose is None:
             log.warning("target vanished from SUMO; reinserting it")
