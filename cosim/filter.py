@@ -65,6 +65,35 @@ def _move(edge, s, v, noise, u_turn, dt, vmax, sigma_sqrt_dt, length, succ_ptr, 
 
 
 @numba.njit(cache=True)
+def _systematic(rows, u0, w, edge, s, v):  # pragma: no cover
+    """Systematic resampling of the given rows in place: particle k of a row copies the first j whose
+    cumulative weight reaches (u0 + k) / N (a merge walk, equal to searchsorted on the cumsum)."""
+    N = w.shape[1]
+    idx = np.empty(N, dtype=np.int64)
+    e2 = np.empty(N, dtype=edge.dtype)
+    s2 = np.empty(N)
+    v2 = np.empty(N)
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        j = 0
+        c = w[i, 0]
+        for k in range(N):
+            target = (u0[r] + k) / N
+            while c < target and j < N - 1:
+                j += 1
+                c += w[i, j]
+            idx[k] = j
+        for k in range(N):
+            e2[k] = edge[i, idx[k]]
+            s2[k] = s[i, idx[k]]
+            v2[k] = v[i, idx[k]]
+        for k in range(N):
+            edge[i, k] = e2[k]
+            s[i, k] = s2[k]
+            v[i, k] = v2[k]
+
+
+@numba.njit(cache=True)
 def _observe(edge, s, w, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw, half_along,
              half_across, lk_in, lk_out):  # pragma: no cover
     """Multiply weights by the camera likelihood in place; returns each UAV's new weight sum."""
@@ -235,16 +264,7 @@ class ParticleBank:
         rows = np.nonzero(need)[0]
         if rows.size == 0:
             return need
-        R = rows.size
-        cw = np.cumsum(self.w[rows], axis=1)
-        cw[:, -1] = 1.0
-        cw += np.arange(R)[:, None]  # rows side by side: one searchsorted for all
-        u = (self.rng.random(R)[:, None] + np.arange(self.N)[None, :]) / self.N + np.arange(R)[:, None]
-        idx = np.searchsorted(cw.ravel(), u.ravel(), side="left").reshape(R, self.N) - (np.arange(R) * self.N)[:, None]
-        idx = np.clip(idx, 0, self.N - 1)
-        self.edge[rows] = np.take_along_axis(self.edge[rows], idx, axis=1)
-        self.s[rows] = np.take_along_axis(self.s[rows], idx, axis=1)
-        self.v[rows] = np.take_along_axis(self.v[rows], idx, axis=1)
+        _systematic(rows.astype(np.int64), self.rng.random(rows.size), self.w, self.edge, self.s, self.v)
         self.w[rows] = 1.0 / self.N
         self.resamples[rows] += 1
         return need
