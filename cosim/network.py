@@ -210,18 +210,30 @@ class RoadNetwork:
         mask = np.zeros(self.n_edges, dtype=bool)
         if len(xy) == 0:
             return mask
-        a = self.shape_xy[:-1]
-        b = self.shape_xy[1:]
-        valid = self._edge_of_point[:-1] == self._edge_of_point[1:]
-        ab = b - a
-        l2 = np.einsum("ij,ij->i", ab, ab)
-        l2s = np.where(l2 > 0, l2, 1.0)
+        a, ab, l2s, seg_edge = self._segments
+        r2 = radius_m * radius_m
         for p in xy:
-            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / l2s, 0.0, 1.0)
-            d2 = np.sum((a + t[:, None] * ab - p) ** 2, axis=1)
-            hit = valid & (d2 < radius_m * radius_m)
-            mask[self._edge_of_point[:-1][hit]] = True
+            # only segments whose bounding box comes within the radius
+            near = np.nonzero((np.minimum(a[:, 0], a[:, 0] + ab[:, 0]) <= p[0] + radius_m)
+                              & (np.maximum(a[:, 0], a[:, 0] + ab[:, 0]) >= p[0] - radius_m)
+                              & (np.minimum(a[:, 1], a[:, 1] + ab[:, 1]) <= p[1] + radius_m)
+                              & (np.maximum(a[:, 1], a[:, 1] + ab[:, 1]) >= p[1] - radius_m))[0]
+            if near.size == 0:
+                continue
+            an, abn = a[near], ab[near]
+            t = np.clip(np.einsum("ij,ij->i", p - an, abn) / l2s[near], 0.0, 1.0)
+            d2 = np.sum((an + t[:, None] * abn - p) ** 2, axis=1)
+            mask[seg_edge[near[d2 < r2]]] = True
         return mask
+
+    @cached_property
+    def _segments(self):
+        """All polyline segments: start points, vectors, squared lengths (>0) and their edge."""
+        valid = self._edge_of_point[:-1] == self._edge_of_point[1:]
+        a = self.shape_xy[:-1][valid]
+        ab = self.shape_xy[1:][valid] - a
+        l2 = np.einsum("ij,ij->i", ab, ab)
+        return a, ab, np.where(l2 > 0, l2, 1.0), self._edge_of_point[:-1][valid]
 
     # ------------------------------------------------------------------- geo
     @cached_property

@@ -111,3 +111,21 @@ def test_bad_network_files(tmp_path, content):
 def test_missing_network_file(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         load_network(tmp_path / "nope.net.xml")
+
+
+def test_edges_near_matches_brute_force(lab_net):
+    rng = np.random.default_rng(4)
+    pts = rng.random((30, 2)) * 140 - 10
+    for radius in (2.0, 5.0, 12.0):
+        got = lab_net.edges_near(pts, radius)
+        want = np.zeros(lab_net.n_edges, dtype=bool)
+        for e in range(lab_net.n_edges):
+            pl = lab_net.polyline(e)
+            for p in pts:
+                for a, b in zip(pl[:-1], pl[1:]):
+                    ab = b - a
+                    t = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0, 1)
+                    if np.hypot(*(a + t * ab - p)) < radius:
+                        want[e] = True
+        assert (got == want).all()
+        assert got.any()
