@@ -129,3 +129,21 @@ def test_edges_near_matches_brute_force(lab_net):
                         want[e] = True
         assert (got == want).all()
         assert got.any()
+
+
+def test_network_without_passenger_edges(tmp_path):
+    net_file = _netconvert(tmp_path, """
+        <nodes><node id="a" x="0" y="0"/><node id="b" x="100" y="0"/></nodes>""", """
+        <edges>
+          <edge id="ab" from="a" to="b" allow="pedestrian"/><edge id="ba" from="b" to="a" allow="pedestrian"/>
+        </edges>""")
+    with pytest.raises(UserError, match="no edges that passenger cars may use"):
+        load_network(net_file)
+
+
+def test_network_without_strongly_connected_part(tmp_path):
+    net_file = _netconvert(tmp_path, """
+        <nodes><node id="a" x="0" y="0"/><node id="b" x="100" y="0"/><node id="c" x="200" y="0"/></nodes>""", """
+        <edges><edge id="ab" from="a" to="b"/><edge id="bc" from="b" to="c"/></edges>""")
+    with pytest.raises(UserError, match="strongly connected"):
+        load_network(net_file)
