@@ -87,7 +87,8 @@ class GridRecipe:
 BUILTIN_GRIDS: dict[str, GridRecipe] = {
     # The paper's 5x5 lab grid (0.75 m blocks) scaled x40: 30 m blocks so SUMO junctions fit.
     "lab_grid": GridRecipe("lab_grid", number=5, length_m=30.0),
-    # A larger grid for search-takes-minutes studies and scale tests.
+    # Larger grids: search takes minutes. grid6 keeps ~30 particles per edge at N = 4000.
+    "grid6": GridRecipe("grid6", number=6, length_m=100.0),
     "grid10": GridRecipe("grid10", number=10, length_m=60.0),
     "grid30": GridRecipe("grid30", number=30, length_m=60.0),
 }
@@ -96,6 +97,10 @@ BUILTIN_GRIDS: dict[str, GridRecipe] = {
 def build_grid(recipe: GridRecipe, out: Path | None = None) -> Path:
     """Generate ``recipe`` with netgenerate into ``out`` (default: the cache) atomically."""
     out = Path(out) if out is not None else network_path(recipe.name)
+    meta = {"name": recipe.name, "source": "netgenerate --grid", "grid_number": recipe.number,
+            "grid_length_m": recipe.length_m, "anchor_lonlat": list(recipe.anchor_lonlat), "proj": recipe.proj}
+    # meta first (it holds the projection): a reader that sees the net also sees its meta
+    write_text(out.with_name(out.name.replace(".net.xml", ".meta.json")), json.dumps(meta, indent=2) + "\n")
     with temp_path(out) as tmp:
         tmp_net = tmp.with_suffix(".net.xml")
         try:
@@ -106,9 +111,6 @@ def build_grid(recipe: GridRecipe, out: Path | None = None) -> Path:
         finally:
             if tmp_net.exists():
                 tmp_net.unlink()
-    meta = {"name": recipe.name, "source": "netgenerate --grid", "grid_number": recipe.number,
-            "grid_length_m": recipe.length_m, "anchor_lonlat": list(recipe.anchor_lonlat), "proj": recipe.proj}
-    write_text(out.with_name(out.name.replace(".net.xml", ".meta.json")), json.dumps(meta, indent=2) + "\n")
     return out
 
 

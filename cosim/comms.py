@@ -44,6 +44,8 @@ class Message:
 
 def in_range(xy: np.ndarray, radius_m: float) -> np.ndarray:
     """Symmetric boolean matrix ``(U, U)``: pairs within ``radius_m`` (horizontal), diagonal False."""
+    if radius_m <= 0:  # no radio: not even two UAVs at one point hear each other
+        return np.zeros((len(xy), len(xy)), dtype=bool)
     d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
     m = d <= radius_m
     np.fill_diagonal(m, False)

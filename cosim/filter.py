@@ -305,8 +305,12 @@ class ParticleBank:
             if moved:
                 # relocate the lowest-weight particles (argpartition: O(N), deterministic)
                 post = self.w[i] * fused[e] / np.where(own[e] > 0, own[e], 1.0)
-                victims = np.argpartition(post, moved - 1)[:moved] if moved < self.N else np.arange(self.N)
-                new_e = np.repeat(missing, counts).astype(np.int32)
+                # never empty an edge the fused pmf keeps: its first particle stays
+                post[np.unique(e, return_index=True)[1]] = np.inf
+                moved = min(moved, int(np.isfinite(post).sum()))
+            if moved:
+                victims = np.argpartition(post, moved - 1)[:moved]
+                new_e = np.repeat(missing, counts)[:moved].astype(np.int32)
                 self.edge[i, victims] = new_e
                 self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
                 self.v[i, victims] = self.rng.random(moved) * self.vmax

@@ -45,6 +45,21 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return l / total
 
 
+def fuse_all(pmfs) -> np.ndarray:
+    """r ∝ (Σ_j sqrt p_j)²: the minimiser of Σ_j H²(p_j, r) over several pmfs at once.
+
+    The same Lagrangian argument as Proposition 1 (eq. 14-23) with n pmfs instead of two; for two pmfs
+    it is eq. 13. Unlike folding eq. 13 over the messages one by one (where the last one fused gets
+    weight 1/2 and the receiver's own pmf 1/2^n in sqrt space), every pmf counts the same.
+    """
+    a = np.zeros_like(np.asarray(pmfs[0], dtype=float))
+    for p in pmfs:
+        a += np.sqrt(np.asarray(p, dtype=float))
+    l = a * a
+    total = l.sum()
+    return l / total if total > 0 else np.zeros_like(l)
+
+
 def disagreement(pmfs: np.ndarray) -> float:
     """Team disagreement Δ(k) = Σ_i Σ_j H²(E_i, E_j) of Proposition 3, for pmfs ``(U, E)``."""
     s = np.sqrt(np.clip(pmfs, 0.0, None))

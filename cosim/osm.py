@@ -411,7 +411,7 @@ def overpass_query(bbox: BBox, drivable: frozenset[str] | None = None, *, server
 
 
 def download_overpass(bbox: BBox, dest: Path, *, url: str = DEFAULT_OVERPASS_URL, timeout_s: float = 120.0,
-                      max_bytes: int = 64 << 20) -> int:
+                      max_bytes: int = 64 << 20, drivable: frozenset[str] | None = None) -> int:
     """POST the query for ``bbox`` to ``url`` and stream the answer into ``dest``; returns bytes read.
 
     ``timeout_s`` bounds every socket operation and the whole transfer; more than ``max_bytes``
@@ -421,7 +421,7 @@ def download_overpass(bbox: BBox, dest: Path, *, url: str = DEFAULT_OVERPASS_URL
     key = "--overpass-url"
     if not re.match(r"^https?://", url or ""):
         raise UserError(f"not an http(s) URL: {url!r}", key=key)
-    query = overpass_query(bbox, server_timeout_s=max(1, int(timeout_s)), max_bytes=max_bytes)
+    query = overpass_query(bbox, drivable, server_timeout_s=max(1, int(timeout_s)), max_bytes=max_bytes)
     body = urllib.parse.urlencode({"data": query}).encode()
     req = urllib.request.Request(url, data=body, method="POST", headers={
         "User-Agent": f"cosim/{__version__} (OSM import)",
@@ -638,7 +638,8 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
         if src_path is None:
             src_path = work / "download.osm.xml"
             url = overpass_url or DEFAULT_OVERPASS_URL
-            nbytes = download_overpass(bbox, src_path, url=url, timeout_s=timeout_s, max_bytes=int(max_mb * 1e6))
+            nbytes = download_overpass(bbox, src_path, url=url, timeout_s=timeout_s, max_bytes=int(max_mb * 1e6),
+                                       drivable=drivable)
             source = {"kind": "overpass", "url": url, "bbox": bbox.as_list(), "bytes": nbytes,
                       "query": overpass_query(bbox, drivable, server_timeout_s=max(1, int(timeout_s)),
                                               max_bytes=int(max_mb * 1e6)),
@@ -715,9 +716,10 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             "netconvert_time_s": round(sum(runs), 3),
             "attribution": ATTRIBUTION,
         }
-        os.replace(current, net_path)  # same folder: an atomic rename
         meta["import_time_s"] = round(time.perf_counter() - t0, 3)
+        # meta first: a reader that sees the net also sees its meta
         meta_path = write_text(_meta_path(net_path), json.dumps(meta, indent=2) + "\n")
+        os.replace(current, net_path)  # same folder: an atomic rename
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return ImportResult(name, net_path, meta_path, meta)

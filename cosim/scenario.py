@@ -66,6 +66,7 @@ class CommsConfig:
     radius_frac: float | None = None  # fraction of the map size (bounding-box diagonal)
     rate_hz: float = 4.0
     loss_prob: float = 0.0
+    fusion: str = "sequential"  # "sequential": eq. 27 per message in sender-id order | "joint": all at once
 
 
 @dataclass
@@ -329,6 +330,8 @@ def validate(sc: Scenario) -> None:
         bad("comms.radius_frac", f"must be >= 0, got {m.radius_frac:g}")
     if not 0.0 <= m.loss_prob <= 1.0:
         bad("comms.loss_prob", f"must be in [0, 1], got {m.loss_prob:g}")
+    if m.fusion not in ("sequential", "joint"):
+        bad("comms.fusion", f"must be 'sequential' (eq. 27 per message) or 'joint'; got {m.fusion!r}")
     if p.kind not in ("mi", "random", "random_goal"):
         bad("planner.kind", f"must be one of mi, random, random_goal; got {p.kind!r}")
     if p.horizon_edges < 1:

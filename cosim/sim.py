@@ -34,7 +34,7 @@ from . import __version__
 from .comms import Radio
 from .errors import UserError
 from .filter import ParticleBank
-from .fusion import disagreement, entropy, fuse
+from .fusion import disagreement, entropy, fuse, fuse_all
 from .network import RoadNetwork, load_network
 from .scenario import Scenario, load_scenario
 from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
@@ -238,7 +238,6 @@ class _Trial:
         self.fusions = np.zeros(U, dtype=np.int64)
         self.detections = np.zeros(U, dtype=np.int64)
         self.false_positives = np.zeros(U, dtype=np.int64)
-        self.recorder = None
         if self.rrd or self.spawn:
             from .viz import Recorder
 
@@ -305,9 +304,12 @@ class _Trial:
         for i, msgs in enumerate(inbox):
             if not msgs:
                 continue
-            fused = self.pmf[i]
-            for m in msgs:
-                fused = fuse(fused, m.dense(self.net.n_edges))
+            if self.sc.comms.fusion == "joint":
+                fused = fuse_all([self.pmf[i]] + [m.dense(self.net.n_edges) for m in msgs])
+            else:  # "sequential": eq. 27 with each message in sender-id order
+                fused = self.pmf[i]
+                for m in msgs:
+                    fused = fuse(fused, m.dense(self.net.n_edges))
             self.bank.apply_pmf(i, fused, self.pmf[i])
             self.fusions[i] += len(msgs)
             changed = True
@@ -333,7 +335,16 @@ class _Trial:
 
     # ----------------------------------------------------------------- run
     def run(self) -> dict[str, Any]:
-        self._setup()
+        self.recorder = None
+        try:
+            self._setup()
+            # plan the first legs
+            for i in self.team.step(0.0):
+                self._plan(int(i), 0.0)
+        except BaseException:
+            if self.recorder is not None:  # a failed start leaves no recording that looks whole
+                self.recorder.abort()
+            raise
         sc, team = self.sc, self.team
         dt = sc.sim.dt
         cam_period = sc.ticks(sc.camera.rate_hz)
@@ -350,9 +361,6 @@ class _Trial:
         tick = 0
         t = 0.0
         deadline = None if self.trial_timeout_s is None else self.t_start + self.trial_timeout_s
-        # plan the first legs
-        for i in team.step(0.0):
-            self._plan(int(i), 0.0)
         try:
             while tick < max_ticks:
                 tick += 1

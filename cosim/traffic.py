@@ -96,7 +96,6 @@ class Traffic:
         self._libsumo = None
         self._route_counter = 0
         self._last_edge = -1
-        self._pending_next = -1
         self.reinsertions = 0
         self.turns = 0
         self.edge_sequence: list[int] = []  # normal edges entered by the target, in order (kept short)
@@ -105,6 +104,8 @@ class Traffic:
         self._rng: np.random.Generator | None = None
         self._max_speed = 0.0
         self._lane_len: dict[str, float] = {}
+        self._last_pose: TargetPose | None = None
+        self._pending_reinsert = False
 
     # ------------------------------------------------------------ lifecycle
     def _args(self, seed: int, background: int, max_time_s: float) -> list[str]:
@@ -131,9 +132,14 @@ class Traffic:
         cmd = [sys.executable, str(script), "-n", str(self.net.path), "-o", out, "--seed", str(int(seed)),
                "-b", "0", "-e", f"{max_time_s:g}", "--period", f"{period:.6g}", "--fringe-factor", "1",
                "--vclass", "passenger", "--validate", "--min-distance", "50", "--prefix", "bg"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if proc.returncode != 0:
-            raise RuntimeError(f"randomTrips.py failed: {proc.stderr.strip()[-400:]}")
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            if proc.returncode != 0:
+                raise RuntimeError(f"randomTrips.py failed: {proc.stderr.strip()[-400:]}")
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(out)
+            raise
         if self._trips_file:
             with contextlib.suppress(OSError):
                 os.unlink(self._trips_file)
@@ -197,10 +203,12 @@ class Traffic:
         e = int(rng.choice(self.net.n_edges, p=p))
         frac = float(rng.uniform(0.1, 0.9))
         self._add_target(e, frac)
-        ls.simulationStep()
+        ls.simulationStep()  # SUMO inserts the target: SUMO's clock runs one step ahead of the trial's
         pose = self.pose()
         if pose is None:
             raise RuntimeError(f"SUMO did not insert the target on edge {self.net.edge_ids[e]}")
+        self._last_pose = pose
+        self._pending_reinsert = False
         return pose
 
     def _add_target(self, e: int, frac: float) -> None:
@@ -217,11 +225,13 @@ class Traffic:
         self._last_edge = -1
 
     def _reinsert(self) -> None:
-        """The target vanished from SUMO (arrived, teleported, collided): put it back where it was."""
+        """The target vanished from SUMO (arrived, teleported, collided): put it back where it was.
+
+        SUMO inserts it at its next step; until then the last pose stands.
+        """
         self.reinsertions += 1
         e = self._last_edge if self._last_edge >= 0 else 0
         self._add_target(e, 0.5)
-        self._libsumo.simulationStep()
 
     def step(self) -> TargetPose:
         """Advance SUMO one ``dt`` and return the target's pose (reinserting a vanished target)."""
@@ -234,11 +244,17 @@ class Traffic:
                 raise
         pose = self.pose()
         if pose is None:
-            log.warning("target vanished from SUMO; reinserting it")
-            self._reinsert()
-            pose = self.pose()
-            if pose is None:
+            if self._pending_reinsert:
                 raise RuntimeError("could not reinsert the target into SUMO")
+            log.warning("target vanished from SUMO; reinserting it")
+            last = self._last_pose
+            self._reinsert()
+            self._pending_reinsert = True
+            if last is None:
+                raise RuntimeError("the target vanished before its first pose")
+            return last
+        self._pending_reinsert = False
+        self._last_pose = pose
         return pose
 
     def pose(self) -> TargetPose | None:
@@ -271,6 +287,8 @@ class Traffic:
             s = self._s_on_edge(e, frac)
         else:
             e = self._last_edge
+            if e < 0:
+                raise RuntimeError(f"target is on junction edge {road} before any normal edge")
             s = float(self.net.length[e])
         return TargetPose(float(x), float(y), heading, e, s, float(speed), on_junction)
 

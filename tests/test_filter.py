@@ -179,3 +179,15 @@ def test_observe_equals_update_with_camera_likelihood(lab_net):
         np.testing.assert_allclose(a.w, b.w, rtol=1e-10)
         a.predict(0.25)
         b.predict(0.25)
+
+
+def test_apply_pmf_never_empties_an_edge_the_fused_pmf_keeps(lab_net):
+    bank = make_bank(lab_net, U=1, N=2000, seed=12)
+    bank.edge[0] = np.arange(2000) % 10  # 200 particles on each of edges 0..9
+    bank.w[0] = 1.0 / 2000
+    own = bank.histogram_one(0)
+    fused = np.zeros(lab_net.n_edges)
+    fused[:20] = 0.05  # half the mass moves to edges 10..19, where the UAV has no particle
+    moved = bank.apply_pmf(0, fused, own)
+    assert moved == 1000  # half the particles: the most that may move
+    np.testing.assert_allclose(bank.histogram_one(0), fused, atol=1e-12)

@@ -93,3 +93,19 @@ def test_pairwise_fusion_drives_disagreement_to_zero(seed):
 def test_entropy():
     assert entropy(np.array([[0.5, 0.5, 0.0]]))[0] == pytest.approx(np.log(2))
     assert entropy(np.array([[1.0, 0.0]]))[0] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fuse_all_minimises_the_sum_of_squared_hellinger(seed):
+    from cosim.fusion import fuse_all
+
+    rng = np.random.default_rng(50 + seed)
+    ps = [random_pmf(rng, 15, zeros=0.2) for _ in range(4)]
+    r = fuse_all(ps)
+    np.testing.assert_allclose(fuse_all(ps[:2]), fuse(ps[0], ps[1]), atol=1e-12)  # two pmfs: eq. 13
+    best = sum(hellinger2(p, r) for p in ps)
+    for _ in range(1000):
+        q = random_pmf(rng, 15, zeros=0.3 * rng.random())
+        assert sum(hellinger2(p, q) for p in ps) >= best - 1e-12
+    # order does not matter, unlike folding eq. 13 message by message
+    np.testing.assert_allclose(fuse_all(ps[::-1]), r, atol=1e-12)
