@@ -117,3 +117,23 @@ def acquisition_times(kind, seeds, extra):
             assert s["status"] in ("captured", "censored")
             times.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
     return np.array(times)
+
+
+def test_the_filter_matters():
+    """On a map where search takes minutes, the MI planner (particle filter + eq. 37-39) finds the
+    target significantly faster than the paper's random search (one-tailed rank-sum test at 5 %).
+
+    One UAV (paper settings: α = 0.01, β = 0.05, 10 m/s, target <= 4 m/s) on the built-in grid6
+    (6 x 6 junctions, 100 m blocks). With two or more UAVs on these grids the difference is small
+    and not significant in our measurements (docs/results.md): a team of random walkers covers
+    the map nearly as well.
+    """
+    extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
+             "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=900"]
+    seeds = range(1000, 1024)
+    mi = acquisition_times("mi", seeds, extra)
+    rnd = acquisition_times("random", seeds, extra)
+    assert np.median(mi) > 60  # search takes minutes, not seconds
+    res = stats.mannwhitneyu(rnd, mi, alternative="greater")
+    assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
+    assert np.median(mi) < np.median(rnd)
