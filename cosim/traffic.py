@@ -36,6 +36,7 @@ from .network import RoadNetwork
 log = logging.getLogger(__name__)
 
 TARGET_ID = "target"
+ROUTE_AHEAD = 2  # junction choices kept ahead of the car
 TARGET_TYPE = "target_t"
 _VAR_ROAD, _VAR_POS, _VAR_ANGLE = tc.VAR_ROAD_ID, tc.VAR_POSITION, tc.VAR_ANGLE
 _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION
@@ -96,6 +97,7 @@ class Traffic:
         self._libsumo = None
         self._route_counter = 0
         self._last_edge = -1
+        self._ahead = []
         self.reinsertions = 0
         self.turns = 0
         self.edge_sequence: list[int] = []  # normal edges entered by the target, in order (kept short)
@@ -104,6 +106,7 @@ class Traffic:
         self._rng: np.random.Generator | None = None
         self._max_speed = 0.0
         self._lane_len: dict[str, float] = {}
+        self._ahead: list[int] = []  # edges chosen ahead of the car, in order
         self._last_pose: TargetPose | None = None
         self._pending_reinsert = False
 
@@ -223,6 +226,7 @@ class Traffic:
         # one call per step reads everything the pose needs
         ls.vehicle.subscribe(TARGET_ID, [_VAR_ROAD, _VAR_POS, _VAR_ANGLE, _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS])
         self._last_edge = -1
+        self._ahead = []
 
     def _reinsert(self) -> None:
         """The target vanished from SUMO (arrived, teleported, collided): put it back where it was.
@@ -302,14 +306,29 @@ class Traffic:
         return min(L, head + frac * mid)
 
     def _enter_edge(self, e: int, road: str) -> None:
-        """The target entered normal edge ``e``: choose its next edge uniformly among SUMO's successors."""
+        """The target entered normal edge ``e``: keep its route ``ROUTE_AHEAD`` junction choices ahead.
+
+        Each choice is drawn uniformly among SUMO's successors of the edge before it. Looking more
+        than one edge ahead matters where SUMO has edges shorter than one step's travel (OSM nets
+        have 0.2 m edges between close junctions): the car crosses them unseen and would otherwise
+        reach the end of its route and leave the simulation.
+        """
+        plan = self._ahead
+        if e in plan:  # normally plan[0]; later if the car crossed a short edge within one step
+            k = plan.index(e)
+            if self.keep_sequence:
+                self.edge_sequence.extend(plan[:k])
+            del plan[:k + 1]
+        else:
+            plan.clear()
         self._last_edge = e
         if self.keep_sequence:
             self.edge_sequence.append(e)
-        succ = self.net.successors(e)
-        nxt = int(succ[int(self._rng.integers(len(succ)))])
-        self.turns += 1
-        self._libsumo.vehicle.setRoute(TARGET_ID, [road, self.net.edge_ids[nxt]])
+        while len(plan) < ROUTE_AHEAD:
+            succ = self.net.successors(plan[-1] if plan else e)
+            plan.append(int(succ[int(self._rng.integers(len(succ)))]))
+            self.turns += 1
+        self._libsumo.vehicle.setRoute(TARGET_ID, [road] + [self.net.edge_ids[x] for x in plan])
 
     @property
     def time_s(self) -> float:

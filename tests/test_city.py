@@ -60,3 +60,25 @@ def test_city_trials_are_deterministic(centro):
     a.pop("timing")
     b.pop("timing")
     assert a == b
+
+
+@pytest.mark.parametrize("recipe", ["aguascalientes_centro", "aguascalientes_full"])
+def test_target_never_leaves_a_real_city(recipe, cosim_cache):
+    """OSM nets have edges shorter than one step's travel (0.2 m): the target must cross them and
+    keep going along a valid successor chain, never vanishing from SUMO."""
+    import numpy as np
+
+    from cosim.network import load_network
+    from cosim.traffic import Traffic
+
+    net = load_network(import_recipe(REPO / "networks" / f"{recipe}.toml").net_path)
+    for seed in range(6):
+        with Traffic(net, 0.05) as tr:
+            tr.keep_sequence = True
+            tr.start(seed=seed, rng=np.random.default_rng(seed), max_speed_mps=13.0)
+            for _ in range(12_000):  # 10 simulated minutes
+                tr.step()
+            seq = tr.edge_sequence
+            assert tr.reinsertions == 0
+            assert len(seq) > 10
+            assert all(b in net.successors(a) for a, b in zip(seq, seq[1:]))
