@@ -236,6 +236,7 @@ class _Trial:
                                       alpha=sc.camera.alpha, beta=sc.camera.beta, rng=st.planners[i])
                          for i in range(U)]
         self.fusions = np.zeros(U, dtype=np.int64)
+        self._partners_logged: dict[int, tuple[int, ...]] = {}
         self.detections = np.zeros(U, dtype=np.int64)
         self.false_positives = np.zeros(U, dtype=np.int64)
         if self.rrd or self.spawn:
@@ -313,6 +314,11 @@ class _Trial:
             self.bank.apply_pmf(i, fused, self.pmf[i])
             self.fusions[i] += len(msgs)
             changed = True
+            if self.recorder is not None:
+                partners = tuple(m.sender for m in msgs)
+                if partners != self._partners_logged.get(i):  # log when the set of partners changes
+                    self._partners_logged[i] = partners
+                    self.recorder.log_event(t, f"UAV {i}: fusing with UAV {', '.join(map(str, partners))}")
         if changed:
             self.pmf = self.bank.histogram()
 

@@ -137,3 +137,14 @@ def test_the_filter_matters():
     res = stats.mannwhitneyu(rnd, mi, alternative="greater")
     assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
     assert np.median(mi) < np.median(rnd)
+
+
+def test_background_traffic_from_random_trips():
+    sc = load_scenario(None, ["traffic.background_vehicles=5", "sim.max_time_s=60", "camera.enabled=false"])
+    with TrialRunner() as r:
+        a = r.run(sc, seed=6)
+        b = r.run(sc, seed=6)
+    assert a["status"] == "censored" and a["target_reinsertions"] == 0
+    a.pop("timing")
+    b.pop("timing")
+    assert a == b  # randomTrips is seeded from the world seed
