@@ -327,3 +327,18 @@ class ParticleBank:
             return moved
         self.w[i] = w / tot
         return moved
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the filter kernels on tiny inputs; draws no random numbers."""
+    e = np.zeros((1, 1), dtype=np.int32)
+    s = np.zeros((1, 1))
+    v = np.zeros((1, 1))
+    w = np.ones((1, 1))
+    one = np.ones(1)
+    ptr = np.array([0, 2], dtype=np.int64)
+    _move(e, s, v, np.zeros((1, 1)), np.zeros((1, 1)), 0.0, 1.0, 0.0, one, ptr[:2] * 0 + np.array([0, 1]),
+          np.zeros(1, dtype=np.int32), np.ones(1, dtype=np.int64))
+    _observe(e, s, w, ptr, one, np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros(1), np.zeros(1),
+             one, np.zeros(1), one, one, one, one)
+    _systematic(np.zeros(1, dtype=np.int64), np.zeros(1), w, e, s, v)

@@ -202,6 +202,10 @@ class _Trial:
         self.t_start = t_start
 
     def _setup(self) -> None:
+        from . import filter as filter_mod, uav as uav_mod
+
+        filter_mod.compile_kernels()  # JIT (first run after install) counts as start-up, not loop time
+        uav_mod.compile_kernels()
         sc, net = self.sc, self.net
         U = sc.agents.count
         self.U = U

@@ -186,3 +186,11 @@ class UAVTeam:
         """The current edge and the rest of the plan of UAV ``i``."""
         cur = [int(self.edge[i])] if self.edge[i] >= 0 else []
         return cur + list(self.paths[i])
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the flight kernel on tiny inputs."""
+    z = np.zeros(1)
+    _fly(np.full(1, -1, dtype=np.int64), z.copy(), z.copy(), np.zeros(1, dtype=np.int64), np.zeros((1, 3)), z.copy(),
+         z.copy(), np.zeros(1, dtype=bool), 0.0, 0.0, np.ones(1), np.array([0, 2], dtype=np.int64), np.ones(1),
+         np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros((1, 2)), 0.0, 0.0, np.zeros(1), 1.0, 1.0)
