@@ -108,18 +108,17 @@ def test_rrd_from_a_trial_verifies_and_holds_the_entities(tmp_path):
         assert entity in out, entity
 
 
-def acquisition_times(kind, seeds, extra):
+def acquisition_times(runner, kind, seeds, extra):
     times = []
-    with TrialRunner() as r:
-        for seed in seeds:
-            sc = load_scenario(None, [f"planner.kind={kind}"] + extra)
-            s = r.run(sc, seed=seed)
-            assert s["status"] in ("captured", "censored")
-            times.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
+    for seed in seeds:
+        sc = load_scenario(None, [f"planner.kind={kind}"] + extra)
+        s = runner.run(sc, seed=seed)
+        assert s["status"] in ("captured", "censored"), s["error"]
+        times.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
     return np.array(times)
 
 
-def test_the_filter_matters():
+def test_the_filter_matters(runner):
     """On a map where search takes minutes, the MI planner (particle filter + eq. 37-39) finds the
     target significantly faster than the paper's random search (one-tailed rank-sum test at 5 %).
 
@@ -131,19 +130,18 @@ def test_the_filter_matters():
     extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
              "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=900"]
     seeds = range(1000, 1024)
-    mi = acquisition_times("mi", seeds, extra)
-    rnd = acquisition_times("random", seeds, extra)
+    mi = acquisition_times(runner, "mi", seeds, extra)
+    rnd = acquisition_times(runner, "random", seeds, extra)
     assert np.median(mi) > 60  # search takes minutes, not seconds
     res = stats.mannwhitneyu(rnd, mi, alternative="greater")
     assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
     assert np.median(mi) < np.median(rnd)
 
 
-def test_background_traffic_from_random_trips():
+def test_background_traffic_from_random_trips(runner):
     sc = load_scenario(None, ["traffic.background_vehicles=5", "sim.max_time_s=60", "camera.enabled=false"])
-    with TrialRunner() as r:
-        a = r.run(sc, seed=6)
-        b = r.run(sc, seed=6)
+    a = runner.run(sc, seed=6)
+    b = runner.run(sc, seed=6)
     assert a["status"] == "censored" and a["target_reinsertions"] == 0
     a.pop("timing")
     b.pop("timing")
