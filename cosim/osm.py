@@ -791,22 +791,13 @@ _OPTION_KEYS = {"lefthand", "keep_tls", "typemaps", "netconvert_args"}
 
 def load_recipe(path: str | os.PathLike) -> Recipe:
     """Read and check a recipe TOML file."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-        import tomli as tomllib
+    from .scenario import read_toml
+
     p = Path(path).expanduser()
     if not p.is_file() and not p.is_absolute() and repo_root() is not None and (repo_root() / p).is_file():
         p = repo_root() / p
     f = str(p)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UserError("recipe file not found", file=f, key="--recipe") from None
-    except OSError as exc:
-        raise UserError(f"cannot read the recipe ({exc.strerror})", file=f, key="--recipe") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"invalid TOML ({exc})", file=f) from None
+    data, _ = read_toml(p, what="recipe file", key="--recipe")
 
     def check_keys(table, allowed, prefix):
         if not isinstance(table, dict):

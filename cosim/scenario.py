@@ -352,18 +352,28 @@ def validate(sc: Scenario) -> None:
             bad(key, f"period 1/{rate:g} s is not a whole number of ticks of sim.dt = {s.dt:g} s")
 
 
+def read_toml(path: str | Path, *, what: str = "file", key: str | None = None) -> tuple[dict[str, Any], bytes]:
+    """Read a TOML file: ``(data, raw bytes)``; every problem is a one-line :class:`UserError`.
+
+    ``what`` names the kind of file in the message ("scenario file", "sweep file", ...).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{what} does not exist" if not p.exists() else f"{what} is not a file", file=str(p), key=key)
+    try:
+        raw = p.read_bytes()
+        return tomllib.loads(raw.decode("utf-8")), raw
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"not valid TOML ({exc})", file=str(p), key=key) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"cannot read ({exc})", file=str(p), key=key) from None
+
+
 def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:
     """Read a scenario file (or the built-in defaults when ``path`` is None) with ``--set`` overrides."""
     parsed = [parse_override(o) for o in overrides]
     if path is None:
         return build_scenario({}, parsed)
     p = Path(path)
-    if not p.exists():
-        raise UserError("scenario file does not exist", file=str(p))
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"not valid TOML ({exc})", file=str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read ({exc})", file=str(p)) from None
+    data, _ = read_toml(p, what="scenario file")
     return build_scenario(data, parsed, source=str(p), base_dir=str(p.resolve().parent))

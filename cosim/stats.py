@@ -342,7 +342,7 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
                              squeeze=False)
     T = max((c.max_time_s for c in data if math.isfinite(c.max_time_s)), default=math.nan)
     for ax, (title, cs) in zip(axes[0], groups):
-        pos, boxes, cols, ticks, labels, names = [], [], [], [], [], []
+        pos, boxes, cols, ticks, labels = [], [], [], [], []
         x = 0.0
         if structured:
             horizons = sorted({c.horizon for c in cs if not c.random})

@@ -28,7 +28,6 @@ Store
 from __future__ import annotations
 
 import collections
-import dataclasses
 import hashlib
 import itertools
 import json
@@ -42,7 +41,6 @@ import sqlite3
 import sys
 import threading
 import time
-import tomllib
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +50,7 @@ import numpy as np
 
 from . import __version__
 from .errors import UserError
-from .scenario import Scenario, build_scenario
+from .scenario import Scenario, build_scenario, read_toml
 
 SCHEMA_VERSION = 1
 #: Status values; "interrupted" records are never stored (the trial did not finish).
@@ -169,15 +167,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     """Read and validate a sweep file; every configuration's scenario is built (and so validated)."""
     p = Path(path)
     file = str(p)
-    if not p.exists():
-        raise UserError("sweep file does not exist", file=file)
-    try:
-        raw = p.read_bytes()
-        data = tomllib.loads(raw.decode("utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"not valid TOML ({exc})", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read ({exc})", file=file) from None
+    data, raw = read_toml(p, what="sweep file")
     for k in data:
         if k not in _TOP_KEYS:
             raise UserError(f"unknown key (known: {', '.join(_TOP_KEYS)})", file=file, key=k)
@@ -209,12 +199,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         base = Path(os.path.normpath(base))
         if not base.exists():
             raise UserError(f"base scenario does not exist: {base}", file=file, key="base")
-        try:
-            base_data = tomllib.loads(base.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise UserError(f"not valid TOML ({exc})", file=str(base)) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise UserError(f"cannot read ({exc})", file=str(base)) from None
+        base_data, _ = read_toml(base, what="base scenario")
 
     common = data.get("set", {})
     if not isinstance(common, dict):
