@@ -27,6 +27,8 @@ def _add_run(sub) -> None:
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop the trial after this much wall-clock time")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--sandbox", action="store_true",
+                   help="refuse scenario paths outside the scenario's folder and the cache folder")
     p.set_defaults(func=_cmd_run)
 
 

@@ -352,6 +352,25 @@ def validate(sc: Scenario) -> None:
             bad(key, f"period 1/{rate:g} s is not a whole number of ticks of sim.dt = {s.dt:g} s")
 
 
+def check_sandbox(sc: Scenario) -> None:
+    """With ``--sandbox``: a scenario's file paths must stay inside its own folder or the cache folder.
+
+    Relative paths are resolved against the scenario's folder; ``..`` or an absolute path that leads
+    elsewhere (system locations, other users' files) is a :class:`UserError`.
+    """
+    if sc.network.file is None:
+        return
+    from .cache import cache_dir
+
+    path = sc.network_file().resolve()
+    allowed = [cache_dir().resolve()]
+    if sc.base_dir:
+        allowed.append(Path(sc.base_dir).resolve())
+    if not any(path.is_relative_to(a) for a in allowed):
+        raise UserError(f"{path} is outside the scenario's folder and the cache folder (--sandbox)",
+                        file=sc.source, key="network.file")
+
+
 def read_toml(path: str | Path, *, what: str = "file", key: str | None = None) -> tuple[dict[str, Any], bytes]:
     """Read a TOML file: ``(data, raw bytes)``; every problem is a one-line :class:`UserError`.
 

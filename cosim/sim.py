@@ -36,7 +36,7 @@ from .errors import UserError
 from .filter import ParticleBank
 from .fusion import disagreement, entropy, fuse, fuse_all
 from .network import RoadNetwork, load_network
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, check_sandbox, load_scenario
 from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
 from .traffic import Traffic, sumo_version
 from .uav import UAVTeam
@@ -454,6 +454,8 @@ def main_run(args) -> int:
     from .atomic import prepare_parent, write_text
 
     sc = load_scenario(args.scenario, args.overrides)
+    if getattr(args, "sandbox", False):
+        check_sandbox(sc)
     if args.summary:
         prepare_parent(args.summary, key="--summary")
     if args.rrd:

@@ -218,3 +218,24 @@ def test_500_trial_sweep_leaks_no_files_or_processes(tmp_path):
     children = subprocess.run(["pgrep", "-f", str(sweep)], capture_output=True, text=True).stdout.split()
     assert children == []
     assert fds < 200
+
+
+def test_sandbox_refuses_paths_that_escape(tmp_path, lab_net, capsys):
+    import shutil
+
+    inside = tmp_path / "scen"
+    inside.mkdir()
+    shutil.copy(lab_net.path, inside / "grid.net.xml")
+    ok = inside / "ok.toml"
+    ok.write_text('[network]\nfile = "grid.net.xml"\n[sim]\nmax_time_s = 1.0\n')
+    (tmp_path / "outside.net.xml").write_text("not a network")  # stands for any file elsewhere
+    escape = inside / "escape.toml"
+    escape.write_text('[network]\nfile = "../outside.net.xml"\n')
+    assert main(["run", str(ok), "--sandbox", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["run", str(escape), "--sandbox", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "network.file" in err and "--sandbox" in err
+    # without --sandbox the same file is read, and refused for what it is
+    assert main(["run", str(escape), "--quiet"]) == 2
+    assert "not a readable SUMO network" in capsys.readouterr().err
