@@ -443,7 +443,9 @@ def format_result(s: dict[str, Any]) -> str:
         else "never localized; "
     wall = tm.get("wall_time_s") or 0.0
     rtf_txt = f"{rtf:,.0f}x real time" if rtf else "n/a"
-    return (f"{head} ({s['scenario']}, seed {s['seed']}, agent seed {s['agent_seed']}). {loc_txt}"
+    net = (s.get("config") or {}).get("network") or {}
+    net_name = net.get("name") or Path(net.get("file") or "?").name
+    return (f"{head} ({s['scenario']} on {net_name}, seed {s['seed']}, agent seed {s['agent_seed']}). {loc_txt}"
             f"{s['steps']} steps of simulated time {s['sim_time_s']:.2f} s in {wall:.2f} s wall "
             f"(start-up {tm.get('startup_s') or 0.0:.2f} s, {rtf_txt}).")
 
