@@ -39,6 +39,7 @@ import contextlib
 import logging
 import math
 import os
+import sys
 from pathlib import Path
 from types import TracebackType
 from typing import Iterable, Sequence
@@ -48,9 +49,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .atomic import commit, discard, reserve_temp
+from .errors import UserError
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0
+VIEWER_PORT = 9876  # rerun's default gRPC port
 _log = logging.getLogger(__name__)
 
 # tab10, one colour per UAV (cycled)
@@ -129,6 +132,24 @@ def _map_zoom(size_m: float, lat_deg: float) -> float:
     return float(min(19.0, max(1.0, math.log2(metres_per_tile_z0 * (800 / 256) / (1.3 * size_m)))))
 
 
+def _spawn_viewer(rec, *, connect: bool) -> None:
+    """Start the Rerun viewer that ships with rerun-sdk (found beside this Python, else on PATH)."""
+    import socket
+
+    exe = Path(sys.executable).parent / "rerun"
+    hint = "record with --rrd FILE and open it later with `rerun FILE`"
+    try:
+        rr.spawn(port=VIEWER_PORT, connect=connect, recording=rec,
+                 executable_path=str(exe) if exe.exists() else None)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"cannot start the Rerun viewer ({first}); {hint}", key="--spawn") from None
+    try:  # spawn() only warns when the viewer dies at once (e.g. no display): check it listens
+        socket.create_connection(("127.0.0.1", VIEWER_PORT), timeout=2.0).close()
+    except OSError:
+        raise UserError(f"the Rerun viewer did not start (no display?); {hint}", key="--spawn") from None
+
+
 class Recorder:
     """One Rerun recording of one trial (file, viewer, or both).
 
@@ -194,10 +215,10 @@ class Recorder:
                 self._tmp = reserve_temp(self.rrd_path)
             if spawn and self._tmp is not None:
                 # viewer and file: spawn without connecting, then tee the stream into both sinks
-                self.rec.spawn(connect=False)
+                _spawn_viewer(self.rec, connect=False)
                 self.rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self._tmp)))
             elif spawn:
-                self.rec.spawn()
+                _spawn_viewer(self.rec, connect=True)
             else:
                 self.rec.save(str(self._tmp))
             # default *and* active: a viewer that already knows app_id would otherwise keep its old layout

@@ -105,3 +105,13 @@ def test_paper_sim_grid_scenario_values():
     assert c_opt(sc.camera.alpha, sc.camera.beta) == pytest.approx(0.481, abs=5e-4)
     assert sc.agents.count == 4 and sc.agents.speed_mps == 10.0 and sc.target.max_speed_mps == 4.0
     assert sc.comms.radius_frac == 1.0 and sc.planner.horizon_edges == 3 and sc.filter.particles == 4000
+
+
+@pytest.mark.skipif(bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
+                    reason="a display is available: the viewer would start")
+def test_spawn_without_a_display_is_a_clear_error(tmp_path):
+    rrd = tmp_path / "live.rrd"
+    proc = cosim("run", "--spawn", "--rrd", str(rrd), "--set", "sim.max_time_s=5", "--quiet", timeout=120)
+    assert proc.returncode == 2
+    assert "cosim: error: --spawn: " in proc.stderr and "--rrd FILE" in proc.stderr
+    assert list(tmp_path.iterdir()) == []  # no recording, no .part left behind
