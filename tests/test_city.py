@@ -82,3 +82,31 @@ def test_target_never_leaves_a_real_city(recipe, cosim_cache):
             assert tr.reinsertions == 0
             assert len(seq) > 10
             assert all(b in net.successors(a) for a, b in zip(seq, seq[1:]))
+
+
+def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
+    """The paper's claim on the stand-in city: two UAVs with the MI planner and full-radius fusion
+    (A2D100P3 of sweeps/paper_fig7.toml) acquire the target significantly faster than the random
+    search of the same team (A2Rand), one-tailed rank-sum at 5 %, over the study's own 120 trials
+    (master seed 2017, common world seeds). This reproduces two columns of docs/results.md exactly."""
+    import numpy as np
+    from scipy import stats
+
+    from cosim.sim import TrialRunner
+    from cosim.sweep import agent_seed, load_sweep, world_seed
+
+    sw = load_sweep(REPO / "sweeps" / "paper_fig7.toml")
+    times = {}
+    with TrialRunner() as runner:
+        for name in ("A2D100P3", "A2Rand"):
+            sc = sw.scenario(name)
+            out = []
+            for k in range(120):
+                s = runner.run(sc, seed=world_seed(sw.seed, k), agent_seed=agent_seed(sw.seed, k, name))
+                assert s["status"] in ("captured", "censored"), s["error"]
+                out.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
+            times[name] = np.array(out)
+    mi, rnd = times["A2D100P3"], times["A2Rand"]
+    assert np.median(rnd) > 60  # the random team needs minutes
+    p = stats.mannwhitneyu(rnd, mi, alternative="greater").pvalue
+    assert p < 0.05, (np.median(mi), np.median(rnd), p)

@@ -123,9 +123,9 @@ def test_the_filter_matters(runner):
     target significantly faster than the paper's random search (one-tailed rank-sum test at 5 %).
 
     One UAV (paper settings: α = 0.01, β = 0.05, 10 m/s, target <= 4 m/s) on the built-in grid6
-    (6 x 6 junctions, 100 m blocks). With two or more UAVs on these grids the difference is small
-    and not significant in our measurements (docs/results.md): a team of random walkers covers
-    the map nearly as well.
+    (6 x 6 junctions, 100 m blocks), so it runs without any OSM data. With two or more UAVs on these
+    grids the difference is small and not significant in our measurements (docs/results.md); with
+    fusion, on the imported city, see tests/test_city.py::test_mi_planner_with_fusion_beats_random_search_on_the_city.
     """
     extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
              "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=900"]
