@@ -450,3 +450,24 @@ def test_make_planner_rejects_unknown_values(grid):
         make_planner("mi", grid, alpha=0.6, beta=0.5, rng=rng)
     with pytest.raises(ValueError):
         make_planner("mi", grid, rng=rng).plan(0, None, np.zeros(grid.n_edges, bool))
+
+
+# ------------------------------------------------------------------------ hypothesis properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(graph_seed=st.integers(0, 2**32 - 1), cost_seed=st.integers(0, 2**32 - 1), horizon=st.integers(1, 5),
+       start=st.integers(0, 7))
+@settings(max_examples=150, deadline=None)
+def test_best_path_properties(graph_seed, cost_seed, horizon, start):
+    """On random strongly connected graphs: a valid successor chain, a path by the paper's
+    definition, of P edges wherever one exists, at the brute-force optimum cost."""
+    net = random_strong_net(graph_seed)
+    start = start % net.n_nodes
+    costs = np.random.default_rng(cost_seed).random(net.n_edges)
+    path = best_path(net, start, costs, horizon, np.random.default_rng(cost_seed))
+    k, best, _ = brute_best(net, start, costs, horizon)
+    assert is_chain(net, start, path.tolist()) and is_path(net, start, path.tolist())
+    assert len(path) == k  # P edges wherever such a path exists, else the longest possible
+    assert float(costs[path].sum()) == pytest.approx(best, rel=1e-12, abs=1e-15)
