@@ -410,3 +410,9 @@ def test_report_on_the_smoke_store(local_db, tmp_path):
     assert (out / "fig8_wilcoxon.png").stat().st_size > 1000
     md = (out / "report.md").read_text()
     assert "| A2P3 | 4 |" in md and "| A2Rand | 4 |" in md
+
+
+def test_every_sweep_file_in_the_repository_loads():
+    for path in sorted((ROOT / "sweeps").glob("*.toml")):
+        sw = load_sweep(path)
+        assert sw.configs and sw.trials > 0, path
