@@ -21,6 +21,7 @@ import io
 import logging
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -102,7 +103,7 @@ class Traffic:
         self.turns = 0
         self.edge_sequence: list[int] = []  # normal edges entered by the target, in order (kept short)
         self.keep_sequence = False
-        self._trips_file: str | None = None
+        self._trips_dir: str | None = None
         self._rng: np.random.Generator | None = None
         self._max_speed = 0.0
         self._lane_len: dict[str, float] = {}
@@ -130,24 +131,28 @@ class Traffic:
         # a car drives about half the map diagonal at ~8 m/s; Little's law: N = rate * duration
         trip_s = max(10.0, 0.5 * self.net.size_m / 8.0)
         period = trip_s / count
-        fd, out = tempfile.mkstemp(prefix="cosim-trips-", suffix=".rou.xml")
-        os.close(fd)
-        cmd = [sys.executable, str(script), "-n", str(self.net.path), "-o", out, "--seed", str(int(seed)),
-               "-b", "0", "-e", f"{max_time_s:g}", "--period", f"{period:.6g}", "--fringe-factor", "1",
-               "--vclass", "passenger", "--validate", "--min-distance", "50", "--prefix", "bg"]
+        work = tempfile.mkdtemp(prefix="cosim-trips-")  # randomTrips/duarouter write several files
+        trips = os.path.join(work, "trips.xml")
+        routes = os.path.join(work, "routes.rou.xml")
+        cmd = [sys.executable, str(script), "-n", str(self.net.path), "-o", trips, "-r", routes,
+               "--seed", str(int(seed)), "-b", "0", "-e", f"{max_time_s:g}", "--period", f"{period:.6g}",
+               "--fringe-factor", "1", "--vclass", "passenger", "--validate", "--min-distance", "50",
+               "--prefix", "bg"]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-            if proc.returncode != 0:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=work)
+            if proc.returncode != 0 or not os.path.exists(routes):
                 raise RuntimeError(f"randomTrips.py failed: {proc.stderr.strip()[-400:]}")
         except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(out)
+            shutil.rmtree(work, ignore_errors=True)
             raise
-        if self._trips_file:
-            with contextlib.suppress(OSError):
-                os.unlink(self._trips_file)
-        self._trips_file = out
-        return out
+        self._remove_trips()
+        self._trips_dir = work
+        return routes
+
+    def _remove_trips(self) -> None:
+        if self._trips_dir:
+            shutil.rmtree(self._trips_dir, ignore_errors=True)
+            self._trips_dir = None
 
     def start(self, *, seed: int, rng: np.random.Generator, max_speed_mps: float,
               background_vehicles: int = 0, max_time_s: float = 3600.0) -> TargetPose:
@@ -175,10 +180,7 @@ class Traffic:
             self._libsumo = None
         if Traffic._live is self:
             Traffic._live = None
-        if self._trips_file:
-            with contextlib.suppress(OSError):
-                os.unlink(self._trips_file)
-            self._trips_file = None
+        self._remove_trips()
 
     def __enter__(self) -> "Traffic":
         return self

@@ -146,3 +146,4 @@ def test_background_traffic_from_random_trips(runner):
     a.pop("timing")
     b.pop("timing")
     assert a == b  # randomTrips is seeded from the world seed
+    assert not Path("routes.rou.xml").exists()  # nothing written into the current folder
