@@ -27,6 +27,7 @@ Store
 
 from __future__ import annotations
 
+import atexit
 import collections
 import hashlib
 import itertools
@@ -536,6 +537,13 @@ _RUNNER = None  # this worker process's TrialRunner (created on first use, kept 
 _RUNNER_LOCK = threading.Lock()  # libsumo is not thread-safe: one trial at a time per process
 
 
+def _close_runner() -> None:
+    global _RUNNER
+    if _RUNNER is not None:
+        _RUNNER.close()
+        _RUNNER = None
+
+
 def _worker_init(parent_pid: int) -> None:
     """Initialiser of local worker processes: ignore Ctrl-C (the client handles it) and exit if orphaned."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -567,6 +575,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
                 from .sim import TrialRunner
 
                 _RUNNER = TrialRunner()
+                atexit.register(_close_runner)  # closes SUMO and removes its temporary files
             summary = _RUNNER.run(task["scenario"], seed=task["world_seed"], agent_seed=task["agent_seed"],
                                   trial_timeout_s=task.get("trial_timeout_s"))
             record["summary"] = summary
