@@ -67,6 +67,8 @@ def _add_sweep(sub) -> None:
     p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)")
     p.add_argument("sweep", nargs="?", help="sweep TOML file")
     p.add_argument("--db", help="SQLite results store")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key in every configuration, e.g. --set network.name=dallas_downtown")
     p.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS")

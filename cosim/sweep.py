@@ -45,13 +45,13 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
 from . import __version__
 from .errors import UserError
-from .scenario import Scenario, build_scenario, read_toml
+from .scenario import Scenario, build_scenario, parse_override, read_toml
 
 SCHEMA_VERSION = 1
 #: Status values; "interrupted" records are never stored (the trial did not finish).
@@ -164,8 +164,15 @@ def _grid_part(key: str, value: Any) -> str:
     return f"_{short}{re.sub(r'[^A-Za-z0-9.+-]', '', text)}"
 
 
-def load_sweep(path: str | os.PathLike) -> Sweep:
-    """Read and validate a sweep file; every configuration's scenario is built (and so validated)."""
+def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sweep:
+    """Read and validate a sweep file; every configuration's scenario is built (and so validated).
+
+    ``overrides`` (``"key=value"``, as ``cosim sweep --set``) apply to every configuration after the
+    file's ``[set]``; they are part of the sweep's identity (its hash), so a store made without them
+    is not mixed with one made with them.
+    """
+    overrides = tuple(overrides)
+    extra_ov = tuple(parse_override(o) for o in overrides)
     p = Path(path)
     file = str(p)
     data, raw = read_toml(p, what="sweep file")
@@ -205,7 +212,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     common = data.get("set", {})
     if not isinstance(common, dict):
         raise UserError("must be a table of overrides applied to every configuration", file=file, key="set")
-    common_ov = tuple(_flatten(common))
+    common_ov = tuple(_flatten(common)) + extra_ov
 
     configs: list[ConfigSpec] = []
     grid = data.get("grid", {})
@@ -241,7 +248,8 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         seen.add(c.name)
 
     sw = Sweep(path=p, name=name, description=description, base=base, trials=trials, seed=seed,
-               configs=configs, file_hash=hashlib.sha256(raw).hexdigest(), _base_data=base_data)
+               configs=configs, file_hash=hashlib.sha256(raw + "".join(f"\n--set {o}" for o in overrides)
+                                                         .encode()).hexdigest(), _base_data=base_data)
     if base is not None:
         try:
             build_scenario(base_data, [], source=str(base), base_dir=str(base.parent))
@@ -796,7 +804,7 @@ def main_sweep(args) -> int:
     """``cosim sweep``: run (or resume) a sweep, ``--show`` a row's command, or ``--export`` the store."""
     quiet = bool(getattr(args, "quiet", False))
     force = bool(getattr(args, "force", False))
-    sw = load_sweep(args.sweep) if getattr(args, "sweep", None) else None
+    sw = load_sweep(args.sweep, getattr(args, "overrides", None) or ()) if getattr(args, "sweep", None) else None
 
     if getattr(args, "show", None):
         if sw is None:

@@ -416,3 +416,22 @@ def test_every_sweep_file_in_the_repository_loads():
     for path in sorted((ROOT / "sweeps").glob("*.toml")):
         sw = load_sweep(path)
         assert sw.configs and sw.trials > 0, path
+
+
+def test_set_overrides_every_configuration_and_is_part_of_the_identity(tmp_path, capsys):
+    sw = load_sweep(SMOKE, ["network.name=grid6", "sim.max_time_s=30"])
+    for c in sw.configs:
+        sc = sw.scenario(c.name)
+        assert sc.network.name == "grid6" and sc.sim.max_time_s == 30.0
+    assert sw.file_hash != load_sweep(SMOKE).file_hash
+    # --show reproduces the row with the override
+    assert cli_main(["sweep", str(SMOKE), "--set", "network.name=grid6", "--show", "A2P3", "0"]) == 0
+    assert 'network.name="grid6"' in capsys.readouterr().out
+    db = tmp_path / "s.db"
+    assert cli_main(["sweep", str(SMOKE), "--db", str(db), "--set", "sim.max_time_s=5", "--workers", "1",
+                     "--quiet"]) == 0
+    assert all(r["max_time_s"] == 5.0 for r in rows(db).values())
+    # the same store without the override is another sweep: refused
+    assert cli_main(["sweep", str(SMOKE), "--db", str(db), "--quiet"]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert cli_main(["sweep", str(SMOKE), "--set", "nosuch.key=1", "--db", str(tmp_path / "x.db")]) == 2
