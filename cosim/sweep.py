@@ -638,6 +638,16 @@ def _kill_pool(pool) -> None:
             pass
 
 
+def _take(tasks: Iterator[dict[str, Any]], n: int) -> tuple[list[dict[str, Any]], bool]:
+    """Up to ``n`` more trials from the lazy task iterator, and whether it is now exhausted.
+
+    Both executors pull through this, so at most their in-flight limit of trials is ever in memory.
+    """
+    n = max(0, n)
+    batch = list(itertools.islice(tasks, n))
+    return batch, len(batch) < n
+
+
 def run_local(tasks: Iterator[dict[str, Any]], on_record, *, workers: int, fn=None) -> None:
     """Run ``tasks`` in a pool of ``workers`` spawned processes, calling ``on_record`` for each result.
 
@@ -671,14 +681,10 @@ def run_local(tasks: Iterator[dict[str, Any]], on_record, *, workers: int, fn=No
                     t.attempts += 1
                     in_flight[pool.submit(fn, dict(t.spec, attempts=t.attempts))] = t
             else:
-                while not exhausted and len(in_flight) < limit:
-                    try:
-                        spec = next(tasks)
-                    except StopIteration:
-                        exhausted = True
-                        break
-                    t = _Task(spec, attempts=1)
-                    in_flight[pool.submit(fn, dict(spec, attempts=1))] = t
+                if not exhausted:
+                    new, exhausted = _take(tasks, limit - len(in_flight))
+                    for spec in new:
+                        in_flight[pool.submit(fn, dict(spec, attempts=1))] = _Task(spec, attempts=1)
             if not in_flight:
                 if exhausted and not suspects:
                     break
@@ -750,13 +756,10 @@ def run_dask(tasks: Iterator[dict[str, Any]], on_record, *, address: str) -> Non
 
         def refill():
             nonlocal exhausted
-            limit = capacity()
-            while not exhausted and len(owner) < limit:
-                try:
-                    spec = next(tasks)
-                except StopIteration:
-                    exhausted = True
-                    return
+            if exhausted:
+                return
+            new, exhausted = _take(tasks, capacity() - len(owner))
+            for spec in new:
                 fut = client.submit(_dask_run, spec, pure=False,
                                     key=f"cosim-trial-{spec['config']}-{spec['trial']}-{os.urandom(4).hex()}")
                 owner[fut] = spec
