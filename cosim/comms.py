@@ -79,12 +79,14 @@ class Radio:
             lost = self.rng.random((self.U, self.U)) < self.loss_prob
         else:
             lost = None
+        occupied = pmfs > 0
+        mass32 = pmfs.astype(np.float32)
         for j in range(self.U):
-            receivers = np.nonzero(reach[j])[0]
+            receivers = np.flatnonzero(reach[j])
             if receivers.size == 0:
                 continue
-            nz = np.nonzero(pmfs[j] > 0)[0].astype(np.int32)
-            msg = Message(j, nz, pmfs[j, nz].astype(np.float32), xyz[j].copy())
+            nz = np.flatnonzero(occupied[j]).astype(np.int32)
+            msg = Message(j, nz, mass32[j, nz], xyz[j].copy())
             self.messages_sent[j] += receivers.size
             self.bytes_sent[j] += receivers.size * msg.nbytes
             for i in receivers:

@@ -19,7 +19,13 @@ the event in ``collapses`` (documented recovery, never a division by zero); the 
 Resampling: systematic, when N_eff = 1 / Σ w² falls below ``resample_threshold · N`` (the paper's
 eq. 4 drops the square; we use the usual definition).
 
-Edge histogram E_w(i, e) (eq. 6): one ``np.bincount`` over all UAVs.
+Edge histogram E_w(i, e) (eq. 6): the sum of the weights of the particles on each edge.
+
+Speed: the run loop calls :meth:`ParticleBank.frame`, one compiled (numba) pass per camera frame that
+predicts, corrects, resamples and histograms each UAV's row while it is in cache. The kernels draw
+from the filter's ``numpy.random.Generator`` itself (numba implements numpy's Generator methods on the
+same bit generator, number for number), so seeding stays numpy's and a junction uniform is drawn only
+for the particles that actually reach a junction in the frame.
 """
 
 from __future__ import annotations
@@ -31,78 +37,108 @@ import numpy as np
 
 from .network import RoadNetwork
 
-_EMPTY2 = np.zeros((0, 0))
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform_point(gen, cum_len, length):  # pragma: no cover
+    """One point uniform over the network's length: (edge, s). One ``random()`` draw."""
+    g = gen.random() * cum_len[-1]
+    e = np.searchsorted(cum_len, g, side="right")
+    if e > cum_len.shape[0] - 1:
+        e = cum_len.shape[0] - 1
+    ss = g - (cum_len[e] - length[e])
+    return e, min(max(ss, 0.0), length[e])
 
 
 @numba.njit(cache=True)
-def _move(edge, s, v, noise, u_turn, dt, vmax, sigma_sqrt_dt, length, succ_ptr, succ, deg):  # pragma: no cover
-    """Road-graph motion of all particles in place (see :meth:`ParticleBank.predict`)."""
-    U, N = edge.shape
-    use_noise = noise.shape[0] > 0
-    for i in range(U):
-        for k in range(N):
-            vv = v[i, k]
-            if use_noise:
-                vv = abs(vv + noise[i, k] * sigma_sqrt_dt)  # reflect at 0
-                if vv > vmax:
-                    vv = 2.0 * vmax - vv  # reflect at v_max
-                vv = min(max(vv, 0.0), vmax)
-                v[i, k] = vv
-            e = edge[i, k]
-            ss = s[i, k] + vv * dt
-            u = u_turn[i, k]
-            while ss > length[e]:
-                ss -= length[e]
-                d = deg[e]
-                x = u * d
-                j = int(x)
-                if j >= d:
-                    j = d - 1
-                u = x - j
-                e = succ[succ_ptr[e] + j]
-            edge[i, k] = e
-            s[i, k] = ss
+def _prior_row(gen, i, edge, s, v, w, vmax, cum_len, length):  # pragma: no cover
+    """Row i to the uniform prior: ``random(N)`` positions, then ``random(N)`` speeds, weights 1/N."""
+    N = edge.shape[1]
+    for k in range(N):
+        e, ss = _uniform_point(gen, cum_len, length)
+        edge[i, k] = e
+        s[i, k] = ss
+    for k in range(N):
+        v[i, k] = gen.random() * vmax
+    for k in range(N):
+        w[i, k] = 1.0 / N
 
 
 @numba.njit(cache=True)
-def _systematic(rows, u0, w, edge, s, v):  # pragma: no cover
-    """Systematic resampling of the given rows in place: particle k of a row copies the first j whose
-    cumulative weight reaches (u0 + k) / N (a merge walk, equal to searchsorted on the cumsum)."""
-    N = w.shape[1]
-    idx = np.empty(N, dtype=np.int64)
-    e2 = np.empty(N, dtype=edge.dtype)
-    s2 = np.empty(N)
-    v2 = np.empty(N)
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        j = 0
-        c = w[i, 0]
-        for k in range(N):
-            target = (u0[r] + k) / N
-            while c < target and j < N - 1:
-                j += 1
-                c += w[i, j]
-            idx[k] = j
-        for k in range(N):
-            e2[k] = edge[i, idx[k]]
-            s2[k] = s[i, idx[k]]
-            v2[k] = v[i, idx[k]]
-        for k in range(N):
-            edge[i, k] = e2[k]
-            s[i, k] = s2[k]
-            v[i, k] = v2[k]
+def _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
+                 deg):  # pragma: no cover
+    """Road-graph motion of row i in place (see :meth:`ParticleBank.predict` for the draws).
+
+    ``who`` is scratch of N int64: first the particles past their edge's end, then the ones that re-appear.
+    """
+    N = edge.shape[1]
+    m = 0
+    noise = sigma_sqrt_dt > 0.0
+    for k in range(N):
+        vv = v[i, k]
+        if noise:
+            vv = abs(vv + gen.standard_normal() * sigma_sqrt_dt)  # reflect at 0
+            if vv > vmax:
+                vv = 2.0 * vmax - vv  # reflect at v_max
+            vv = min(max(vv, 0.0), vmax)
+            v[i, k] = vv
+        ss = s[i, k] + vv * dt
+        s[i, k] = ss
+        if ss > length[edge[i, k]]:
+            who[m] = k
+            m += 1
+    for r in range(m):  # particles past their edge's end: one uniform each, in particle order
+        k = who[r]
+        e = edge[i, k]
+        ss = s[i, k]
+        u = gen.random()
+        while ss > length[e]:
+            ss -= length[e]
+            d = deg[e]
+            x = u * d
+            j = int(x)
+            if j >= d:
+                j = d - 1
+            u = x - j  # the remainder is again uniform and independent of j: the next junction's
+            e = succ[succ_ptr[e] + j]
+        edge[i, k] = e
+        s[i, k] = ss
+    if refresh_p > 0.0:  # i.i.d. Bernoulli(p) per particle, by geometric gaps between the chosen ones
+        m = 0
+        k = -1
+        while True:
+            k += gen.geometric(refresh_p)
+            if k >= N:
+                break
+            who[m] = k
+            m += 1
+        for r in range(m):
+            e, ss = _uniform_point(gen, cum_len, length)
+            edge[i, who[r]] = e
+            s[i, who[r]] = ss
+        for r in range(m):
+            v[i, who[r]] = gen.random() * vmax
 
 
 @numba.njit(cache=True)
-def _observe(edge, s, w, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw, half_along,
-             half_across, lk_in, lk_out):  # pragma: no cover
-    """Multiply weights by the camera likelihood in place; returns each UAV's new weight sum."""
-    U, N = edge.shape
-    tot = np.zeros(U)
-    for i in range(U):
-        acc = 0.0
-        for k in range(N):
-            e = edge[i, k]
+def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw,
+                 sin_yaw, half_along, half_across, lk_in, lk_out):  # pragma: no cover
+    """Multiply row i's weights by the camera likelihood in place; returns their new sum.
+
+    Only particles on edges whose lookup-table box comes within the footprint's circumradius of its
+    centre are located (``near``, scratch of E booleans); the others are outside for certain.
+    """
+    N = edge.shape[1]
+    r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
+    for e in range(bbox.shape[0]):
+        gx = max(bbox[e, 0] - cx, 0.0, cx - bbox[e, 2])
+        gy = max(bbox[e, 1] - cy, 0.0, cy - bbox[e, 3])
+        near[e] = gx * gx + gy * gy <= r * r
+    acc = 0.0
+    for k in range(N):
+        e = edge[i, k]
+        inside = False
+        if near[e]:
             f = s[i, k] * lut_inv_step[e]
             j = int(f)
             if j > lut_last[e]:
@@ -117,18 +153,232 @@ def _observe(edge, s, w, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, 
             q = lut_ptr[e] + j
             x = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
             y = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
-            dx = x - cx[i]
-            dy = y - cy[i]
-            a = dx * cos_yaw[i] + dy * sin_yaw[i]
-            b = -dx * sin_yaw[i] + dy * cos_yaw[i]
-            if abs(a) <= half_along[i] and abs(b) <= half_across[i]:
-                ww = w[i, k] * lk_in[i]
-            else:
-                ww = w[i, k] * lk_out[i]
-            w[i, k] = ww
-            acc += ww
-        tot[i] = acc
+            dx = x - cx
+            dy = y - cy
+            a = dx * cos_yaw + dy * sin_yaw
+            b = -dx * sin_yaw + dy * cos_yaw
+            inside = abs(a) <= half_along and abs(b) <= half_across
+        ww = w[i, k] * (lk_in if inside else lk_out)
+        w[i, k] = ww
+        acc += ww
+    return acc
+
+
+@numba.njit(cache=True)
+def _observe(edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
+             half_along, half_across, lk_in, lk_out):  # pragma: no cover
+    """Multiply every row's weights by its camera likelihood in place; returns the new weight sums."""
+    U = edge.shape[0]
+    tot = np.zeros(U)
+    near = np.empty(bbox.shape[0], dtype=np.bool_)
+    for i in range(U):
+        tot[i] = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[i], cy[i],
+                              cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i])
     return tot
+
+
+@numba.njit(cache=True)
+def _systematic_row(i, u0, w, edge, s, v, idx, e2, s2, v2):  # pragma: no cover
+    """Systematic resampling of row i in place: particle k copies the first j whose cumulative weight
+    reaches (u0 + k) / N (a merge walk, equal to searchsorted on the cumsum)."""
+    N = w.shape[1]
+    j = 0
+    c = w[i, 0]
+    for k in range(N):
+        target = (u0 + k) / N
+        while c < target and j < N - 1:
+            j += 1
+            c += w[i, j]
+        idx[k] = j
+    for k in range(N):
+        e2[k] = edge[i, idx[k]]
+        s2[k] = s[i, idx[k]]
+        v2[k] = v[i, idx[k]]
+    for k in range(N):
+        edge[i, k] = e2[k]
+        s[i, k] = s2[k]
+        v[i, k] = v2[k]
+        w[i, k] = 1.0 / N
+
+
+@numba.njit(cache=True)
+def _systematic(rows, u0, w, edge, s, v):  # pragma: no cover
+    """Systematic resampling of the given rows in place (weights reset to 1/N)."""
+    N = w.shape[1]
+    idx = np.empty(N, dtype=np.int64)
+    e2 = np.empty(N, dtype=edge.dtype)
+    s2 = np.empty(N)
+    v2 = np.empty(N)
+    for r in range(rows.shape[0]):
+        _systematic_row(rows[r], u0[r], w, edge, s, v, idx, e2, s2, v2)
+
+
+@numba.njit(cache=True)
+def _scale_to_pmf(i, edge, w, fused, hist):  # pragma: no cover
+    """Scale row i's weights so each edge's particles sum to ``fused[e]`` (edges with no particle get
+    nothing), renormalise, and write the row's edge histogram into ``hist``. False if nothing is left."""
+    N = edge.shape[1]
+    E = fused.shape[0]
+    for e in range(E):
+        hist[e] = 0.0
+    for k in range(N):
+        hist[edge[i, k]] += w[i, k]
+    for e in range(E):
+        hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per edge
+    tot = 0.0
+    for k in range(N):
+        ww = w[i, k] * hist[edge[i, k]]
+        w[i, k] = ww
+        tot += ww
+    if not (tot > 0.0 and np.isfinite(tot)):
+        return False
+    for e in range(E):
+        hist[e] = 0.0
+    for k in range(N):
+        ww = w[i, k] / tot
+        w[i, k] = ww
+        hist[edge[i, k]] += ww
+    return True
+
+
+@numba.njit(cache=True)
+def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
+    """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which edges.
+
+    Fills ``victims[:moved]`` and ``new_e[:moved]`` and returns ``moved``. Victims are the particles
+    with the lowest weight after eq. 28, ties to the lower index, in index order; the first particle
+    of each occupied edge is never one of them. Draws nothing (numba's dispatch of a Generator
+    argument costs ~10 us, so the caller draws).
+    """
+    N = edge.shape[1]
+    E = fused.shape[0]
+    n_missing = 0
+    for e in range(E):
+        if own[e] <= 0 and fused[e] > 0:
+            n_missing += 1
+    moved = 0
+    if n_missing:
+        missing = np.empty(n_missing, dtype=np.int64)
+        m = 0
+        for e in range(E):
+            if own[e] <= 0 and fused[e] > 0:
+                missing[m] = e
+                m += 1
+        counts = np.empty(n_missing, dtype=np.int64)
+        for r in range(n_missing):
+            counts[r] = max(1, int(math.floor(fused[missing[r]] * N + 0.5)))
+        cap = N // 2
+        if counts.sum() > cap:  # too many empty edges to give each a particle: keep the heaviest ones
+            order = np.argsort(-fused[missing], kind="mergesort")
+            keep = np.zeros(n_missing, dtype=np.bool_)
+            c = 0
+            for r in range(n_missing):
+                c += counts[order[r]]
+                if c <= cap:
+                    keep[order[r]] = True
+            missing = missing[order[keep[order]]]
+            counts = counts[order[keep[order]]]
+        moved = int(counts.sum())
+        if moved:
+            post = np.empty(N)
+            for k in range(N):
+                e = edge[i, k]
+                post[k] = w[i, k] * fused[e] / (own[e] if own[e] > 0 else 1.0)
+            first = np.full(E, -1, dtype=np.int64)
+            for k in range(N):  # never empty an edge the fused pmf keeps: its first particle stays
+                e = edge[i, k]
+                if first[e] < 0:
+                    first[e] = k
+                    post[k] = np.inf
+            n_free = 0
+            for k in range(N):
+                if post[k] < np.inf:
+                    n_free += 1
+            moved = min(moved, n_free)
+        if moved:
+            thr = np.partition(post, moved - 1)[moved - 1]
+            n_below = 0
+            for k in range(N):
+                if post[k] < thr:
+                    n_below += 1
+            ties = moved - n_below  # particles at exactly the threshold that go too, lowest index first
+            m = 0
+            for k in range(N):
+                if post[k] < thr or (post[k] == thr and ties > 0):
+                    if post[k] == thr:
+                        ties -= 1
+                    victims[m] = k
+                    m += 1
+            m = 0
+            for r in range(missing.shape[0]):
+                for c in range(counts[r]):
+                    if m < moved:
+                        new_e[m] = missing[r]
+                        m += 1
+    return moved
+
+
+@numba.njit(cache=True)
+def _sum_sq(w):  # pragma: no cover
+    out = np.zeros(w.shape[0])
+    for i in range(w.shape[0]):
+        acc = 0.0
+        for k in range(w.shape[1]):
+            acc += w[i, k] * w[i, k]
+        out[i] = acc
+    return out
+
+
+@numba.njit(cache=True)
+def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
+             deg):  # pragma: no cover
+    for i in range(edge.shape[0]):
+        _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
+                     deg)
+
+
+@numba.njit(cache=True)
+def _frame(gen, edge, s, v, w, hist, resampled, collapsed, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
+           length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy,
+           cos_yaw, sin_yaw, half_along, half_across, lk_in, lk_out):  # pragma: no cover
+    """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`)."""
+    U, N = edge.shape
+    idx = np.empty(N, dtype=np.int64)
+    e2 = np.empty(N, dtype=edge.dtype)
+    s2 = np.empty(N)
+    v2 = np.empty(N)
+    near = np.empty(bbox.shape[0], dtype=np.bool_)
+    for i in range(U):
+        _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
+                     deg)
+        resampled[i] = False
+        collapsed[i] = False
+        done = False
+        if observe:
+            tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[i], cy[i],
+                               cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i])
+            if tot > 0.0 and np.isfinite(tot):
+                for e in range(hist.shape[1]):
+                    hist[i, e] = 0.0
+                sq = 0.0
+                for k in range(N):
+                    ww = w[i, k] / tot
+                    w[i, k] = ww
+                    sq += ww * ww
+                    hist[i, edge[i, k]] += ww
+                done = True
+                if 1.0 / sq < threshold * N:
+                    _systematic_row(i, gen.random(), w, edge, s, v, idx, e2, s2, v2)
+                    resampled[i] = True
+                    done = False
+            else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
+                _prior_row(gen, i, edge, s, v, w, vmax, cum_len, length)
+                collapsed[i] = True
+        if not done:
+            for e in range(hist.shape[1]):
+                hist[i, e] = 0.0
+            for k in range(N):
+                hist[i, edge[i, k]] += w[i, k]
 
 
 class ParticleBank:
@@ -165,6 +415,7 @@ class ParticleBank:
         self.w = np.full((self.U, self.N), 1.0 / self.N)
         self.resamples = np.zeros(self.U, dtype=np.int64)
         self.collapses = np.zeros(self.U, dtype=np.int64)
+        self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         self.uniform_prior()
 
     # ---------------------------------------------------------------- prior
@@ -191,30 +442,56 @@ class ParticleBank:
     def predict(self, dt: float) -> None:
         """Propagate every particle ``dt`` seconds with the road-graph motion model.
 
-        Random numbers, in this order: ``standard_normal((U, N))`` for the speeds (if σ > 0),
-        ``random((U, N))`` for the junction choices (one uniform per particle: when a particle crosses
-        several junctions in one frame the fractional remainder ``u·deg − j`` serves as the next
-        uniform, which is again uniform and independent of the choice ``j``), then, if
-        ``refresh_prob > 0``, ``binomial(U·N, p)`` particles chosen by
-        ``choice(U·N, k, replace=False)`` re-drawn uniformly (``random(k)`` position, ``random(k)``
-        speed).
+        Random numbers, row after row (UAV 0 first), each row in this order:
+        ``standard_normal(N)`` for the speeds (if σ > 0); one ``random()`` for each particle that
+        passed its edge's end, in particle order (when a particle crosses several junctions in one
+        frame the fractional remainder ``u·deg − j`` serves as the next uniform, which is again
+        uniform and independent of the choice ``j``); then, if ``refresh_prob > 0``, the particles that
+        re-appear: ``geometric(p)`` gaps between them (each particle independently with probability p;
+        the draw that passes the row's end is the last), ``random()`` for each one's position, then
+        ``random()`` for each one's speed.
         """
-        shape = self.v.shape
-        noise = self.rng.standard_normal(shape) if self.sigma > 0 else None
-        u_turn = self.rng.random(shape)
-        _move(self.edge, self.s, self.v, noise if noise is not None else _EMPTY2, u_turn, float(dt), self.vmax,
-              self.sigma * math.sqrt(dt) if noise is not None else 0.0, self.net.length, self._succ_ptr, self._succ,
-              self._deg)
-        if self.refresh_prob > 0:
-            total = self.U * self.N
-            k = int(self.rng.binomial(total, self.refresh_prob))
-            if k:
-                flat = self.rng.choice(total, size=k, replace=False)
-                ne, ns = self._uniform_positions(k)
-                rows, cols = np.divmod(flat, self.N)
-                self.edge[rows, cols] = ne
-                self.s[rows, cols] = ns
-                self.v[rows, cols] = self.rng.random(k) * self.vmax
+        _predict(self.rng, self.edge, self.s, self.v, self._who, float(dt), self.vmax, self._sigma_sqrt(dt),
+                 self.refresh_prob, self.net.length, self._cum_len, self._succ_ptr, self._succ, self._deg)
+
+    def _sigma_sqrt(self, dt: float) -> float:
+        return self.sigma * math.sqrt(dt) if self.sigma > 0 else 0.0
+
+    # ---------------------------------------------------------------- frame
+    def frame(self, dt: float, z: np.ndarray | None = None, uav_xy: np.ndarray | None = None,
+              yaw: np.ndarray | None = None, half_along=None, half_across=None, alpha: float = 0.0,
+              beta: float = 0.0) -> np.ndarray:
+        """One camera frame of every filter in one compiled pass; returns the edge pmfs ``(U, E)``.
+
+        Row after row: :meth:`predict` (``dt``), then, when ``z`` is given, the camera correction of
+        :meth:`observe` (with its collapse recovery) and systematic resampling when due (one
+        ``random()`` for the row), then the row's edge histogram (eq. 6). For one UAV it equals
+        ``predict``, ``observe``, ``resample_if_needed`` and ``histogram`` called in turn, draw for
+        draw; with several UAVs each row draws everything it needs before the next row starts.
+        Without ``z`` (camera off) the filters only predict.
+        """
+        U = self.U
+        hist = np.empty((U, self.net.n_edges))
+        resampled = np.zeros(U, dtype=np.bool_)
+        collapsed = np.zeros(U, dtype=np.bool_)
+        lut = self.net.lut
+        if z is None:
+            zero = np.zeros(U)
+            cams = (zero, zero, zero, zero, zero, zero, zero, zero)
+        else:
+            z1 = np.asarray(z) == 1
+            cams = (np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
+                    np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
+                    np.broadcast_to(np.asarray(half_along, dtype=np.float64), (U,)).copy(),
+                    np.broadcast_to(np.asarray(half_across, dtype=np.float64), (U,)).copy(),
+                    np.where(z1, 1.0 - beta, beta).astype(np.float64),
+                    np.where(z1, alpha, 1.0 - alpha).astype(np.float64))
+        _frame(self.rng, self.edge, self.s, self.v, self.w, hist, resampled, collapsed, self._who, float(dt),
+               self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
+               self._cum_len, self._succ_ptr, self._succ, self._deg, z is not None, self.net.lut_bbox, *lut, *cams)
+        self.resamples += resampled
+        self.collapses += collapsed
+        return hist
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:
@@ -233,7 +510,7 @@ class ParticleBank:
         lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
         lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
         net = self.net
-        tot = _observe(self.edge, self.s, self.w, *net.lut,
+        tot = _observe(self.edge, self.s, self.w, net.lut_bbox, *net.lut,
                        np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
                        np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
                        np.broadcast_to(np.asarray(half_along, dtype=np.float64), (self.U,)).copy(),
@@ -256,7 +533,8 @@ class ParticleBank:
         self.w /= tot[:, None]
 
     def n_eff(self) -> np.ndarray:
-        return 1.0 / np.sum(self.w * self.w, axis=1)
+        """1 / Σ w² per UAV (summed in particle order, as :meth:`frame` does)."""
+        return 1.0 / _sum_sq(self.w)
 
     def resample_if_needed(self) -> np.ndarray:
         """Systematic resampling of the UAVs whose N_eff < threshold · N; returns which resampled."""
@@ -280,65 +558,47 @@ class ParticleBank:
         return np.bincount(self.edge[i], weights=self.w[i], minlength=self.net.n_edges)
 
     # --------------------------------------------------------------- fusion
-    def apply_pmf(self, i: int, fused: np.ndarray, own: np.ndarray | None = None) -> int:
+    def apply_pmf(self, i: int, fused: np.ndarray, own: np.ndarray | None = None,
+                  out: np.ndarray | None = None) -> int:
         """Reweight UAV ``i``'s particles so its edge histogram equals ``fused`` (eq. 28).
 
         ``w_k ← w_k F(e_k) / E_w(i, e_k)``. Mass that ``fused`` puts on edges where UAV i has no
         particle would vanish under eq. 28, so particles are moved there (uniform along the edge):
         the lowest-weight particles are relocated, each new edge getting about ``F(e) N`` of them (at
         least one), and every edge's particles are finally scaled to sum to ``F(e)``. Returns the
-        number of particles relocated.
+        number of particles relocated; the row's new edge histogram is written into ``out`` if given.
         """
-        own = self.histogram_one(i) if own is None else own
-        e = self.edge[i]
-        missing = np.nonzero((own <= 0) & (fused > 0))[0]
-        moved = 0
-        if missing.size:
-            counts = np.maximum(1, np.floor(fused[missing] * self.N + 0.5)).astype(np.int64)
-            cap = self.N // 2
-            if counts.sum() > cap:
-                # too many empty edges to give each a particle: keep the heaviest ones
-                order = np.argsort(-fused[missing], kind="stable")
-                keep = order[np.cumsum(counts[order]) <= cap]
-                missing, counts = missing[keep], counts[keep]
-            moved = int(counts.sum())
-            if moved:
-                # relocate the lowest-weight particles (argpartition: O(N), deterministic)
-                post = self.w[i] * fused[e] / np.where(own[e] > 0, own[e], 1.0)
-                # never empty an edge the fused pmf keeps: its first particle stays
-                post[np.unique(e, return_index=True)[1]] = np.inf
-                moved = min(moved, int(np.isfinite(post).sum()))
-            if moved:
-                victims = np.argpartition(post, moved - 1)[:moved]
-                new_e = np.repeat(missing, counts)[:moved].astype(np.int32)
-                self.edge[i, victims] = new_e
-                self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
-                self.v[i, victims] = self.rng.random(moved) * self.vmax
-                self.w[i, victims] = 1.0
-                e = self.edge[i]
+        own = np.ascontiguousarray(self.histogram_one(i) if own is None else own, dtype=np.float64)
+        fused = np.ascontiguousarray(fused, dtype=np.float64)
+        hist = np.empty(self.net.n_edges) if out is None else out
+        victims = self._who
+        new_e = np.empty(self.N, dtype=self.edge.dtype)
+        moved = _relocation(i, self.edge, self.w, own, fused, victims, new_e)
+        if moved:
+            victims, new_e = victims[:moved], new_e[:moved]
+            self.edge[i, victims] = new_e
+            self.w[i, victims] = 1.0
+            self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
+            self.v[i, victims] = self.rng.random(moved) * self.vmax
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
-        cur = np.bincount(e, weights=self.w[i], minlength=self.net.n_edges)
-        ratio = np.where(cur > 0, fused / np.where(cur > 0, cur, 1.0), 0.0)
-        w = self.w[i] * ratio[e]
-        tot = w.sum()
-        if not tot > 0 or not np.isfinite(tot):
+        if not _scale_to_pmf(i, self.edge, self.w, fused, hist):  # nothing left: start afresh
             self.collapses[i] += 1
             self.uniform_prior(i)
-            return moved
-        self.w[i] = w / tot
+            hist[:] = self.histogram_one(i)
         return moved
 
 
-def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the filter kernels on tiny inputs; draws no random numbers."""
-    e = np.zeros((1, 1), dtype=np.int32)
-    s = np.zeros((1, 1))
-    v = np.zeros((1, 1))
-    w = np.ones((1, 1))
+def compile_kernels(net: RoadNetwork) -> None:
+    """Compile (or load from numba's cache) the filter kernels on a two-particle bank over ``net``;
+    draws nothing from any generator the caller owns."""
+    bank = ParticleBank(net, 1, 2, max_speed_mps=1.0, refresh_prob=0.5, rng=np.random.default_rng(0))
     one = np.ones(1)
-    ptr = np.array([0, 2], dtype=np.int64)
-    _move(e, s, v, np.zeros((1, 1)), np.zeros((1, 1)), 0.0, 1.0, 0.0, one, ptr[:2] * 0 + np.array([0, 1]),
-          np.zeros(1, dtype=np.int32), np.ones(1, dtype=np.int64))
-    _observe(e, s, w, ptr, one, np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros(1), np.zeros(1),
-             one, np.zeros(1), one, one, one, one)
-    _systematic(np.zeros(1, dtype=np.int64), np.zeros(1), w, e, s, v)
+    bank.frame(0.1, np.zeros(1, dtype=np.int8), np.zeros((1, 2)), np.zeros(1), one, one, 0.1, 0.1)
+    bank.frame(0.1)
+    bank.predict(0.1)
+    bank.observe(np.zeros(1, dtype=np.int8), np.zeros((1, 2)), np.zeros(1), one, one, 0.1, 0.1)
+    bank.resample_if_needed()
+    bank.w[:] = [[1.0, 0.0]]
+    bank.resample_if_needed()
+    own = bank.histogram_one(0)
+    bank.apply_pmf(0, np.full(net.n_edges, 1.0 / net.n_edges), own, np.empty(net.n_edges))

@@ -11,6 +11,9 @@ receiver needs.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 
@@ -43,6 +46,32 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     if total <= 0:
         return np.zeros_like(l)
     return l / total
+
+
+@numba.njit(cache=True)
+def _fold(p, qs, out):  # pragma: no cover
+    E = p.shape[0]
+    for e in range(E):
+        out[e] = p[e]
+    for m in range(qs.shape[0]):
+        total = 0.0
+        for e in range(E):
+            a = math.sqrt(out[e]) + math.sqrt(qs[m, e])
+            out[e] = a * a
+            total += out[e]
+        for e in range(E):
+            out[e] = out[e] / total if total > 0 else 0.0
+    return out
+
+
+def fuse_sequence(p: np.ndarray, qs: np.ndarray) -> np.ndarray:
+    """``fuse(... fuse(fuse(p, qs[0]), qs[1]) ..., qs[-1])``: eq. 27 with each row of ``qs`` in turn,
+    in one compiled pass (what a receiver does with its messages, in sender order)."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    qs = np.ascontiguousarray(qs, dtype=np.float64)
+    if qs.ndim != 2 or qs.shape[1] != p.shape[0]:
+        raise ValueError(f"qs must be (m, {p.shape[0]}), got {qs.shape}")
+    return _fold(p, qs, np.empty_like(p))
 
 
 def fuse_all(pmfs) -> np.ndarray:

@@ -108,6 +108,26 @@ class RoadNetwork:
         return PositionTable(ptr=ptr, inv_step=(n_per - 1) / np.maximum(self.length, 1e-12), last=n_per - 2,
                              x=x, y=y)
 
+    @cached_property
+    def lut_bbox(self) -> np.ndarray:
+        """``(E, 4)`` float64: (xmin, ymin, xmax, ymax) of each edge's lookup-table samples.
+
+        Every point :meth:`positions` returns lies in its edge's box (it interpolates between two
+        samples), so a footprint far from a box cannot contain any particle of that edge.
+        """
+        lut = self.lut
+        seg = np.repeat(np.arange(self.n_edges), np.diff(lut.ptr))
+        out = np.empty((self.n_edges, 4))
+        out[:, 0] = np.full(self.n_edges, np.inf)
+        out[:, 1] = np.inf
+        out[:, 2] = -np.inf
+        out[:, 3] = -np.inf
+        np.minimum.at(out[:, 0], seg, lut.x)
+        np.minimum.at(out[:, 1], seg, lut.y)
+        np.maximum.at(out[:, 2], seg, lut.x)
+        np.maximum.at(out[:, 3], seg, lut.y)
+        return out
+
     # ----------------------------------------------------------------- sizes
     @property
     def n_edges(self) -> int:

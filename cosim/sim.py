@@ -34,7 +34,7 @@ from . import __version__
 from .comms import Radio
 from .errors import UserError
 from .filter import ParticleBank
-from .fusion import disagreement, entropy, fuse, fuse_all
+from .fusion import disagreement, entropy, fuse_all, fuse_sequence
 from .network import RoadNetwork, load_network
 from .scenario import Scenario, check_sandbox, load_scenario
 from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
@@ -204,7 +204,7 @@ class _Trial:
     def _setup(self) -> None:
         from . import filter as filter_mod, uav as uav_mod
 
-        filter_mod.compile_kernels()  # JIT (first run after install) counts as start-up, not loop time
+        filter_mod.compile_kernels(self.net)  # JIT (first run after install) counts as start-up, not loop time
         uav_mod.compile_kernels()
         sc, net = self.sc, self.net
         U = sc.agents.count
@@ -279,15 +279,11 @@ class _Trial:
         self.detections += z
         self.false_positives += (z == 1) & ~inside_t
         if self.bank is not None and sc.camera.enabled:
-            bank = self.bank
-            bank.predict(frame_dt)
             along, across = footprint_half_sizes(team.xyz[:, 2], self.cameras.fov_deg)
-            bank.observe(z, team.xy, team.yaw, along, across, self.cameras.alpha, self.cameras.beta)
-            bank.resample_if_needed()
-            self.pmf = bank.histogram()
+            self.pmf = self.bank.frame(frame_dt, z, team.xy, team.yaw, along, across, self.cameras.alpha,
+                                       self.cameras.beta)
         elif self.bank is not None:
-            self.bank.predict(frame_dt)
-            self.pmf = self.bank.histogram()
+            self.pmf = self.bank.frame(frame_dt)
         if self.pmf is not None and self.localized is None:
             if (self.pmf[:, self.pose.edge] >= 0.5).any():
                 self.localized = t
@@ -305,26 +301,20 @@ class _Trial:
         if self.bank is None:
             return
         inbox = self.radio.exchange(self.team.xyz, self.pmf)
-        changed = False
         for i, msgs in enumerate(inbox):
             if not msgs:
                 continue
             if self.sc.comms.fusion == "joint":
                 fused = fuse_all([self.pmf[i]] + [m.dense(self.net.n_edges) for m in msgs])
             else:  # "sequential": eq. 27 with each message in sender-id order
-                fused = self.pmf[i]
-                for m in msgs:
-                    fused = fuse(fused, m.dense(self.net.n_edges))
-            self.bank.apply_pmf(i, fused, self.pmf[i])
+                fused = fuse_sequence(self.pmf[i], np.stack([m.dense(self.net.n_edges) for m in msgs]))
+            self.bank.apply_pmf(i, fused, self.pmf[i], out=self.pmf[i])  # the row's new histogram
             self.fusions[i] += len(msgs)
-            changed = True
             if self.recorder is not None:
                 partners = tuple(m.sender for m in msgs)
                 if partners != self._partners_logged.get(i):  # log when the set of partners changes
                     self._partners_logged[i] = partners
                     self.recorder.log_event(t, f"UAV {i}: fusing with UAV {', '.join(map(str, partners))}")
-        if changed:
-            self.pmf = self.bank.histogram()
 
     def _log(self, tick: int, t: float, periods: dict[str, int]) -> None:
         rec, team = self.recorder, self.team

@@ -191,3 +191,24 @@ def test_apply_pmf_never_empties_an_edge_the_fused_pmf_keeps(lab_net):
     moved = bank.apply_pmf(0, fused, own)
     assert moved == 1000  # half the particles: the most that may move
     np.testing.assert_allclose(bank.histogram_one(0), fused, atol=1e-12)
+
+
+def test_apply_pmf_writes_the_new_histogram_and_keeps_the_heaviest_empty_edges(lab_net):
+    """With more empty edges than N/2 particles can fill, the heaviest fused edges get particles first;
+    ``out`` receives the row's new histogram (what the run loop keeps as the UAV's pmf)."""
+    N = 60
+    bank = make_bank(lab_net, U=1, N=N, seed=3)
+    bank.edge[0] = 0  # every particle on edge 0
+    bank.w[0] = 1.0 / N
+    own = bank.histogram_one(0)
+    fused = np.random.default_rng(1).random(lab_net.n_edges) + np.arange(lab_net.n_edges) * 0.05
+    fused /= fused.sum()
+    out = np.full(lab_net.n_edges, np.nan)
+    moved = bank.apply_pmf(0, fused, own, out=out)
+    assert moved == N // 2  # capped: half the particles move, the other half keep edge 0's mass
+    np.testing.assert_array_equal(out, bank.histogram_one(0))
+    got = np.nonzero(out[1:] > 0)[0] + 1
+    heaviest = np.argsort(-fused[1:], kind="stable")[: got.size] + 1
+    assert set(got) == set(heaviest)  # the edges that received particles are the heaviest ones
+    np.testing.assert_allclose(out.sum(), 1.0, rtol=1e-12)
+    assert_on_graph(bank, lab_net)

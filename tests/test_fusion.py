@@ -109,3 +109,20 @@ def test_fuse_all_minimises_the_sum_of_squared_hellinger(seed):
         assert sum(hellinger2(p, q) for p in ps) >= best - 1e-12
     # order does not matter, unlike folding eq. 13 message by message
     np.testing.assert_allclose(fuse_all(ps[::-1]), r, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fuse_sequence_folds_eq13_in_order(seed):
+    from cosim.fusion import fuse_sequence
+
+    rng = np.random.default_rng(seed)
+    p = rng.random(50) * (rng.random(50) < 0.7)
+    p /= p.sum()
+    qs = rng.random((3, 50)) * (rng.random((3, 50)) < 0.5)
+    qs /= qs.sum(axis=1, keepdims=True)
+    ref = p
+    for q in qs:
+        ref = fuse(ref, q)
+    np.testing.assert_allclose(fuse_sequence(p, qs), ref, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(fuse_sequence(p, qs[::-1]), ref)  # the order matters
+    np.testing.assert_array_equal(fuse_sequence(np.zeros(4), np.zeros((2, 4))), np.zeros(4))

@@ -3,13 +3,12 @@
 Both consume their generators in the same order (see the reference's docstring), so from the same
 state and two ``default_rng(seed)`` they must give the same particles and edge histograms:
 
-* U = 1 with the full model (speed noise, refresh, resampling): identical, frame after frame;
+* U = 1 with the full model (speed noise, refresh, resampling): identical, frame after frame, both
+  for the bank's one-pass ``frame`` (what the run loop calls) and for its separate stages;
 * U = 1 with long frames (several junctions per particle per frame): identical;
-* U = 4 (batched): identical when speed_noise = 0 and refresh = 0; the reference filters are
-  stepped stage by stage in UAV order, which is the order in which the bank draws for its rows.
-
-The bank is corrected the way the run loop does it (``ParticleBank.observe`` when it exists, else
-``update(likelihood(in_footprint(positions())))``). Its positions may come from a lookup table that
+* U = 4 (batched ``frame``) with the full model: identical to four reference filters sharing one
+  stream, each making its whole frame before the next, which is the order of the bank's rows.
+ Its positions may come from a lookup table that
 cuts polyline corners by < LUT_STEP_M / 2, the reference's from the exact polylines; with these
 seeds no particle sits that close to a footprint border at a corner, so the decisions agree.
 """
@@ -45,21 +44,18 @@ def _poses(net, U, frames, seed):
     return xy, yaw, z
 
 
-def _bank_frame(bank, cams, dt, z, xy, yaw):
+def _bank_frame(bank, cams, dt, z, xy, yaw, one_pass=True):
+    along, across = footprint_half_sizes(np.full(bank.U, ALT), FOV)
+    if one_pass:
+        return bank.frame(dt, z, xy, yaw, along, across, cams.alpha, cams.beta)
     bank.predict(dt)
-    alts = np.full(bank.U, ALT)
-    if hasattr(bank, "observe"):
-        along, across = footprint_half_sizes(alts, FOV)
-        bank.observe(z, xy, yaw, along, across, cams.alpha, cams.beta)
-    else:
-        inside = in_footprint(bank.positions(), xy, yaw, alts, FOV)
-        bank.update(cams.likelihood(z, inside))
+    bank.observe(z, xy, yaw, along, across, cams.alpha, cams.beta)
     bank.resample_if_needed()
     return bank.histogram()
 
 
-@pytest.mark.parametrize("dt", [0.25, 9.0])
-def test_single_uav_full_model_identical(lab_net, dt):
+@pytest.mark.parametrize("dt,one_pass", [(0.25, True), (0.25, False), (9.0, True)])
+def test_single_uav_full_model_identical(lab_net, dt, one_pass):
     N, frames = 4000, 60
     bank = ParticleBank(lab_net, 1, N, max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.002,
                         rng=np.random.default_rng(11))
@@ -71,7 +67,7 @@ def test_single_uav_full_model_identical(lab_net, dt):
     cams = Cameras(ALPHA, BETA, FOV, np.random.default_rng(0))
     xy, yaw, z = _poses(lab_net, 1, frames, 5)
     for f in range(frames):
-        h_bank = _bank_frame(bank, cams, dt, z[f], xy[f], yaw[f])[0]
+        h_bank = _bank_frame(bank, cams, dt, z[f], xy[f], yaw[f], one_pass)[0]
         h_ref = ref.step(dt, int(z[f, 0]), xy[f, 0], float(yaw[f, 0]), ALT, alpha=ALPHA, beta=BETA, fov_deg=FOV)
         np.testing.assert_array_equal(bank.edge[0], ref.edge, err_msg=f"frame {f}")
         np.testing.assert_allclose(bank.s[0], ref.s, rtol=0, atol=1e-9, err_msg=f"frame {f}")
@@ -101,7 +97,7 @@ def test_positions_and_footprint_match_cosim(lab_net):
 
 def test_batched_bank_matches_per_uav_reference(lab_net):
     U, N, frames, dt, vmax = 4, 4000, 40, 0.25, 8.0
-    bank = ParticleBank(lab_net, U, N, max_speed_mps=vmax, speed_noise_mps=0.0, refresh_prob=0.0,
+    bank = ParticleBank(lab_net, U, N, max_speed_mps=vmax, speed_noise_mps=1.0, refresh_prob=0.002,
                         rng=np.random.default_rng(21))
     stream = np.random.default_rng(21)
     stream.random((U, N))  # the bank's prior draws (positions, then speeds), so the streams line up
@@ -111,19 +107,29 @@ def test_batched_bank_matches_per_uav_reference(lab_net):
     xy, yaw, z = _poses(lab_net, U, frames, 9)
     for f in range(frames):
         h_bank = _bank_frame(bank, cams, dt, z[f], xy[f], yaw[f])
-        for r in refs:
-            r.predict(dt)
-        for i, r in enumerate(refs):
-            inside = r.in_footprint(r.positions(), xy[f, i], float(yaw[f, i]), ALT, FOV)
-            r.update(r.likelihood(int(z[f, i]), inside, ALPHA, BETA))
-        for r in refs:
-            r.resample_if_needed()
-        for i, r in enumerate(refs):
+        for i, r in enumerate(refs):  # one UAV after the other, each its whole frame
+            h_ref = r.step(dt, int(z[f, i]), xy[f, i], float(yaw[f, i]), ALT, alpha=ALPHA, beta=BETA, fov_deg=FOV)
             np.testing.assert_array_equal(bank.edge[i], r.edge, err_msg=f"frame {f} UAV {i}")
-            np.testing.assert_allclose(h_bank[i], r.histogram(), rtol=0, atol=1e-12,
-                                       err_msg=f"frame {f} UAV {i}")
+            np.testing.assert_allclose(bank.v[i], r.v, rtol=0, atol=1e-12, err_msg=f"frame {f} UAV {i}")
+            np.testing.assert_allclose(h_bank[i], h_ref, rtol=0, atol=1e-12, err_msg=f"frame {f} UAV {i}")
     assert np.array_equal(bank.resamples, [r.resamples for r in refs])
     assert bank.resamples.sum() > 0
+
+
+def test_one_pass_frame_equals_the_stages_for_one_uav(lab_net):
+    """frame() is predict + observe + resample_if_needed + histogram, draw for draw (U = 1)."""
+    kw = dict(max_speed_mps=8.0, speed_noise_mps=1.0, refresh_prob=0.01, rng=None)
+    a = ParticleBank(lab_net, 1, 3000, **{**kw, "rng": np.random.default_rng(2)})
+    b = ParticleBank(lab_net, 1, 3000, **{**kw, "rng": np.random.default_rng(2)})
+    cams = Cameras(ALPHA, BETA, FOV, np.random.default_rng(0))
+    xy, yaw, z = _poses(lab_net, 1, 30, 4)
+    for f in range(30):
+        ha = _bank_frame(a, cams, 0.5, z[f], xy[f], yaw[f], one_pass=True)
+        hb = _bank_frame(b, cams, 0.5, z[f], xy[f], yaw[f], one_pass=False)
+        np.testing.assert_array_equal(ha, hb)
+        np.testing.assert_array_equal(a.w, b.w)
+        np.testing.assert_array_equal(a.s, b.s)
+    assert a.resamples[0] == b.resamples[0] > 0
 
 
 @pytest.mark.parametrize("z", [0, 1])

@@ -124,7 +124,7 @@ def _poses(net, U, frames, seed):
 # ============================================================ 1-2. filter step
 def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[float | None, float | None, dict]:
     from cosim.filter import ParticleBank
-    from cosim.sensing import Cameras, footprint_half_sizes, in_footprint
+    from cosim.sensing import footprint_half_sizes
 
     net = get_net(name)
     if net is None:
@@ -134,21 +134,14 @@ def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[flo
     total = warmup + repeats * frames
     xy, yaw, z = _poses(net, U, total, 1)
     alts = np.full(U, alt)
-    cams = Cameras(alpha, beta, fov, np.random.default_rng(0))
     kw = dict(max_speed_mps=vmax, speed_noise_mps=1.0, refresh_prob=0.002, resample_threshold=0.5)
 
     bank = ParticleBank(net, U, N, rng=np.random.default_rng(7), **kw)
 
+    along, across = footprint_half_sizes(alts, fov)
+
     def bank_frame(f):  # as cosim.sim._Trial._camera_frame does it
-        bank.predict(dt)
-        if hasattr(bank, "observe"):
-            along, across = footprint_half_sizes(alts, fov)
-            bank.observe(z[f], xy[f], yaw[f], along, across, alpha, beta)
-        else:
-            inside = in_footprint(bank.positions(), xy[f], yaw[f], alts, fov)
-            bank.update(cams.likelihood(z[f], inside))
-        bank.resample_if_needed()
-        return bank.histogram()
+        return bank.frame(dt, z[f], xy[f], yaw[f], along, across, alpha, beta)
 
     refs = [ReferenceFilter(net, N, rng=np.random.default_rng(100 + i), **kw) for i in range(U)]
 

@@ -9,21 +9,20 @@ What "plain" means here: straightforward vectorised numpy over the N particles o
 at a time, no batching across UAVs, no compiled code, nothing cached beyond what the model needs.
 It does not call ParticleBank, ``RoadNetwork.positions`` or :mod:`cosim.sensing`, so it checks them.
 
-Random numbers: it draws from its generator in exactly the order ParticleBank does for U = 1:
+Random numbers: it draws from its generator in exactly the order ParticleBank does for one row:
 
 * prior: ``random(N)`` (position along the network), ``random(N)`` (speed);
-* predict: ``standard_normal(N)`` (if sigma > 0), ``random(N)`` (one junction uniform per particle;
-  a particle that crosses several junctions in one frame reuses the remainder ``u deg - j``), then,
-  if refresh_prob > 0, ``binomial(N, p)`` = k, ``choice(N, k, replace=False)`` (who jumps),
-  ``random(k)`` (where), ``random(k)`` (speed);
+* predict: ``standard_normal(N)`` (if sigma > 0), then one ``random()`` for each particle that passed
+  its edge's end, in particle order (a particle that crosses several junctions in one frame reuses
+  the remainder ``u deg - j``), then, if refresh_prob > 0, ``geometric(p)`` gaps between the
+  particles that jump (until one passes N), ``random(k)`` (where), ``random(k)`` (speed);
 * update: nothing, except a collapse, which re-draws the prior;
-* resampling: ``random(1)``.
+* resampling: ``random()``.
 
-So a ParticleBank with U = 1 and a ReferenceFilter started from the same state with two
-``np.random.default_rng(seed)`` give the same particles and histograms. With U > 1 the bank draws
-each stage for all UAVs at once; the streams still line up when sigma = 0 and refresh_prob = 0 and
-the reference filters are stepped stage by stage (all predicts, then all updates, then all
-resamplings) — see ``tests/test_reference_filter.py``.
+So a ParticleBank and reference filters started from the same state give the same particles and
+histograms: with one UAV, from two ``np.random.default_rng(seed)``; with U UAVs, from one shared
+stream when reference filter i makes its whole frame (``step``) before filter i + 1, which is the
+order in which ``ParticleBank.frame`` treats its rows.
 
 Positions: the reference interpolates on the exact polylines; ``RoadNetwork.positions`` may use a
 lookup table that cuts polyline corners by less than its sample step / 2 (exact on straight parts).
@@ -105,8 +104,9 @@ class ReferenceFilter:
             self.v = np.clip(v, 0.0, self.vmax)
         s = self.s + self.v * dt
         e = self.edge.copy()
-        u = self.rng.random(self.N)  # one junction uniform per particle
         past = np.nonzero(s > self.length[e])[0]
+        u = np.empty(self.N)
+        u[past] = self.rng.random(past.size)  # one junction uniform per particle that reaches a junction
         while past.size:  # carry the overshoot onto a uniformly chosen successor, as often as needed
             ep = e[past]
             s[past] -= self.length[ep]
@@ -119,11 +119,16 @@ class ReferenceFilter:
         self.s = s
         self.edge = e
         if self.refresh_prob > 0:
-            k = int(self.rng.binomial(self.N, self.refresh_prob))
-            if k:
-                who = self.rng.choice(self.N, size=k, replace=False)
-                self.edge[who], self.s[who] = self.uniform_points(k)
-                self.v[who] = self.rng.random(k) * self.vmax
+            # each particle jumps with probability p: geometric gaps between the ones that do
+            who = []
+            k = int(self.rng.geometric(self.refresh_prob)) - 1
+            while k < self.N:
+                who.append(k)
+                k += int(self.rng.geometric(self.refresh_prob))
+            if who:
+                who = np.asarray(who)
+                self.edge[who], self.s[who] = self.uniform_points(who.size)
+                self.v[who] = self.rng.random(who.size) * self.vmax
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:
@@ -171,7 +176,7 @@ class ReferenceFilter:
             return False
         cw = np.cumsum(self.w)
         cw[-1] = 1.0
-        u = (self.rng.random(1) + np.arange(self.N)) / self.N
+        u = (self.rng.random() + np.arange(self.N)) / self.N
         idx = np.clip(np.searchsorted(cw, u, side="left"), 0, self.N - 1)
         self.edge = self.edge[idx]
         self.s = self.s[idx]
