@@ -69,29 +69,33 @@ class Radio:
         i, j = np.nonzero(np.triu(m, 1))
         return list(zip(i.tolist(), j.tolist()))
 
-    def exchange(self, xyz: np.ndarray, pmfs: np.ndarray) -> list[list[Message]]:
-        """Broadcast every UAV's pmf snapshot; returns, per receiver, its messages in sender order."""
+    def deliver(self, xyz: np.ndarray, pmfs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One comms tick: every UAV broadcasts its pmf snapshot; returns ``(delivered, payload)``.
+
+        ``delivered[j, i]`` is True when UAV i received UAV j's message; ``payload`` ``(U, E)``
+        float32 is what the messages carry (each sender's pmf rounded to float32; a message holds its
+        sender's non-zero bins). Updates the accounting.
+        """
         reach = in_range(xyz[:, :2], self.radius_m)
-        inbox: list[list[Message]] = [[] for _ in range(self.U)]
+        payload = pmfs.astype(np.float32)
         if not reach.any():
-            return inbox
+            return reach, payload
+        delivered = reach
         if self.loss_prob > 0:
-            lost = self.rng.random((self.U, self.U)) < self.loss_prob
-        else:
-            lost = None
-        occupied = pmfs > 0
-        mass32 = pmfs.astype(np.float32)
-        for j in range(self.U):
-            receivers = np.flatnonzero(reach[j])
-            if receivers.size == 0:
-                continue
-            nz = np.flatnonzero(occupied[j]).astype(np.int32)
-            msg = Message(j, nz, mass32[j, nz], xyz[j].copy())
-            self.messages_sent[j] += receivers.size
-            self.bytes_sent[j] += receivers.size * msg.nbytes
-            for i in receivers:
-                if lost is not None and lost[j, i]:
-                    continue
+            delivered = reach & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
+        fan_out = reach.sum(axis=1)
+        self.messages_sent += fan_out
+        self.bytes_sent += fan_out * (HEADER_BYTES + 8 * np.count_nonzero(pmfs > 0, axis=1))
+        self.received += delivered.sum(axis=0)
+        return delivered, payload
+
+    def exchange(self, xyz: np.ndarray, pmfs: np.ndarray) -> list[list[Message]]:
+        """:meth:`deliver` as messages: per receiver, the messages it got, in sender order."""
+        delivered, payload = self.deliver(xyz, pmfs)
+        inbox: list[list[Message]] = [[] for _ in range(self.U)]
+        for j in np.flatnonzero(delivered.any(axis=1)):
+            nz = np.flatnonzero(pmfs[j] > 0).astype(np.int32)
+            msg = Message(int(j), nz, payload[j, nz], xyz[j].copy())
+            for i in np.flatnonzero(delivered[j]):
                 inbox[i].append(msg)
-                self.received[i] += 1
         return inbox

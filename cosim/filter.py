@@ -37,6 +37,8 @@ import numpy as np
 
 from .network import RoadNetwork
 
+_EMPTY = np.zeros(0)
+
 
 
 @numba.njit(cache=True, inline="always")
@@ -214,15 +216,21 @@ def _systematic(rows, u0, w, edge, s, v):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _scale_to_pmf(i, edge, w, fused, hist):  # pragma: no cover
+def _scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
     """Scale row i's weights so each edge's particles sum to ``fused[e]`` (edges with no particle get
-    nothing), renormalise, and write the row's edge histogram into ``hist``. False if nothing is left."""
+    nothing), renormalise, and write the row's edge histogram into ``hist``. False if nothing is left.
+
+    ``own`` is the row's current histogram, or empty to count it here."""
     N = edge.shape[1]
     E = fused.shape[0]
-    for e in range(E):
-        hist[e] = 0.0
-    for k in range(N):
-        hist[edge[i, k]] += w[i, k]
+    if own.shape[0] == E:
+        for e in range(E):
+            hist[e] = own[e]
+    else:
+        for e in range(E):
+            hist[e] = 0.0
+        for k in range(N):
+            hist[edge[i, k]] += w[i, k]
     for e in range(E):
         hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per edge
     tot = 0.0
@@ -562,7 +570,8 @@ class ParticleBank:
                   out: np.ndarray | None = None) -> int:
         """Reweight UAV ``i``'s particles so its edge histogram equals ``fused`` (eq. 28).
 
-        ``w_k ← w_k F(e_k) / E_w(i, e_k)``. Mass that ``fused`` puts on edges where UAV i has no
+        ``w_k ← w_k F(e_k) / E_w(i, e_k)``, with ``own`` = E_w(i, ·), the row's current histogram
+        (:meth:`histogram_one` if not given). Mass that ``fused`` puts on edges where UAV i has no
         particle would vanish under eq. 28, so particles are moved there (uniform along the edge):
         the lowest-weight particles are relocated, each new edge getting about ``F(e) N`` of them (at
         least one), and every edge's particles are finally scaled to sum to ``F(e)``. Returns the
@@ -581,7 +590,8 @@ class ParticleBank:
             self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
             self.v[i, victims] = self.rng.random(moved) * self.vmax
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
-        if not _scale_to_pmf(i, self.edge, self.w, fused, hist):  # nothing left: start afresh
+        # (the histogram passed in is the row's when no particle moved)
+        if not _scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
             self.collapses[i] += 1
             self.uniform_prior(i)
             hist[:] = self.histogram_one(i)

@@ -74,6 +74,59 @@ def fuse_sequence(p: np.ndarray, qs: np.ndarray) -> np.ndarray:
     return _fold(p, qs, np.empty_like(p))
 
 
+@numba.njit(cache=True)
+def _fuse_inboxes(pmfs, payload, delivered, joint, out):  # pragma: no cover
+    U, E = pmfs.shape
+    got = np.zeros(U, dtype=np.bool_)
+    acc = np.empty(E)
+    for i in range(U):
+        for e in range(E):
+            out[i, e] = pmfs[i, e]
+        if joint:
+            for e in range(E):
+                acc[e] = math.sqrt(pmfs[i, e])
+        for j in range(U):
+            if not delivered[j, i]:
+                continue
+            got[i] = True
+            if joint:
+                for e in range(E):
+                    acc[e] += math.sqrt(np.float64(payload[j, e]))
+            else:
+                total = 0.0
+                for e in range(E):
+                    a = math.sqrt(out[i, e]) + math.sqrt(np.float64(payload[j, e]))
+                    out[i, e] = a * a
+                    total += out[i, e]
+                for e in range(E):
+                    out[i, e] = out[i, e] / total if total > 0 else 0.0
+        if joint and got[i]:
+            total = 0.0
+            for e in range(E):
+                out[i, e] = acc[e] * acc[e]
+                total += out[i, e]
+            for e in range(E):
+                out[i, e] = out[i, e] / total if total > 0 else 0.0
+    return got
+
+
+def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
+                 joint: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Every receiver's fused pmf after a comms tick, in one compiled pass.
+
+    ``pmfs (U, E)`` are the receivers' own pmfs, ``payload (U, E)`` the messages' pmfs (by sender),
+    ``delivered[j, i]`` whether i got j's message. Sequential (default): receiver i folds eq. 27 over
+    its messages in sender-id order (:func:`fuse_sequence`); joint: :func:`fuse_all` of its own pmf
+    and all its messages. Returns ``(fused (U, E), got (U,))``; rows of UAVs that got nothing are
+    their own pmf.
+    """
+    pmfs = np.ascontiguousarray(pmfs, dtype=np.float64)
+    out = np.empty_like(pmfs)
+    got = _fuse_inboxes(pmfs, np.ascontiguousarray(payload), np.ascontiguousarray(delivered, dtype=np.bool_),
+                        bool(joint), out)
+    return out, got
+
+
 def fuse_all(pmfs) -> np.ndarray:
     """r ∝ (Σ_j sqrt p_j)²: the minimiser of Σ_j H²(p_j, r) over several pmfs at once.
 

@@ -1,6 +1,8 @@
 """The run loop: one search trial, SUMO and the UAV controller in lockstep on one clock.
 
-Per tick of ``sim.dt`` (the paper's Fig. 2, for every agent at once):
+Per tick of ``sim.dt`` (the paper's Fig. 2, for every agent at once; ticks between two events that
+read the target's pose are run in one SUMO call and one UAV kernel call, which integrates each of
+them the same way):
 
 1. SUMO moves the target one step (:mod:`cosim.traffic`).
 2. The UAVs fly along their paths (:mod:`cosim.uav`); a UAV that finished an edge gets a new path
@@ -34,7 +36,7 @@ from . import __version__
 from .comms import Radio
 from .errors import UserError
 from .filter import ParticleBank
-from .fusion import disagreement, entropy, fuse_all, fuse_sequence
+from .fusion import disagreement, entropy, fuse_inboxes
 from .network import RoadNetwork, load_network
 from .scenario import Scenario, check_sandbox, load_scenario
 from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
@@ -42,6 +44,7 @@ from .traffic import Traffic, sumo_version
 from .uav import UAVTeam
 
 STATUSES = ("captured", "censored", "interrupted", "failed", "timeout")
+PROGRESS_TICKS = 1024  # ticks between progress reports and trial-timeout checks
 
 
 def versions() -> dict[str, str]:
@@ -300,18 +303,17 @@ class _Trial:
     def _comms(self, t: float) -> None:
         if self.bank is None:
             return
-        inbox = self.radio.exchange(self.team.xyz, self.pmf)
-        for i, msgs in enumerate(inbox):
-            if not msgs:
-                continue
-            if self.sc.comms.fusion == "joint":
-                fused = fuse_all([self.pmf[i]] + [m.dense(self.net.n_edges) for m in msgs])
-            else:  # "sequential": eq. 27 with each message in sender-id order
-                fused = fuse_sequence(self.pmf[i], np.stack([m.dense(self.net.n_edges) for m in msgs]))
-            self.bank.apply_pmf(i, fused, self.pmf[i], out=self.pmf[i])  # the row's new histogram
-            self.fusions[i] += len(msgs)
+        delivered, payload = self.radio.deliver(self.team.xyz, self.pmf)
+        if not delivered.any():
+            return
+        # "sequential": eq. 27 with each message in sender-id order; "joint": one n-way barycentre
+        fused, got = fuse_inboxes(self.pmf, payload, delivered, joint=self.sc.comms.fusion == "joint")
+        for i in np.flatnonzero(got):
+            self.bank.apply_pmf(i, fused[i], self.pmf[i], out=self.pmf[i])  # the row's new histogram
+            senders = np.flatnonzero(delivered[:, i])
+            self.fusions[i] += senders.size
             if self.recorder is not None:
-                partners = tuple(m.sender for m in msgs)
+                partners = tuple(senders.tolist())
                 if partners != self._partners_logged.get(i):  # log when the set of partners changes
                     self._partners_logged[i] = partners
                     self.recorder.log_event(t, f"UAV {i}: fusing with UAV {', '.join(map(str, partners))}")
@@ -361,13 +363,24 @@ class _Trial:
         tick = 0
         t = 0.0
         deadline = None if self.trial_timeout_s is None else self.t_start + self.trial_timeout_s
+        # Between two events (camera frame, comms, logging, progress check) nothing reads the target's
+        # pose, so SUMO runs the whole stretch in one call and the UAVs in one kernel call per plan
+        # request; every tick is still integrated, and planning happens at the tick it is due.
+        every = [cam_period, comm_period, PROGRESS_TICKS]
+        if self.recorder is not None:
+            every += list(periods.values())
+        self.traffic.lookahead_s = min(every) * dt
         try:
             while tick < max_ticks:
-                tick += 1
+                nxt = min(min((tick // p + 1) * p for p in every), max_ticks)
+                n = nxt - tick
+                while tick < nxt:
+                    k, need = team.advance(nxt - tick, dt)
+                    tick += k
+                    for i in need:
+                        self._plan(int(i), tick * dt)
                 t = tick * dt
-                self.pose = self.traffic.step()
-                for i in team.step(dt):
-                    self._plan(int(i), t)
+                self.pose = self.traffic.advance(n)
                 if tick % cam_period == 0:
                     if self._camera_frame(t, cam_period * dt):
                         status = "captured"
@@ -378,7 +391,7 @@ class _Trial:
                     self._log(tick, t, periods)
                 if status == "captured":
                     break
-                if (tick & 1023) == 0:
+                if tick % PROGRESS_TICKS == 0:
                     now = time.perf_counter()
                     self.progress.update(t, tick, now - t_loop)
                     if deadline is not None and now > deadline:

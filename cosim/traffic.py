@@ -37,7 +37,8 @@ from .network import RoadNetwork
 log = logging.getLogger(__name__)
 
 TARGET_ID = "target"
-ROUTE_AHEAD = 2  # junction choices kept ahead of the car
+ROUTE_AHEAD = 2  # junction choices kept ahead of the car (at least)
+LOOKAHEAD_MARGIN_M = 5.0  # route kept beyond the farthest point the car can reach before the next pose read
 TARGET_TYPE = "target_t"
 _VAR_ROAD, _VAR_POS, _VAR_ANGLE = tc.VAR_ROAD_ID, tc.VAR_POSITION, tc.VAR_ANGLE
 _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION
@@ -110,6 +111,9 @@ class Traffic:
         self._ahead: list[int] = []  # edges chosen ahead of the car, in order
         self._last_pose: TargetPose | None = None
         self._pending_reinsert = False
+        self._sumo_time = 0.0  # SUMO's clock (s), kept here to save a query per step
+        self._sumo_dt = float(dt)
+        self.lookahead_s = 0.25  # longest stretch between pose reads that the route ahead must cover
 
     # ------------------------------------------------------------ lifecycle
     def _args(self, seed: int, background: int, max_time_s: float) -> list[str]:
@@ -209,6 +213,8 @@ class Traffic:
         frac = float(rng.uniform(0.1, 0.9))
         self._add_target(e, frac)
         ls.simulationStep()  # SUMO inserts the target: SUMO's clock runs one step ahead of the trial's
+        self._sumo_dt = float(ls.simulation.getDeltaT())
+        self._sumo_time = float(ls.simulation.getTime())
         pose = self.pose()
         if pose is None:
             raise RuntimeError(f"SUMO did not insert the target on edge {self.net.edge_ids[e]}")
@@ -241,13 +247,31 @@ class Traffic:
 
     def step(self) -> TargetPose:
         """Advance SUMO one ``dt`` and return the target's pose (reinserting a vanished target)."""
+        return self.advance(1)
+
+    def advance(self, n_steps: int) -> TargetPose:
+        """Advance SUMO ``n_steps`` steps of ``dt`` in one libsumo call and return the target's pose then.
+
+        SUMO still integrates every ``dt`` step (``simulationStep(t)`` runs them all); only the pose
+        read, the route upkeep and the Python round trip happen once per call. Callers keep
+        ``n_steps · dt`` within :attr:`lookahead_s`, the time the route ahead is sized for.
+        """
         ls = self._libsumo
+        n = int(n_steps)
+        if n < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        if n * self.dt > self.lookahead_s + 1e-9:
+            raise ValueError(f"{n} steps of {self.dt:g} s exceed the route lookahead of {self.lookahead_s:g} s")
         try:
-            ls.simulationStep()
+            if n == 1:
+                ls.simulationStep()
+            else:  # half a step short of the n-th step's end: exactly n steps whatever the rounding
+                ls.simulationStep(self._sumo_time + (n - 0.5) * self._sumo_dt)
         except ls.TraCIException:
             # the subscription of a vehicle SUMO removed fails the step's update; anything else is an error
             if TARGET_ID in ls.vehicle.getIDList():
                 raise
+        self._sumo_time += n * self._sumo_dt
         pose = self.pose()
         if pose is None:
             if self._pending_reinsert:
@@ -308,10 +332,13 @@ class Traffic:
         return min(L, head + frac * mid)
 
     def _enter_edge(self, e: int, road: str) -> None:
-        """The target entered normal edge ``e``: keep its route ``ROUTE_AHEAD`` junction choices ahead.
+        """The target entered normal edge ``e``: keep its route ``ROUTE_AHEAD`` junction choices ahead,
+        and more while those edges are shorter together than the car can drive between two pose reads
+        (``max_speed · lookahead_s`` plus a margin).
 
-        Each choice is drawn uniformly among SUMO's successors of the edge before it. Looking more
-        than one edge ahead matters where SUMO has edges shorter than one step's travel (OSM nets
+        Each choice is drawn uniformly among SUMO's successors of the edge before it, in order, so the
+        sequence of turns depends only on the world generator, not on how often the pose is read.
+        Looking ahead matters where SUMO has edges shorter than the travel between reads (OSM nets
         have 0.2 m edges between close junctions): the car crosses them unseen and would otherwise
         reach the end of its route and leave the simulation.
         """
@@ -326,7 +353,9 @@ class Traffic:
         self._last_edge = e
         if self.keep_sequence:
             self.edge_sequence.append(e)
-        while len(plan) < ROUTE_AHEAD:
+        reach = self._max_speed * self.lookahead_s + LOOKAHEAD_MARGIN_M
+        length = self.net.length
+        while len(plan) < ROUTE_AHEAD or sum(float(length[x]) for x in plan[:-1]) < reach:
             succ = self.net.successors(plan[-1] if plan else e)
             plan.append(int(succ[int(self._rng.integers(len(succ)))]))
             self.turns += 1

@@ -182,10 +182,35 @@ class UAVTeam:
                     ALTITUDE_TAU_S)
         return np.nonzero(need)[0]
 
+    def advance(self, n_ticks: int, dt: float) -> tuple[int, np.ndarray]:
+        """Fly up to ``n_ticks`` ticks of ``dt`` seconds, stopping after the first tick at which a UAV
+        reached the end of an edge; returns (ticks flown, the UAVs that need a plan). The same as
+        calling :meth:`step` tick by tick, in one compiled call."""
+        net = self.net
+        k, need = _fly_until(int(n_ticks), self.edge, self.s, self.carry, self.node, self.xyz, self.yaw,
+                             self.distance_m, self.avoiding, self.speed * dt, float(dt), net.length, *net.lut,
+                             net.node_xy, self.r_c, self.cruise, self.avoid_alt, self.climb, ALTITUDE_TAU_S)
+        return int(k), np.nonzero(need)[0]
+
     def planned_edges(self, i: int) -> list[int]:
         """The current edge and the rest of the plan of UAV ``i``."""
         cur = [int(self.edge[i])] if self.edge[i] >= 0 else []
         return cur + list(self.paths[i])
+
+
+@numba.njit(cache=True)
+def _fly_until(n_ticks, edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr,
+               lut_inv_step, lut_last, lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb,
+               tau):  # pragma: no cover
+    """Up to ``n_ticks`` ticks of :func:`_fly`, stopping after the first tick at which a UAV needs a
+    plan; returns (ticks flown, which UAVs need a plan)."""
+    need = np.zeros(edge.shape[0], dtype=np.bool_)
+    for k in range(n_ticks):
+        need = _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr, lut_inv_step,
+                    lut_last, lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb, tau)
+        if need.any():
+            return k + 1, need
+    return n_ticks, need
 
 
 def compile_kernels() -> None:
@@ -194,3 +219,7 @@ def compile_kernels() -> None:
     _fly(np.full(1, -1, dtype=np.int64), z.copy(), z.copy(), np.zeros(1, dtype=np.int64), np.zeros((1, 3)), z.copy(),
          z.copy(), np.zeros(1, dtype=bool), 0.0, 0.0, np.ones(1), np.array([0, 2], dtype=np.int64), np.ones(1),
          np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros((1, 2)), 0.0, 0.0, np.zeros(1), 1.0, 1.0)
+    _fly_until(1, np.full(1, -1, dtype=np.int64), z.copy(), z.copy(), np.zeros(1, dtype=np.int64), np.zeros((1, 3)),
+               z.copy(), z.copy(), np.zeros(1, dtype=bool), 0.0, 0.0, np.ones(1), np.array([0, 2], dtype=np.int64),
+               np.ones(1), np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros((1, 2)), 0.0, 0.0,
+               np.zeros(1), 1.0, 1.0)

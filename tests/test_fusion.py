@@ -126,3 +126,39 @@ def test_fuse_sequence_folds_eq13_in_order(seed):
     np.testing.assert_allclose(fuse_sequence(p, qs), ref, rtol=1e-12, atol=1e-15)
     assert not np.allclose(fuse_sequence(p, qs[::-1]), ref)  # the order matters
     np.testing.assert_array_equal(fuse_sequence(np.zeros(4), np.zeros((2, 4))), np.zeros(4))
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_fuse_inboxes_equals_fusing_each_receivers_messages(joint):
+    """The run loop's one-pass fusion equals eq. 27 folded per receiver (or fuse_all), message by message."""
+    from cosim.comms import Radio
+    from cosim.fusion import fuse_all, fuse_inboxes
+
+    rng = np.random.default_rng(7)
+    U, E = 5, 30
+    pmfs = rng.random((U, E)) * (rng.random((U, E)) < 0.6)
+    pmfs /= pmfs.sum(axis=1, keepdims=True)
+    xyz = np.c_[rng.random((U, 2)) * 300, np.full(U, 40.0)]
+    radio = Radio(U, 150.0, 0.3, np.random.default_rng(1))
+    inbox = radio.exchange(xyz, pmfs)
+    delivered, payload = Radio(U, 150.0, 0.3, np.random.default_rng(1)).deliver(xyz, pmfs)
+    fused, got = fuse_inboxes(pmfs, payload, delivered, joint=joint)
+    assert got.any() and not got.all()  # some receivers got messages, some did not
+    for i, msgs in enumerate(inbox):
+        assert got[i] == bool(msgs)
+        assert [m.sender for m in msgs] == list(np.flatnonzero(delivered[:, i]))
+        if not msgs:
+            np.testing.assert_array_equal(fused[i], pmfs[i])
+            continue
+        if joint:
+            ref = fuse_all([pmfs[i]] + [m.dense(E) for m in msgs])
+        else:
+            ref = pmfs[i]
+            for m in msgs:
+                ref = fuse(ref, m.dense(E))
+        np.testing.assert_allclose(fused[i], ref, rtol=1e-12, atol=1e-15)
+    d = np.hypot(xyz[:, None, 0] - xyz[None, :, 0], xyz[:, None, 1] - xyz[None, :, 1])
+    in_reach = (d <= 150.0) & ~np.eye(U, dtype=bool)
+    np.testing.assert_array_equal(radio.messages_sent, in_reach.sum(axis=1))  # attempts, lost or not
+    np.testing.assert_array_equal(radio.received, [len(m) for m in inbox])
+    assert radio.received.sum() < radio.messages_sent.sum()  # some were lost
