@@ -129,7 +129,9 @@ def test_the_filter_matters(runner):
     """
     extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
              "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=900"]
-    seeds = range(1000, 1024)
+    # 48 seeds: with 24 the test was at the mercy of the random streams (p = 0.0002 before the filter's
+    # draws were reordered in the one-pass kernel, 0.07 after, with the same model)
+    seeds = range(1000, 1048)
     mi = acquisition_times(runner, "mi", seeds, extra)
     rnd = acquisition_times(runner, "random", seeds, extra)
     assert np.median(mi) > 60  # search takes minutes, not seconds

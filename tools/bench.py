@@ -279,14 +279,14 @@ def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
 
 # ------------------------------------------------------------ profile attribution
 #: stage entry points of the run loop (cosim/sim.py unless a file is named) -> group
-STAGES = {("cosim/traffic.py", "step"): "sumo", ("cosim/sim.py", "_camera_frame"): "filters",
+STAGES = {("cosim/traffic.py", "advance"): "sumo", ("cosim/sim.py", "_camera_frame"): "filters",
           ("cosim/sim.py", "_comms"): "fusion", ("cosim/sim.py", "_plan"): "planning"}
 
 
 def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
     """Shares of the loop's time per stage, from the cumulative times of the stage entry points.
 
-    sumo = ``Traffic.step`` (cosim.traffic + libsumo); filters = ``_Trial._camera_frame`` (cosim.filter,
+    sumo = ``Traffic.advance`` (cosim.traffic + libsumo); filters = ``_Trial._camera_frame`` (cosim.filter,
     cosim.sensing, RoadNetwork.positions); fusion = ``_Trial._comms`` (cosim.comms, cosim.fusion and
     ParticleBank.apply_pmf / histogram after fusing); planning = ``_Trial._plan`` (cosim.planner and the
     kappa mask, RoadNetwork.edges_near); other = the rest of ``_Trial.run`` minus ``_setup`` (UAV
@@ -327,7 +327,7 @@ def stage_times(sc, seeds) -> tuple[dict, dict, dict]:
     from cosim import traffic as cosim_traffic
 
     acc = dict.fromkeys(GROUPS + ("setup", "run"), 0.0)
-    spots = [(cosim_traffic.Traffic, "step", "sumo"), (cosim_sim._Trial, "_camera_frame", "filters"),
+    spots = [(cosim_traffic.Traffic, "advance", "sumo"), (cosim_sim._Trial, "_camera_frame", "filters"),
              (cosim_sim._Trial, "_comms", "fusion"), (cosim_sim._Trial, "_plan", "planning"),
              (cosim_sim._Trial, "_setup", "setup"), (cosim_sim._Trial, "run", "run")]
     saved = []
