@@ -28,9 +28,13 @@ Entities (all times on the ``sim_time`` duration timeline, seconds)::
 
 Size: styles (colours, radii, labels, the pmf strips' geometry) are logged once as static data, so a
 call sends only what changes: positions, or for a pmf one RGBA colour per edge (quantized to a small
-palette, which the file's compression squeezes well). Everything is float32 / uint8 and one batch per
-call; Rerun's batcher coalesces consecutive rows into chunks, so ``send_columns`` is not needed for
-data that arrives one time step at a time.
+palette, which the file's compression squeezes well). Everything is float32 / uint8.
+
+Speed: a ``rr.log`` call costs ~0.1 ms of Python and serialisation, more than a simulated tick, so the
+per-tick data (poses, footprints, links, particles, pmfs, scalars) is buffered per entity and sent
+with ``send_columns``, one chunk per entity every ``flush_s`` of wall time (0.25 s: a live viewer
+lags by that much) and at :meth:`Recorder.close`. The rows and their ``sim_time`` stamps are those
+``rr.log`` would have sent. Paths and events (rare) are logged at once.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ import logging
 import math
 import os
 import sys
+import time
 from pathlib import Path
 from types import TracebackType
 from typing import Iterable, Sequence
@@ -150,6 +155,39 @@ def _spawn_viewer(rec, *, connect: bool) -> None:
         raise UserError(f"the Rerun viewer did not start (no display?); {hint}", key="--spawn") from None
 
 
+#: fields whose elements are Python objects: rows are joined as lists (the others are arrays, whose
+#: rows are concatenated: strips as ``(n, points, dims)`` arrays, which rerun converts in one go)
+_LIST_FIELDS = frozenset({"rotation_axis_angles"})
+
+
+class _ColumnBuffer:
+    """Rows of time-varying components, per entity, waiting to be sent with ``send_columns``."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, tuple[type, list[float], list[int], dict[str, list]]] = {}
+
+    def add(self, entity: str, archetype: type, t: float, n: int, **fields) -> None:
+        """One row at time ``t`` with ``n`` elements; each field holds the row's ``n`` elements."""
+        entry = self.rows.get(entity)
+        if entry is None:
+            entry = self.rows[entity] = (archetype, [], [], {k: [] for k in fields})
+        _, times, lengths, cols = entry
+        times.append(t)
+        lengths.append(n)
+        for k, x in fields.items():
+            if k in _LIST_FIELDS:
+                cols[k].extend(x)
+            else:
+                cols[k].append(x)
+
+    def send(self, rec) -> None:
+        for entity, (archetype, times, lengths, cols) in self.rows.items():
+            data = {k: (x if k in _LIST_FIELDS else np.concatenate(x)) for k, x in cols.items()}
+            rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times))],
+                             columns=archetype.columns(**data).partition(lengths))
+        self.rows.clear()
+
+
 class Recorder:
     """One Rerun recording of one trial (file, viewer, or both).
 
@@ -181,7 +219,7 @@ class Recorder:
 
     def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
                  app_id: str = "cosim", recording_id: str | None = None,
-                 particle_subsample: int = 500, uav_altitude_m: float = 20.0) -> None:
+                 particle_subsample: int = 500, uav_altitude_m: float = 20.0, flush_s: float = 0.25) -> None:
         if rrd_path is None and not spawn:
             raise ValueError("Recorder needs rrd_path or spawn=True (without either, do not build one)")
         if int(n_uavs) < 1:
@@ -198,6 +236,9 @@ class Recorder:
         self._tmp: Path | None = None
         self._closed = False
         self._map_logged = False
+        self._buf = _ColumnBuffer()
+        self.flush_s = float(flush_s)
+        self._last_send = time.perf_counter()
 
         # per-edge strips (float32), shared by the roads and every UAV's pmf
         xy = np.asarray(net.shape_xy, dtype=np.float32)
@@ -244,6 +285,7 @@ class Recorder:
         if self._closed:
             return
         try:
+            self._send()
             self.rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
         except RuntimeError as exc:
             if not self.spawn:
@@ -261,6 +303,7 @@ class Recorder:
     def abort(self) -> None:
         """Stop recording and delete the temporary file; nothing appears at ``rrd_path``. Idempotent."""
         self._closed = True
+        self._buf.rows.clear()
         with contextlib.suppress(Exception):
             self.rec.disconnect()
         discard(self._tmp)
@@ -275,6 +318,18 @@ class Recorder:
         if self._closed:
             raise RuntimeError("Recorder is closed")
         self.rec.set_time(TIMELINE, duration=float(t))
+
+    def _row(self, entity: str, archetype: type, t: float, n: int, **fields) -> None:
+        """Buffer one row (see the module docstring); sends the buffers every ``flush_s`` of wall time."""
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+        self._buf.add(entity, archetype, float(t), n, **fields)
+        if time.perf_counter() - self._last_send >= self.flush_s:
+            self._send()
+
+    def _send(self) -> None:
+        self._buf.send(self.rec)
+        self._last_send = time.perf_counter()
 
     def _strips(self, z: float = 0.0) -> list[np.ndarray]:
         xyz = self._xyz
@@ -381,25 +436,23 @@ class Recorder:
         links
             ``(i, j)`` pairs of UAVs within communication range.
         """
-        self._time(t)
-        rec = self.rec
+        U = self.n_uavs
         txy = np.asarray(target_xy, dtype=np.float32).reshape(2)
-        uav = np.asarray(uav_xyz, dtype=np.float32).reshape(self.n_uavs, 3)
-        fp = np.asarray(footprints, dtype=np.float32).reshape(self.n_uavs, 4, 2)
-        rec.log("world/target", rr.Boxes3D.from_fields(
-            centers=[[txy[0], txy[1], 0.8]],
-            rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=float(target_heading))]))
+        uav = np.asarray(uav_xyz, dtype=np.float32).reshape(U, 3)
+        fp = np.asarray(footprints, dtype=np.float32).reshape(U, 4, 2)
+        self._row("world/target", rr.Boxes3D, t, 1, centers=np.array([[txy[0], txy[1], 0.8]], np.float32),
+                  rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=float(target_heading))])
         loops = np.concatenate([fp, fp[:, :1]], axis=1)  # (U, 5, 2), closed
-        loops3 = np.concatenate([loops, np.full((self.n_uavs, 5, 1), 0.15, np.float32)], axis=2)
-        for i in range(self.n_uavs):
-            rec.log(f"world/uav/{i}", rr.Boxes3D.from_fields(centers=uav[i:i + 1]))
-            rec.log(f"world/uav/{i}/footprint", rr.LineStrips3D.from_fields(strips=loops3[i:i + 1]))
+        loops3 = np.concatenate([loops, np.full((U, 5, 1), 0.15, np.float32)], axis=2)
+        for i in range(U):
+            self._row(f"world/uav/{i}", rr.Boxes3D, t, 1, centers=uav[i:i + 1])
+            self._row(f"world/uav/{i}/footprint", rr.LineStrips3D, t, 1, strips=loops3[i:i + 1])
         pairs = np.asarray([tuple(p) for p in links], dtype=np.intp).reshape(-1, 2)
-        rec.log("world/comms", rr.LineStrips3D.from_fields(strips=uav[pairs] if len(pairs) else []))
+        self._row("world/comms", rr.LineStrips3D, t, len(pairs), strips=uav[pairs])
         if self.geo:
-            rec.log("map/target", rr.GeoPoints.from_fields(positions=self._lat_lon(txy)[None, :]))
-            rec.log("map/uavs", rr.GeoPoints.from_fields(positions=self._lat_lon(uav[:, :2])))
-            rec.log("map/footprints", rr.GeoLineStrings.from_fields(line_strings=list(self._lat_lon(loops))))
+            self._row("map/target", rr.GeoPoints, t, 1, positions=self._lat_lon(txy)[None, :])
+            self._row("map/uavs", rr.GeoPoints, t, U, positions=self._lat_lon(uav[:, :2]))
+            self._row("map/footprints", rr.GeoLineStrings, t, U, line_strings=self._lat_lon(loops))
 
     def log_paths(self, t: float, uav: int, path_edges) -> None:
         """Planned path of UAV ``uav`` (edge indices, in order) as one strip at the flight altitude."""
@@ -420,15 +473,13 @@ class Recorder:
         ``xy`` is ``(N, 2)`` metres, ``w`` ``(N,)`` weights. At most ``particle_subsample`` points,
         evenly strided over the particle index (no random numbers).
         """
-        self._time(t)
         xy = np.asarray(xy)
         w = np.asarray(w)
         idx = subsample_indices(len(xy), self.particle_subsample)
         pts = np.empty((len(idx), 3), dtype=np.float32)
         pts[:, :2] = xy[idx]
         pts[:, 2] = 0.5
-        self.rec.log(f"world/uav/{uav}/particles",
-                     rr.Points3D.from_fields(positions=pts, colors=weight_colors(w[idx])))
+        self._row(f"world/uav/{uav}/particles", rr.Points3D, t, len(idx), positions=pts, colors=weight_colors(w[idx]))
 
     def log_pmf(self, t: float, uav: int, pmf) -> None:
         """UAV ``uav``'s edge pmf ``(E,)`` as the colours of its road strips (one batch).
@@ -437,21 +488,19 @@ class Recorder:
         """
         if not self._map_logged:
             self.log_map()
-        self._time(t)
         p = np.asarray(pmf).reshape(-1)
         if p.size != self.net.n_edges:
             raise ValueError(f"pmf has {p.size} entries, the network {self.net.n_edges} edges")
-        self.rec.log(f"world/uav/{uav}/pmf", rr.LineStrips3D.from_fields(colors=pmf_colors(p)))
+        self._row(f"world/uav/{uav}/pmf", rr.LineStrips3D, t, p.size, colors=pmf_colors(p))
 
     def log_scalars(self, t: float, *, entropy, true_edge_mass, disagreement: float) -> None:
         """Per-UAV entropy of the edge pmf and mass on the target's true edge (``(U,)`` each), and the
         team disagreement Δ(k) of Prop. 3."""
-        self._time(t)
-        rec = self.rec
-        rec.log("scalars/entropy", rr.Scalars(np.asarray(entropy, dtype=np.float64).reshape(self.n_uavs)))
-        rec.log("scalars/true_edge_mass",
-                rr.Scalars(np.asarray(true_edge_mass, dtype=np.float64).reshape(self.n_uavs)))
-        rec.log("scalars/disagreement", rr.Scalars([float(disagreement)]))
+        U = self.n_uavs
+        self._row("scalars/entropy", rr.Scalars, t, U, scalars=np.asarray(entropy, dtype=np.float64).reshape(U))
+        self._row("scalars/true_edge_mass", rr.Scalars, t, U,
+                  scalars=np.asarray(true_edge_mass, dtype=np.float64).reshape(U))
+        self._row("scalars/disagreement", rr.Scalars, t, 1, scalars=np.array([float(disagreement)]))
 
     _LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 
