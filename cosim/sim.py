@@ -47,6 +47,36 @@ STATUSES = ("captured", "censored", "interrupted", "failed", "timeout")
 PROGRESS_TICKS = 1024  # ticks between progress reports and trial-timeout checks
 
 
+class _Interrupt:
+    """Ctrl-C during a trial, made cooperative: while a trial runs in the main thread with Python's
+    default SIGINT handler, a first SIGINT only sets ``requested`` and the loop ends the trial as
+    "interrupted" at its next event (within 5 ticks by default; at the first event if it came while
+    the network loaded or the trial was set up); a second one raises KeyboardInterrupt at once. An exception raised asynchronously inside a compiled kernel's argument
+    handling (numba unboxing a Generator runs Python code) can crash the process; a flag cannot."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._prev = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> "_Interrupt":
+        import threading
+
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._prev = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._prev is not None:
+            signal.signal(signal.SIGINT, self._prev)
+            self._prev = None
+
+
 def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -150,6 +180,11 @@ class TrialRunner:
     def run(self, sc: Scenario, seed: int, agent_seed: int | None = None, *, rrd: str | None = None,
             spawn: bool = False, progress: bool = False, trial_timeout_s: float | None = None) -> dict[str, Any]:
         """Run one trial and return its summary (see the README for the fields)."""
+        with _Interrupt() as interrupt:  # from here on a Ctrl-C ends the trial at its first event
+            return self._run(interrupt, sc, seed, agent_seed, rrd=rrd, spawn=spawn, progress=progress,
+                             trial_timeout_s=trial_timeout_s)
+
+    def _run(self, interrupt, sc, seed, agent_seed, *, rrd, spawn, progress, trial_timeout_s) -> dict[str, Any]:
         agent_seed = int(seed if agent_seed is None else agent_seed)
         t_start = time.perf_counter()
         summary: dict[str, Any] = {
@@ -165,7 +200,7 @@ class TrialRunner:
             self._traffic.dt = sc.sim.dt
         try:
             result = _Trial(sc, net, self._traffic, int(seed), agent_seed, rrd=rrd, spawn=spawn,
-                            progress=progress, trial_timeout_s=trial_timeout_s, t_start=t_start).run()
+                            progress=progress, trial_timeout_s=trial_timeout_s, t_start=t_start).run(interrupt)
             summary.update(result)
         except UserError:
             raise
@@ -326,9 +361,14 @@ class _Trial:
             rec.log_tick(t, target_xy=np.array([self.pose.x, self.pose.y]), target_heading=self.pose.heading,
                          uav_xyz=team.xyz.copy(), footprints=corners, links=links)
         if self.bank is not None and tick % periods["particles"] == 0:
-            pos = self.bank.positions()
+            # only the logged subsample is located (the recorder would pick the same particles)
+            from .viz import subsample_indices
+
+            bank = self.bank
+            idx = subsample_indices(bank.N, rec.particle_subsample)
+            pos = self.net.positions(bank.edge[:, idx], bank.s[:, idx])
             for i in range(self.U):
-                rec.log_particles(t, i, pos[i], self.bank.w[i])
+                rec.log_particles(t, i, pos[i], bank.w[i, idx])
         if self.pmf is not None and tick % periods["pmf"] == 0:
             for i in range(self.U):
                 rec.log_pmf(t, i, self.pmf[i])
@@ -336,7 +376,7 @@ class _Trial:
                             disagreement=disagreement(self.pmf))
 
     # ----------------------------------------------------------------- run
-    def run(self) -> dict[str, Any]:
+    def run(self, interrupt: "_Interrupt") -> dict[str, Any]:
         self.recorder = None
         try:
             self._setup()
@@ -390,6 +430,9 @@ class _Trial:
                 if self.recorder is not None:
                     self._log(tick, t, periods)
                 if status == "captured":
+                    break
+                if interrupt.requested:
+                    status = "interrupted"
                     break
                 if tick % PROGRESS_TICKS == 0:
                     now = time.perf_counter()
@@ -469,7 +512,7 @@ def main_run(args) -> int:
     if not args.quiet:
         print(f"cosim run: {sc.name} on {net_file.name}, {sc.agents.count} UAVs, planner {sc.planner.kind}, "
               f"seed {args.seed}", file=sys.stderr)
-    # SIGINT -> KeyboardInterrupt inside the loop, which ends the trial as "interrupted"
+    # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see _Interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
                         progress=not args.quiet, trial_timeout_s=args.trial_timeout)

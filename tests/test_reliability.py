@@ -57,6 +57,26 @@ def test_sigint_closes_sumo_and_leaves_valid_outputs(tmp_path):
     assert not list(tmp_path.glob(".*.part"))
 
 
+def test_repeated_sigint_during_trials_never_crashes(tmp_path):
+    """Ctrl-C lands anywhere in the loop, also inside a compiled kernel's argument handling; the loop
+    takes it cooperatively (the process once died with SIGSEGV ~1 in 6 such interrupts)."""
+    sc = load_scenario(None, ["sim.max_time_s=36000", "camera.enabled=false"])  # never captured
+    statuses = []
+    with TrialRunner() as runner:
+        for k in range(12):
+            timer = threading.Timer(0.3 + 0.037 * k, os.kill, (os.getpid(), signal.SIGINT))
+            timer.start()
+            try:
+                s = runner.run(sc, seed=50 + k, rrd=str(tmp_path / f"r{k}.rrd"))
+            finally:
+                timer.cancel()
+            statuses.append(s["status"])
+            if s["status"] == "interrupted":
+                assert 0 < s["sim_time_s"] < 36000
+    assert statuses == ["interrupted"] * 12
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+
+
 def test_removed_target_is_reinserted_and_counted(lab_net):
     with Traffic(lab_net, 0.05) as tr:
         tr.start(seed=3, rng=np.random.default_rng(3), max_speed_mps=8.0)

@@ -277,6 +277,16 @@ def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
             "trials": len(seeds), "rrd_mb_per_uav_min": (rrd_bytes / 1e6 / uav_min) if rrd_dir and uav_min else None}
 
 
+def run_trials_median(sc, seeds, repeats: int, rrd_dir: str | None = None) -> dict:
+    """:func:`run_trials` ``repeats`` times (the same trials, bit for bit); rtf is the median repeat's."""
+    runs = [run_trials(sc, seeds, rrd_dir) for _ in range(repeats)]
+    runs.sort(key=lambda r: r["rtf"])
+    out = dict(runs[len(runs) // 2])
+    out["repeats"] = repeats
+    out["rtf_all"] = [r["rtf"] for r in runs]
+    return out
+
+
 # ------------------------------------------------------------ profile attribution
 #: stage entry points of the run loop (cosim/sim.py unless a file is named) -> group
 STAGES = {("cosim/traffic.py", "advance"): "sumo", ("cosim/sim.py", "_camera_frame"): "filters",
@@ -525,7 +535,7 @@ def main(argv=None) -> int:
             res["rtf"] = {TRIAL_NET: {}}
             for cfg in TRIAL_CONFIGS:
                 log(f"rtf {cfg} on {TRIAL_NET} ({len(seeds)} seeds, max {T:g} s) ...")
-                r = run_trials(scenario(TRIAL_NET, cfg, T), seeds)
+                r = run_trials_median(scenario(TRIAL_NET, cfg, T), seeds, repeats=1 if q else 5)
                 res["rtf"][TRIAL_NET][cfg] = r["rtf"]
                 extra["trials"][f"rtf {cfg}"] = r
         if "time_share" in only:
@@ -542,7 +552,8 @@ def main(argv=None) -> int:
             with tempfile.TemporaryDirectory(prefix="cosim-bench-") as d:
                 for cfg in TRIAL_CONFIGS:
                     log(f"rtf with --rrd {cfg} on {TRIAL_NET} ...")
-                    r = run_trials(scenario(TRIAL_NET, cfg, T), seeds[:1] if q else seeds[:3], rrd_dir=d)
+                    r = run_trials_median(scenario(TRIAL_NET, cfg, T), seeds[:1] if q else seeds[:3],
+                                          repeats=1 if q else 5, rrd_dir=d)
                     res["rtf_rrd"][TRIAL_NET][cfg] = r["rtf"]
                     res["rrd_mb_per_uav_min"][TRIAL_NET][cfg] = r["rrd_mb_per_uav_min"]
                     extra["trials"][f"rrd {cfg}"] = r
