@@ -40,6 +40,12 @@ from .network import RoadNetwork
 _EMPTY = np.zeros(0)
 
 
+def _per_uav(x, U: int) -> np.ndarray:
+    """A float64 ``(U,)`` array from a scalar or an array of U values."""
+    a = np.asarray(x, dtype=np.float64)
+    return a if a.shape == (U,) else np.full(U, float(a))
+
+
 
 @numba.njit(cache=True, inline="always")
 def _uniform_point(gen, cum_len, length):  # pragma: no cover
@@ -346,10 +352,11 @@ def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, c
 
 
 @numba.njit(cache=True)
-def _frame(gen, edge, s, v, w, hist, resampled, collapsed, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
-           length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy,
-           cos_yaw, sin_yaw, half_along, half_across, lk_in, lk_out):  # pragma: no cover
-    """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`)."""
+def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
+           length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
+           half_along, half_across, z, alpha, beta):  # pragma: no cover
+    """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`); counts each
+    row's resampling and collapse into ``resamples`` and ``collapses``."""
     U, N = edge.shape
     idx = np.empty(N, dtype=np.int64)
     e2 = np.empty(N, dtype=edge.dtype)
@@ -359,12 +366,13 @@ def _frame(gen, edge, s, v, w, hist, resampled, collapsed, who, dt, vmax, sigma_
     for i in range(U):
         _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
                      deg)
-        resampled[i] = False
-        collapsed[i] = False
         done = False
         if observe:
-            tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[i], cy[i],
-                               cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i])
+            lk_in = 1.0 - beta if z[i] == 1 else beta
+            lk_out = alpha if z[i] == 1 else 1.0 - alpha
+            tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
+                               xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in,
+                               lk_out)
             if tot > 0.0 and np.isfinite(tot):
                 for e in range(hist.shape[1]):
                     hist[i, e] = 0.0
@@ -377,11 +385,11 @@ def _frame(gen, edge, s, v, w, hist, resampled, collapsed, who, dt, vmax, sigma_
                 done = True
                 if 1.0 / sq < threshold * N:
                     _systematic_row(i, gen.random(), w, edge, s, v, idx, e2, s2, v2)
-                    resampled[i] = True
+                    resamples[i] += 1
                     done = False
             else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
                 _prior_row(gen, i, edge, s, v, w, vmax, cum_len, length)
-                collapsed[i] = True
+                collapses[i] += 1
         if not done:
             for e in range(hist.shape[1]):
                 hist[i, e] = 0.0
@@ -480,25 +488,18 @@ class ParticleBank:
         """
         U = self.U
         hist = np.empty((U, self.net.n_edges))
-        resampled = np.zeros(U, dtype=np.bool_)
-        collapsed = np.zeros(U, dtype=np.bool_)
-        lut = self.net.lut
         if z is None:
             zero = np.zeros(U)
-            cams = (zero, zero, zero, zero, zero, zero, zero, zero)
+            xy, yaw, ha, hc, zz = np.zeros((U, 2)), zero, zero, zero, np.zeros(U, dtype=np.int8)
         else:
-            z1 = np.asarray(z) == 1
-            cams = (np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
-                    np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
-                    np.broadcast_to(np.asarray(half_along, dtype=np.float64), (U,)).copy(),
-                    np.broadcast_to(np.asarray(half_across, dtype=np.float64), (U,)).copy(),
-                    np.where(z1, 1.0 - beta, beta).astype(np.float64),
-                    np.where(z1, alpha, 1.0 - alpha).astype(np.float64))
-        _frame(self.rng, self.edge, self.s, self.v, self.w, hist, resampled, collapsed, self._who, float(dt),
+            xy = np.ascontiguousarray(uav_xy, dtype=np.float64).reshape(U, 2)
+            yaw = np.ascontiguousarray(yaw, dtype=np.float64)
+            ha, hc = _per_uav(half_along, U), _per_uav(half_across, U)
+            zz = np.ascontiguousarray(z, dtype=np.int8)
+        _frame(self.rng, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, self._who, float(dt),
                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
-               self._cum_len, self._succ_ptr, self._succ, self._deg, z is not None, self.net.lut_bbox, *lut, *cams)
-        self.resamples += resampled
-        self.collapses += collapsed
+               self._cum_len, self._succ_ptr, self._succ, self._deg, z is not None, self.net.lut_bbox, *self.net.lut,
+               xy, yaw, ha, hc, zz, float(alpha), float(beta))
         return hist
 
     # --------------------------------------------------------------- update

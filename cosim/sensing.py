@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 
@@ -61,6 +62,38 @@ def in_footprint(points: np.ndarray, xy: np.ndarray, yaw: np.ndarray, altitude_m
     u = dx * c + dy * s
     v = -dx * s + dy * c
     return (np.abs(u) <= along) & (np.abs(v) <= across)
+
+
+@numba.njit(cache=True)
+def _contain(x, y, xyz, yaw, along, across):  # pragma: no cover
+    U = xyz.shape[0]
+    out = np.empty(U, dtype=np.bool_)
+    for i in range(U):
+        dx = x - xyz[i, 0]
+        dy = y - xyz[i, 1]
+        c = math.cos(yaw[i])
+        s = math.sin(yaw[i])
+        out[i] = abs(dx * c + dy * s) <= along[i] and abs(-dx * s + dy * c) <= across[i]
+    return out
+
+
+def footprints_contain(x: float, y: float, xyz: np.ndarray, yaw: np.ndarray, along: np.ndarray,
+                       across: np.ndarray) -> np.ndarray:
+    """Whether the ground point (x, y) lies in each UAV's footprint: :func:`in_footprint` for one
+    point, with the half sizes of :func:`footprint_half_sizes` given (one compiled call per frame)."""
+    U = len(xyz)
+    return _contain(float(x), float(y), np.ascontiguousarray(xyz, dtype=np.float64),
+                    np.ascontiguousarray(yaw, dtype=np.float64), _per_uav(along, U), _per_uav(across, U))
+
+
+def _per_uav(x, U: int) -> np.ndarray:
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    return a if a.shape == (U,) else np.full(U, float(a))
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the footprint kernel."""
+    footprints_contain(0.0, 0.0, np.zeros((1, 3)), np.zeros(1), 1.0, 1.0)
 
 
 class Cameras:

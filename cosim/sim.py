@@ -39,7 +39,7 @@ from .filter import ParticleBank
 from .fusion import disagreement, entropy, fuse_inboxes
 from .network import RoadNetwork, load_network
 from .scenario import Scenario, check_sandbox, load_scenario
-from .sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
+from .sensing import Cameras, footprint_corners, footprint_half_sizes, footprints_contain
 from .traffic import Traffic, sumo_version
 from .uav import UAVTeam
 
@@ -240,10 +240,11 @@ class _Trial:
         self.t_start = t_start
 
     def _setup(self) -> None:
-        from . import filter as filter_mod, uav as uav_mod
+        from . import filter as filter_mod, sensing as sensing_mod, uav as uav_mod
 
         filter_mod.compile_kernels(self.net)  # JIT (first run after install) counts as start-up, not loop time
         uav_mod.compile_kernels()
+        sensing_mod.compile_kernels()
         sc, net = self.sc, self.net
         U = sc.agents.count
         self.U = U
@@ -309,27 +310,26 @@ class _Trial:
             self.recorder.log_paths(t, i, self.team.planned_edges(i))
 
     def _camera_frame(self, t: float, frame_dt: float) -> bool:
-        sc, team = self.sc, self.team
-        target_xy = np.array([[self.pose.x, self.pose.y]])
-        inside_t = in_footprint(np.repeat(target_xy, self.U, axis=0), team.xy, team.yaw, team.xyz[:, 2],
-                                self.cameras.fov_deg)
-        z = self.cameras.observe(inside_t) if sc.camera.enabled else np.zeros(self.U, dtype=np.int8)
+        sc, team, cams = self.sc, self.team, self.cameras
+        xyz = team.xyz
+        along, across = footprint_half_sizes(xyz[:, 2], cams.fov_deg)
+        inside_t = footprints_contain(self.pose.x, self.pose.y, xyz, team.yaw, along, across)
+        z = cams.observe(inside_t) if sc.camera.enabled else np.zeros(self.U, dtype=np.int8)
+        if self.bank is not None:
+            self.pmf = self.bank.frame(frame_dt, z, xyz[:, :2], team.yaw, along, across, cams.alpha, cams.beta) \
+                if sc.camera.enabled else self.bank.frame(frame_dt)
+        if self.pmf is not None and self.localized is None:
+            if self.pmf[:, self.pose.edge].max() >= 0.5:
+                self.localized = t
+        if not z.any():
+            return False
         self.detections += z
         self.false_positives += (z == 1) & ~inside_t
-        if self.bank is not None and sc.camera.enabled:
-            along, across = footprint_half_sizes(team.xyz[:, 2], self.cameras.fov_deg)
-            self.pmf = self.bank.frame(frame_dt, z, team.xy, team.yaw, along, across, self.cameras.alpha,
-                                       self.cameras.beta)
-        elif self.bank is not None:
-            self.pmf = self.bank.frame(frame_dt)
-        if self.pmf is not None and self.localized is None:
-            if (self.pmf[:, self.pose.edge] >= 0.5).any():
-                self.localized = t
-        hit = np.nonzero((z == 1) & inside_t)[0]
         if self.recorder is not None:
-            for i in np.nonzero(z == 1)[0]:
+            for i in np.flatnonzero(z == 1):
                 kind = "true positive" if inside_t[i] else "false positive"
                 self.recorder.log_event(t, f"UAV {i}: detection ({kind})", "WARN" if inside_t[i] else "INFO")
+        hit = np.flatnonzero((z == 1) & inside_t)
         if hit.size:
             self.captured_by = int(hit[0])
             return True

@@ -55,3 +55,18 @@ def test_likelihood_table():
     inside = np.array([[True, False], [True, False]])
     lk = cam.likelihood(z, inside)
     np.testing.assert_allclose(lk, [[0.95, 0.01], [0.05, 0.99]])
+
+
+def test_footprints_contain_equals_in_footprint():
+    from cosim.sensing import footprints_contain
+
+    rng = np.random.default_rng(5)
+    xyz = np.c_[rng.random((50, 2)) * 100, rng.uniform(10, 40, 50)]
+    yaw = rng.uniform(-np.pi, np.pi, 50)
+    along, across = footprint_half_sizes(xyz[:, 2], (64.0, 50.0))
+    for _ in range(20):
+        p = rng.random(2) * 100
+        got = footprints_contain(p[0], p[1], xyz, yaw, along, across)
+        want = in_footprint(np.repeat(p[None], 50, axis=0), xyz[:, :2], yaw, xyz[:, 2], (64.0, 50.0))
+        np.testing.assert_array_equal(got, want)
+    assert footprints_contain(*xyz[3, :2], xyz, yaw, along, across)[3]  # the point below a UAV
