@@ -75,7 +75,7 @@ def fuse_sequence(p: np.ndarray, qs: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _fuse_inboxes(pmfs, payload, delivered, joint, out):  # pragma: no cover
+def _fuse_inboxes(pmfs, sqrt_payload, delivered, joint, out):  # pragma: no cover
     U, E = pmfs.shape
     got = np.zeros(U, dtype=np.bool_)
     acc = np.empty(E)
@@ -91,11 +91,11 @@ def _fuse_inboxes(pmfs, payload, delivered, joint, out):  # pragma: no cover
             got[i] = True
             if joint:
                 for e in range(E):
-                    acc[e] += math.sqrt(np.float64(payload[j, e]))
+                    acc[e] += sqrt_payload[j, e]
             else:
                 total = 0.0
                 for e in range(E):
-                    a = math.sqrt(out[i, e]) + math.sqrt(np.float64(payload[j, e]))
+                    a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
                     out[i, e] = a * a
                     total += out[i, e]
                 for e in range(E):
@@ -122,8 +122,10 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     """
     pmfs = np.ascontiguousarray(pmfs, dtype=np.float64)
     out = np.empty_like(pmfs)
-    got = _fuse_inboxes(pmfs, np.ascontiguousarray(payload), np.ascontiguousarray(delivered, dtype=np.bool_),
-                        bool(joint), out)
+    senders = np.asarray(delivered).any(axis=1)
+    sqrt_payload = np.zeros(pmfs.shape)
+    sqrt_payload[senders] = np.sqrt(np.asarray(payload, dtype=np.float64)[senders])  # once per sender and tick
+    got = _fuse_inboxes(pmfs, sqrt_payload, np.ascontiguousarray(delivered, dtype=np.bool_), bool(joint), out)
     return out, got
 
 
