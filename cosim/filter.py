@@ -333,6 +333,23 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _relocations(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
+    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``."""
+    for i in range(edge.shape[0]):
+        moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
+
+
+@numba.njit(cache=True)
+def _scale_rows(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
+    """:func:`_scale_to_pmf` for every row with ``rows[i]``, writing its histogram into ``pmf[i]``
+    (which holds the row's histogram before, unless particles of the row moved)."""
+    empty = np.zeros(0)
+    for i in range(edge.shape[0]):
+        if rows[i]:
+            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else empty)
+
+
+@numba.njit(cache=True)
 def _sum_sq(w):  # pragma: no cover
     out = np.zeros(w.shape[0])
     for i in range(w.shape[0]):
@@ -432,6 +449,7 @@ class ParticleBank:
         self.resamples = np.zeros(self.U, dtype=np.int64)
         self.collapses = np.zeros(self.U, dtype=np.int64)
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
+        self._victims = self._new_e = None  # scratch of apply_pmfs, allocated on first use
         self.uniform_prior()
 
     # ---------------------------------------------------------------- prior
@@ -599,6 +617,34 @@ class ParticleBank:
         return moved
 
 
+    def apply_pmfs(self, fused: np.ndarray, rows: np.ndarray, pmf: np.ndarray) -> np.ndarray:
+        """:meth:`apply_pmf` for every UAV i with ``rows[i]``, in UAV order (the same draws), in two
+        compiled calls; ``pmf (U, E)`` holds the UAVs' current histograms and receives the new ones.
+        Returns the number of particles relocated per UAV."""
+        U, N = self.U, self.N
+        fused = np.ascontiguousarray(fused, dtype=np.float64)
+        rows = np.ascontiguousarray(rows, dtype=np.bool_)
+        if self._victims is None:
+            self._victims = np.empty((U, N), dtype=np.int64)
+            self._new_e = np.empty((U, N), dtype=self.edge.dtype)
+        moved = np.zeros(U, dtype=np.int64)
+        _relocations(self.edge, self.w, pmf, fused, rows, self._victims, self._new_e, moved)
+        for i in np.flatnonzero(moved):
+            m = int(moved[i])
+            victims, new_e = self._victims[i, :m], self._new_e[i, :m]
+            self.edge[i, victims] = new_e
+            self.w[i, victims] = 1.0
+            self.s[i, victims] = self.rng.random(m) * self.net.length[new_e]
+            self.v[i, victims] = self.rng.random(m) * self.vmax
+        ok = np.ones(U, dtype=np.bool_)
+        _scale_rows(self.edge, self.w, fused, pmf, rows, moved, ok)
+        for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
+            self.collapses[i] += 1
+            self.uniform_prior(int(i))
+            pmf[i] = self.histogram_one(int(i))
+        return moved
+
+
 def compile_kernels(net: RoadNetwork) -> None:
     """Compile (or load from numba's cache) the filter kernels on a two-particle bank over ``net``;
     draws nothing from any generator the caller owns."""
@@ -613,3 +659,4 @@ def compile_kernels(net: RoadNetwork) -> None:
     bank.resample_if_needed()
     own = bank.histogram_one(0)
     bank.apply_pmf(0, np.full(net.n_edges, 1.0 / net.n_edges), own, np.empty(net.n_edges))
+    bank.apply_pmfs(np.full((1, net.n_edges), 1.0 / net.n_edges), np.ones(1, dtype=bool), bank.histogram())

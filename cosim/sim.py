@@ -343,12 +343,11 @@ class _Trial:
             return
         # "sequential": eq. 27 with each message in sender-id order; "joint": one n-way barycentre
         fused, got = fuse_inboxes(self.pmf, payload, delivered, joint=self.sc.comms.fusion == "joint")
-        for i in np.flatnonzero(got):
-            self.bank.apply_pmf(i, fused[i], self.pmf[i], out=self.pmf[i])  # the row's new histogram
-            senders = np.flatnonzero(delivered[:, i])
-            self.fusions[i] += senders.size
-            if self.recorder is not None:
-                partners = tuple(senders.tolist())
+        self.bank.apply_pmfs(fused, got, self.pmf)  # eq. 28 for every receiver; pmf rows become the new histograms
+        self.fusions += delivered.sum(axis=0)
+        if self.recorder is not None:
+            for i in np.flatnonzero(got):
+                partners = tuple(np.flatnonzero(delivered[:, i]).tolist())
                 if partners != self._partners_logged.get(i):  # log when the set of partners changes
                     self._partners_logged[i] = partners
                     self.recorder.log_event(t, f"UAV {i}: fusing with UAV {', '.join(map(str, partners))}")

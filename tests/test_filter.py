@@ -212,3 +212,30 @@ def test_apply_pmf_writes_the_new_histogram_and_keeps_the_heaviest_empty_edges(l
     assert set(got) == set(heaviest)  # the edges that received particles are the heaviest ones
     np.testing.assert_allclose(out.sum(), 1.0, rtol=1e-12)
     assert_on_graph(bank, lab_net)
+
+
+def test_apply_pmfs_equals_apply_pmf_row_by_row(lab_net):
+    """The run loop's batched eq. 28 gives the same particles, draws and histograms as one call per UAV."""
+    from cosim.fusion import fuse
+
+    def banks():
+        b = make_bank(lab_net, U=3, N=2000, seed=9)
+        b.edge[0] = np.where(b.edge[0] < 30, b.edge[0], 0)  # UAV 0 and 2 lack particles on some edges
+        b.edge[2] = np.where(b.edge[2] > 20, b.edge[2], 79)
+        b.w[:] = 1.0 / 2000
+        return b
+
+    a, b = banks(), banks()
+    pmf = a.histogram()
+    fused = np.stack([fuse(pmf[0], pmf[1]), pmf[1], fuse(pmf[2], pmf[0])])
+    rows = np.array([True, False, True])
+    out = pmf.copy()
+    moved = a.apply_pmfs(fused, rows, out)
+    assert moved[0] > 0 and moved[1] == 0 and moved[2] > 0
+    ref = pmf.copy()
+    for i in (0, 2):
+        assert b.apply_pmf(i, fused[i], ref[i].copy(), out=ref[i]) == moved[i]
+    for x, y in ((a.edge, b.edge), (a.s, b.s), (a.v, b.v), (a.w, b.w), (out, ref)):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(out, a.histogram())
+    np.testing.assert_allclose(out[[0, 2]], fused[[0, 2]], atol=1e-12)
