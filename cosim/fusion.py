@@ -129,6 +129,13 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     return out, got
 
 
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the fusion kernels on tiny inputs."""
+    p = np.full((2, 2), 0.5)
+    fuse_inboxes(p, p.astype(np.float32), np.array([[False, True], [True, False]]))
+    fuse_inboxes(p, p.astype(np.float32), np.array([[False, True], [True, False]]), joint=True)
+
+
 def fuse_all(pmfs) -> np.ndarray:
     """r ∝ (Σ_j sqrt p_j)²: the minimiser of Σ_j H²(p_j, r) over several pmfs at once.
 

@@ -240,11 +240,12 @@ class _Trial:
         self.t_start = t_start
 
     def _setup(self) -> None:
-        from . import filter as filter_mod, sensing as sensing_mod, uav as uav_mod
+        from . import filter as filter_mod, fusion as fusion_mod, sensing as sensing_mod, uav as uav_mod
 
         filter_mod.compile_kernels(self.net)  # JIT (first run after install) counts as start-up, not loop time
         uav_mod.compile_kernels()
         sensing_mod.compile_kernels()
+        fusion_mod.compile_kernels()
         sc, net = self.sc, self.net
         U = sc.agents.count
         self.U = U

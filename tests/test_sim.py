@@ -149,3 +149,33 @@ def test_background_traffic_from_random_trips(runner):
     b.pop("timing")
     assert a == b  # randomTrips is seeded from the world seed
     assert not Path("routes.rou.xml").exists()  # nothing written into the current folder
+
+
+def test_the_loop_compiles_nothing_the_set_up_did_not(tmp_path):
+    """Every numba kernel the loop calls is compiled (or loaded from the cache) at start-up with the
+    loop's argument types: whole trials (camera on and off, joint fusion, a recording) add no
+    signature to any kernel after the start-up compilation."""
+    code = r"""
+import numba, json
+from cosim import filter, fusion, sensing, uav
+from cosim.cache import resolve_network
+from cosim.network import load_network
+from cosim.scenario import load_scenario
+from cosim.sim import TrialRunner
+def counts():
+    return {f"{m.__name__}.{k}": len(v.signatures) for m in (filter, fusion, sensing, uav)
+            for k, v in vars(m).items() if isinstance(v, numba.core.registry.CPUDispatcher)}
+filter.compile_kernels(load_network(resolve_network("lab_grid")))
+uav.compile_kernels(); sensing.compile_kernels(); fusion.compile_kernels()
+before = counts()
+with TrialRunner() as r:
+    r.run(load_scenario(None, ["sim.max_time_s=60"]), seed=3, rrd=%r)
+    r.run(load_scenario(None, ["sim.max_time_s=20", "camera.enabled=false"]), seed=4)
+    r.run(load_scenario(None, ["sim.max_time_s=20", "comms.fusion=joint"]), seed=5)
+print(json.dumps([before, counts()]))
+""" % str(tmp_path / "t.rrd")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    before, after = json.loads(res.stdout.strip().splitlines()[-1])
+    assert before["cosim.filter._frame"] == 1 and before["cosim.fusion._fuse_inboxes"] == 1
+    assert after == before, {k: (before.get(k), v) for k, v in after.items() if before.get(k) != v}
