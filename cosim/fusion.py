@@ -49,32 +49,6 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _fold(p, qs, out):  # pragma: no cover
-    E = p.shape[0]
-    for e in range(E):
-        out[e] = p[e]
-    for m in range(qs.shape[0]):
-        total = 0.0
-        for e in range(E):
-            a = math.sqrt(out[e]) + math.sqrt(qs[m, e])
-            out[e] = a * a
-            total += out[e]
-        for e in range(E):
-            out[e] = out[e] / total if total > 0 else 0.0
-    return out
-
-
-def fuse_sequence(p: np.ndarray, qs: np.ndarray) -> np.ndarray:
-    """``fuse(... fuse(fuse(p, qs[0]), qs[1]) ..., qs[-1])``: eq. 27 with each row of ``qs`` in turn,
-    in one compiled pass (what a receiver does with its messages, in sender order)."""
-    p = np.ascontiguousarray(p, dtype=np.float64)
-    qs = np.ascontiguousarray(qs, dtype=np.float64)
-    if qs.ndim != 2 or qs.shape[1] != p.shape[0]:
-        raise ValueError(f"qs must be (m, {p.shape[0]}), got {qs.shape}")
-    return _fold(p, qs, np.empty_like(p))
-
-
-@numba.njit(cache=True)
 def _fuse_inboxes(pmfs, sqrt_payload, delivered, joint, out):  # pragma: no cover
     U, E = pmfs.shape
     got = np.zeros(U, dtype=np.bool_)
@@ -116,7 +90,7 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
 
     ``pmfs (U, E)`` are the receivers' own pmfs, ``payload (U, E)`` the messages' pmfs (by sender),
     ``delivered[j, i]`` whether i got j's message. Sequential (default): receiver i folds eq. 27 over
-    its messages in sender-id order (:func:`fuse_sequence`); joint: :func:`fuse_all` of its own pmf
+    its messages in sender-id order (eq. 27 again and again); joint: :func:`fuse_all` of its own pmf
     and all its messages. Returns ``(fused (U, E), got (U,))``; rows of UAVs that got nothing are
     their own pmf.
     """

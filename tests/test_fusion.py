@@ -112,20 +112,27 @@ def test_fuse_all_minimises_the_sum_of_squared_hellinger(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_fuse_sequence_folds_eq13_in_order(seed):
-    from cosim.fusion import fuse_sequence
+def test_fuse_inboxes_folds_eq13_in_sender_order(seed):
+    """Receiver 0 folds eq. 27 over senders 1, 2, 3 in that order: a fold, not a symmetric mean."""
+    from cosim.fusion import fuse_inboxes
 
     rng = np.random.default_rng(seed)
-    p = rng.random(50) * (rng.random(50) < 0.7)
-    p /= p.sum()
-    qs = rng.random((3, 50)) * (rng.random((3, 50)) < 0.5)
-    qs /= qs.sum(axis=1, keepdims=True)
-    ref = p
-    for q in qs:
-        ref = fuse(ref, q)
-    np.testing.assert_allclose(fuse_sequence(p, qs), ref, rtol=1e-12, atol=1e-15)
-    assert not np.allclose(fuse_sequence(p, qs[::-1]), ref)  # the order matters
-    np.testing.assert_array_equal(fuse_sequence(np.zeros(4), np.zeros((2, 4))), np.zeros(4))
+    pmfs = rng.random((4, 50)) * (rng.random((4, 50)) < 0.6)
+    pmfs /= pmfs.sum(axis=1, keepdims=True)
+    payload = pmfs.astype(np.float32)
+    delivered = np.zeros((4, 4), dtype=bool)
+    delivered[1:, 0] = True
+    ref = pmfs[0]
+    for j in (1, 2, 3):
+        ref = fuse(ref, payload[j].astype(float))
+    fused, got = fuse_inboxes(pmfs, payload, delivered)
+    np.testing.assert_allclose(fused[0], ref, rtol=1e-12, atol=1e-15)
+    assert got.tolist() == [True, False, False, False]
+    swapped = [0, 3, 2, 1]  # the same messages with the sender ids reversed: another fold order
+    fused2, _ = fuse_inboxes(pmfs[swapped], payload[swapped], delivered)
+    assert not np.allclose(fused2[0], ref)
+    zero, _ = fuse_inboxes(np.zeros((2, 4)), np.zeros((2, 4), np.float32), ~np.eye(2, dtype=bool))
+    np.testing.assert_array_equal(zero, np.zeros((2, 4)))  # all-zero pmfs stay all zero
 
 
 @pytest.mark.parametrize("joint", [False, True])
