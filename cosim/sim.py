@@ -406,10 +406,10 @@ class _Trial:
         # Between two events (camera frame, comms, logging, progress check) nothing reads the target's
         # pose, so SUMO runs the whole stretch in one call and the UAVs in one kernel call per plan
         # request; every tick is still integrated, and planning happens at the tick it is due.
-        every = [cam_period, comm_period, PROGRESS_TICKS]
-        if self.recorder is not None:
-            every += list(periods.values())
-        self.traffic.lookahead_s = min(every) * dt
+        # The recorder's extra looks at the target (upkeep=False) cannot change the run.
+        sim_every = [cam_period, comm_period, PROGRESS_TICKS]
+        every = sim_every + (list(periods.values()) if self.recorder is not None else [])
+        self.traffic.lookahead_s = min(sim_every) * dt
         try:
             while tick < max_ticks:
                 nxt = min(min((tick // p + 1) * p for p in every), max_ticks)
@@ -420,7 +420,7 @@ class _Trial:
                     for i in need:
                         self._plan(int(i), tick * dt)
                 t = tick * dt
-                self.pose = self.traffic.advance(n)
+                self.pose = self.traffic.advance(n, upkeep=any(tick % p == 0 for p in sim_every))
                 if tick % cam_period == 0:
                     if self._camera_frame(t, cam_period * dt):
                         status = "captured"

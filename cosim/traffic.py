@@ -42,6 +42,7 @@ LOOKAHEAD_MARGIN_M = 5.0  # route kept beyond the farthest point the car can rea
 TARGET_TYPE = "target_t"
 _VAR_ROAD, _VAR_POS, _VAR_ANGLE = tc.VAR_ROAD_ID, tc.VAR_POSITION, tc.VAR_ANGLE
 _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION
+_VAR_ROUTE_INDEX = tc.VAR_ROUTE_INDEX
 
 
 def _import_libsumo():
@@ -99,7 +100,6 @@ class Traffic:
         self._libsumo = None
         self._route_counter = 0
         self._last_edge = -1
-        self._ahead = []
         self.reinsertions = 0
         self.turns = 0
         self.edge_sequence: list[int] = []  # normal edges entered by the target, in order (kept short)
@@ -108,10 +108,12 @@ class Traffic:
         self._rng: np.random.Generator | None = None
         self._max_speed = 0.0
         self._lane_len: dict[str, float] = {}
-        self._ahead: list[int] = []  # edges chosen ahead of the car, in order
+        self._route: list[int] = []  # the target's route in SUMO (edge indices), from its insertion on
+        self._route_pos = 0  # route index at the last pose read (SUMO's: the normal edge the car is on or last was on)
         self._last_pose: TargetPose | None = None
         self._pending_reinsert = False
         self._sumo_time = 0.0  # SUMO's clock (s), kept here to save a query per step
+        self._since_upkeep = 0  # steps since the last route upkeep
         self._sumo_dt = float(dt)
         self.lookahead_s = 0.25  # longest stretch between pose reads that the route ahead must cover
 
@@ -201,6 +203,7 @@ class Traffic:
         self.reinsertions = 0
         self.turns = 0
         self.edge_sequence = []
+        self._since_upkeep = 0
         if TARGET_TYPE not in ls.vehicletype.getIDList():
             ls.vehicletype.copy("DEFAULT_VEHTYPE", TARGET_TYPE)
         ls.vehicletype.setMaxSpeed(TARGET_TYPE, self._max_speed)
@@ -232,9 +235,11 @@ class Traffic:
         ls.vehicle.add(TARGET_ID, rid, typeID=TARGET_TYPE, depart="now", departLane="best",
                        departPos=f"{frac * lane_len:.3f}", departSpeed="0")
         # one call per step reads everything the pose needs
-        ls.vehicle.subscribe(TARGET_ID, [_VAR_ROAD, _VAR_POS, _VAR_ANGLE, _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS])
+        ls.vehicle.subscribe(TARGET_ID, [_VAR_ROAD, _VAR_POS, _VAR_ANGLE, _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS,
+                                         _VAR_ROUTE_INDEX])
         self._last_edge = -1
-        self._ahead = []
+        self._route = [e]
+        self._route_pos = -1  # the first read enters edge e
 
     def _reinsert(self) -> None:
         """The target vanished from SUMO (arrived, teleported, collided): put it back where it was.
@@ -249,19 +254,26 @@ class Traffic:
         """Advance SUMO one ``dt`` and return the target's pose (reinserting a vanished target)."""
         return self.advance(1)
 
-    def advance(self, n_steps: int) -> TargetPose:
+    def advance(self, n_steps: int, upkeep: bool = True) -> TargetPose:
         """Advance SUMO ``n_steps`` steps of ``dt`` in one libsumo call and return the target's pose then.
 
         SUMO still integrates every ``dt`` step (``simulationStep(t)`` runs them all); only the pose
-        read, the route upkeep and the Python round trip happen once per call. Callers keep
-        ``n_steps · dt`` within :attr:`lookahead_s`, the time the route ahead is sized for.
+        read, the route upkeep and the Python round trip happen once per call. With ``upkeep=False``
+        the pose is only read (an observer's look: the route, the turns drawn and a vanished target's
+        reinsertion wait for the next upkeep), so extra reads cannot change the run. The steps
+        between two upkeeps must stay within :attr:`lookahead_s`, the time the route ahead is sized
+        for.
         """
         ls = self._libsumo
         n = int(n_steps)
         if n < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
-        if n * self.dt > self.lookahead_s + 1e-9:
-            raise ValueError(f"{n} steps of {self.dt:g} s exceed the route lookahead of {self.lookahead_s:g} s")
+        self._since_upkeep += n
+        if upkeep:
+            if self._since_upkeep * self.dt > self.lookahead_s + 1e-9:
+                raise ValueError(f"{self._since_upkeep} steps of {self.dt:g} s between route upkeeps exceed the "
+                                 f"route lookahead of {self.lookahead_s:g} s")
+            self._since_upkeep = 0
         try:
             if n == 1:
                 ls.simulationStep()
@@ -272,8 +284,10 @@ class Traffic:
             if TARGET_ID in ls.vehicle.getIDList():
                 raise
         self._sumo_time += n * self._sumo_dt
-        pose = self.pose()
+        pose = self.pose(upkeep)
         if pose is None:
+            if not upkeep:
+                return self._last_pose
             if self._pending_reinsert:
                 raise RuntimeError("could not reinsert the target into SUMO")
             log.warning("target vanished from SUMO; reinserting it")
@@ -283,11 +297,15 @@ class Traffic:
             if last is None:
                 raise RuntimeError("the target vanished before its first pose")
             return last
+        if not upkeep:
+            return pose
         self._pending_reinsert = False
         self._last_pose = pose
         return pose
 
-    def pose(self) -> TargetPose | None:
+    def pose(self, upkeep: bool = True) -> TargetPose | None:
+        """The target's pose from this step's subscription (None if SUMO has no target); with
+        ``upkeep`` the route is kept ahead of the car (see :meth:`_upkeep`)."""
         ls = self._libsumo
         v = ls.vehicle
         try:
@@ -303,12 +321,28 @@ class Traffic:
         heading = math.radians(90.0 - res[_VAR_ANGLE])
         speed = res[_VAR_SPEED]
         on_junction = road.startswith(":")
-        if not on_junction:
+        ri = int(res[_VAR_ROUTE_INDEX])
+        if 0 <= ri < len(self._route):
+            e = self._route[ri]  # the normal edge the car is on, or the last one it was on (junction)
+        elif not on_junction:
+            e = self.net.index.get(road, -1)
+        else:
+            e = self._last_edge
+        if not on_junction and (e < 0 or self.net.edge_ids[e] != road):
+            # our copy of SUMO's route is out of step (should not happen): read SUMO's own
             e = self.net.index.get(road, -1)
             if e < 0:
                 raise RuntimeError(f"target drove onto edge {road} which is not in the road network")
-            if e != self._last_edge:
-                self._enter_edge(e, road)
+            self._route = [self.net.index.get(x, -1) for x in ls.vehicle.getRoute(TARGET_ID)]
+            ri = int(ls.vehicle.getRouteIndex(TARGET_ID))
+            if not (0 <= ri < len(self._route)) or self._route[ri] != e:
+                raise RuntimeError(f"target on edge {road} is not on its route in SUMO")
+            self._route_pos = min(self._route_pos, ri - 1)
+        if e < 0:
+            raise RuntimeError(f"target is on junction edge {road} before any normal edge")
+        if upkeep:
+            self._upkeep(e, ri)
+        if not on_junction:
             lane = res[_VAR_LANE]
             lane_len = self._lane_len.get(lane)
             if lane_len is None:
@@ -316,9 +350,6 @@ class Traffic:
             frac = min(1.0, max(0.0, res[_VAR_LANEPOS] / lane_len)) if lane_len > 0 else 0.0
             s = self._s_on_edge(e, frac)
         else:
-            e = self._last_edge
-            if e < 0:
-                raise RuntimeError(f"target is on junction edge {road} before any normal edge")
             s = float(self.net.length[e])
         return TargetPose(float(x), float(y), heading, e, s, float(speed), on_junction)
 
@@ -331,35 +362,35 @@ class Traffic:
         mid = max(0.0, L - head - tail)
         return min(L, head + frac * mid)
 
-    def _enter_edge(self, e: int, road: str) -> None:
-        """The target entered normal edge ``e``: keep its route ``ROUTE_AHEAD`` junction choices ahead,
-        and more while those edges are shorter together than the car can drive between two pose reads
-        (``max_speed · lookahead_s`` plus a margin).
+    def _upkeep(self, e: int, ri: int) -> None:
+        """At a pose read: the car is on (or just past, on a junction) edge ``e``, route index ``ri``.
 
-        Each choice is drawn uniformly among SUMO's successors of the edge before it, in order, so the
-        sequence of turns depends only on the world generator, not on how often the pose is read.
-        Looking ahead matters where SUMO has edges shorter than the travel between reads (OSM nets
-        have 0.2 m edges between close junctions): the car crosses them unseen and would otherwise
-        reach the end of its route and leave the simulation.
+        Keeps the route ``ROUTE_AHEAD`` junction choices ahead of ``e``, and more while the chosen
+        edges are shorter together than the car can drive before the next pose read
+        (``max_speed · lookahead_s`` plus a margin). Each choice is drawn uniformly among SUMO's
+        successors of the edge before it, in order, so the sequence of turns depends only on the world
+        generator, not on how often the pose is read. SUMO's route index says which chosen edges the
+        car has passed, also when every read falls on a junction: OSM nets have normal lanes much
+        shorter than our junction-to-junction edges (and 0.2 m edges between close junctions), which
+        the car crosses between two reads.
         """
-        plan = self._ahead
-        if e in plan:  # normally plan[0]; later if the car crossed a short edge within one step
-            k = plan.index(e)
-            if self.keep_sequence:
-                self.edge_sequence.extend(plan[:k])
-            del plan[:k + 1]
-        else:
-            plan.clear()
+        route = self._route
+        if self.keep_sequence:  # the normal edges entered since the last read, in order
+            self.edge_sequence.extend(route[self._route_pos + 1:ri + 1])
         self._last_edge = e
-        if self.keep_sequence:
-            self.edge_sequence.append(e)
+        self._route_pos = ri
+        ahead = route[ri + 1:]
         reach = self._max_speed * self.lookahead_s + LOOKAHEAD_MARGIN_M
         length = self.net.length
-        while len(plan) < ROUTE_AHEAD or sum(float(length[x]) for x in plan[:-1]) < reach:
-            succ = self.net.successors(plan[-1] if plan else e)
-            plan.append(int(succ[int(self._rng.integers(len(succ)))]))
+        if len(ahead) >= ROUTE_AHEAD and sum(float(length[x]) for x in ahead[:-1]) >= reach:
+            return
+        while len(ahead) < ROUTE_AHEAD or sum(float(length[x]) for x in ahead[:-1]) < reach:
+            succ = self.net.successors(ahead[-1] if ahead else e)
+            ahead.append(int(succ[int(self._rng.integers(len(succ)))]))
             self.turns += 1
-        self._libsumo.vehicle.setRoute(TARGET_ID, [road] + [self.net.edge_ids[x] for x in plan])
+        # SUMO keeps the edges already driven in the route (its route index stays): so does our copy
+        self._route = route[:ri + 1] + ahead
+        self._libsumo.vehicle.setRoute(TARGET_ID, [self.net.edge_ids[x] for x in self._route[ri:]])
 
     @property
     def time_s(self) -> float:

@@ -26,13 +26,3 @@ def lab_net(cosim_cache):
     from cosim.network import load_network
 
     return load_network(resolve_network("lab_grid"))
-
-
-def pytest_collection_modifyitems(config, items):
-    """Tests marked ``slow`` (2-hour trial, 500-trial sweep) run only with CI_SLOW=1."""
-    if os.environ.get("CI_SLOW") == "1":
-        return
-    skip = pytest.mark.skip(reason="slow: set CI_SLOW=1 to run")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)

@@ -62,10 +62,13 @@ def test_city_trials_are_deterministic(centro):
     assert a == b
 
 
+@pytest.mark.parametrize("per_read", [1, 5])
 @pytest.mark.parametrize("recipe", ["aguascalientes_centro", "aguascalientes_full"])
-def test_target_never_leaves_a_real_city(recipe, cosim_cache):
-    """OSM nets have edges shorter than one step's travel (0.2 m): the target must cross them and
-    keep going along a valid successor chain, never vanishing from SUMO."""
+def test_target_never_leaves_a_real_city(recipe, per_read, cosim_cache):
+    """OSM nets have edges shorter than one step's travel (0.2 m), and SUMO lanes much shorter than
+    our junction-to-junction edges: the target must cross them and keep going along a valid
+    successor chain, never vanishing from SUMO, also when its pose is read (and its route kept up)
+    only every 5 steps, as the run loop does."""
     import numpy as np
 
     from cosim.network import load_network
@@ -75,13 +78,27 @@ def test_target_never_leaves_a_real_city(recipe, cosim_cache):
     for seed in range(6):
         with Traffic(net, 0.05) as tr:
             tr.keep_sequence = True
+            tr.lookahead_s = 0.05 * per_read
             tr.start(seed=seed, rng=np.random.default_rng(seed), max_speed_mps=13.0)
-            for _ in range(12_000):  # 10 simulated minutes
-                tr.step()
+            for _ in range(12_000 // per_read):  # 10 simulated minutes
+                tr.advance(per_read)
             seq = tr.edge_sequence
             assert tr.reinsertions == 0
             assert len(seq) > 10
             assert all(b in net.successors(a) for a, b in zip(seq, seq[1:]))
+
+
+def test_the_trial_whose_target_once_reached_its_route_end(cosim_cache):
+    """A 300 s trial on aguascalientes_full where the first version of batched SUMO steps kept the
+    route by the edge the car was seen on: every read near 298 s fell on junctions around edges whose
+    SUMO lanes are far shorter than our junction-to-junction edges, the car drove off the end of its
+    route and was reinserted. The route is kept by SUMO's route index now."""
+    import_recipe(REPO / "networks" / "aguascalientes_full.toml")
+    sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml",
+                       ["network.name=aguascalientes_full", "sim.max_time_s=300", "camera.enabled=false"])
+    s = run_trial(sc, seed=0)
+    assert s["status"] == "censored" and s["sim_time_s"] == pytest.approx(300)
+    assert s["target_reinsertions"] == 0
 
 
 def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):

@@ -197,7 +197,6 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-@pytest.mark.slow
 def test_two_hour_trial_keeps_memory_flat():
     sc = load_scenario(None, ["camera.enabled=false", "sim.max_time_s=7200", "agents.count=4",
                               "comms.radius_frac=1.0"])
@@ -220,7 +219,6 @@ def test_two_hour_trial_keeps_memory_flat():
     assert max(samples[len(samples) // 5:]) < 1.10 * warm, (warm, max(samples))
 
 
-@pytest.mark.slow
 def test_500_trial_sweep_leaks_no_files_or_processes(tmp_path):
     sweep = tmp_path / "many.toml"
     sweep.write_text('name = "many"\ntrials = 250\nseed = 1\n[set]\n"sim.max_time_s" = 3.0\n'

@@ -76,8 +76,11 @@ def test_comms_radius_zero_means_no_messages(runner):
     assert all(a["bytes_sent"] > 240 * 32 for a in s["agents"])
 
 
-def test_recorder_does_not_change_the_run(runner, tmp_path):
-    sc = load_scenario(None, ["sim.max_time_s=60"])
+@pytest.mark.parametrize("tick_hz", [4.0, 20.0])
+def test_recorder_does_not_change_the_run(runner, tmp_path, tick_hz):
+    """Also when the recorder reads the target's pose more often than the camera (20 Hz: every tick)."""
+    sc = load_scenario(None, ["sim.max_time_s=60", f"viz.tick_rate_hz={tick_hz}", "agents.count=3",
+                              "target.max_speed_mps=14"])
     plain = strip_timing(runner.run(sc, seed=3))
     rrd = tmp_path / "sub" / "run.rrd"
     recorded = strip_timing(runner.run(sc, seed=3, rrd=str(rrd)))

@@ -82,3 +82,35 @@ def test_same_seed_same_drive(lab_net):
             tr.start(seed=5, rng=np.random.default_rng(5), max_speed_mps=8.0)
             runs.append([(p.x, p.y, p.edge) for p in (tr.step() for _ in range(3000))])
     assert runs[0] == runs[1]
+
+
+def test_looking_without_upkeep_changes_nothing(lab_net):
+    """Pose reads with upkeep=False (the recorder's extra looks) leave SUMO and the turns as they were."""
+    def drive(extra_looks):
+        with Traffic(lab_net, 0.05) as tr:
+            tr.lookahead_s = 0.25
+            tr.start(seed=3, rng=np.random.default_rng(3), max_speed_mps=8.0)
+            tr.keep_sequence = True
+            poses = []
+            new_edge_looks = 0
+            for _ in range(400):
+                if extra_looks:
+                    turns, last = tr.turns, poses[-1][2] if poses else -1
+                    for _ in range(4):
+                        look = tr.advance(1, upkeep=False)
+                        new_edge_looks += look.edge != last
+                    assert tr.turns == turns  # a look draws no turn, even on a new edge
+                    p = tr.advance(1)
+                else:
+                    p = tr.advance(5)
+                poses.append((p.x, p.y, p.edge))
+            return poses, list(tr.edge_sequence), tr.turns, new_edge_looks > 0 or not extra_looks
+
+    plain, looked = drive(False), drive(True)
+    assert looked[3]  # some looks saw the car on an edge the last upkeep had not seen
+    assert plain[:3] == looked[:3]
+    with Traffic(lab_net, 0.05) as tr:
+        tr.lookahead_s = 0.25
+        tr.start(seed=3, rng=np.random.default_rng(3), max_speed_mps=8.0)
+        with pytest.raises(ValueError, match="lookahead"):
+            tr.advance(6)  # more than the route is sized for
