@@ -322,24 +322,16 @@ class Traffic:
         speed = res[_VAR_SPEED]
         on_junction = road.startswith(":")
         ri = int(res[_VAR_ROUTE_INDEX])
-        if 0 <= ri < len(self._route):
-            e = self._route[ri]  # the normal edge the car is on, or the last one it was on (junction)
-        elif not on_junction:
-            e = self.net.index.get(road, -1)
-        else:
-            e = self._last_edge
-        if not on_junction and (e < 0 or self.net.edge_ids[e] != road):
+        route = self._route
+        if not (0 <= ri < len(route)) or (not on_junction and self.net.edge_ids[route[ri]] != road):
             # our copy of SUMO's route is out of step (should not happen): read SUMO's own
-            e = self.net.index.get(road, -1)
-            if e < 0:
-                raise RuntimeError(f"target drove onto edge {road} which is not in the road network")
-            self._route = [self.net.index.get(x, -1) for x in ls.vehicle.getRoute(TARGET_ID)]
+            route = self._route = [self.net.index.get(eid, -1) for eid in ls.vehicle.getRoute(TARGET_ID)]
             ri = int(ls.vehicle.getRouteIndex(TARGET_ID))
-            if not (0 <= ri < len(self._route)) or self._route[ri] != e:
-                raise RuntimeError(f"target on edge {road} is not on its route in SUMO")
+            if not (0 <= ri < len(route)) or route[ri] < 0 or \
+                    (not on_junction and self.net.edge_ids[route[ri]] != road):
+                raise RuntimeError(f"target on {road} is not on its route in SUMO, or off the road network")
             self._route_pos = min(self._route_pos, ri - 1)
-        if e < 0:
-            raise RuntimeError(f"target is on junction edge {road} before any normal edge")
+        e = route[ri]  # the normal edge the car is on, or the last one it was on (on a junction)
         if upkeep:
             self._upkeep(e, ri)
         if not on_junction:
