@@ -48,11 +48,14 @@ PROGRESS_TICKS = 1024  # ticks between progress reports and trial-timeout checks
 
 
 class _Interrupt:
-    """Ctrl-C during a trial, made cooperative: while a trial runs in the main thread with Python's
-    default SIGINT handler, a first SIGINT only sets ``requested`` and the loop ends the trial as
-    "interrupted" at its next event (within 5 ticks by default; at the first event if it came while
-    the network loaded or the trial was set up); a second one raises KeyboardInterrupt at once. An exception raised asynchronously inside a compiled kernel's argument
-    handling (numba unboxing a Generator runs Python code) can crash the process; a flag cannot."""
+    """Ctrl-C during a trial, made cooperative.
+
+    While a trial runs in the main thread with Python's default SIGINT handler, a first SIGINT only
+    sets ``requested`` and the loop ends the trial as "interrupted" at its next event (within 5 ticks
+    by default; at the first event if it came while the network loaded or the trial was set up); a
+    second one raises KeyboardInterrupt at once. An exception raised asynchronously inside a compiled
+    kernel's argument handling (numba unboxing a Generator runs Python code) can crash the process;
+    a flag cannot."""
 
     def __init__(self) -> None:
         self.requested = False
