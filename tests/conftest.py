@@ -26,3 +26,15 @@ def lab_net(cosim_cache):
     from cosim.network import load_network
 
     return load_network(resolve_network("lab_grid"))
+
+
+@pytest.fixture(scope="session")
+def aguascalientes_centro(cosim_cache):
+    """The Aguascalientes stand-in imported once per session from ../shared/osm (skips without it)."""
+    from pathlib import Path
+
+    from cosim.osm import import_recipe, osm_search_path
+
+    if not any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path()):
+        pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
+    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_centro.toml")
