@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim.osm import import_recipe, osm_search_path
-from cosim.scenario import load_scenario
-from cosim.sim import run_trial
+from cosim.osm.pipeline import import_recipe, osm_search_path
+from cosim.config.scenario import load_scenario
+from cosim.engine.simulation import run_trial
 
 REPO = Path(__file__).resolve().parents[1]
 HAVE_OSM = any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path())
@@ -71,8 +71,8 @@ def test_target_never_leaves_a_real_city(recipe, per_read, cosim_cache):
     only every 5 steps, as the run loop does."""
     import numpy as np
 
-    from cosim.network import load_network
-    from cosim.traffic import Traffic
+    from cosim.world.network import load_network
+    from cosim.world.traffic import Traffic
 
     net = load_network(import_recipe(REPO / "networks" / f"{recipe}.toml").net_path)
     for seed in range(6):
@@ -109,8 +109,8 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     import numpy as np
     from scipy import stats
 
-    from cosim.sim import TrialRunner
-    from cosim.sweep import agent_seed, load_sweep, world_seed
+    from cosim.engine.simulation import TrialRunner
+    from cosim.study.sweep import agent_seed, load_sweep, world_seed
 
     sw = load_sweep(REPO / "sweeps" / "paper_fig7.toml")
     times = {}

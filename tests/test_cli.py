@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.cli import main
+from cosim.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def test_output_folder_blocked_by_a_file(tmp_path, capsys):
 
 
 def test_scenario_files_in_repo_are_valid():
-    from cosim.scenario import load_scenario
+    from cosim.config.scenario import load_scenario
 
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
         try:
@@ -97,8 +97,8 @@ def test_scenario_files_in_repo_are_valid():
 
 
 def test_paper_sim_grid_scenario_values():
-    from cosim.planner import c_opt
-    from cosim.scenario import load_scenario
+    from cosim.planning.mi import c_opt
+    from cosim.config.scenario import load_scenario
 
     sc = load_scenario(ROOT / "scenarios" / "paper_sim_grid.toml")
     assert (sc.camera.alpha, sc.camera.beta) == (0.01, 0.05)

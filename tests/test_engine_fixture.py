@@ -51,8 +51,8 @@ def outcome(summary: dict) -> dict:
 
 
 def run_case(name: str, tmp: Path) -> dict:
-    from cosim.scenario import load_scenario
-    from cosim.sim import run_trial
+    from cosim.config.scenario import load_scenario
+    from cosim.engine.simulation import run_trial
 
     path, overrides, seed, agent_seed, record = CASES[name]
     sc = load_scenario(path, overrides)
@@ -92,7 +92,7 @@ if __name__ == "__main__":  # python tests/test_engine_fixture.py --record
     if sys.argv[1:] != ["--record"]:
         sys.exit(__doc__)
     sys.path.insert(0, str(REPO))
-    from cosim.osm import import_recipe
+    from cosim.osm.pipeline import import_recipe
 
     import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
     with tempfile.TemporaryDirectory() as tmp:

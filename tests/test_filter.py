@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from cosim.filter import ParticleBank
-from cosim.fusion import fuse
-from cosim.sensing import Cameras, in_footprint
+from cosim.belief.particles import ParticleBank
+from cosim.belief.fusion import fuse
+from cosim.agents.camera import Cameras, in_footprint
 
 
 def make_bank(net, U=3, N=4000, seed=0, **kw):
@@ -161,7 +161,7 @@ def test_refresh_recovers_an_impoverished_filter(lab_net):
 
 def test_observe_equals_update_with_camera_likelihood(lab_net):
     """The fused camera kernel gives the same weights as the plain footprint test + likelihood."""
-    from cosim.sensing import footprint_half_sizes
+    from cosim.agents.camera import footprint_half_sizes
 
     a = make_bank(lab_net, U=3, N=3000, seed=8)
     b = make_bank(lab_net, U=3, N=3000, seed=8)
@@ -216,7 +216,7 @@ def test_apply_pmf_writes_the_new_histogram_and_keeps_the_heaviest_empty_edges(l
 
 def test_apply_pmfs_equals_apply_pmf_row_by_row(lab_net):
     """The run loop's batched eq. 28 gives the same particles, draws and histograms as one call per UAV."""
-    from cosim.fusion import fuse
+    from cosim.belief.fusion import fuse
 
     def banks():
         b = make_bank(lab_net, U=3, N=2000, seed=9)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cosim.fusion import disagreement, entropy, fuse, g_cost, hellinger, hellinger2
+from cosim.belief.fusion import disagreement, entropy, fuse, g_cost, hellinger, hellinger2
 
 
 def random_pmf(rng, n, zeros=0.0):
@@ -97,7 +97,7 @@ def test_entropy():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_fuse_all_minimises_the_sum_of_squared_hellinger(seed):
-    from cosim.fusion import fuse_all
+    from cosim.belief.fusion import fuse_all
 
     rng = np.random.default_rng(50 + seed)
     ps = [random_pmf(rng, 15, zeros=0.2) for _ in range(4)]
@@ -114,7 +114,7 @@ def test_fuse_all_minimises_the_sum_of_squared_hellinger(seed):
 @pytest.mark.parametrize("seed", range(3))
 def test_fuse_inboxes_folds_eq13_in_sender_order(seed):
     """Receiver 0 folds eq. 27 over senders 1, 2, 3 in that order: a fold, not a symmetric mean."""
-    from cosim.fusion import fuse_inboxes
+    from cosim.belief.fusion import fuse_inboxes
 
     rng = np.random.default_rng(seed)
     pmfs = rng.random((4, 50)) * (rng.random((4, 50)) < 0.6)
@@ -138,8 +138,8 @@ def test_fuse_inboxes_folds_eq13_in_sender_order(seed):
 @pytest.mark.parametrize("joint", [False, True])
 def test_fuse_inboxes_equals_fusing_each_receivers_messages(joint):
     """The run loop's one-pass fusion equals eq. 27 folded per receiver (or fuse_all), message by message."""
-    from cosim.comms import Radio
-    from cosim.fusion import fuse_all, fuse_inboxes
+    from cosim.agents.radio import Radio
+    from cosim.belief.fusion import fuse_all, fuse_inboxes
 
     rng = np.random.default_rng(7)
     U, E = 5, 30

@@ -6,9 +6,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from cosim.cache import sumo_binary
-from cosim.errors import UserError
-from cosim.network import load_network
+from cosim.world.cache import sumo_binary
+from cosim.common.errors import UserError
+from cosim.world.network import load_network
 
 
 def test_lab_grid_shape(lab_net):
@@ -44,7 +44,7 @@ def test_positions_interpolate_along_polylines(lab_net):
 
 
 def test_geo_anchor(lab_net):
-    from cosim.cache import BUILTIN_GRIDS
+    from cosim.world.cache import BUILTIN_GRIDS
 
     lon, lat = lab_net.xy_to_lonlat(0.0, 0.0)
     assert (float(lon), float(lat)) == pytest.approx(BUILTIN_GRIDS["lab_grid"].anchor_lonlat, abs=1e-9)

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import cli
-from cosim.cache import BUILTIN_GRIDS, resolve_network
-from cosim.errors import UserError
-from cosim.network import load_network
-from cosim.osm import (BBox, download_overpass, import_osm, import_recipe, load_recipe, osm_search_path,
+from cosim.cli import main as cli
+from cosim.world.cache import BUILTIN_GRIDS, resolve_network
+from cosim.common.errors import UserError
+from cosim.world.network import load_network
+from cosim.osm.pipeline import (BBox, download_overpass, import_osm, import_recipe, load_recipe, osm_search_path,
                        parse_bbox, prepare_osm, strip_header)
 
 REPO = Path(__file__).resolve().parents[1]

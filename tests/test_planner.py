@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cosim.network import RoadNetwork
-from cosim.planner import (
+from cosim.world.network import RoadNetwork
+from cosim.planning.mi import (
     MIPlanner,
     RandomGoalPlanner,
     best_path,
@@ -31,8 +31,8 @@ def grid(tmp_path_factory):
     old = os.environ.get("COSIM_CACHE")
     os.environ["COSIM_CACHE"] = str(tmp_path_factory.mktemp("cosim_cache"))
     try:
-        from cosim.cache import resolve_network
-        from cosim.network import load_network
+        from cosim.world.cache import resolve_network
+        from cosim.world.network import load_network
 
         net = load_network(resolve_network("lab_grid"))
     finally:

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.filter import ParticleBank
-from cosim.sensing import Cameras, footprint_half_sizes, in_footprint
+from cosim.belief.particles import ParticleBank
+from cosim.agents.camera import Cameras, footprint_half_sizes, in_footprint
 
 _SPEC = importlib.util.spec_from_file_location(
     "reference_filter", Path(__file__).resolve().parent.parent / "tools" / "reference_filter.py")
@@ -84,7 +84,7 @@ def test_positions_and_footprint_match_cosim(lab_net):
     np.testing.assert_allclose(pts, exact(ref.edge, ref.s), rtol=0, atol=1e-9)
     # RoadNetwork.positions may use a lookup table sampled every LUT_STEP_M metres along each edge:
     # exact on straight parts, corners cut by less than LUT_STEP_M / 2
-    import cosim.network
+    import cosim.world.network as network
 
     tol = getattr(cosim.network, "LUT_STEP_M", 0.0) / 2 + 1e-9
     assert np.abs(pts - lab_net.positions(ref.edge, ref.s)).max() <= tol

@@ -17,13 +17,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.cli import main
-from cosim.filter import ParticleBank
-from cosim.fusion import fuse, g_cost
-from cosim.scenario import load_scenario
-from cosim.sensing import footprint_corners, footprint_half_sizes, in_footprint
-from cosim.sim import TrialRunner
-from cosim.traffic import TARGET_ID, Traffic
+from cosim.cli.main import main
+from cosim.belief.particles import ParticleBank
+from cosim.belief.fusion import fuse, g_cost
+from cosim.config.scenario import load_scenario
+from cosim.agents.camera import footprint_corners, footprint_half_sizes, in_footprint
+from cosim.engine.simulation import TrialRunner
+from cosim.world.traffic import TARGET_ID, Traffic
 
 ROOT = Path(__file__).resolve().parents[1]
 

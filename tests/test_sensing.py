@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.sensing import Cameras, footprint_corners, footprint_half_sizes, in_footprint
+from cosim.agents.camera import Cameras, footprint_corners, footprint_half_sizes, in_footprint
 
 
 def test_footprint_size_at_lab_altitude():
@@ -58,7 +58,7 @@ def test_likelihood_table():
 
 
 def test_footprints_contain_equals_in_footprint():
-    from cosim.sensing import footprints_contain
+    from cosim.agents.camera import footprints_contain
 
     rng = np.random.default_rng(5)
     xyz = np.c_[rng.random((50, 2)) * 100, rng.uniform(10, 40, 50)]

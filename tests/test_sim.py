@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cosim.scenario import load_scenario
-from cosim.sim import TrialRunner, make_streams, run_trial
+from cosim.config.scenario import load_scenario
+from cosim.engine.simulation import TrialRunner, make_streams, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -160,11 +160,14 @@ def test_the_loop_compiles_nothing_the_set_up_did_not(tmp_path):
     signature to any kernel after the start-up compilation."""
     code = r"""
 import numba, json
-from cosim import filter, fusion, sensing, uav
-from cosim.cache import resolve_network
-from cosim.network import load_network
-from cosim.scenario import load_scenario
-from cosim.sim import TrialRunner
+from cosim.belief import particles as filter
+from cosim.belief import fusion
+from cosim.agents import camera as sensing
+from cosim.agents import uav
+from cosim.world.cache import resolve_network
+from cosim.world.network import load_network
+from cosim.config.scenario import load_scenario
+from cosim.engine.simulation import TrialRunner
 def counts():
     return {f"{m.__name__}.{k}": len(v.signatures) for m in (filter, fusion, sensing, uav)
             for k, v in vars(m).items() if isinstance(v, numba.core.registry.CPUDispatcher)}

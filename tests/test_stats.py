@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
-from cosim import stats
-from cosim.cli import main as cli_main
-from cosim.sweep import ResultsStore
+from cosim.report import stats
+from cosim.cli.main import main as cli_main
+from cosim.study.sweep import ResultsStore
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

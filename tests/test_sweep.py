@@ -22,12 +22,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim.cli import build_parser
-from cosim.cli import main as cli_main
-from cosim.errors import UserError
-from cosim.scenario import Scenario, load_scenario, parse_override
-from cosim import sweep as sw_mod
-from cosim.sweep import (ResultsStore, agent_seed, config_key, load_sweep, run_argv, run_local, toml_value,
+from cosim.cli.main import build_parser
+from cosim.cli.main import main as cli_main
+from cosim.common.errors import UserError
+from cosim.config.scenario import Scenario, load_scenario, parse_override
+from cosim.study import sweep as sw_mod
+from cosim.study.sweep import (ResultsStore, agent_seed, config_key, load_sweep, run_argv, run_local, toml_value,
                          world_seed)
 
 ROOT = Path(__file__).resolve().parents[1]

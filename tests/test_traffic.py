@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cosim.traffic import Traffic
+from cosim.world.traffic import Traffic
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.uav import UAVTeam, start_nodes
+from cosim.agents.uav import UAVTeam, start_nodes
 
 
 def test_start_nodes_opposite_corners_first_and_distinct(lab_net):
@@ -50,7 +50,7 @@ def test_flies_along_edges_at_speed_and_asks_for_plans(lab_net):
 def test_climbs_to_avoidance_altitude_when_close(lab_net):
     team = UAVTeam(lab_net, 2, speed_mps=10.0, altitude_m=20.0, collision_radius_m=5.0, avoidance_step_m=3.0,
                    climb_rate_mps=3.0, start_xy=np.array([[0.0, 0.0], [3.0, 0.0]]))
-    from cosim.uav import _fly
+    from cosim.agents.uav import _fly
 
     parked = np.array([-1, -1])  # both waiting at their positions (step 0): only the altitude loop acts
     for _ in range(200):

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.viz import Recorder, pmf_colors, subsample_indices, weight_colors
+from cosim.viz.recorder import Recorder, pmf_colors, subsample_indices, weight_colors
 
 U = 3
 
@@ -26,8 +26,8 @@ def net(tmp_path_factory):
     old = os.environ.get("COSIM_CACHE")
     os.environ["COSIM_CACHE"] = str(tmp_path_factory.mktemp("cache"))
     try:
-        from cosim.cache import resolve_network
-        from cosim.network import load_network
+        from cosim.world.cache import resolve_network
+        from cosim.world.network import load_network
 
         yield load_network(resolve_network("lab_grid"))
     finally:

@@ -78,16 +78,16 @@ def get_net(name: str):
     """The RoadNetwork ``name`` (importing the Aguascalientes nets via cosim.osm), or None with a note."""
     if name in _NETS:
         return _NETS[name]
-    from cosim.cache import network_path, resolve_network
-    from cosim.errors import UserError
-    from cosim.network import load_network
+    from cosim.world.cache import network_path, resolve_network
+    from cosim.common.errors import UserError
+    from cosim.world.network import load_network
 
     net = None
     path = network_path(name)
     if not path.exists():
         recipe = ROOT / "networks" / f"{name}.toml"
         try:
-            import cosim.osm as osm
+            import cosim.osm.pipeline as osm
         except ImportError:
             osm = None
         if osm is not None and recipe.exists() and hasattr(osm, "import_recipe"):
@@ -123,8 +123,8 @@ def _poses(net, U, frames, seed):
 
 # ============================================================ 1-2. filter step
 def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[float | None, float | None, dict]:
-    from cosim.filter import ParticleBank
-    from cosim.sensing import footprint_half_sizes
+    from cosim.belief.particles import ParticleBank
+    from cosim.agents.camera import footprint_half_sizes
 
     net = get_net(name)
     if net is None:
@@ -167,9 +167,9 @@ def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[flo
 
 # ============================================================ 3. fusion
 def bench_fusion(name: str, calls: int) -> float | None:
-    from cosim.filter import ParticleBank
-    from cosim.fusion import fuse
-    from cosim.sensing import Cameras, in_footprint
+    from cosim.belief.particles import ParticleBank
+    from cosim.belief.fusion import fuse
+    from cosim.agents.camera import Cameras, in_footprint
 
     net = get_net(name)
     if net is None:
@@ -198,8 +198,8 @@ def bench_fusion(name: str, calls: int) -> float | None:
 
 # ============================================================ 4. planning
 def bench_plan(name: str, calls: int) -> dict | None:
-    from cosim.filter import ParticleBank
-    from cosim.planner import make_planner
+    from cosim.belief.particles import ParticleBank
+    from cosim.planning.mi import make_planner
 
     net = get_net(name)
     if net is None:
@@ -232,7 +232,7 @@ def parse_config(cfg: str) -> tuple[int, float, int]:
 
 
 def scenario(net_name: str, cfg: str, max_time_s: float, extra: list[str] = ()):
-    from cosim.scenario import load_scenario
+    from cosim.config.scenario import load_scenario
 
     n, frac, P = parse_config(cfg)
     over = [f"agents.count={n}", f"comms.radius_frac={frac}", f"planner.horizon_edges={P}",
@@ -248,7 +248,7 @@ _RUNNER = None
 def runner():
     global _RUNNER
     if _RUNNER is None:
-        from cosim.sim import TrialRunner
+        from cosim.engine.simulation import TrialRunner
 
         _RUNNER = TrialRunner()
     return _RUNNER
@@ -333,8 +333,8 @@ def stage_times(sc, seeds) -> tuple[dict, dict, dict]:
     Python-call-heavy stages, SUMO's pose queries and UAV kinematics, several-fold). Returns shares,
     wall us per tick of sim.dt, and the run summaries' totals.
     """
-    from cosim import sim as cosim_sim
-    from cosim import traffic as cosim_traffic
+    from cosim.engine import simulation as cosim_sim
+    from cosim.world import traffic as cosim_traffic
 
     acc = dict.fromkeys(GROUPS + ("setup", "run"), 0.0)
     spots = [(cosim_traffic.Traffic, "advance", "sumo"), (cosim_sim._Trial, "_camera_frame", "filters"),
@@ -388,7 +388,7 @@ def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
               "scenario": sc, "trial_timeout_s": None} for k in range(trials)]
     recs = []
     try:
-        from cosim.sweep import run_local
+        from cosim.study.sweep import run_local
         how = "cosim.sweep.run_local"
     except ImportError:
         run_local = None
@@ -422,7 +422,7 @@ def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
 
 
 def _pool_task(task):  # pragma: no cover - only for the fallback
-    from cosim.sweep import run_task
+    from cosim.study.sweep import run_task
 
     return run_task(task)
 
@@ -430,8 +430,8 @@ def _pool_task(task):  # pragma: no cover - only for the fallback
 # ============================================================ 8. peak RSS
 _CHILD = """
 import json, sys
-from cosim.scenario import load_scenario
-from cosim.sim import TrialRunner
+from cosim.config.scenario import load_scenario
+from cosim.engine.simulation import TrialRunner
 a = json.loads(sys.argv[1])
 sc = load_scenario(a["path"], a["over"])
 with TrialRunner() as r:
@@ -474,7 +474,7 @@ def machine() -> dict:
         info["numba"] = numba.__version__
     except ImportError:
         pass
-    from cosim.sim import versions
+    from cosim.engine.simulation import versions
 
     info.update(versions())
     return info
@@ -597,7 +597,7 @@ def main(argv=None) -> int:
     report(out, extra)
     log(f"total bench time {time.perf_counter() - t_all:.0f} s")
     if args.json:
-        from cosim.atomic import write_text
+        from cosim.common.atomic import write_text
 
         write_text(args.json, json.dumps(out, indent=2, allow_nan=False) + "\n", key="--json")
         log(f"wrote {args.json}")

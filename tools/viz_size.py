@@ -30,9 +30,9 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("COSIM_CACHE", str(Path(tmp) / "cache"))
-        from cosim.cache import resolve_network
-        from cosim.network import load_network
-        from cosim.viz import Recorder
+        from cosim.world.cache import resolve_network
+        from cosim.world.network import load_network
+        from cosim.viz.recorder import Recorder
 
         net = load_network(resolve_network(args.network))
         path = Path(args.keep) if args.keep else Path(tmp) / "size.rrd"

@@ -16,8 +16,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from .atomic import temp_path, write_text
-from .errors import UserError
+from cosim.common.atomic import temp_path, write_text
+from cosim.common.errors import UserError
 
 
 def cache_dir() -> Path:

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import traci.constants as tc  # variable ids only (ships with libsumo)
 
-from .errors import UserError
-from .network import RoadNetwork
+from cosim.common.errors import UserError
+from cosim.world.network import RoadNetwork
 
 log = logging.getLogger(__name__)
 

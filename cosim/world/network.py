@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import UserError
+from cosim.common.errors import UserError
 
 VCLASS = "passenger"
 LUT_STEP_M = 0.5  # resolution of the s -> (x, y) lookup table

@@ -32,16 +32,16 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .comms import Radio
-from .errors import UserError
-from .filter import ParticleBank
-from .fusion import disagreement, entropy, fuse_inboxes
-from .network import RoadNetwork, load_network
-from .scenario import Scenario, check_sandbox, load_scenario
-from .sensing import Cameras, footprint_corners, footprint_half_sizes, footprints_contain
-from .traffic import Traffic, sumo_version
-from .uav import UAVTeam
+from cosim import __version__
+from cosim.agents.radio import Radio
+from cosim.common.errors import UserError
+from cosim.belief.particles import ParticleBank
+from cosim.belief.fusion import disagreement, entropy, fuse_inboxes
+from cosim.world.network import RoadNetwork, load_network
+from cosim.config.scenario import Scenario, check_sandbox, load_scenario
+from cosim.agents.camera import Cameras, footprint_corners, footprint_half_sizes, footprints_contain
+from cosim.world.traffic import Traffic, sumo_version
+from cosim.agents.uav import UAVTeam
 
 STATUSES = ("captured", "censored", "interrupted", "failed", "timeout")
 PROGRESS_TICKS = 1024  # ticks between progress reports and trial-timeout checks
@@ -243,7 +243,10 @@ class _Trial:
         self.t_start = t_start
 
     def _setup(self) -> None:
-        from . import filter as filter_mod, fusion as fusion_mod, sensing as sensing_mod, uav as uav_mod
+        from cosim.belief import particles as filter_mod
+        from cosim.belief import fusion as fusion_mod
+        from cosim.agents import camera as sensing_mod
+        from cosim.agents import uav as uav_mod
 
         filter_mod.compile_kernels(self.net)  # JIT (first run after install) counts as start-up, not loop time
         uav_mod.compile_kernels()
@@ -276,7 +279,7 @@ class _Trial:
             self.pmf = None
         self.comm_radius = sc.comm_radius(net.size_m)
         self.radio = Radio(U, self.comm_radius, sc.comms.loss_prob, st.radio)
-        from .planner import make_planner
+        from cosim.planning.mi import make_planner
 
         self.planners = [make_planner(sc.planner.kind, net, horizon_edges=sc.planner.horizon_edges,
                                       edge_target=sc.planner.edge_target, collision_cost=sc.planner.collision_cost,
@@ -287,7 +290,7 @@ class _Trial:
         self.detections = np.zeros(U, dtype=np.int64)
         self.false_positives = np.zeros(U, dtype=np.int64)
         if self.rrd or self.spawn:
-            from .viz import Recorder
+            from cosim.viz.recorder import Recorder
 
             self.recorder = Recorder(net, n_uavs=U, rrd_path=self.rrd, spawn=self.spawn,
                                      recording_id=f"{sc.name}-{self.seed}-{self.agent_seed}",
@@ -365,7 +368,7 @@ class _Trial:
                          uav_xyz=team.xyz.copy(), footprints=corners, links=links)
         if self.bank is not None and tick % periods["particles"] == 0:
             # only the logged subsample is located (the recorder would pick the same particles)
-            from .viz import subsample_indices
+            from cosim.viz.recorder import subsample_indices
 
             bank = self.bank
             idx = subsample_indices(bank.N, rec.particle_subsample)
@@ -502,7 +505,7 @@ def format_result(s: dict[str, Any]) -> str:
 def main_run(args) -> int:
     import json
 
-    from .atomic import prepare_parent, write_text
+    from cosim.common.atomic import prepare_parent, write_text
 
     sc = load_scenario(args.scenario, args.overrides)
     if getattr(args, "sandbox", False):

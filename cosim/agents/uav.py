@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-from .network import RoadNetwork
+from cosim.world.network import RoadNetwork
 
 ALTITUDE_TAU_S = 1.0
 

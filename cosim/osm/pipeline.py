@@ -47,10 +47,10 @@ from pathlib import Path
 from typing import IO, Iterator
 from xml.sax.saxutils import quoteattr
 
-from . import __version__
-from .atomic import prepare_parent, write_text
-from .cache import BUILTIN_GRIDS, build_grid, network_path, sumo_binary
-from .errors import UserError
+from cosim import __version__
+from cosim.common.atomic import prepare_parent, write_text
+from cosim.world.cache import BUILTIN_GRIDS, build_grid, network_path, sumo_binary
+from cosim.common.errors import UserError
 
 DEFAULT_OVERPASS_URL = "https://overpass-api.de/api/interpreter"
 MAX_BBOX_DEG2 = 0.25  # largest accepted bbox area, square degrees (about 50 x 55 km at 30 deg N)
@@ -655,7 +655,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                                      "--output-file", str(current), *options], work / "pass1.log",
                                     what=str(src_path if source["kind"] == "file" else "the download")))
         # keep the largest strongly connected part; repeat: removing edges can split the rest
-        from .network import load_network
+        from cosim.world.network import load_network
 
         dropped_total = 0
         passes = 1
@@ -791,7 +791,7 @@ _OPTION_KEYS = {"lefthand", "keep_tls", "typemaps", "netconvert_args"}
 
 def load_recipe(path: str | os.PathLike) -> Recipe:
     """Read and check a recipe TOML file."""
-    from .scenario import read_toml
+    from cosim.config.scenario import read_toml
 
     p = Path(path).expanduser()
     if not p.is_file() and not p.is_absolute() and repo_root() is not None and (repo_root() / p).is_file():
@@ -863,7 +863,7 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
         build_grid(BUILTIN_GRIDS[r.grid], out)
         import numpy as np
 
-        from .network import load_network
+        from cosim.world.network import load_network
 
         net = load_network(out)
         n_edges, n_junctions, _ = _net_counts(out)

@@ -53,8 +53,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .atomic import commit, discard, reserve_temp
-from .errors import UserError
+from cosim.common.atomic import commit, discard, reserve_temp
+from cosim.common.errors import UserError
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0

@@ -49,9 +49,9 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-from . import __version__
-from .errors import UserError
-from .scenario import Scenario, build_scenario, parse_override, read_toml
+from cosim import __version__
+from cosim.common.errors import UserError
+from cosim.config.scenario import Scenario, build_scenario, parse_override, read_toml
 
 SCHEMA_VERSION = 1
 #: Status values; "interrupted" records are never stored (the trial did not finish).
@@ -351,7 +351,7 @@ class ResultsStore:
         if not create and not self.path.exists():
             raise UserError("results store does not exist", file=str(self.path))
         if create:
-            from .atomic import prepare_parent
+            from cosim.common.atomic import prepare_parent
 
             prepare_parent(self.path, key="--db")
         try:
@@ -504,7 +504,7 @@ def read_outcomes(path: str | os.PathLike) -> Outcomes:
 
 def export(store: ResultsStore, out: str | os.PathLike) -> int:
     """Write every row to ``out`` (.csv or .parquet), streaming in batches; returns the row count."""
-    from .atomic import temp_path
+    from cosim.common.atomic import temp_path
 
     out = Path(out)
     suffix = out.suffix.lower()
@@ -580,7 +580,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     with _RUNNER_LOCK:
         try:
             if _RUNNER is None:
-                from .sim import TrialRunner
+                from cosim.engine.simulation import TrialRunner
 
                 _RUNNER = TrialRunner()
                 atexit.register(_close_runner)  # closes SUMO and removes its temporary files

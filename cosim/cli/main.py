@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
-from .errors import UserError
+from cosim import __version__
+from cosim.common.errors import UserError
 
 
 def _add_run(sub) -> None:
@@ -33,7 +33,7 @@ def _add_run(sub) -> None:
 
 
 def _cmd_run(args) -> int:
-    from .sim import main_run
+    from cosim.engine.simulation import main_run
 
     return main_run(args)
 
@@ -58,7 +58,7 @@ def _add_import(sub) -> None:
 
 
 def _cmd_import(args) -> int:
-    from .osm import main_import
+    from cosim.osm.pipeline import main_import
 
     return main_import(args)
 
@@ -80,7 +80,7 @@ def _add_sweep(sub) -> None:
 
 
 def _cmd_sweep(args) -> int:
-    from .sweep import main_sweep
+    from cosim.study.sweep import main_sweep
 
     return main_sweep(args)
 
@@ -93,7 +93,7 @@ def _add_report(sub) -> None:
 
 
 def _cmd_report(args) -> int:
-    from .stats import main_report
+    from cosim.report.stats import main_report
 
     return main_report(args)
 

@@ -37,7 +37,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .network import RoadNetwork
+from cosim.world.network import RoadNetwork
 
 #: relative tolerance under which two path costs count as a tie
 TIE_RTOL = 1e-12

@@ -35,7 +35,7 @@ import math
 import numba
 import numpy as np
 
-from .network import RoadNetwork
+from cosim.world.network import RoadNetwork
 
 _EMPTY = np.zeros(0)
 

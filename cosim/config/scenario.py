@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import UserError
+from cosim.common.errors import UserError
 
 
 @dataclass
@@ -125,7 +125,7 @@ class Scenario:
 
     def network_file(self) -> Path:
         """The network file this scenario runs on (generating a built-in one on first use)."""
-        from .cache import resolve_network
+        from cosim.world.cache import resolve_network
 
         if self.network.file:
             p = Path(self.network.file)
@@ -360,7 +360,7 @@ def check_sandbox(sc: Scenario) -> None:
     """
     if sc.network.file is None:
         return
-    from .cache import cache_dir
+    from cosim.world.cache import cache_dir
 
     path = sc.network_file().resolve()
     allowed = [cache_dir().resolve()]

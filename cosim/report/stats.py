@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import UserError
+from cosim.common.errors import UserError
 
 ALPHA = 0.05
 BOOTSTRAP = 199  # parametric bootstrap replicates for the KS p-values (p resolution 1/200)
@@ -251,7 +251,7 @@ def _from_name(name: str) -> dict[str, Any]:
 
 def load(db: str | os.PathLike) -> list[ConfigData]:
     """Per-configuration samples from a results store, in the sweep's order."""
-    from .sweep import read_outcomes
+    from cosim.study.sweep import read_outcomes
 
     o = read_outcomes(db)
     info = {c["name"]: c for c in o.configs}
@@ -314,7 +314,7 @@ def _groups(data: list[ConfigData]) -> list[tuple[str, list[ConfigData]]]:
 
 
 def _save(fig, out: Path, stem: str) -> list[Path]:
-    from .atomic import temp_path
+    from cosim.common.atomic import temp_path
 
     paths = []
     for ext in ("png", "svg"):
@@ -482,7 +482,7 @@ def _fmt(v: Any, nd: int = 1) -> str:
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
-    from .atomic import write_text
+    from cosim.common.atomic import write_text
 
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -493,7 +493,7 @@ def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
 
 def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP) -> dict[str, Any]:
     """Write every table and figure of the report into ``out``; returns what was computed."""
-    from .atomic import prepare_parent, write_text
+    from cosim.common.atomic import prepare_parent, write_text
 
     out = Path(out)
     prepare_parent(out / "report.md", key="--out")
@@ -548,7 +548,7 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
                         f"as Fig. 8 with Holm's correction over {n * (n - 1)} ordered pairs")
 
     # ---- report.md
-    from .sweep import ResultsStore
+    from cosim.study.sweep import ResultsStore
 
     with ResultsStore(db, create=False) as st:
         meta = st.meta()

@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from .errors import UserError
+from cosim.common.errors import UserError
 
 
 def prepare_parent(path: str | os.PathLike, *, key: str | None = None) -> Path:
