@@ -12,7 +12,7 @@ import pytest
 
 from cosim.osm.pipeline import import_recipe, osm_search_path
 from cosim.config.scenario import load_scenario
-from cosim.engine.simulation import run_trial
+from cosim import run_trial
 
 REPO = Path(__file__).resolve().parents[1]
 HAVE_OSM = any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path())
@@ -109,7 +109,7 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     import numpy as np
     from scipy import stats
 
-    from cosim.engine.simulation import TrialRunner
+    from cosim.engine import TrialRunner
     from cosim.study.sweep import agent_seed, load_sweep, world_seed
 
     sw = load_sweep(REPO / "sweeps" / "paper_fig7.toml")

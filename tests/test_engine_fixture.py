@@ -52,7 +52,7 @@ def outcome(summary: dict) -> dict:
 
 def run_case(name: str, tmp: Path) -> dict:
     from cosim.config.scenario import load_scenario
-    from cosim.engine.simulation import run_trial
+    from cosim import run_trial
 
     path, overrides, seed, agent_seed, record = CASES[name]
     sc = load_scenario(path, overrides)

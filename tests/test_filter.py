@@ -5,7 +5,7 @@ import pytest
 
 from cosim.belief.particles import ParticleBank
 from cosim.belief.fusion import fuse
-from cosim.agents.camera import Cameras, in_footprint
+from cosim.agents.camera import Cameras, in_footprint, likelihood_factors
 
 
 def make_bank(net, U=3, N=4000, seed=0, **kw):
@@ -175,7 +175,7 @@ def test_observe_equals_update_with_camera_likelihood(lab_net):
         inside = in_footprint(b.positions(), xy, yaw, alt, (64, 50))
         b.update(cam.likelihood(z, inside))
         along, across = footprint_half_sizes(alt, (64, 50))
-        a.observe(z, xy, yaw, along, across, 0.03, 0.2)
+        a.observe(likelihood_factors(z, 0.03, 0.2), xy, yaw, along, across)
         np.testing.assert_allclose(a.w, b.w, rtol=1e-10)
         a.predict(0.25)
         b.predict(0.25)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.cli import main as cli
+from cosim import cli
 from cosim.world.cache import BUILTIN_GRIDS, resolve_network
 from cosim.common.errors import UserError
 from cosim.world.network import load_network

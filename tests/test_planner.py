@@ -13,8 +13,8 @@ import pytest
 from scipy import stats
 
 from cosim.world.network import RoadNetwork
-from cosim.planning.mi import (
-    MIPlanner,
+from cosim.common.errors import UserError
+from cosim.planning import (
     RandomGoalPlanner,
     best_path,
     binary_mi,
@@ -290,14 +290,14 @@ def test_kappa_diverts_path_from_other_uav(grid):
     pmf[first] += 1.0
     pmf /= pmf.sum()
     none = np.zeros(grid.n_edges, dtype=bool)
-    planner = make_planner("mi", grid, horizon_edges=3, rng=np.random.default_rng(0))
-    free_path = planner.plan(start, pmf, none)
+    planner = make_planner("mi", grid, alpha=0.01, beta=0.05, horizon_edges=3, rng=np.random.default_rng(0))
+    free_path = planner.path(start, pmf, none)
     assert free_path[0] == first
     # another UAV hovers over the middle of that edge
     other = grid.positions(np.array([free_path[0]]), np.array([grid.length[free_path[0]] / 2]))
     kappa = grid.edges_near(other, 5.0)
     assert kappa[free_path[0]]
-    path = planner.plan(start, pmf, kappa)
+    path = planner.path(start, pmf, kappa)
     assert not kappa[path].any()
     assert path[0] != first
     assert is_path(grid, start, path.tolist())
@@ -318,13 +318,14 @@ def test_edge_target_path_uses_c_opt_over_p():
     pmf = np.array([C / 2, C / 2, C, 0.02, 0.0, 0.0, 0.0])
     pmf[-1] = 1.0 - pmf.sum()
     kappa = np.zeros(net.n_edges, dtype=bool)
-    p_edge = make_planner("mi", net, horizon_edges=2, edge_target="edge", rng=np.random.default_rng(0))
-    p_path = make_planner("mi", net, horizon_edges=2, edge_target="path", rng=np.random.default_rng(0))
+    p_edge = make_planner("mi", net, alpha=0.01, beta=0.05, horizon_edges=2, edge_target="edge", rng=np.random.default_rng(0))
+    p_path = make_planner("mi", net, alpha=0.01, beta=0.05, horizon_edges=2, edge_target="path", rng=np.random.default_rng(0))
     assert p_edge.target == pytest.approx(C)
     assert p_path.target == pytest.approx(C / 2)
-    assert p_edge.plan(0, pmf, kappa).tolist() == [2, 3]  # eq. 37 as printed: one edge at C_opt
-    assert p_path.plan(0, pmf, kappa).tolist() == [0, 1]  # C_opt spread over the path
-    p5 = MIPlanner(net, horizon_edges=5, edge_target="path", rng=np.random.default_rng(0))
+    assert p_edge.path(0, pmf, kappa).tolist() == [2, 3]  # eq. 37 as printed: one edge at C_opt
+    assert p_path.path(0, pmf, kappa).tolist() == [0, 1]  # C_opt spread over the path
+    p5 = make_planner("mi", net, alpha=0.01, beta=0.05, horizon_edges=5, edge_target="path",
+                      rng=np.random.default_rng(0))
     assert p5.target == pytest.approx(C / 5)
 
 
@@ -334,8 +335,8 @@ def test_tie_breaking_reproducible_and_uniform(grid):
     kappa = np.zeros(grid.n_edges, dtype=bool)
 
     def draws(seed, n):
-        p = make_planner("mi", grid, horizon_edges=3, rng=np.random.default_rng(seed))
-        return [tuple(p.plan(start, pmf, kappa).tolist()) for _ in range(n)]
+        p = make_planner("mi", grid, alpha=0.01, beta=0.05, horizon_edges=3, rng=np.random.default_rng(seed))
+        return [tuple(p.path(start, pmf, kappa).tolist()) for _ in range(n)]
 
     assert draws(11, 30) == draws(11, 30)
     assert draws(11, 30) != draws(12, 30)
@@ -352,9 +353,9 @@ def test_random_planner_uniform_out_edge(grid):
     start = interior_node(grid)
     out = grid.out_edges(start).tolist()
     assert len(out) >= 3
-    p = make_planner("random", grid, rng=np.random.default_rng(42))
+    p = make_planner("random", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(42))
     none = np.zeros(grid.n_edges, dtype=bool)
-    picks = [p.plan(start, None, none) for _ in range(4000)]
+    picks = [p.path(start, none) for _ in range(4000)]
     assert all(len(x) == 1 and x.dtype == np.int32 for x in picks)
     got = Counter(int(x[0]) for x in picks)
     assert set(got) == set(out)
@@ -366,12 +367,12 @@ def test_random_planner_avoids_flagged_edges(grid):
     out = grid.out_edges(start).tolist()
     kappa = np.zeros(grid.n_edges, dtype=bool)
     kappa[out[:-2]] = True
-    p = make_planner("random", grid, rng=np.random.default_rng(1))
-    got = Counter(int(p.plan(start, None, kappa)[0]) for _ in range(2000))
+    p = make_planner("random", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(1))
+    got = Counter(int(p.path(start, kappa)[0]) for _ in range(2000))
     assert set(got) == set(out[-2:])
     assert stats.chisquare([got[e] for e in out[-2:]]).pvalue > 1e-3
     kappa[out] = True  # nowhere safe: still moves, uniformly
-    got = Counter(int(p.plan(start, None, kappa)[0]) for _ in range(2000))
+    got = Counter(int(p.path(start, kappa)[0]) for _ in range(2000))
     assert set(got) == set(out)
 
 
@@ -382,12 +383,12 @@ def shortest_len(net: RoadNetwork, a: int, b: int) -> float:
 
 
 def test_random_goal_reaches_goal_along_valid_chain(grid):
-    p = make_planner("random_goal", grid, rng=np.random.default_rng(9))
+    p = make_planner("random_goal", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(9))
     assert isinstance(p, RandomGoalPlanner)
     node = 0
     none = np.zeros(grid.n_edges, dtype=bool)
     reached = 0
-    route = p.plan(node, None, none)
+    route = p.path(node)
     goal = p.goal
     assert route[-1] == goal
     assert is_chain(grid, node, route.tolist())
@@ -398,7 +399,7 @@ def test_random_goal_reaches_goal_along_valid_chain(grid):
         node = int(grid.to_node[e])
         if e == goal and len(route) == 1:
             reached += 1
-        new = p.plan(node, None, none)
+        new = p.path(node)
         assert len(new) >= 1 and is_chain(grid, node, new.tolist())
         if len(route) > 1:
             assert new.tolist() == route[1:].tolist()  # same route, one edge consumed
@@ -413,13 +414,13 @@ def test_random_goal_reaches_goal_along_valid_chain(grid):
 
 
 def test_random_goal_uniform_goal_and_off_route_replan(grid):
-    p = make_planner("random_goal", grid, rng=np.random.default_rng(2))
+    p = make_planner("random_goal", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(2))
     none = np.zeros(grid.n_edges, dtype=bool)
     node = 0
     goals = []
     tails = 0
     for _ in range(80 * grid.n_edges):  # bounded: a planner stuck on one route fails below
-        r = p.plan(node, None, none)
+        r = p.path(node)
         assert r[-1] == p.goal and is_chain(grid, node, r.tolist())
         if len(r) == len(p.route):
             goals.append(p.goal)  # a fresh route
@@ -433,23 +434,23 @@ def test_random_goal_uniform_goal_and_off_route_replan(grid):
     got = np.bincount(goals, minlength=grid.n_edges)
     assert stats.chisquare(got).pvalue > 1e-3
     # a UAV that is somewhere else than its route says gets a new route from where it is
-    r = p.plan(0, None, none)
+    r = p.path(0)
     far = next(v for v in range(grid.n_nodes)
                if v not in set(grid.from_node[r].tolist()) | set(grid.to_node[r].tolist()))
-    r2 = p.plan(far, None, none)
+    r2 = p.path(far)
     assert is_chain(grid, far, r2.tolist())
 
 
 def test_make_planner_rejects_unknown_values(grid):
     rng = np.random.default_rng(0)
-    with pytest.raises(ValueError, match="greedy"):
-        make_planner("greedy", grid, rng=rng)
+    with pytest.raises(UserError, match="greedy"):
+        make_planner("greedy", grid, alpha=0.01, beta=0.05, rng=rng)
     with pytest.raises(ValueError, match="corridor"):
-        make_planner("mi", grid, edge_target="corridor", rng=rng)
+        make_planner("mi", grid, alpha=0.01, beta=0.05, edge_target="corridor", rng=rng)
     with pytest.raises(ValueError):
         make_planner("mi", grid, alpha=0.6, beta=0.5, rng=rng)
     with pytest.raises(ValueError):
-        make_planner("mi", grid, rng=rng).plan(0, None, np.zeros(grid.n_edges, bool))
+        make_planner("mi", grid, alpha=0.01, beta=0.05, rng=rng).path(0, None, np.zeros(grid.n_edges, bool))
 
 
 # ------------------------------------------------------------------------ hypothesis properties

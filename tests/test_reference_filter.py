@@ -47,9 +47,9 @@ def _poses(net, U, frames, seed):
 def _bank_frame(bank, cams, dt, z, xy, yaw, one_pass=True):
     along, across = footprint_half_sizes(np.full(bank.U, ALT), FOV)
     if one_pass:
-        return bank.frame(dt, z, xy, yaw, along, across, cams.alpha, cams.beta)
+        return bank.frame(dt, cams.factors(z), xy, yaw, along, across)
     bank.predict(dt)
-    bank.observe(z, xy, yaw, along, across, cams.alpha, cams.beta)
+    bank.observe(cams.factors(z), xy, yaw, along, across)
     bank.resample_if_needed()
     return bank.histogram()
 
@@ -86,7 +86,7 @@ def test_positions_and_footprint_match_cosim(lab_net):
     # exact on straight parts, corners cut by less than LUT_STEP_M / 2
     import cosim.world.network as network
 
-    tol = getattr(cosim.network, "LUT_STEP_M", 0.0) / 2 + 1e-9
+    tol = getattr(network, "LUT_STEP_M", 0.0) / 2 + 1e-9
     assert np.abs(pts - lab_net.positions(ref.edge, ref.s)).max() <= tol
     xy, yaw = lab_net.node_xy[7], 0.7
     mine = ref.in_footprint(pts, xy, yaw, ALT, FOV)

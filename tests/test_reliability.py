@@ -21,8 +21,9 @@ from cosim.cli.main import main
 from cosim.belief.particles import ParticleBank
 from cosim.belief.fusion import fuse, g_cost
 from cosim.config.scenario import load_scenario
-from cosim.agents.camera import footprint_corners, footprint_half_sizes, in_footprint
-from cosim.engine.simulation import TrialRunner
+from cosim.agents.camera import footprint_corners, footprint_half_sizes, in_footprint, likelihood_factors
+from cosim import run_trial
+from cosim.engine import TrialRunner
 from cosim.world.traffic import TARGET_ID, Traffic
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +68,7 @@ def test_repeated_sigint_during_trials_never_crashes(tmp_path):
             timer = threading.Timer(0.3 + 0.037 * k, os.kill, (os.getpid(), signal.SIGINT))
             timer.start()
             try:
-                s = runner.run(sc, seed=50 + k, rrd=str(tmp_path / f"r{k}.rrd"))
+                s = run_trial(sc, 50 + k, rrd=str(tmp_path / f"r{k}.rrd"), runner=runner)
             finally:
                 timer.cancel()
             statuses.append(s["status"])
@@ -181,7 +182,7 @@ def test_filter_invariants(lab_net, seed, frames):
         bank.predict(dt)
         xy = rng.random((2, 2)) * 120
         along, across = footprint_half_sizes(np.array([20.0, 30.0]), (64, 50))
-        bank.observe(np.array([z, 1 - z]), xy, rng.random(2) * 6, along, across, 0.02, 0.1)
+        bank.observe(likelihood_factors(np.array([z, 1 - z]), 0.02, 0.1), xy, rng.random(2) * 6, along, across)
         bank.resample_if_needed()
         assert bank.edge.shape == (2, 300)
         assert bank.edge.min() >= 0 and bank.edge.max() < lab_net.n_edges

@@ -10,7 +10,8 @@ import pytest
 from scipy import stats
 
 from cosim.config.scenario import load_scenario
-from cosim.engine.simulation import TrialRunner, make_streams, run_trial
+from cosim import run_trial
+from cosim.engine import TrialRunner, make_streams
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,7 +84,7 @@ def test_recorder_does_not_change_the_run(runner, tmp_path, tick_hz):
                               "target.max_speed_mps=14"])
     plain = strip_timing(runner.run(sc, seed=3))
     rrd = tmp_path / "sub" / "run.rrd"
-    recorded = strip_timing(runner.run(sc, seed=3, rrd=str(rrd)))
+    recorded = strip_timing(run_trial(sc, 3, rrd=str(rrd), runner=runner))
     assert plain == recorded
     assert rrd.exists() and rrd.stat().st_size > 1000
     assert not list(rrd.parent.glob("*.part"))
@@ -167,7 +168,8 @@ from cosim.agents import uav
 from cosim.world.cache import resolve_network
 from cosim.world.network import load_network
 from cosim.config.scenario import load_scenario
-from cosim.engine.simulation import TrialRunner
+from cosim.engine import TrialRunner
+from cosim.viz import RecorderObserver
 def counts():
     return {f"{m.__name__}.{k}": len(v.signatures) for m in (filter, fusion, sensing, uav)
             for k, v in vars(m).items() if isinstance(v, numba.core.registry.CPUDispatcher)}
@@ -175,7 +177,7 @@ filter.compile_kernels(load_network(resolve_network("lab_grid")))
 uav.compile_kernels(); sensing.compile_kernels(); fusion.compile_kernels()
 before = counts()
 with TrialRunner() as r:
-    r.run(load_scenario(None, ["sim.max_time_s=60"]), seed=3, rrd=%r)
+    r.run(load_scenario(None, ["sim.max_time_s=60"]), seed=3, observers=[RecorderObserver(%r)])
     r.run(load_scenario(None, ["sim.max_time_s=20", "camera.enabled=false"]), seed=4)
     r.run(load_scenario(None, ["sim.max_time_s=20", "comms.fusion=joint"]), seed=5)
 print(json.dumps([before, counts()]))
@@ -183,5 +185,5 @@ print(json.dumps([before, counts()]))
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     before, after = json.loads(res.stdout.strip().splitlines()[-1])
-    assert before["cosim.filter._frame"] == 1 and before["cosim.fusion._fuse_inboxes"] == 1
+    assert before["cosim.belief.particles._frame"] == 1 and before["cosim.belief.fusion._fuse_inboxes"] == 1
     assert after == before, {k: (before.get(k), v) for k, v in after.items() if before.get(k) != v}

@@ -12,7 +12,7 @@ from scipy.stats import mannwhitneyu
 
 from cosim.report import stats
 from cosim.cli.main import main as cli_main
-from cosim.study.sweep import ResultsStore
+from cosim.study.store import ResultsStore
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -77,7 +77,7 @@ def test_seeds_common_random_numbers():
 
 
 def test_config_key_is_not_salted():
-    code = "from cosim.sweep import config_key; print(config_key('A6D100P5'))"
+    code = "from cosim.study.sweep import config_key; print(config_key('A6D100P5'))"
     outs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                            env=dict(os.environ, PYTHONHASHSEED=str(s))).stdout for s in (1, 2)}
     assert outs == {f"{config_key('A6D100P5')}\n"}
@@ -119,7 +119,7 @@ def test_smoke_file():
     ('trials = 2\nseed = 1\n[grid]\n"agents.count" = [0, 2]\n', "grid.agents.count", "at least 1"),
     ('trials = 2\nseed = 1\n[grid]\n"agents.cnt" = [1]\n', "grid.agents.cnt", "unknown key"),
     ('trials = 2\nseed = 1\n[grid]\n"agents.count" = 2\n', "grid.agents.count", "list"),
-    ('trials = 2\nseed = 1\n[configs.X]\n"planner.kind" = "greedy"\n', "configs.X.planner.kind", "must be one of"),
+    ('trials = 2\nseed = 1\n[configs.X]\n"planner.kind" = "greedy"\n', "configs.X.planner.kind", "unknown planner 'greedy'"),
     ('trials = 0\nseed = 1\n[configs.X]\n', "trials", "at least 1"),
     ('trials = 2\n[configs.X]\n', "seed", "must be set"),
     ('trials = 2\nseed = -1\n[configs.X]\n', "seed", ">= 0"),

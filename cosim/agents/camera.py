@@ -8,6 +8,10 @@ the city scenarios' 40 m, 50.0 x 37.3 m. The footprint size decides every result
 
 Detector (eq. 30-33): α is the false-positive rate, β the false-negative rate:
 ``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``.
+
+This module is the only place the camera likelihood is written (:func:`likelihood_factors`; the
+filters and :meth:`Cameras.likelihood` use it) and the only place α and β have defaults
+(:data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`: the paper's lab camera, §5.3).
 """
 
 from __future__ import annotations
@@ -16,6 +20,23 @@ import math
 
 import numba
 import numpy as np
+
+#: false-positive rate P(z=1 | target outside the footprint) of the paper's lab camera (§5.3)
+DEFAULT_ALPHA = 0.0247
+#: false-negative rate P(z=0 | target inside the footprint) of the paper's lab camera (§5.3)
+DEFAULT_BETA = 0.2304
+
+
+def likelihood_factors(z: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The camera likelihood p(z | x) of eq. 30-33 as two factors per UAV: ``(lk_in, lk_out)``.
+
+    ``lk_in[i]`` = p(z_i | target inside UAV i's footprint): 1 − β for z = 1, β for z = 0;
+    ``lk_out[i]`` = p(z_i | target outside): α for z = 1, 1 − α for z = 0. float64 ``(U,)`` each.
+    """
+    z1 = np.asarray(z) == 1
+    lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
+    lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
+    return lk_in, lk_out
 
 
 def footprint_half_sizes(altitude_m: np.ndarray | float, fov_deg: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -110,9 +131,11 @@ class Cameras:
         p1 = np.where(target_inside, 1.0 - self.beta, self.alpha)
         return (self.rng.random(target_inside.shape[0]) < p1).astype(np.int8)
 
+    def factors(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`likelihood_factors` of this camera for detections ``z (U,)``."""
+        return likelihood_factors(z, self.alpha, self.beta)
+
     def likelihood(self, z: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """``p(z | particle)`` for particles ``inside (U, N)`` the footprints, given detections ``z (U,)``."""
-        z1 = (z == 1)[:, None]
-        p_in = np.where(z1, 1.0 - self.beta, self.beta)
-        p_out = np.where(z1, self.alpha, 1.0 - self.alpha)
-        return np.where(inside, p_in, p_out)
+        lk_in, lk_out = self.factors(z)
+        return np.where(inside, lk_in[:, None], lk_out[:, None])

@@ -160,10 +160,16 @@ class UAVTeam:
     def set_path(self, i: int, edges) -> None:
         """Give UAV ``i`` a new path (edge indices starting at its current junction) and start it."""
         edges = [int(e) for e in edges]
+        net = self.net
         if not edges:
             raise ValueError(f"empty path for UAV {i}")
-        if self.net.from_node[edges[0]] != self.node[i]:
+        if min(edges) < 0 or max(edges) >= net.n_edges:
+            raise ValueError(f"path of UAV {i} names an edge outside 0..{net.n_edges - 1}: {edges}")
+        if net.from_node[edges[0]] != self.node[i]:
             raise ValueError(f"path of UAV {i} does not start at its junction {self.node[i]}")
+        for a, b in zip(edges[:-1], edges[1:]):
+            if net.to_node[a] != net.from_node[b]:
+                raise ValueError(f"path of UAV {i} is not a chain of edges: {a} does not lead to {b}")
         self.paths[i] = edges
         self._begin_next(i)
 

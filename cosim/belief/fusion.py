@@ -99,7 +99,10 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     senders = np.asarray(delivered).any(axis=1)
     sqrt_payload = np.zeros(pmfs.shape)
     sqrt_payload[senders] = np.sqrt(np.asarray(payload, dtype=np.float64)[senders])  # once per sender and tick
-    got = _fuse_inboxes(pmfs, sqrt_payload, np.ascontiguousarray(delivered, dtype=np.bool_), bool(joint), out)
+    delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
+    if not delivered.flags.writeable:  # a read-only view (Messages) would compile a second kernel signature
+        delivered = delivered.copy()
+    got = _fuse_inboxes(pmfs, sqrt_payload, delivered, bool(joint), out)
     return out, got
 
 

@@ -371,7 +371,7 @@ def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, c
 @numba.njit(cache=True)
 def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
            length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
-           half_along, half_across, z, alpha, beta):  # pragma: no cover
+           half_along, half_across, lk_in, lk_out):  # pragma: no cover
     """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`); counts each
     row's resampling and collapse into ``resamples`` and ``collapses``."""
     U, N = edge.shape
@@ -385,11 +385,9 @@ def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_
                      deg)
         done = False
         if observe:
-            lk_in = 1.0 - beta if z[i] == 1 else beta
-            lk_out = alpha if z[i] == 1 else 1.0 - alpha
             tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
-                               xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in,
-                               lk_out)
+                               xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in[i],
+                               lk_out[i])
             if tot > 0.0 and np.isfinite(tot):
                 for e in range(hist.shape[1]):
                     hist[i, e] = 0.0
@@ -492,32 +490,34 @@ class ParticleBank:
         return self.sigma * math.sqrt(dt) if self.sigma > 0 else 0.0
 
     # ---------------------------------------------------------------- frame
-    def frame(self, dt: float, z: np.ndarray | None = None, uav_xy: np.ndarray | None = None,
-              yaw: np.ndarray | None = None, half_along=None, half_across=None, alpha: float = 0.0,
-              beta: float = 0.0) -> np.ndarray:
+    def frame(self, dt: float, likelihood: tuple[np.ndarray, np.ndarray] | None = None,
+              uav_xy: np.ndarray | None = None, yaw: np.ndarray | None = None, half_along=None,
+              half_across=None) -> np.ndarray:
         """One camera frame of every filter in one compiled pass; returns the edge pmfs ``(U, E)``.
 
-        Row after row: :meth:`predict` (``dt``), then, when ``z`` is given, the camera correction of
+        ``likelihood`` is ``(lk_in, lk_out)`` per UAV, the camera model's p(z | inside / outside the
+        footprint) for this frame's detections (:func:`cosim.agents.camera.likelihood_factors`).
+        Row after row: :meth:`predict` (``dt``), then, when ``likelihood`` is given, the camera correction of
         :meth:`observe` (with its collapse recovery) and systematic resampling when due (one
         ``random()`` for the row), then the row's edge histogram (eq. 6). For one UAV it equals
         ``predict``, ``observe``, ``resample_if_needed`` and ``histogram`` called in turn, draw for
         draw; with several UAVs each row draws everything it needs before the next row starts.
-        Without ``z`` (camera off) the filters only predict.
+        Without ``likelihood`` (camera off) the filters only predict.
         """
         U = self.U
         hist = np.empty((U, self.net.n_edges))
-        if z is None:
+        if likelihood is None:
             zero = np.zeros(U)
-            xy, yaw, ha, hc, zz = np.zeros((U, 2)), zero, zero, zero, np.zeros(U, dtype=np.int8)
+            xy, yaw, ha, hc, lk_in, lk_out = np.zeros((U, 2)), zero, zero, zero, zero, zero
         else:
             xy = np.ascontiguousarray(uav_xy, dtype=np.float64).reshape(U, 2)
             yaw = np.ascontiguousarray(yaw, dtype=np.float64)
             ha, hc = _per_uav(half_along, U), _per_uav(half_across, U)
-            zz = np.ascontiguousarray(z, dtype=np.int8)
+            lk_in, lk_out = (_per_uav(x, U) for x in likelihood)
         _frame(self.rng, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, self._who, float(dt),
                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
-               self._cum_len, self._succ_ptr, self._succ, self._deg, z is not None, self.net.lut_bbox, *self.net.lut,
-               xy, yaw, ha, hc, zz, float(alpha), float(beta))
+               self._cum_len, self._succ_ptr, self._succ, self._deg, likelihood is not None, self.net.lut_bbox,
+               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out)
         return hist
 
     # --------------------------------------------------------------- update
@@ -525,17 +525,16 @@ class ParticleBank:
         """Ground points ``(U, N, 2)`` of all particles."""
         return self.net.positions(self.edge, self.s)
 
-    def observe(self, z: np.ndarray, uav_xy: np.ndarray, yaw: np.ndarray, half_along: np.ndarray,
-                half_across: np.ndarray, alpha: float, beta: float) -> None:
+    def observe(self, likelihood: tuple[np.ndarray, np.ndarray], uav_xy: np.ndarray, yaw: np.ndarray,
+                half_along: np.ndarray, half_across: np.ndarray) -> None:
         """Camera correction of every filter in one pass (eq. 3 with eq. 30-33).
 
         Equivalent to ``update(Cameras.likelihood(z, in_footprint(positions(), ...)))`` without the
-        ``(U, N)`` temporaries: a particle inside UAV i's footprint is weighted by ``1-β`` (z=1) or
-        ``β`` (z=0), one outside by ``α`` (z=1) or ``1-α`` (z=0); then weights are renormalised.
+        ``(U, N)`` temporaries: a particle inside UAV i's footprint is weighted by ``lk_in[i]``, one
+        outside by ``lk_out[i]`` (``likelihood`` = :func:`cosim.agents.camera.likelihood_factors`);
+        then weights are renormalised.
         """
-        z1 = np.asarray(z) == 1
-        lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
-        lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
+        lk_in, lk_out = (_per_uav(x, self.U) for x in likelihood)
         net = self.net
         tot = _observe(self.edge, self.s, self.w, net.lut_bbox, *net.lut,
                        np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
@@ -650,10 +649,11 @@ def compile_kernels(net: RoadNetwork) -> None:
     draws nothing from any generator the caller owns."""
     bank = ParticleBank(net, 1, 2, max_speed_mps=1.0, refresh_prob=0.5, rng=np.random.default_rng(0))
     one = np.ones(1)
-    bank.frame(0.1, np.zeros(1, dtype=np.int8), np.zeros((1, 2)), np.zeros(1), one, one, 0.1, 0.1)
+    lk = (np.full(1, 0.9), np.full(1, 0.1))
+    bank.frame(0.1, lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.frame(0.1)
     bank.predict(0.1)
-    bank.observe(np.zeros(1, dtype=np.int8), np.zeros((1, 2)), np.zeros(1), one, one, 0.1, 0.1)
+    bank.observe(lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.resample_if_needed()
     bank.w[:] = [[1.0, 0.0]]
     bank.resample_if_needed()

@@ -33,7 +33,7 @@ def _add_run(sub) -> None:
 
 
 def _cmd_run(args) -> int:
-    from cosim.engine.simulation import main_run
+    from cosim.cli.run import main_run
 
     return main_run(args)
 

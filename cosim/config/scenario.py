@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
 from cosim.common.errors import UserError
 
 
@@ -46,8 +47,8 @@ class AgentsConfig:
 @dataclass
 class CameraConfig:
     enabled: bool = True
-    alpha: float = 0.0247  # false-positive rate  P(z=1 | target outside the footprint)
-    beta: float = 0.2304  # false-negative rate  P(z=0 | target inside the footprint)
+    alpha: float = DEFAULT_ALPHA  # false-positive rate  P(z=1 | target outside the footprint)
+    beta: float = DEFAULT_BETA  # false-negative rate  P(z=0 | target inside the footprint)
     fov_deg: list = field(default_factory=lambda: [64.0, 50.0])  # horizontal, vertical
     rate_hz: float = 4.0
 
@@ -66,12 +67,12 @@ class CommsConfig:
     radius_frac: float | None = None  # fraction of the map size (bounding-box diagonal)
     rate_hz: float = 4.0
     loss_prob: float = 0.0
-    fusion: str = "sequential"  # "sequential": eq. 27 per message in sender-id order | "joint": all at once
+    fusion: str = "hellinger"  # a registered fusion rule (cosim.belief.rules.FUSION_RULES) or "module:attr"
 
 
 @dataclass
 class PlannerConfig:
-    kind: str = "mi"  # "mi" | "random" | "random_goal"
+    kind: str = "mi"  # a registered planner (cosim.planning.PLANNERS: mi, random, random_goal) or "module:attr"
     horizon_edges: int = 3
     edge_target: str = "edge"  # "edge": |w - C_opt| (eq. 37) | "path": |w - C_opt / P|
     collision_cost: float = 10.0
@@ -123,16 +124,15 @@ class Scenario:
         """Period in ticks of ``sim.dt`` for a rate (validated to be a whole number)."""
         return max(1, round(1.0 / (rate_hz * self.sim.dt)))
 
-    def network_file(self) -> Path:
-        """The network file this scenario runs on (generating a built-in one on first use)."""
-        from cosim.world.cache import resolve_network
-
-        if self.network.file:
-            p = Path(self.network.file)
-            if not p.is_absolute() and self.base_dir:
-                p = Path(self.base_dir) / p
-            return p
-        return resolve_network(str(self.network.name))
+    def network_file_path(self) -> Path | None:
+        """The ``network.file`` this scenario names, resolved against its folder (None for a cached
+        network: :func:`cosim.world.cache.scenario_network` finds or builds that one)."""
+        if not self.network.file:
+            return None
+        p = Path(self.network.file)
+        if not p.is_absolute() and self.base_dir:
+            p = Path(self.base_dir) / p
+        return p
 
     def comm_radius(self, map_size_m: float) -> float:
         if self.comms.radius_frac is not None:
@@ -330,10 +330,7 @@ def validate(sc: Scenario) -> None:
         bad("comms.radius_frac", f"must be >= 0, got {m.radius_frac:g}")
     if not 0.0 <= m.loss_prob <= 1.0:
         bad("comms.loss_prob", f"must be in [0, 1], got {m.loss_prob:g}")
-    if m.fusion not in ("sequential", "joint"):
-        bad("comms.fusion", f"must be 'sequential' (eq. 27 per message) or 'joint'; got {m.fusion!r}")
-    if p.kind not in ("mi", "random", "random_goal"):
-        bad("planner.kind", f"must be one of mi, random, random_goal; got {p.kind!r}")
+    resolve_components(sc)
     if p.horizon_edges < 1:
         bad("planner.horizon_edges", f"must be at least 1, got {p.horizon_edges}")
     if p.edge_target not in ("edge", "path"):
@@ -352,6 +349,20 @@ def validate(sc: Scenario) -> None:
             bad(key, f"period 1/{rate:g} s is not a whole number of ticks of sim.dt = {s.dt:g} s")
 
 
+def resolve_components(sc: Scenario) -> tuple[Any, Any]:
+    """The planner and fusion-rule implementations ``planner.kind`` and ``comms.fusion`` name (registered
+    names, aliases or ``"module:attr"`` importable from the scenario's folder or ``sys.path``); an alias
+    is replaced by its registered name. Raises :class:`UserError` naming the key and the known names."""
+    from cosim.belief.rules import FUSION_RULES
+    from cosim.planning import PLANNERS
+
+    planner = PLANNERS.resolve(sc.planner.kind, base_dir=sc.base_dir, file=sc.source)
+    rule = FUSION_RULES.resolve(sc.comms.fusion, base_dir=sc.base_dir, file=sc.source)
+    sc.planner.kind = PLANNERS.canonical(sc.planner.kind)
+    sc.comms.fusion = FUSION_RULES.canonical(sc.comms.fusion)
+    return planner, rule
+
+
 def check_sandbox(sc: Scenario) -> None:
     """With ``--sandbox``: a scenario's file paths must stay inside its own folder or the cache folder.
 
@@ -362,7 +373,7 @@ def check_sandbox(sc: Scenario) -> None:
         return
     from cosim.world.cache import cache_dir
 
-    path = sc.network_file().resolve()
+    path = sc.network_file_path().resolve()
     allowed = [cache_dir().resolve()]
     if sc.base_dir:
         allowed.append(Path(sc.base_dir).resolve())

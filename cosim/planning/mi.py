@@ -1,48 +1,31 @@
-"""UAV path planning (paper §4): the C_opt information cost, collision cost, and P-edge paths.
+"""The paper's planner (§4): the C_opt information cost, collision cost, and P-edge paths.
 
 A UAV flies over the junction graph: from junction ``v`` it may take any out-edge of ``v``
 (``net.out_edges(v)``); turn restrictions (``net.succ``) bind the car, not a flying UAV, but an
 edge's direction does. A plan is a chain of directed edges starting at the UAV's junction.
 
-Planners (all made by :func:`make_planner`, all with ``plan(node, pmf, kappa_mask)``)
-------------------------------------------------------------------------------------
-``"mi"``
-    The paper's planner: per-edge cost I_e + κ_e (eq. 37–38) from the UAV's own edge pmf, and the
-    exact minimum-cost *path* of ``horizon_edges`` edges (eq. 39). The paper says it runs
-    Dijkstra, but Dijkstra finds shortest paths to a destination, not the cheapest path of a fixed
-    number of edges; with P ≤ 5 the exact minimiser is cheap to find by enumeration with
-    branch-and-bound (:func:`best_path`), so we solve eq. 39 as written.
-``"random"`` and ``"random_goal"``
-    The paper's baseline is described in one sentence as UAVs moving "randomly" with no filter
-    and no fusion. It has two readings, both provided:
+:class:`MIPlanner` (registered as ``"mi"``): per-edge cost I_e + κ_e (eq. 37–38) from the UAV's own
+edge pmf, and the exact minimum-cost *path* of ``horizon_edges`` edges (eq. 39). The paper says it
+runs Dijkstra, but Dijkstra finds shortest paths to a destination, not the cheapest path of a fixed
+number of edges; with P ≤ 5 the exact minimiser is cheap to find by enumeration with
+branch-and-bound (:func:`best_path`), so we solve eq. 39 as written.
 
-    * ``"random"`` — a random walk: at every edge end a uniformly random out-edge of the junction
-      (edges flagged by the collision mask are avoided when an unflagged one exists; that is the
-      only use of the mask). ``plan`` returns one edge.
-    * ``"random_goal"`` — random waypoints: a uniformly random goal edge, reached by the shortest
-      junction path (by length) and then the goal edge itself; on arrival a new goal is drawn.
-      ``plan`` returns the remaining edges of the current route; the route is planner state, so
-      use one planner object per UAV. The collision mask is ignored (no information is used).
-
-``edge_target``
-    ``"edge"`` (default) is eq. 37 as printed: each edge's mass aims at C_opt. ``"path"`` follows
-    the author's public code: each edge aims at C_opt / P, so the P edges of a path together cover
-    C_opt.
+``edge_target``: ``"edge"`` (default) is eq. 37 as printed: each edge's mass aims at C_opt.
+``"path"`` follows the author's public code: each edge aims at C_opt / P, so the P edges of a path
+together cover C_opt.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Protocol
-
 import numpy as np
 
+from cosim.planning.base import Planner, PlannerContext, PlanView
 from cosim.world.network import RoadNetwork
 
 #: relative tolerance under which two path costs count as a tie
 TIE_RTOL = 1e-12
 
-PLANNER_KINDS = ("mi", "random", "random_goal")
 EDGE_TARGETS = ("edge", "path")
 
 
@@ -248,14 +231,8 @@ def best_path(net: RoadNetwork, start_node: int, costs: np.ndarray, horizon: int
     return np.asarray(pick, dtype=np.int32)
 
 
-# ------------------------------------------------------------------------------------- planners
-class Planner(Protocol):
-    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
-        """Next edges (int32, a chain starting at junction ``node``) for a UAV at ``node``."""
-        ...
-
-
-class MIPlanner:
+# ------------------------------------------------------------------------------------- planner
+class MIPlanner(Planner):
     """The paper's planner: :func:`best_path` over :func:`edge_costs` (eq. 37–39).
 
     ``collision_cost`` defaults to 10. Every I_e ≤ max(C_opt, 1 − C_opt) < 1, so for P ≤ 5 a
@@ -263,133 +240,28 @@ class MIPlanner:
     difference in information, i.e. c > P·max I_e (the requirement of eq. 38 applied to a path).
     """
 
-    def __init__(self, net: RoadNetwork, *, horizon_edges: int = 3, edge_target: str = "edge",
-                 collision_cost: float = 10.0, alpha: float = 0.01, beta: float = 0.05,
-                 rng: np.random.Generator):
-        if edge_target not in EDGE_TARGETS:
-            raise ValueError(f"unknown edge_target {edge_target!r}; expected one of {EDGE_TARGETS}")
-        if horizon_edges < 1:
-            raise ValueError(f"horizon_edges={horizon_edges!r} must be >= 1")
-        self.net = net
-        self.horizon = int(horizon_edges)
-        self.edge_target = edge_target
-        self.collision_cost = float(collision_cost)
-        self.c_opt = c_opt(alpha, beta)
-        self.target = self.c_opt if edge_target == "edge" else self.c_opt / self.horizon
-        self.rng = rng
+    uses_belief = True
+
+    def __init__(self, ctx: PlannerContext):
+        super().__init__(ctx)
+        if ctx.edge_target not in EDGE_TARGETS:
+            raise ValueError(f"unknown edge_target {ctx.edge_target!r}; expected one of {EDGE_TARGETS}")
+        if ctx.horizon_edges < 1:
+            raise ValueError(f"horizon_edges={ctx.horizon_edges!r} must be >= 1")
+        self.horizon = int(ctx.horizon_edges)
+        self.edge_target = ctx.edge_target
+        self.collision_cost = float(ctx.collision_cost)
+        self.c_opt = c_opt(ctx.alpha, ctx.beta)
+        self.target = self.c_opt if self.edge_target == "edge" else self.c_opt / self.horizon
 
     def costs(self, pmf: np.ndarray, kappa_mask: np.ndarray) -> np.ndarray:
         return edge_costs(pmf, self.target, kappa_mask, self.collision_cost)
 
-    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+    def path(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+        """The plan from junction ``node`` for edge pmf ``pmf`` and collision mask ``kappa_mask``."""
         if pmf is None:
             raise ValueError("the 'mi' planner needs the UAV's edge pmf")
         return best_path(self.net, node, self.costs(pmf, kappa_mask), self.horizon, self.rng)
 
-
-class RandomWalkPlanner:
-    """Naive baseline, random-walk reading: a uniformly random out-edge at every edge end.
-
-    Out-edges flagged in ``kappa_mask`` are avoided when an unflagged one exists (collision
-    avoidance only); ``pmf`` is ignored. Returns one edge.
-    """
-
-    def __init__(self, net: RoadNetwork, *, rng: np.random.Generator):
-        self.net = net
-        self.rng = rng
-
-    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
-        out = self.net.out_edges(int(node))
-        if len(out) == 0:
-            return np.empty(0, dtype=np.int32)
-        free = out[~np.asarray(kappa_mask, dtype=bool)[out]]
-        choices = free if len(free) else out
-        return np.asarray([choices[int(self.rng.integers(len(choices)))]], dtype=np.int32)
-
-
-class RandomGoalPlanner:
-    """Naive baseline, random-waypoint reading: shortest route to a uniformly random goal edge.
-
-    The route is the shortest junction path (by length, scipy Dijkstra from the current junction)
-    to the goal's from-junction, then the goal edge itself. ``plan`` returns the remaining edges
-    of the route. Call it after the UAV has flown at least one of the returned edges (at every
-    edge end, or at the end of the returned route), with the junction reached: the planner finds
-    that junction on the route after the previous position, earliest first (a route may pass a
-    junction twice when the goal edge leads back onto it). At the route's end, or off the route,
-    a new goal is drawn.
-    ``pmf`` and ``kappa_mask`` are ignored. Keep one object per UAV.
-    """
-
-    def __init__(self, net: RoadNetwork, *, rng: np.random.Generator):
-        from scipy.sparse import csr_matrix
-
-        self.net = net
-        self.rng = rng
-        n = net.n_nodes
-        # shortest parallel edge per junction pair; lengths clamped > 0 (csgraph drops zeros)
-        order = np.argsort(-net.length, kind="stable")
-        pair_edge: dict[tuple[int, int], int] = {}
-        for e in order.tolist():
-            pair_edge[(int(net.from_node[e]), int(net.to_node[e]))] = e
-        self._pair_edge = pair_edge
-        rows = np.fromiter((u for u, _ in pair_edge), dtype=np.int64, count=len(pair_edge))
-        cols = np.fromiter((v for _, v in pair_edge), dtype=np.int64, count=len(pair_edge))
-        w = np.maximum(net.length[np.fromiter(pair_edge.values(), dtype=np.int64, count=len(pair_edge))], 1e-9)
-        self._graph = csr_matrix((w, (rows, cols)), shape=(n, n))
-        self.route: list[int] = []
-        self.goal: int | None = None
-        self._k = 0  # index of the UAV's current junction in the route's vertex sequence
-
-    def _new_route(self, node: int) -> None:
-        from scipy.sparse.csgraph import dijkstra
-
-        dist, pred = dijkstra(self._graph, directed=True, indices=node, return_predecessors=True)
-        reachable = np.isfinite(dist[self.net.from_node])
-        if not reachable.any():
-            self.route, self.goal, self._k = [], None, 0
-            return
-        cand = np.flatnonzero(reachable)  # uniform over goal edges the UAV can reach
-        goal = int(cand[int(self.rng.integers(len(cand)))])
-        path_nodes = [int(self.net.from_node[goal])]
-        while path_nodes[-1] != node:
-            path_nodes.append(int(pred[path_nodes[-1]]))
-        path_nodes.reverse()
-        route = [self._pair_edge[(a, b)] for a, b in zip(path_nodes[:-1], path_nodes[1:])]
-        route.append(goal)
-        self.route, self.goal, self._k = route, goal, 0
-
-    def plan(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
-        node = int(node)
-        if self.route:
-            verts = [int(self.net.from_node[self.route[0]])] + [int(self.net.to_node[e]) for e in self.route]
-            # the UAV flew >= 1 edge since the last call: its junction is later on the route
-            j = next((i for i in range(self._k + 1, len(self.route)) if verts[i] == node), None)
-            if j is None:  # arrived (end of route) or off the route
-                self._new_route(node)
-            else:
-                self._k = j
-        else:
-            self._new_route(node)
-        return np.asarray(self.route[self._k:], dtype=np.int32)
-
-
-def make_planner(kind: str, net: RoadNetwork, *, horizon_edges: int = 3, edge_target: str = "edge",
-                 collision_cost: float = 10.0, alpha: float = 0.01, beta: float = 0.05,
-                 rng: np.random.Generator) -> Planner:
-    """Create a planner (``"mi"``, ``"random"`` or ``"random_goal"``; see the module docstring).
-
-    Raises
-    ------
-    ValueError
-        For an unknown ``kind`` or ``edge_target``, or invalid α, β, horizon.
-    """
-    if edge_target not in EDGE_TARGETS:
-        raise ValueError(f"unknown edge_target {edge_target!r}; expected one of {EDGE_TARGETS}")
-    if kind == "mi":
-        return MIPlanner(net, horizon_edges=horizon_edges, edge_target=edge_target,
-                         collision_cost=collision_cost, alpha=alpha, beta=beta, rng=rng)
-    if kind == "random":
-        return RandomWalkPlanner(net, rng=rng)
-    if kind == "random_goal":
-        return RandomGoalPlanner(net, rng=rng)
-    raise ValueError(f"unknown planner kind {kind!r}; expected one of {PLANNER_KINDS}")
+    def plan(self, view: PlanView) -> np.ndarray:
+        return self.path(view.node, view.pmf, view.kappa)

@@ -251,7 +251,7 @@ def _from_name(name: str) -> dict[str, Any]:
 
 def load(db: str | os.PathLike) -> list[ConfigData]:
     """Per-configuration samples from a results store, in the sweep's order."""
-    from cosim.study.sweep import read_outcomes
+    from cosim.study.store import read_outcomes
 
     o = read_outcomes(db)
     info = {c["name"]: c for c in o.configs}
@@ -548,7 +548,7 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
                         f"as Fig. 8 with Holm's correction over {n * (n - 1)} ordered pairs")
 
     # ---- report.md
-    from cosim.study.sweep import ResultsStore
+    from cosim.study.store import ResultsStore
 
     with ResultsStore(db, create=False) as st:
         meta = st.meta()

@@ -1,1 +1,7 @@
-"""TODO"""
+"""Rerun: the recorder (:class:`Recorder`, the only code of cosim that imports ``rerun``) and the engine
+observer that feeds it (:class:`RecorderObserver`)."""
+
+from cosim.viz.observer import RecorderObserver
+from cosim.viz.recorder import Recorder, pmf_colors, subsample_indices, uav_color, weight_colors
+
+__all__ = ["Recorder", "RecorderObserver", "pmf_colors", "subsample_indices", "uav_color", "weight_colors"]

@@ -128,3 +128,10 @@ def resolve_network(name: str) -> Path:
         f"network {name!r} is not in the cache ({path}); import it first with "
         f"`cosim import-osm --recipe networks/{name}.toml` (or `cosim import-osm --osm FILE --name {name}`)",
         key="network.name")
+
+
+def scenario_network(sc) -> Path:
+    """The network file scenario ``sc`` runs on: its ``network.file`` (resolved against its folder) or
+    the cached network ``network.name`` (a built-in grid is generated on first use)."""
+    path = sc.network_file_path()
+    return path if path is not None else resolve_network(str(sc.network.name))

@@ -1,0 +1,35 @@
+"""``cosim run``: one trial from a scenario file (or the built-in default), its summary and recording."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+
+from cosim.common.atomic import prepare_parent, write_text
+from cosim.config.scenario import check_sandbox, load_scenario
+from cosim.engine import format_result
+from cosim.study.trial import run_trial
+from cosim.world.cache import scenario_network
+
+
+def main_run(args) -> int:
+    sc = load_scenario(args.scenario, args.overrides)
+    if getattr(args, "sandbox", False):
+        check_sandbox(sc)
+    if args.summary:
+        prepare_parent(args.summary, key="--summary")
+    if args.rrd:
+        prepare_parent(args.rrd, key="--rrd")
+    net_file = scenario_network(sc)
+    if not args.quiet:
+        print(f"cosim run: {sc.name} on {net_file.name}, {sc.agents.count} UAVs, planner {sc.planner.kind}, "
+              f"seed {args.seed}", file=sys.stderr)
+    # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
+                        progress=not args.quiet, trial_timeout_s=args.trial_timeout)
+    if args.summary:
+        write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
+    print(format_result(summary))
+    return 0 if summary["status"] in ("captured", "censored") else 1

@@ -1,0 +1,110 @@
+"""Named implementations of a component kind (planners, fusion rules), and ``"module:attr"`` lookups.
+
+A scenario names an implementation either by a registered name (``planner.kind = "mi"``) or as
+``"module:attr"`` (``planner.kind = "my_planners:GreedyMass"``): the module is imported from the
+scenario's folder first, then from ``sys.path``. Every failure is a :class:`~cosim.common.errors.UserError`
+that names the key and the known names.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+from cosim.common.errors import UserError
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    """Implementations of one component kind, by name.
+
+    Parameters
+    ----------
+    kind : what the entries are, for messages ("planner", "fusion rule").
+    key : the scenario key that names one ("planner.kind").
+    check : called with a resolved object; raises ``TypeError`` with a reason if it is not usable.
+    """
+
+    def __init__(self, kind: str, key: str, check: Callable[[Any], None] | None = None):
+        self.kind = kind
+        self.key = key
+        self._check = check
+        self._items: dict[str, T] = {}
+        self._aliases: dict[str, str] = {}
+
+    def register(self, name: str, obj: T | None = None, *, aliases: tuple[str, ...] = ()):
+        """Register ``obj`` under ``name`` (usable as a decorator: ``@REGISTRY.register("mine")``)."""
+        def add(o: T) -> T:
+            if ":" in name or not name:
+                raise ValueError(f"a registered {self.kind} name may not be empty or contain ':': {name!r}")
+            if self._check is not None:
+                self._check(o)
+            self._items[name] = o
+            for a in aliases:
+                self._aliases[a] = name
+            return o
+
+        return add(obj) if obj is not None else add
+
+    def names(self) -> list[str]:
+        """Registered names (aliases not included), in registration order."""
+        return list(self._items)
+
+    def canonical(self, name: str) -> str:
+        """The registered name behind an alias (or ``name`` itself)."""
+        return self._aliases.get(name, name)
+
+    def is_external(self, spec: str) -> bool:
+        return ":" in spec
+
+    def resolve(self, spec: str, *, base_dir: str | None = None, file: str | None = None) -> T:
+        """The implementation ``spec`` names: a registered name, an alias, or ``"module:attr"``."""
+        if not isinstance(spec, str) or not spec:
+            raise UserError(f"must name a {self.kind}: one of {', '.join(self.names())} or 'module:attr'",
+                            file=file, key=self.key)
+        if ":" not in spec:
+            name = self.canonical(spec)
+            if name not in self._items:
+                known = ", ".join(self.names() + sorted(self._aliases))
+                raise UserError(f"unknown {self.kind} {spec!r}; known: {known}, or 'module:attr' for your own",
+                                file=file, key=self.key)
+            return self._items[name]
+        obj = load_attr(spec, base_dir=base_dir, file=file, key=self.key, what=self.kind)
+        if self._check is not None:
+            try:
+                self._check(obj)
+            except TypeError as exc:
+                raise UserError(f"{spec!r} is not a {self.kind}: {exc}", file=file, key=self.key) from None
+        return obj
+
+
+def load_attr(spec: str, *, base_dir: str | None = None, file: str | None = None, key: str | None = None,
+              what: str = "object") -> Any:
+    """Import ``"package.module:attr.sub"``, looking in ``base_dir`` first, then ``sys.path``."""
+    mod_name, _, attr = spec.partition(":")
+    if not mod_name or not attr:
+        raise UserError(f"{spec!r} must be 'module:attr'", file=file, key=key)
+    added = False
+    if base_dir and str(Path(base_dir)) not in sys.path:
+        sys.path.insert(0, str(Path(base_dir)))
+        added = True
+    try:
+        module = importlib.import_module(mod_name)
+    except Exception as exc:  # noqa: BLE001 - not found, or the user's module failed while importing
+        where = f" (looked in {base_dir} and sys.path)" if base_dir else " (looked in sys.path)"
+        raise UserError(f"cannot import module {mod_name!r} for the {what} {spec!r}{where}: "
+                        f"{type(exc).__name__}: {exc}", file=file, key=key) from None
+    finally:
+        if added:
+            sys.path.remove(str(Path(base_dir)))
+    obj: Any = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise UserError(f"module {mod_name!r} has no attribute {attr!r} (the {what} {spec!r})",
+                            file=file, key=key)
+        obj = getattr(obj, part)
+    return obj

@@ -1,0 +1,80 @@
+"""A trial's summary: the dict ``Simulation.run`` returns and ``cosim run --summary`` writes (see the
+README's "Summary JSON"), and its one-paragraph form for the terminal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim import __version__
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from cosim.world.traffic import sumo_version
+
+    out = {"cosim": __version__, "sumo": sumo_version(), "numpy": np.__version__}
+    try:
+        out["rerun-sdk"] = version("rerun-sdk")
+    except PackageNotFoundError:  # pragma: no cover
+        out["rerun-sdk"] = "not installed"
+    return out
+
+
+def _head(sc, seed: int, agent_seed: int) -> dict[str, Any]:
+    return {"scenario": sc.source or sc.name, "name": sc.name, "seed": int(seed), "agent_seed": int(agent_seed)}
+
+
+def outcome(sc, seed: int, agent_seed: int, *, status: str, acquisition: float | None, localized: float | None,
+            captured_by: int | None, t: float, steps: int, reinsertions: int, map_size_m: float, comm_radius_m: float,
+            agents: list[dict[str, Any]], timing: dict[str, Any]) -> dict[str, Any]:
+    """The summary of a trial that ran (captured, censored, interrupted, timeout, or still running)."""
+    return {**_head(sc, seed, agent_seed), "status": status, "captured": status == "captured",
+            "acquisition_time_s": acquisition, "localized_time_s": localized, "captured_by": captured_by,
+            "sim_time_s": t, "steps": int(steps), "error": None, "target_reinsertions": int(reinsertions),
+            "map_size_m": map_size_m, "comm_radius_m": comm_radius_m, "agents": agents, "timing": timing}
+
+
+def failed_summary(sc, seed: int, agent_seed: int, error: str, wall_time_s: float) -> dict[str, Any]:
+    """The summary of a trial that failed (a SUMO error, a bug, a planner's or fusion rule's exception)."""
+    return {**_head(sc, seed, agent_seed), "status": "failed", "captured": False, "acquisition_time_s": None,
+            "localized_time_s": None, "captured_by": None, "sim_time_s": 0.0, "steps": 0, "error": error,
+            "timing": {"wall_time_s": wall_time_s, "startup_s": None, "real_time_factor": None}, "agents": []}
+
+
+def agent_counters(sim) -> list[dict[str, Any]]:
+    """Per-UAV counters of a simulation: distance flown, radio traffic, fusions, detections, filter events."""
+    team, radio, bank = sim.team, sim.radio, sim.bank
+    return [{"id": i, "distance_m": float(team.distance_m[i]), "messages_sent": int(radio.messages_sent[i]),
+             "bytes_sent": int(radio.bytes_sent[i]), "fusions": int(sim.fusions[i]),
+             "detections": int(sim.detections[i]), "false_positives": int(sim.false_positives[i]),
+             "resamples": int(bank.resamples[i]) if bank is not None else 0,
+             "filter_collapses": int(bank.collapses[i]) if bank is not None else 0}
+            for i in range(sim.U)]
+
+
+def format_result(s: dict[str, Any]) -> str:
+    """One paragraph for the terminal: the outcome, the seeds, the times and the speed."""
+    tm = s.get("timing") or {}
+    rtf = tm.get("real_time_factor")
+    if s["status"] == "captured":
+        head = f"Captured: UAV {s['captured_by']} acquired the target at {s['acquisition_time_s']:.2f} s"
+    elif s["status"] == "censored":
+        head = f"Not captured within {s['sim_time_s']:.0f} s (censored)"
+    elif s["status"] == "failed":
+        head = f"Trial failed: {s.get('error')}"
+    else:
+        head = f"Trial {s['status']} at {s['sim_time_s']:.2f} s"
+    loc = s.get("localized_time_s")
+    loc_txt = f"first localized (>= 0.5 of a filter's mass on the target's edge) at {loc:.2f} s; " if loc is not None \
+        else "never localized; "
+    wall = tm.get("wall_time_s") or 0.0
+    rtf_txt = f"{rtf:,.0f}x real time" if rtf else "n/a"
+    net = (s.get("config") or {}).get("network") or {}
+    net_name = net.get("name") or Path(net.get("file") or "?").name
+    return (f"{head} ({s['scenario']} on {net_name}, seed {s['seed']}, agent seed {s['agent_seed']}). {loc_txt}"
+            f"{s['steps']} steps of simulated time {s['sim_time_s']:.2f} s in {wall:.2f} s wall "
+            f"(start-up {tm.get('startup_s') or 0.0:.2f} s, {rtf_txt}).")

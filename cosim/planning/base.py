@@ -1,0 +1,103 @@
+"""What a planner is: the :class:`Planner` base class, the read-only :class:`PlanView` it decides from,
+the :class:`PlannerContext` it is built with, and the registry of named planners.
+
+A UAV asks its planner for a new path each time it reaches a junction (the end of an edge). The
+planner sees only what that UAV knows: its own belief (edge pmf), its pose, the team mates it knows of
+(by radio or seen within the collision radius) and their planned paths, the network, C_opt and the
+collision mask κ of eq. 38. It returns a chain of directed edges starting at the UAV's junction.
+
+Register your own with ``PLANNERS.register("name", MyPlanner)`` or name it in a scenario as
+``planner.kind = "my_module:MyPlanner"`` (see docs/api.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from cosim.common.registry import Registry
+from cosim.world.network import RoadNetwork
+
+
+@dataclass(frozen=True)
+class PlannerContext:
+    """What a planner is built with: fixed for the trial."""
+
+    net: RoadNetwork
+    uav: int  #: this planner's UAV id
+    n_uavs: int
+    rng: np.random.Generator  #: this UAV's planner stream (its own, independent of every other)
+    alpha: float  #: camera false-positive rate
+    beta: float  #: camera false-negative rate
+    c_opt: float  #: eq. 35-36 for (alpha, beta)
+    horizon_edges: int  #: planner.horizon_edges
+    edge_target: str  #: planner.edge_target
+    collision_cost: float  #: planner.collision_cost (c of eq. 38)
+    collision_radius_m: float  #: r_c
+    comm_radius_m: float  #: r_d
+    scenario: Any = None  #: the whole (validated) Scenario, for a planner's own settings; do not modify
+
+
+class PlanView:
+    """What UAV ``uav`` knows when it reaches junction ``node`` at time ``t`` (read-only views).
+
+    ``kappa`` and ``team_paths`` are computed on first access (a planner that ignores them costs nothing).
+    """
+
+    def __init__(self, *, uav: int, t: float, node: int, net: RoadNetwork, c_opt: float, pmf: np.ndarray | None,
+                 xyz: np.ndarray, yaw: float, team_xyz: np.ndarray, known: np.ndarray,
+                 kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]]):
+        self.uav = uav
+        self.t = t
+        self.node = node
+        self.net = net
+        self.c_opt = c_opt
+        self.pmf = pmf  #: float (E,) the UAV's own edge pmf, or None when no filter runs
+        self.xyz = xyz  #: (3,) the UAV's position
+        self.yaw = yaw  #: heading, rad
+        self.team_xyz = team_xyz  #: (U, 3) every UAV's position (use ``known`` for what this UAV knows)
+        self.known = known  #: bool (U,): team mates this UAV knows of (in radio range or within r_c)
+        self._kappa = kappa
+        self._team_paths = team_paths
+
+    @cached_property
+    def kappa(self) -> np.ndarray:
+        """bool (E,): edges within r_c of a known team mate (the collision mask of eq. 38)."""
+        return self._kappa()
+
+    @cached_property
+    def team_paths(self) -> dict[int, np.ndarray]:
+        """Known team mates' planned edges (the rest of their current plans), by UAV id."""
+        return self._team_paths()
+
+
+class Planner:
+    """Base class of planners: one object per UAV, built with a :class:`PlannerContext`.
+
+    Subclasses override :meth:`plan`. ``uses_belief = False`` tells the engine that the planner ignores
+    ``view.pmf``: when no UAV's planner uses it, no filter and no fusion run (as for the random baselines).
+    """
+
+    uses_belief: bool = True
+
+    def __init__(self, ctx: PlannerContext):
+        self.ctx = ctx
+        self.net = ctx.net
+        self.rng = ctx.rng
+
+    def plan(self, view: PlanView) -> np.ndarray:
+        """The next edges (int32, a chain of directed edges starting at ``view.node``)."""
+        raise NotImplementedError
+
+
+def _check_planner(obj) -> None:
+    if not (isinstance(obj, type) and issubclass(obj, Planner)) and not callable(obj):
+        raise TypeError("expected a Planner subclass (or a callable taking a PlannerContext)")
+
+
+#: planners by name (``planner.kind``)
+PLANNERS: Registry[type[Planner]] = Registry("planner", "planner.kind", _check_planner)

@@ -1,0 +1,98 @@
+"""The Rerun recorder as an engine observer: what to log, when, and how much (subsampling, metrics).
+
+``RecorderObserver(rrd="out/trial.rrd")`` (and/or ``spawn=True``) passed to a
+:class:`~cosim.engine.simulation.Simulation` records the trial: the map once, then on the scenario's
+``viz.*`` periods the target, the UAVs, their footprints and radio links, a subsample of the particles,
+each UAV's edge pmf and the scalars (entropy, mass on the target's edge, disagreement Δ), plus paths at
+every plan and the events (detections, fusion partners, acquisition). It only reads ``sim.state`` and
+draws nothing, so recording cannot change a trial. A trial that fails leaves no file that looks whole.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cosim.agents.camera import footprint_corners
+from cosim.belief.fusion import disagreement, entropy
+from cosim.engine.observers import Observer
+from cosim.viz.recorder import Recorder, subsample_indices
+
+
+class RecorderObserver(Observer):
+    """Record a trial with Rerun: into ``rrd`` (a file path), to a live viewer (``spawn``), or both."""
+
+    def __init__(self, rrd: str | None = None, *, spawn: bool = False):
+        if rrd is None and not spawn:
+            raise ValueError("RecorderObserver needs rrd or spawn=True")
+        self.rrd = rrd
+        self.spawn = spawn
+        self.recorder: Recorder | None = None
+
+    def periods(self, sim) -> list[int]:
+        v = sim.scenario.viz
+        self._periods = {"tick": sim.scenario.ticks(v.tick_rate_hz), "particles": sim.scenario.ticks(v.particle_rate_hz),
+                         "pmf": sim.scenario.ticks(v.pmf_rate_hz)}
+        return list(self._periods.values())
+
+    def on_start(self, sim) -> None:
+        sc = sim.scenario
+        self._partners: dict[int, tuple[int, ...]] = {}
+        self._idx = subsample_indices(sc.filter.particles, sc.viz.particle_subsample)
+        self.recorder = Recorder(sim.net, n_uavs=sc.agents.count, rrd_path=self.rrd, spawn=self.spawn,
+                                 recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
+                                 particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
+        self.recorder.log_map()
+
+    def on_plan(self, sim, uav: int) -> None:
+        self.recorder.log_paths(sim.state.t, uav, sim.state.paths[uav].tolist())
+
+    def on_camera(self, sim, frame) -> None:
+        if not frame.z.any():
+            return
+        inside = sim.state.in_footprint
+        for i in np.flatnonzero(frame.z == 1):
+            kind = "true positive" if inside[i] else "false positive"
+            self.recorder.log_event(frame.t, f"UAV {i}: detection ({kind})", "WARN" if inside[i] else "INFO")
+
+    def on_comms(self, sim, msgs, fused) -> None:
+        for i in np.flatnonzero(fused):
+            partners = tuple(msgs.senders_of(int(i)).tolist())
+            if partners != self._partners.get(int(i)):  # log when the set of partners changes
+                self._partners[int(i)] = partners
+                self.recorder.log_event(msgs.t, f"UAV {i}: fusing with UAV {', '.join(map(str, partners))}")
+
+    def on_tick(self, sim) -> None:
+        st, rec, per = sim.state, self.recorder, self._periods
+        tick, t = st.tick, st.t
+        if tick % per["tick"] == 0:
+            xyz = st.uav_xyz
+            corners = footprint_corners(xyz[:, :2], st.uav_yaw, xyz[:, 2], sim.cameras.fov_deg)
+            rec.log_tick(t, target_xy=np.array([st.target.x, st.target.y]), target_heading=st.target.heading,
+                         uav_xyz=xyz.copy(), footprints=corners, links=sim.radio.links(xyz[:, :2]))
+        parts = st.particles
+        if parts is not None and tick % per["particles"] == 0:
+            # only the logged subsample is located (the recorder would pick the same particles)
+            idx = self._idx
+            pos = sim.net.positions(parts.edge[:, idx], parts.s[:, idx])
+            for u in range(sim.U):
+                rec.log_particles(t, u, pos[u], parts.w[u, idx])
+        pmf = st.pmf
+        if pmf is not None and tick % per["pmf"] == 0:
+            for u in range(sim.U):
+                rec.log_pmf(t, u, pmf[u])
+            rec.log_scalars(t, entropy=entropy(pmf), true_edge_mass=pmf[:, st.target_edge].copy(),
+                            disagreement=disagreement(pmf))
+
+    def on_end(self, sim, summary: dict[str, Any]) -> None:
+        if self.recorder is None:
+            return
+        if summary["status"] == "captured":
+            t = summary["acquisition_time_s"]
+            self.recorder.log_event(t, f"acquisition by UAV {summary['captured_by']} at {t:.2f} s", "WARN")
+        self.recorder.close()
+
+    def on_abort(self, sim, error: BaseException) -> None:
+        if self.recorder is not None:  # a failed trial leaves no recording that looks whole
+            self.recorder.abort()
