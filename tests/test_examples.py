@@ -1,0 +1,42 @@
+"""The scripts in examples/ run as a user would run them (together well under 20 s)."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+EX = REPO / "examples"
+
+
+def run(*args, cwd=None):
+    proc = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, timeout=300, cwd=cwd)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout
+
+
+def test_step_and_look_prints_beliefs_as_the_trial_runs(tmp_path):
+    out = run(EX / "step_and_look.py", "--seed", "7", "--every", "5", cwd=tmp_path)
+    lines = [ln for ln in out.splitlines() if ln.startswith("t = ")]
+    assert len(lines) >= 5 and "mass on target's edge" in lines[0]
+    assert out.splitlines()[-1].startswith("Captured")
+
+
+def test_custom_planner_runs_in_cosim_run_and_cosim_sweep(tmp_path):
+    out = run("-m", "cosim.cli", "run", EX / "greedy_lab.toml", "--seed", "3", "--quiet", cwd=tmp_path)
+    assert "greedy_lab" in out and ("Captured" in out or "Not captured" in out)
+    db = tmp_path / "g.db"
+    subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(EX / "greedy_sweep.toml"), "--db", str(db),
+                    "--workers", "2", "--quiet"], check=True, timeout=300, cwd=tmp_path)
+    rows = sqlite3.connect(db).execute("SELECT config, status FROM trials ORDER BY config, trial").fetchall()
+    assert len(rows) == 8 and {c for c, _ in rows} == {"A2Greedy", "A2P3"}
+    assert all(s in ("captured", "censored") for _, s in rows), rows
+
+
+def test_trace_observer_writes_a_csv(tmp_path):
+    out = run(EX / "trace_observer.py", "--seed", "7", "--out", tmp_path / "trace.csv", cwd=tmp_path)
+    assert "wrote" in out
+    lines = (tmp_path / "trace.csv").read_text().splitlines()
+    assert lines[0].startswith("t_s,target_x") and len(lines) > 20
