@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from typing import Any
 
 from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
 from cosim.common.errors import UserError
+from cosim.config.toml import parse_override, read_toml
 
 
 @dataclass
@@ -185,20 +185,6 @@ def _check_type(value: Any, tp: Any, key: str, file: str | None) -> Any:
             return value
     names = " or ".join("null" if t is type(None) else t.__name__ for t in allowed)
     raise UserError(f"must be {names}, got {type(value).__name__} {value!r}", file=file, key=key)
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"agents.count=4"`` -> ``("agents.count", 4)``; the value is TOML, else a bare string."""
-    if "=" not in text:
-        raise UserError(f"--set expects KEY=VALUE, got {text!r}", key=text)
-    key, raw = text.split("=", 1)
-    key = key.strip()
-    raw = raw.strip()
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key, value
 
 
 def _split_key(key: str, file: str | None) -> tuple[str, str | None]:
@@ -380,23 +366,6 @@ def check_sandbox(sc: Scenario) -> None:
     if not any(path.is_relative_to(a) for a in allowed):
         raise UserError(f"{path} is outside the scenario's folder and the cache folder (--sandbox)",
                         file=sc.source, key="network.file")
-
-
-def read_toml(path: str | Path, *, what: str = "file", key: str | None = None) -> tuple[dict[str, Any], bytes]:
-    """Read a TOML file: ``(data, raw bytes)``; every problem is a one-line :class:`UserError`.
-
-    ``what`` names the kind of file in the message ("scenario file", "sweep file", ...).
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{what} does not exist" if not p.exists() else f"{what} is not a file", file=str(p), key=key)
-    try:
-        raw = p.read_bytes()
-        return tomllib.loads(raw.decode("utf-8")), raw
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"not valid TOML ({exc})", file=str(p), key=key) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"cannot read ({exc})", file=str(p), key=key) from None
 
 
 def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:

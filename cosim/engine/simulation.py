@@ -450,9 +450,7 @@ class Simulation:
                                        across)
         self.in_footprint = inside
         self.frame = CameraFrame(t, readonly(z), readonly(xyz[:, :2].copy()), readonly(team.yaw.copy()),
-                                 readonly(np.broadcast_to(along, (self.U,)).copy()),
-                                 readonly(np.broadcast_to(across, (self.U,)).copy()), readonly(lk[0]),
-                                 readonly(lk[1]))
+                                 readonly(along), readonly(across), readonly(lk[0]), readonly(lk[1]))
         if self.rule.uses_frames:
             self.frames.append(self.frame)
         if self.pmf is not None and self.localized is None and self.pmf[:, self.pose.edge].max() >= 0.5:
