@@ -1,13 +1,13 @@
 """A deliberately plain particle filter for ONE UAV: the benchmark baseline and a correctness oracle.
 
-Same model as :class:`cosim.filter.ParticleBank` (see its module docstring): road-graph motion with a
+Same model as :class:`cosim.belief.particles.ParticleBank` (see its module docstring): road-graph motion with a
 reflected speed random walk and a uniform successor at each junction, a uniform "refresh" mixture,
 the Bernoulli camera likelihood (eq. 30-33), Bayes correction (eq. 3) with collapse recovery,
 systematic resampling when N_eff = 1 / sum w^2 < threshold * N, and the edge histogram (eq. 6).
 
 What "plain" means here: straightforward vectorised numpy over the N particles of one UAV, one UAV
 at a time, no batching across UAVs, no compiled code, nothing cached beyond what the model needs.
-It does not call ParticleBank, ``RoadNetwork.positions`` or :mod:`cosim.sensing`, so it checks them.
+It does not call ParticleBank, ``RoadNetwork.positions`` or :mod:`cosim.agents.camera`, so it checks them.
 
 Random numbers: it draws from its generator in exactly the order ParticleBank does for one row:
 

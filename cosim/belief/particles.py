@@ -11,7 +11,7 @@ chooses at junctions; the speed follows a random walk ``v += N(0, σ² dt)`` ref
 ``refresh_prob`` per frame (a mixture motion model). Without it, many frames of z = 0 plus resampling
 can leave no particle where the target really is, and the filter would never find it again.
 
-Correction (eq. 3): ``w ← w p(z | x)`` with the camera likelihood of :mod:`cosim.sensing`, then
+Correction (eq. 3): ``w ← w p(z | x)`` with the camera likelihood of :mod:`cosim.agents.camera`, then
 normalised. If every weight collapses to zero (e.g. α = 0 and a detection with no particle in the
 footprint), the filter re-seeds that UAV uniformly over the network with uniform weights and counts
 the event in ``collapses`` (documented recovery, never a division by zero); the next frame corrects it.

@@ -194,7 +194,7 @@ class Recorder:
     Parameters
     ----------
     net
-        The :class:`~cosim.network.RoadNetwork` of the trial.
+        The :class:`~cosim.world.network.RoadNetwork` of the trial.
     n_uavs
         Number of UAVs (entities ``world/uav/0 .. n_uavs-1``).
     rrd_path
