@@ -53,35 +53,46 @@ class ComponentError(RuntimeError):
     """A planner or fusion rule raised: the trial fails, naming the component, the UAV and the time."""
 
 
-class _Interrupt:
-    """Ctrl-C during :meth:`Simulation.run`, made cooperative.
+class Interruptible:
+    """Ctrl-C during a trial, made cooperative (a context manager; :meth:`Simulation.run` enters one).
 
     While a trial runs in the main thread with Python's default SIGINT handler, a first SIGINT only
     sets ``requested`` and the loop ends the trial as "interrupted" at its next event (within 5 ticks
     by default; at the first event if it came while the network loaded or the trial was set up); a
     second one raises KeyboardInterrupt at once. An exception raised asynchronously inside a compiled
     kernel's argument handling (numba unboxing a Generator runs Python code) can crash the process;
-    a flag cannot."""
+    a flag cannot. Entered inside another one (``run_trial`` and sweeps enter one before they build the
+    trial, so a Ctrl-C while modules import or the network loads is cooperative too), it shares the
+    outer one's flag."""
 
     def __init__(self) -> None:
-        self.requested = False
+        self._requested = False
         self._prev = None
+        self._outer: "Interruptible | None" = None
+
+    @property
+    def requested(self) -> bool:
+        return self._requested or (self._outer is not None and self._outer.requested)
 
     def _handler(self, signum, frame) -> None:
-        if self.requested:
+        if self._requested:
             raise KeyboardInterrupt
-        self.requested = True
+        self._requested = True
 
-    def __enter__(self) -> "_Interrupt":
-        if threading.current_thread() is threading.main_thread() and \
-                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-            self._prev = signal.signal(signal.SIGINT, self._handler)
+    def __enter__(self) -> "Interruptible":
+        if threading.current_thread() is threading.main_thread():
+            current = signal.getsignal(signal.SIGINT)
+            if current is signal.default_int_handler:
+                self._prev = signal.signal(signal.SIGINT, self._handler)
+            elif isinstance(getattr(current, "__self__", None), Interruptible):
+                self._outer = current.__self__
         return self
 
     def __exit__(self, *exc) -> None:
         if self._prev is not None:
             signal.signal(signal.SIGINT, self._prev)
             self._prev = None
+        self._outer = None
 
 
 def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | None = None) -> None:
@@ -145,7 +156,8 @@ class Runner:
     def run(self, sc: Scenario, seed: int, agent_seed: int | None = None, *, observers: Iterable[Observer] = (),
             trial_timeout_s: float | None = None) -> dict[str, Any]:
         """Run one trial on this runner's SUMO and return its summary."""
-        with Simulation(sc, seed, agent_seed, observers, runner=self, trial_timeout_s=trial_timeout_s) as sim:
+        with Interruptible(), Simulation(sc, seed, agent_seed, observers, runner=self,
+                                         trial_timeout_s=trial_timeout_s) as sim:
             return sim.run()
 
 
@@ -192,7 +204,7 @@ class Simulation:
         self._planner_class, self._rule_class = None, None  # resolved at reset (a sweep worker imports them there)
         self._status: str | None = None  # None: not set up; "running"; then a final status
         self._summary: dict[str, Any] | None = None
-        self._interrupt: _Interrupt | None = None
+        self._interrupt: Interruptible | None = None
         self._loop_wall = 0.0
         self._step_t0: float | None = None
         self.state = State(self)
@@ -346,7 +358,7 @@ class Simulation:
         or fusion rule's exception) ends as "failed" with the error named. Ctrl-C ends it as
         "interrupted" at its next event."""
         try:
-            with _Interrupt() as self._interrupt:
+            with Interruptible() as self._interrupt:
                 if self._status is None:
                     self.reset()
                 while self.step(self.max_ticks):
@@ -401,9 +413,8 @@ class Simulation:
         return now
 
     # --------------------------------------------------------------- stages
-    def _kappa(self, i: int) -> np.ndarray:
-        """Edges within r_c of the UAVs that UAV i knows of: by radio, or seen within r_c (eq. 38)."""
-        known = self._known(i)
+    def _kappa(self, known: np.ndarray) -> np.ndarray:
+        """Edges within r_c of the UAVs ``known`` to a planning UAV: by radio, or seen within r_c (eq. 38)."""
         if not known.any() or self.team.r_c <= 0:
             return np.zeros(self.net.n_edges, dtype=bool)
         return self.net.edges_near(self.team.xy[known], self.team.r_c)
@@ -418,12 +429,13 @@ class Simulation:
     def _plan(self, i: int) -> None:
         t0 = time.perf_counter() if self._timers else 0.0
         team = self.team
+        known = self._known(i)
         view = PlanView(uav=i, t=self.tick * self.dt, node=int(team.node[i]), net=self.net, c_opt=self.c_opt,
                         pmf=None if self.pmf is None else readonly(self.pmf[i]), xyz=readonly(team.xyz[i]),
-                        yaw=float(team.yaw[i]), team_xyz=readonly(team.xyz), known=readonly(self._known(i)),
-                        kappa=lambda: readonly(self._kappa(i)),
-                        team_paths=lambda: {int(j): np.asarray(team.planned_edges(int(j)), dtype=np.int64)
-                                            for j in np.flatnonzero(self._known(i))})
+                        yaw=float(team.yaw[i]), team_xyz=readonly(team.xyz), known=readonly(known),
+                        kappa=lambda: readonly(self._kappa(known)),
+                        team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
+                                            for j in np.flatnonzero(known)})
         try:
             path = self.planners[i].plan(view)
             team.set_path(i, path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any, Iterable
 
 from cosim.config.scenario import Scenario
-from cosim.engine import Observer, Progress, Runner, Simulation
+from cosim.engine import Interruptible, Observer, Progress, Runner, Simulation
 
 
 def trial_observers(*, rrd: str | None = None, spawn: bool = False, progress: bool = False) -> list[Observer]:
@@ -29,6 +29,7 @@ def run_trial(sc: Scenario | str | None, seed: int, agent_seed: int | None = Non
     progress line on stderr; ``observers`` are added after those. Without ``runner`` SUMO is started for
     this trial and closed after it.
     """
-    obs = trial_observers(rrd=rrd, spawn=spawn, progress=progress) + list(observers)
-    with Simulation(sc, seed, agent_seed, obs, runner=runner, trial_timeout_s=trial_timeout_s) as sim:
-        return sim.run()
+    with Interruptible():  # from here on a Ctrl-C ends the trial at its first event (imports, network load)
+        obs = trial_observers(rrd=rrd, spawn=spawn, progress=progress) + list(observers)
+        with Simulation(sc, seed, agent_seed, obs, runner=runner, trial_timeout_s=trial_timeout_s) as sim:
+            return sim.run()
