@@ -33,7 +33,7 @@ def aguascalientes_centro(cosim_cache):
     """The Aguascalientes stand-in imported once per session from ../shared/osm (skips without it)."""
     from pathlib import Path
 
-    from cosim.osm.pipeline import import_recipe, osm_search_path
+    from cosim.osm import import_recipe, osm_search_path
 
     if not any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path()):
         pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")

@@ -92,7 +92,7 @@ if __name__ == "__main__":  # python tests/test_engine_fixture.py --record
     if sys.argv[1:] != ["--record"]:
         sys.exit(__doc__)
     sys.path.insert(0, str(REPO))
-    from cosim.osm.pipeline import import_recipe
+    from cosim.osm import import_recipe
 
     import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
     with tempfile.TemporaryDirectory() as tmp:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gzip
 import http.server
 import json
+import os
 import re
 import threading
 from pathlib import Path
@@ -21,8 +22,8 @@ from cosim import cli
 from cosim.world.cache import BUILTIN_GRIDS, resolve_network
 from cosim.common.errors import UserError
 from cosim.world.network import load_network
-from cosim.osm.pipeline import (BBox, download_overpass, import_osm, import_recipe, load_recipe, osm_search_path,
-                       parse_bbox, prepare_osm, strip_header)
+from cosim.osm import (BBox, download_overpass, import_osm, import_recipe, load_recipe, osm_search_path, parse_bbox,
+                       prepare_osm, strip_header)
 
 REPO = Path(__file__).resolve().parents[1]
 RECIPES = REPO / "networks"
@@ -427,3 +428,11 @@ def test_osm_path_env(city, tmp_path, monkeypatch):
     r.write_text(f'name = "mine"\n[source]\nfile = "{city.name}"\n', encoding="utf-8")
     res = import_recipe(r)
     assert json.loads(res.meta_path.read_text())["source"]["path"] == str(city.resolve())
+
+
+def test_search_path_finds_shared_osm_beside_the_checkout_from_any_folder(tmp_path, monkeypatch):
+    """From another folder the recipes still find ../shared/osm beside the repository (the checkout's
+    root, found from the package's own location)."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("COSIM_OSM_PATH", raising=False)
+    assert Path(os.path.normpath(REPO / ".." / "shared" / "osm")) in osm_search_path()

@@ -1,0 +1,239 @@
+"""Step 1 of the OSM import: where the OSM data comes from.
+
+Either a local OSM XML file, or a bounding box **downloaded** from an Overpass API endpoint
+(:func:`download_overpass`: timeout, size cap, partial download deleted). A recipe's
+``source.file`` is looked up by :func:`find_osm_file` in the folders of :func:`osm_search_path`.
+Reading the file (plain, gzip or bzip2) is the next step, :mod:`cosim.osm.prepare`.
+
+Bounding boxes are ``south,west,north,east`` in degrees everywhere (:class:`BBox`, :func:`parse_bbox`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+from cosim import __version__
+from cosim.common.errors import UserError
+from cosim.osm.prepare import drivable_highways
+
+DEFAULT_OVERPASS_URL = "https://overpass-api.de/api/interpreter"
+MAX_BBOX_DEG2 = 0.25  # largest accepted bbox area, square degrees (about 50 x 55 km at 30 deg N)
+ATTRIBUTION = "Data © OpenStreetMap contributors, ODbL"
+_CHUNK = 64 * 1024
+
+
+# --------------------------------------------------------------------------- bounding boxes
+@dataclass(frozen=True)
+class BBox:
+    """A geographic bounding box, degrees."""
+
+    south: float
+    west: float
+    north: float
+    east: float
+
+    def contains(self, lat: float, lon: float) -> bool:
+        return self.south <= lat <= self.north and self.west <= lon <= self.east
+
+    @property
+    def area_deg2(self) -> float:
+        return (self.north - self.south) * (self.east - self.west)
+
+    def size_m(self) -> tuple[float, float]:
+        """(east-west, north-south) extent in metres (spherical approximation)."""
+        lat = math.radians((self.south + self.north) / 2)
+        k = 6371008.8 * math.pi / 180
+        return (self.east - self.west) * k * math.cos(lat), (self.north - self.south) * k
+
+    def as_list(self) -> list[float]:
+        return [self.south, self.west, self.north, self.east]
+
+    def overpass(self) -> str:
+        return f"{self.south:.7f},{self.west:.7f},{self.north:.7f},{self.east:.7f}"
+
+
+def parse_bbox(value, *, key: str = "--bbox", file: str | None = None) -> BBox:
+    """Parse and check ``south,west,north,east`` (a string or a sequence of 4 numbers)."""
+    if isinstance(value, str):
+        parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
+    elif isinstance(value, (list, tuple)):
+        parts = list(value)
+    else:
+        raise UserError(f"expected south,west,north,east in degrees, got {value!r}", file=file, key=key)
+    if len(parts) != 4:
+        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}", file=file, key=key)
+    try:
+        s, w, n, e = (float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}",
+                        file=file, key=key) from None
+    if not all(math.isfinite(v) for v in (s, w, n, e)):
+        raise UserError("bbox values must be finite numbers", file=file, key=key)
+    if not (-90 <= s <= 90 and -90 <= n <= 90):
+        raise UserError(f"latitudes must lie in [-90, 90] (got south={s:g}, north={n:g})", file=file, key=key)
+    if not (-180 <= w <= 180 and -180 <= e <= 180):
+        raise UserError(f"longitudes must lie in [-180, 180] (got west={w:g}, east={e:g})", file=file, key=key)
+    if s >= n:
+        raise UserError(f"south ({s:g}) must be less than north ({n:g}); the order is south,west,north,east",
+                        file=file, key=key)
+    if w >= e:
+        raise UserError(f"west ({w:g}) must be less than east ({e:g}); the order is south,west,north,east "
+                        "(boxes across the 180th meridian are not supported)", file=file, key=key)
+    box = BBox(s, w, n, e)
+    if box.area_deg2 > MAX_BBOX_DEG2:
+        raise UserError(f"bbox too large: {box.area_deg2:.3g} square degrees (at most {MAX_BBOX_DEG2}); "
+                        "import a city, not a region", file=file, key=key)
+    return box
+
+
+# --------------------------------------------------------------------------- Overpass download
+def overpass_query(bbox: BBox, drivable: frozenset[str] | None = None, *, server_timeout_s: int = 180,
+                   max_bytes: int | None = None) -> str:
+    """Overpass QL for the drivable highways in ``bbox``, their nodes and turn restrictions.
+
+    The usual ``out body; >; out skel qt;`` recipe, except that the nodes are printed with ``body``
+    rather than ``skel``: ``skel`` drops node tags, and netconvert needs ``highway=traffic_signals``
+    for ``--keep-tls``.
+    """
+    drivable = drivable_highways() if drivable is None else drivable
+    values = "|".join(sorted(drivable))
+    settings = f"[out:xml][timeout:{int(server_timeout_s)}]"
+    if max_bytes:
+        settings += f"[maxsize:{int(max(max_bytes, 1 << 20))}]"
+    return (f"{settings}[bbox:{bbox.overpass()}];\n"
+            f'way["highway"~"^({values})$"]->.roads;\n'
+            "(.roads; rel(bw.roads)[\"type\"~\"^restriction\"];);\n"
+            "out body;\n>;\nout body qt;\n")
+
+
+def download_overpass(bbox: BBox, dest: Path, *, url: str = DEFAULT_OVERPASS_URL, timeout_s: float = 120.0,
+                      max_bytes: int = 64 << 20, drivable: frozenset[str] | None = None) -> int:
+    """POST the query for ``bbox`` to ``url`` and stream the answer into ``dest``; returns bytes read.
+
+    ``timeout_s`` bounds every socket operation and the whole transfer; more than ``max_bytes``
+    stops the transfer. Every failure (unreachable host, HTTP error, HTML instead of XML, too large,
+    too slow) is a :class:`UserError` and ``dest`` is deleted.
+    """
+    key = "--overpass-url"
+    if not re.match(r"^https?://", url or ""):
+        raise UserError(f"not an http(s) URL: {url!r}", key=key)
+    query = overpass_query(bbox, drivable, server_timeout_s=max(1, int(timeout_s)), max_bytes=max_bytes)
+    body = urllib.parse.urlencode({"data": query}).encode()
+    req = urllib.request.Request(url, data=body, method="POST", headers={
+        "User-Agent": f"cosim/{__version__} (OSM import)",
+        "Content-Type": "application/x-www-form-urlencoded"})
+    deadline = time.monotonic() + timeout_s
+    mb = max_bytes / 1e6
+    total = 0
+    try:
+        try:
+            with urllib.request.urlopen(req, timeout=timeout_s) as resp, open(dest, "wb") as out:
+                ctype = resp.headers.get("Content-Type", "")
+                length = resp.headers.get("Content-Length")
+                if length and length.isdigit() and int(length) > max_bytes:
+                    raise UserError(f"Overpass answer too large ({int(length) / 1e6:.1f} MB > --max-mb {mb:g}); "
+                                    "use a smaller bbox or raise --max-mb", key=key)
+                first = b""
+                while True:
+                    if time.monotonic() > deadline:
+                        raise TimeoutError
+                    chunk = resp.read(_CHUNK)
+                    if not chunk:
+                        break
+                    total += len(chunk)
+                    if total > max_bytes:
+                        raise UserError(f"Overpass answer exceeds --max-mb {mb:g} MB; use a smaller bbox "
+                                        "or raise --max-mb", key=key)
+                    if len(first) < 512:
+                        first += chunk[:512]
+                    out.write(chunk)
+                head = first.lstrip()[:200].lower()
+                if "html" in ctype.lower() or head.startswith((b"<!doctype html", b"<html")):
+                    raise UserError(f"{url} answered with an HTML page, not OSM XML "
+                                    f"({_html_title(first) or 'is it an Overpass API endpoint?'})", key=key)
+                if total == 0:
+                    raise UserError(f"{url} answered with an empty body", key=key)
+        except urllib.error.HTTPError as exc:
+            detail = ""
+            with contextlib.suppress(Exception):
+                detail = _html_title(exc.read(4096)) or ""
+            raise UserError(f"Overpass request failed: HTTP {exc.code} {exc.reason} from {url}"
+                            + (f" ({detail})" if detail else "")
+                            + ("; the server is busy, retry later" if exc.code in (429, 502, 503, 504) else ""),
+                            key=key) from None
+        except (TimeoutError, OSError) as exc:  # socket.timeout is TimeoutError; URLError is an OSError
+            reason = getattr(exc, "reason", exc)
+            if isinstance(exc, TimeoutError) or isinstance(reason, TimeoutError) or "timed out" in str(reason):
+                raise UserError(f"Overpass download timed out after {timeout_s:g} s ({url}); "
+                                "retry, raise --timeout or use a smaller bbox", key=key) from None
+            raise UserError(f"cannot reach the Overpass API at {url} ({reason}); offline? "
+                            "import a local file instead: cosim import-osm --osm FILE --crop S,W,N,E",
+                            key=key) from None
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            dest.unlink()
+        raise
+    return total
+
+
+def _html_title(data: bytes) -> str | None:
+    m = re.search(rb"<title>(.*?)</title>", data or b"", re.I | re.S)
+    if m:
+        return m.group(1).decode("utf-8", "replace").strip()[:120]
+    m = re.search(rb"<h1>(.*?)</h1>", data or b"", re.I | re.S)
+    return m.group(1).decode("utf-8", "replace").strip()[:120] if m else None
+
+
+# --------------------------------------------------------------------------- local OSM files (a recipe's source.file)
+def repo_root() -> Path | None:
+    """The repository root (the folder holding pyproject.toml), if cosim runs from a checkout."""
+    root = Path(__file__).resolve().parents[2]  # cosim/osm/source.py -> the checkout
+    return root if (root / "pyproject.toml").is_file() else None
+
+
+def osm_search_path() -> list[Path]:
+    """Folders searched for a recipe's OSM file: ``COSIM_OSM_PATH`` or ``../shared/osm`` then ``.``.
+
+    Relative entries are resolved against the repository root and against the current folder.
+    """
+    env = os.environ.get("COSIM_OSM_PATH")
+    entries = [e for e in env.split(os.pathsep) if e] if env else ["../shared/osm", "."]
+    bases = [b for b in (repo_root(), Path.cwd()) if b is not None]
+    out: list[Path] = []
+    for e in entries:
+        p = Path(e).expanduser()
+        cands = [p] if p.is_absolute() else [b / p for b in bases]
+        for c in cands:
+            c = Path(os.path.normpath(c))
+            if c not in out:
+                out.append(c)
+    return out
+
+
+def find_osm_file(filename: str, *, recipe: str | None = None) -> Path:
+    p = Path(filename).expanduser()
+    if p.is_absolute():
+        if p.is_file():
+            return p
+        raise UserError(f"OSM file {filename} not found", file=recipe, key="source.file")
+    folders = osm_search_path()
+    for d in folders:
+        if (d / p).is_file():
+            return d / p
+    raise UserError(f"OSM file {filename!r} not found in {os.pathsep.join(map(str, folders))} "
+                    "(set COSIM_OSM_PATH)", file=recipe, key="source.file")
+
+
+__all__ = [
+    "ATTRIBUTION", "BBox", "DEFAULT_OVERPASS_URL", "MAX_BBOX_DEG2", "download_overpass", "find_osm_file",
+    "osm_search_path", "overpass_query", "parse_bbox", "repo_root",
+]
