@@ -58,7 +58,7 @@ def _add_import(sub) -> None:
 
 
 def _cmd_import(args) -> int:
-    from cosim.osm.pipeline import main_import
+    from cosim.cli.import_osm import main_import
 
     return main_import(args)
 
@@ -80,7 +80,7 @@ def _add_sweep(sub) -> None:
 
 
 def _cmd_sweep(args) -> int:
-    from cosim.study.sweep import main_sweep
+    from cosim.cli.sweep import main_sweep
 
     return main_sweep(args)
 
@@ -93,7 +93,7 @@ def _add_report(sub) -> None:
 
 
 def _cmd_report(args) -> int:
-    from cosim.report.stats import main_report
+    from cosim.cli.report import main_report
 
     return main_report(args)
 

@@ -1,4 +1,4 @@
-"""``cosim report``: the paper's §5.2 statistics and Fig. 7/8-style figures from a sweep's results store.
+"""The paper's §5.2 statistics and Fig. 7/8-style figures from a sweep's results store (``cosim report``).
 
 Censoring. A trial that does not acquire the target by ``sim.max_time_s`` is *censored*. In the
 quantiles, box plots and rank tests it counts as a time of ``max_time_s`` (a tie at ">= max time",
@@ -609,13 +609,3 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     write_text(out / "report.md", "\n".join(lines))
     return {"names": names, "p": p, "p_holm": p_holm, "reject": rej, "reject_holm": rej_holm, "summary": summ,
             "ks": ks, "figures": figs}
-
-
-def main_report(args) -> int:
-    """``cosim report DB --out DIR``."""
-    db = Path(args.db)
-    if not db.exists():
-        raise UserError("results store does not exist", file=str(db))
-    res = report(db, args.out)
-    print(f"report: {len(res['names'])} configurations -> {Path(args.out) / 'report.md'}")
-    return 0
