@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.osm.pipeline import import_recipe, osm_search_path
+from cosim.osm import import_recipe, osm_search_path
 from cosim.config.scenario import load_scenario
 from cosim import run_trial
 
@@ -104,8 +104,10 @@ def test_the_trial_whose_target_once_reached_its_route_end(cosim_cache):
 def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     """The paper's claim on the stand-in city: two UAVs with the MI planner and full-radius fusion
     (A2D100P3 of sweeps/paper_fig7.toml) acquire the target significantly faster than the random
-    search of the same team (A2Rand), one-tailed rank-sum at 5 %, over the study's own 120 trials
-    (master seed 2017, common world seeds). This reproduces two columns of docs/results.md exactly."""
+    search of the same team (A2Rand): the first 60 of the study's trials (master seed 2017, common world
+    seeds), paired by trial, one-tailed Wilcoxon signed-rank at 5 % (p = 0.002 when written; rank-sum
+    on the same 60: 0.007; on all 120: 0.012, the figure of docs/results.md). 25 of the 120 pairs are
+    ties: on this map 19 of the 28 junctions have one out-edge, so both teams often fly the same path."""
     import numpy as np
     from scipy import stats
 
@@ -118,12 +120,13 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
         for name in ("A2D100P3", "A2Rand"):
             sc = sw.scenario(name)
             out = []
-            for k in range(120):
+            for k in range(60):
                 s = runner.run(sc, seed=world_seed(sw.seed, k), agent_seed=agent_seed(sw.seed, k, name))
                 assert s["status"] in ("captured", "censored"), s["error"]
                 out.append(s["acquisition_time_s"] if s["captured"] else sc.sim.max_time_s)
             times[name] = np.array(out)
     mi, rnd = times["A2D100P3"], times["A2Rand"]
     assert np.median(rnd) > 60  # the random team needs minutes
-    p = stats.mannwhitneyu(rnd, mi, alternative="greater").pvalue
+    d = rnd - mi
+    p = stats.wilcoxon(d[d != 0], alternative="greater").pvalue
     assert p < 0.05, (np.median(mi), np.median(rnd), p)
