@@ -1,6 +1,7 @@
 """Benchmarks of cosim: filter step, reference filter, fusion, planning, whole trials, sweeps, memory, scale.
 
     python tools/bench.py [--quick] [--only KEY[,KEY]] [--json PATH]
+    python tools/bench.py --compare REV [--rounds 6]    # rtf of commit REV vs this checkout, interleaved
 
 Keys (the JSON has exactly these, nested by net and configuration):
 
@@ -13,7 +14,7 @@ rtf                       {net: {config: x}}  simulated time / loop wall time ov
 time_share                {net: {config: {sumo, filters, fusion, planning, other}}}  cProfile of one trial
 rtf_rrd                   {net: {config: x}}  as rtf with a Rerun recording (rrd=...)
 rrd_mb_per_uav_min        {net: {config: MB}}  .rrd size (10^6 bytes) per UAV per simulated minute
-trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.sweep.run_local), with start-up
+trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.study.executors.run_local), with start-up
 peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (RUSAGE_CHILDREN)
 scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
 
@@ -87,7 +88,7 @@ def get_net(name: str):
     if not path.exists():
         recipe = ROOT / "networks" / f"{name}.toml"
         try:
-            import cosim.osm.pipeline as osm
+            import cosim.osm as osm
         except ImportError:
             osm = None
         if osm is not None and recipe.exists() and hasattr(osm, "import_recipe"):
@@ -124,7 +125,7 @@ def _poses(net, U, frames, seed):
 # ============================================================ 1-2. filter step
 def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[float | None, float | None, dict]:
     from cosim.belief.particles import ParticleBank
-    from cosim.agents.camera import footprint_half_sizes
+    from cosim.agents.camera import footprint_half_sizes, likelihood_factors
 
     net = get_net(name)
     if net is None:
@@ -140,8 +141,8 @@ def bench_filter(name: str, repeats: int, frames: int, warmup: int) -> tuple[flo
 
     along, across = footprint_half_sizes(alts, fov)
 
-    def bank_frame(f):  # as cosim.sim._Trial._camera_frame does it
-        return bank.frame(dt, z[f], xy[f], yaw[f], along, across, alpha, beta)
+    def bank_frame(f):  # as cosim.engine.Simulation._camera_frame does it
+        return bank.frame(dt, likelihood_factors(z[f], alpha, beta), xy[f], yaw[f], along, across)
 
     refs = [ReferenceFilter(net, N, rng=np.random.default_rng(100 + i), **kw) for i in range(U)]
 
@@ -199,7 +200,7 @@ def bench_fusion(name: str, calls: int) -> float | None:
 # ============================================================ 4. planning
 def bench_plan(name: str, calls: int) -> dict | None:
     from cosim.belief.particles import ParticleBank
-    from cosim.planning.mi import make_planner
+    from cosim.planning import make_planner
 
     net = get_net(name)
     if net is None:
@@ -214,11 +215,11 @@ def bench_plan(name: str, calls: int) -> dict | None:
     for P in (1, 3, 5):
         pl = make_planner("mi", net, horizon_edges=P, alpha=0.01, beta=0.05, rng=np.random.default_rng(P))
         for v in nodes[: max(1, calls // 10)]:
-            pl.plan(int(v), pmf, kappa)
+            pl.path(int(v), pmf, kappa)
         samples = []
         for v in nodes:
             t0 = time.perf_counter()
-            pl.plan(int(v), pmf, kappa)
+            pl.path(int(v), pmf, kappa)
             samples.append(time.perf_counter() - t0)
         out[f"P{P}"] = median_us(samples)
     return out
@@ -248,21 +249,23 @@ _RUNNER = None
 def runner():
     global _RUNNER
     if _RUNNER is None:
-        from cosim.engine.simulation import TrialRunner
+        from cosim.engine import Runner
 
-        _RUNNER = TrialRunner()
+        _RUNNER = Runner()
     return _RUNNER
 
 
 def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
-    """Run ``sc`` for each seed (one TrialRunner); rtf = total simulated / total loop wall time."""
+    """Run ``sc`` for each seed (one Runner); rtf = total simulated / total loop wall time."""
+    from cosim import run_trial
+
     sim = wall = 0.0
     caps = 0
     rrd_bytes = 0
     uav_min = 0.0
     for s in seeds:
         rrd = None if rrd_dir is None else os.path.join(rrd_dir, f"{sc.name}-{s}.rrd")
-        summ = runner().run(sc, seed=s, agent_seed=1000 + s, rrd=rrd)
+        summ = run_trial(sc, s, 1000 + s, rrd=rrd, runner=runner())
         if summ["status"] == "failed":
             raise RuntimeError(f"trial failed: {summ.get('error')}")
         tm = summ["timing"]
@@ -288,33 +291,29 @@ def run_trials_median(sc, seeds, repeats: int, rrd_dir: str | None = None) -> di
 
 
 # ------------------------------------------------------------ profile attribution
-#: stage entry points of the run loop (cosim/sim.py unless a file is named) -> group
-STAGES = {("cosim/traffic.py", "advance"): "sumo", ("cosim/sim.py", "_camera_frame"): "filters",
-          ("cosim/sim.py", "_comms"): "fusion", ("cosim/sim.py", "_plan"): "planning"}
+#: stage entry points of the engine's loop (cosim/engine/simulation.py unless a file is named) -> group
+ENGINE = "cosim/engine/simulation.py"
+STAGES = {("cosim/world/traffic.py", "advance"): "sumo", (ENGINE, "_camera_frame"): "filters",
+          (ENGINE, "_comms"): "fusion", (ENGINE, "_plan"): "planning"}
 
 
 def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
     """Shares of the loop's time per stage, from the cumulative times of the stage entry points.
 
-    sumo = ``Traffic.advance`` (cosim.traffic + libsumo); filters = ``_Trial._camera_frame`` (cosim.filter,
-    cosim.sensing, RoadNetwork.positions); fusion = ``_Trial._comms`` (cosim.comms, cosim.fusion and
-    ParticleBank.apply_pmf / histogram after fusing); planning = ``_Trial._plan`` (cosim.planner and the
-    kappa mask, RoadNetwork.edges_near); other = the rest of ``_Trial.run`` minus ``_setup`` (UAV
-    kinematics in cosim.uav, the loop itself). These stages do not nest, so the shares add up to 1.
+    sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``Simulation._camera_frame``
+    (cosim.belief.particles, cosim.agents.camera); fusion = ``Simulation._comms`` (cosim.agents.radio, the
+    fusion rule, ParticleBank.apply_pmfs); planning = ``Simulation._plan`` (cosim.planning and the kappa
+    mask, RoadNetwork.edges_near); other = the rest of ``Simulation._advance`` (UAV kinematics in
+    cosim.agents.uav, the loop itself). These stages do not nest, so the shares add up to 1.
     """
     raw = stats.stats
     ct = dict.fromkeys(GROUPS, 0.0)
-    loop = 0.0
-    setup_keys = [f for f in raw if f[0].replace("\\", "/").endswith("cosim/sim.py") and f[2] == "_setup"]
-    run_keys = {c for f in setup_keys for c in raw[f][4]}  # _Trial.run: the caller of _setup
+    loop = sum(v[3] for f, v in raw.items() if f[0].replace("\\", "/").endswith(ENGINE) and f[2] == "_advance")
     for f, (cc, nc, tt, cum, callers) in raw.items():
         fn = f[0].replace("\\", "/")
         for (mod, name), g in STAGES.items():
             if fn.endswith(mod) and f[2] == name:
                 ct[g] += cum
-        if f in run_keys:
-            loop += cum
-    loop -= sum(raw[f][3] for f in setup_keys)
     ct["other"] = max(0.0, loop - sum(ct[g] for g in GROUPS if g != "other"))
     loop = loop or 1.0
     shares = {g: ct[g] / loop for g in GROUPS}
@@ -327,47 +326,28 @@ def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
 
 
 def stage_times(sc, seeds) -> tuple[dict, dict, dict]:
-    """Shares of loop time per stage, measured by wrapping the stage entry points with perf_counter.
+    """Shares of loop time per stage, from the engine's own stage timings (a StageTimes observer).
 
     Same stages as :func:`attribute`, but without cProfile's per-call overhead (which inflates the
-    Python-call-heavy stages, SUMO's pose queries and UAV kinematics, several-fold). Returns shares,
-    wall us per tick of sim.dt, and the run summaries' totals.
+    Python-call-heavy stages, SUMO's pose queries and UAV kinematics, several-fold); UAV flight is in
+    "other", as in :func:`attribute`. Returns shares, wall us per tick of sim.dt, and the totals.
     """
-    from cosim.engine import simulation as cosim_sim
-    from cosim.world import traffic as cosim_traffic
+    from cosim import run_trial
+    from cosim.engine import StageTimes
 
-    acc = dict.fromkeys(GROUPS + ("setup", "run"), 0.0)
-    spots = [(cosim_traffic.Traffic, "advance", "sumo"), (cosim_sim._Trial, "_camera_frame", "filters"),
-             (cosim_sim._Trial, "_comms", "fusion"), (cosim_sim._Trial, "_plan", "planning"),
-             (cosim_sim._Trial, "_setup", "setup"), (cosim_sim._Trial, "run", "run")]
-    saved = []
-    for cls, name, g in spots:
-        orig = cls.__dict__[name]
-
-        def timed(*a, _orig=orig, _g=g, **k):
-            t0 = time.perf_counter()
-            try:
-                return _orig(*a, **k)
-            finally:
-                acc[_g] += time.perf_counter() - t0
-
-        saved.append((cls, name, orig))
-        setattr(cls, name, timed)
+    timer = StageTimes()
     ticks = 0
-    sim = 0.0
-    try:
-        for s in seeds:
-            summ = runner().run(sc, seed=s, agent_seed=1000 + s)
-            ticks += summ["steps"]
-            sim += summ["sim_time_s"]
-    finally:
-        for cls, name, orig in saved:
-            setattr(cls, name, orig)
-    loop = acc["run"] - acc["setup"]
+    sim = loop = 0.0
+    for s in seeds:
+        summ = run_trial(sc, s, 1000 + s, observers=[timer], runner=runner())
+        ticks += summ["steps"]
+        sim += summ["sim_time_s"]
+        loop += summ["timing"]["loop_wall_time_s"]
+    acc = {g: timer.seconds.get(g, 0.0) for g in GROUPS}
     acc["other"] = max(0.0, loop - sum(acc[g] for g in GROUPS if g != "other"))
     loop = loop or 1.0
     return ({g: acc[g] / loop for g in GROUPS}, {g: 1e6 * acc[g] / max(1, ticks) for g in GROUPS},
-            {"ticks": ticks, "sim_s": sim, "loop_s": loop})
+            {"ticks": ticks, "sim_s": sim, "loop_s": loop, "flight_s": timer.seconds["flight"]})
 
 
 def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
@@ -376,7 +356,7 @@ def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
     ticks = 0
     for s in seeds:
         prof.enable()
-        summ = runner().run(sc, seed=s, agent_seed=1000 + s)
+        summ = runner().run(sc, s, 1000 + s)
         prof.disable()
         ticks += summ["steps"]
     return attribute(pstats.Stats(prof), ticks)
@@ -389,7 +369,7 @@ def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
     recs = []
     try:
         from cosim.study.sweep import run_local
-        how = "cosim.sweep.run_local"
+        how = "cosim.study.executors.run_local"
     except ImportError:
         run_local = None
         how = "ProcessPoolExecutor (cosim.sweep absent)"
@@ -431,10 +411,10 @@ def _pool_task(task):  # pragma: no cover - only for the fallback
 _CHILD = """
 import json, sys
 from cosim.config.scenario import load_scenario
-from cosim.engine.simulation import TrialRunner
+from cosim.engine import Runner
 a = json.loads(sys.argv[1])
 sc = load_scenario(a["path"], a["over"])
-with TrialRunner() as r:
+with Runner() as r:
     s = r.run(sc, seed=a["seed"], agent_seed=1000 + a["seed"])
 print(s["status"], s["sim_time_s"])
 """
@@ -474,7 +454,7 @@ def machine() -> dict:
         info["numba"] = numba.__version__
     except ImportError:
         pass
-    from cosim.engine.simulation import versions
+    from cosim.engine import versions
 
     info.update(versions())
     return info
@@ -488,12 +468,86 @@ def fmt(v, unit=""):
     return str(v) + unit
 
 
+# ============================================================ old commit vs this checkout
+_COMPARE_CHILD = r"""
+import json, sys, time
+try:  # this checkout's engine, or the first API (cosim.sim.TrialRunner) of an older commit
+    from cosim.engine import Runner
+    from cosim.config.scenario import load_scenario
+except ImportError:
+    from cosim.sim import TrialRunner as Runner
+    from cosim.scenario import load_scenario
+a = json.loads(sys.argv[1])
+out = {}
+with Runner() as r:
+    r.run(load_scenario(a["path"], a["over"][a["cfgs"][0]][:-1] + ["sim.max_time_s=5"]), seed=99)  # warm-up
+    for cfg in a["cfgs"]:
+        sc = load_scenario(a["path"], a["over"][cfg])
+        sim = wall = 0.0
+        for s in a["seeds"]:
+            summ = r.run(sc, seed=s, agent_seed=1000 + s)
+            sim += summ["sim_time_s"]
+            wall += summ["timing"]["loop_wall_time_s"]
+        out[cfg] = sim / wall
+print(json.dumps(out))
+"""
+
+
+def compare_commits(rev: str, rounds: int, seeds: list[int], max_time_s: float) -> dict:
+    """rtf of ``rev`` and of this checkout on the same trials, alternating old/new for ``rounds`` rounds in
+    fresh subprocesses (the machine's speed drifts by +-25 %, so only ratios within a round are compared)."""
+    import shutil
+
+    wt = Path(tempfile.mkdtemp(prefix="cosim-bench-old-"))
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt / "old"), rev], check=True,
+                   capture_output=True)
+    try:
+        over = {}
+        for cfg in TRIAL_CONFIGS:
+            n, frac, P = parse_config(cfg)
+            over[cfg] = [f"agents.count={n}", f"comms.radius_frac={frac}", f"planner.horizon_edges={P}",
+                         f'network.name="{TRIAL_NET}"', f"sim.max_time_s={max_time_s}"]
+        arg = json.dumps({"path": str(PAPER_TOML), "over": over, "cfgs": list(TRIAL_CONFIGS), "seeds": seeds})
+        runs: dict = {"old": [], "new": []}
+        for k in range(rounds):
+            for side in (("old", "new") if k % 2 == 0 else ("new", "old")):
+                src = wt / "old" if side == "old" else ROOT
+                env = dict(os.environ, PYTHONPATH=str(src))
+                log(f"compare round {k + 1}/{rounds}: {side} ...")
+                out = subprocess.run([sys.executable, "-c", _COMPARE_CHILD, arg], check=True, capture_output=True,
+                                     text=True, cwd=str(src), env=env)
+                runs[side].append(json.loads(out.stdout.strip().splitlines()[-1]))
+        ratios = {cfg: sorted(n[cfg] / o[cfg] for o, n in zip(runs["old"], runs["new"])) for cfg in TRIAL_CONFIGS}
+        return {"rev": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True,
+                                      text=True).stdout.strip(), "rounds": rounds, "seeds": seeds,
+                "max_time_s": max_time_s, "rtf_old": runs["old"], "rtf_new": runs["new"],
+                "new_over_old": ratios, "new_over_old_median": {c: statistics.median(v) for c, v in ratios.items()}}
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt / "old")], capture_output=True)
+        shutil.rmtree(wt, ignore_errors=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--compare", metavar="REV", help="only: rtf of commit REV vs this checkout, interleaved")
+    ap.add_argument("--rounds", type=int, default=6, help="with --compare: old/new pairs (default 6)")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, shorter trials (a smoke run)")
     ap.add_argument("--only", help="comma-separated keys: " + ",".join(KEYS))
     ap.add_argument("--json", help="write the figures here (atomically)")
     args = ap.parse_args(argv)
+    if args.compare:
+        if get_net(TRIAL_NET) is None:
+            ap.error(f"--compare needs the {TRIAL_NET} network")
+        out = compare_commits(args.compare, args.rounds, list(range(2 if args.quick else 5)),
+                              30.0 if args.quick else 120.0)
+        for cfg, v in out["new_over_old"].items():
+            print(f"rtf new/old {cfg}: median {statistics.median(v):.3f} (rounds: {', '.join(f'{x:.3f}' for x in v)})")
+        print(json.dumps(out, indent=1))
+        if args.json:
+            from cosim.common.atomic import write_text
+
+            write_text(args.json, json.dumps(out, indent=1) + "\n")
+        return 0
     only = set(KEYS) if not args.only else {k.strip() for k in args.only.split(",") if k.strip()}
     unknown = only - set(KEYS)
     if unknown:
