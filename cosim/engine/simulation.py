@@ -328,8 +328,10 @@ class Simulation:
         self._deadline = None if self.trial_timeout_s is None else self._t_start + self.trial_timeout_s
         for o in self.observers:
             o.on_start(self)
-        for i in self.team.step(0.0):  # the first legs
+        timers, self._timers = self._timers, []  # the first legs are start-up: not in the stage times
+        for i in self.team.step(0.0):
             self._plan(int(i))
+        self._timers = timers
 
     # ------------------------------------------------------------- stepping
     def step(self, ticks: int = 1) -> bool:
