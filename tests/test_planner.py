@@ -386,7 +386,6 @@ def test_random_goal_reaches_goal_along_valid_chain(grid):
     p = make_planner("random_goal", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(9))
     assert isinstance(p, RandomGoalPlanner)
     node = 0
-    none = np.zeros(grid.n_edges, dtype=bool)
     reached = 0
     route = p.path(node)
     goal = p.goal
@@ -415,7 +414,6 @@ def test_random_goal_reaches_goal_along_valid_chain(grid):
 
 def test_random_goal_uniform_goal_and_off_route_replan(grid):
     p = make_planner("random_goal", grid, alpha=0.01, beta=0.05, rng=np.random.default_rng(2))
-    none = np.zeros(grid.n_edges, dtype=bool)
     node = 0
     goals = []
     tails = 0

@@ -26,9 +26,9 @@ from cosim.cli.main import build_parser
 from cosim.cli.main import main as cli_main
 from cosim.common.errors import UserError
 from cosim.config.scenario import Scenario, load_scenario, parse_override
-from cosim.study import sweep as sw_mod
-from cosim.study.sweep import (ResultsStore, agent_seed, config_key, load_sweep, run_argv, run_local, toml_value,
-                         world_seed)
+from cosim.study.executors import run_local
+from cosim.study.store import ResultsStore
+from cosim.study.sweep import agent_seed, config_key, load_sweep, run_argv, toml_value, world_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "smoke.toml"

@@ -368,7 +368,7 @@ def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
               "scenario": sc, "trial_timeout_s": None} for k in range(trials)]
     recs = []
     try:
-        from cosim.study.sweep import run_local
+        from cosim.study.executors import run_local
         how = "cosim.study.executors.run_local"
     except ImportError:
         run_local = None
@@ -402,7 +402,7 @@ def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
 
 
 def _pool_task(task):  # pragma: no cover - only for the fallback
-    from cosim.study.sweep import run_task
+    from cosim.study.executors import run_task
 
     return run_task(task)
 

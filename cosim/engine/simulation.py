@@ -201,7 +201,6 @@ class Simulation:
         self.runner = runner if runner is not None else Runner()
         self._t_start = time.perf_counter()
         self.net = self.runner.network(scenario_network(sc))
-        self._planner_class, self._rule_class = None, None  # resolved at reset (a sweep worker imports them there)
         self._status: str | None = None  # None: not set up; "running"; then a final status
         self._summary: dict[str, Any] | None = None
         self._interrupt: Interruptible | None = None
@@ -264,10 +263,7 @@ class Simulation:
         return self.state
 
     def _setup(self) -> None:
-        from cosim.config.scenario import resolve_components
-
         sc, net = self.scenario, self.net
-        self._planner_class, self._rule_class = resolve_components(sc)
         compile_kernels(net)
         self.traffic = traffic = self.runner.traffic_for(net, sc.sim.dt)
         U = self.U = sc.agents.count

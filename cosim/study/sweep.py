@@ -39,8 +39,6 @@ import numpy as np
 
 from cosim.common.errors import UserError
 from cosim.config.scenario import Scenario, build_scenario, parse_override, read_toml
-from cosim.study.executors import run_local, run_task  # noqa: F401 - re-exported for existing callers
-from cosim.study.store import ResultsStore  # noqa: F401 - re-exported for existing callers
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 _TOP_KEYS = ("name", "description", "base", "trials", "seed", "set", "grid", "configs")
