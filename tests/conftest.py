@@ -38,3 +38,13 @@ def aguascalientes_centro(cosim_cache):
     if not any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path()):
         pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
     return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_centro.toml")
+
+
+@pytest.fixture(scope="session")
+def aguascalientes_downtown(aguascalientes_centro):
+    """The downtown city (800 x 500 m search area + 150 m margin, same extract), imported once per session."""
+    from pathlib import Path
+
+    from cosim.osm import import_recipe
+
+    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_downtown.toml")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -30,7 +31,7 @@ def centro(cosim_cache):
     return import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
 
 
-def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(centro, tmp_path):
+def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(aguascalientes_downtown, tmp_path):
     rrd = tmp_path / "ags.rrd"
     summary = tmp_path / "ags.json"
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(REPO / "scenarios" / "aguascalientes_paper.toml"),
@@ -39,8 +40,12 @@ def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(centro, tm
     assert proc.returncode == 0, proc.stderr
     s = json.loads(summary.read_text())
     assert s["status"] == "captured" and s["acquisition_time_s"] > 0
-    assert s["config"]["network"]["name"] == "aguascalientes_centro"
+    assert s["config"]["network"]["name"] == "aguascalientes_downtown"
     assert len(s["agents"]) == 4
+    # map size is the search area's diagonal (the 800 x 500 m box), not the network's with its margin
+    x0, y0, x1, y1 = aguascalientes_downtown.meta["search_area"]["bbox_xy"]
+    assert s["map_size_m"] == pytest.approx(math.hypot(x1 - x0, y1 - y0), rel=1e-6)
+    assert 900 < s["map_size_m"] < 1000 < math.hypot(*aguascalientes_downtown.meta["extent_m"])
     # the comm radius is the whole map: every UAV hears every other at every comms tick
     assert s["comm_radius_m"] == pytest.approx(s["map_size_m"])
     assert subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, timeout=120).returncode == 0
@@ -53,8 +58,35 @@ def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(centro, tm
     assert re.search(r"┆ \[3D\]\s+┆", out), "no 3D view in the blueprint"
 
 
+def test_downtown_search_area_holds_the_start_the_prior_and_the_uavs(aguascalientes_downtown):
+    """The downtown recipe's box is the search area: at least 200 directed edges and 10 km of road inside;
+    the target starts on it, every filter's prior lies on it, the UAVs start at its corners; the target and
+    the particles may then drive through the margin."""
+    import numpy as np
+
+    import cosim
+
+    meta = aguascalientes_downtown.meta["search_area"]
+    assert meta["edges_inside"] >= 200 and meta["length_inside_m"] >= 10_000
+    sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml", ["sim.max_time_s=60"])
+    for seed in range(4):
+        with cosim.Simulation(sc, seed) as sim:
+            st = sim.reset()
+            net = sim.net
+            assert net.in_area.sum() == meta["edges_inside"] and not net.in_area.all()
+            assert net.in_area[st.target_edge]
+            assert net.in_area[st.particles.edge].all()
+            x0, y0, x1, y1 = net.area_bbox
+            corners = np.array([[x0, y0], [x1, y1], [x0, y1], [x1, y0]])
+            d = np.hypot(*(st.uav_xyz[:, None, :2] - corners[None]).transpose(2, 0, 1)).min(axis=1)
+            assert (d < 120).all(), d  # above the junction nearest each corner of the search area
+            sim.step(20 * 60)  # a minute: refresh and motion reach the margin
+            assert not net.in_area[st.particles.edge].all()
+
+
 def test_city_trials_are_deterministic(centro):
-    sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml", ["sim.max_time_s=60", "agents.count=2"])
+    sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml",
+                       ["sim.max_time_s=60", "agents.count=2", "network.name=aguascalientes_centro"])
     a = run_trial(sc, seed=8)
     b = run_trial(sc, seed=8)
     a.pop("timing")
@@ -114,7 +146,7 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     from cosim.engine import TrialRunner
     from cosim.study.sweep import agent_seed, load_sweep, world_seed
 
-    sw = load_sweep(REPO / "sweeps" / "paper_fig7.toml")
+    sw = load_sweep(REPO / "sweeps" / "paper_fig7.toml", ["network.name=aguascalientes_centro"])
     times = {}
     with TrialRunner() as runner:
         for name in ("A2D100P3", "A2Rand"):

@@ -19,6 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "fixtures" / "engine_outcomes.json"
 AGS = str(REPO / "scenarios" / "aguascalientes_paper.toml")
+CENTRO = "network.name=aguascalientes_centro"
 
 #: name -> (scenario file or None for the built-in lab grid, overrides, seed, agent seed, record?)
 CASES: dict[str, tuple[str | None, list[str], int, int | None, bool]] = {
@@ -33,9 +34,12 @@ CASES: dict[str, tuple[str | None, list[str], int, int | None, bool]] = {
     "grid6_A4": (None, ["sim.max_time_s=120", "network.name=grid6", "agents.count=4"], 5, None, False),
     "grid6_A4_bg_rrd": (None, ["sim.max_time_s=60", "network.name=grid6", "agents.count=4",
                                "traffic.background_vehicles=4", "comms.fusion=joint"], 7, None, True),
-    "ags_A4D100P3": (AGS, ["sim.max_time_s=120"], 1, None, False),
-    "ags_A4D100P3_joint_rrd": (AGS, ["sim.max_time_s=120", "comms.fusion=joint"], 2, None, True),
-    "ags_A4_random": (AGS, ["sim.max_time_s=120", "planner.kind=random"], 4, None, False),
+    # the paper's scenario on the stand-in it was pinned on (the scenario moved to the downtown city since)
+    "ags_A4D100P3": (AGS, ["sim.max_time_s=120", CENTRO], 1, None, False),
+    "ags_A4D100P3_joint_rrd": (AGS, ["sim.max_time_s=120", "comms.fusion=joint", CENTRO], 2, None, True),
+    "ags_A4_random": (AGS, ["sim.max_time_s=120", "planner.kind=random", CENTRO], 4, None, False),
+    # recorded when the downtown city (search area + margin) was added
+    "downtown_A4D100P3": (AGS, ["sim.max_time_s=120"], 1, None, False),
 }
 
 OUTCOME_FIELDS = ("status", "captured", "acquisition_time_s", "localized_time_s", "sim_time_s", "steps",
@@ -74,7 +78,7 @@ def expected() -> dict:
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_outcome_matches_fixture(name, expected, tmp_path, request):
     if _needs_ags(name):
-        request.getfixturevalue("aguascalientes_centro")
+        request.getfixturevalue("aguascalientes_downtown" if CENTRO not in CASES[name][1] else "aguascalientes_centro")
     assert run_case(name, tmp_path) == expected[name]
 
 
@@ -95,6 +99,7 @@ if __name__ == "__main__":  # python tests/test_engine_fixture.py --record
     from cosim.osm import import_recipe
 
     import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
+    import_recipe(REPO / "networks" / "aguascalientes_downtown.toml")
     with tempfile.TemporaryDirectory() as tmp:
         data = {name: run_case(name, Path(tmp)) for name in sorted(CASES)}
     FIXTURE.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")

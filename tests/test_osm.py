@@ -436,3 +436,15 @@ def test_search_path_finds_shared_osm_beside_the_checkout_from_any_folder(tmp_pa
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("COSIM_OSM_PATH", raising=False)
     assert Path(os.path.normpath(REPO / ".." / "shared" / "osm")) in osm_search_path()
+
+
+def test_margin_needs_a_box_and_a_sane_value(capsys, tmp_path):
+    """--margin makes the crop box the search area: without a box, or negative, it is one clear line."""
+    src = tmp_path / "x.osm.xml"
+    src.write_text('<osm version="0.6"></osm>')
+    assert cli.main(["import-osm", "--osm", str(src), "--name", "m", "--out", str(tmp_path), "--margin", "50"]) == 2
+    assert "--margin" in capsys.readouterr().err
+    assert cli.main(["import-osm", "--osm", str(src), "--name", "m", "--out", str(tmp_path), "--margin", "-5",
+                     "--crop", "21.87,-102.28,21.874,-102.272"]) == 2
+    assert "--margin" in capsys.readouterr().err
+    assert not any(tmp_path.glob("m.*"))

@@ -90,8 +90,8 @@ def _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length,
 
 
 def start_nodes(net: RoadNetwork, count: int) -> np.ndarray:
-    """Start junctions for ``count`` UAVs (see the module docstring)."""
-    x0, y0, x1, y1 = net.bbox
+    """Start junctions for ``count`` UAVs (see the module docstring), at the search area's corners."""
+    x0, y0, x1, y1 = net.area_bbox
     corners = [(x0, y0), (x1, y1), (x0, y1), (x1, y0)]
     points = corners[:count]
     extra = count - len(points)

@@ -371,7 +371,7 @@ def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, c
 @numba.njit(cache=True)
 def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
            length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
-           half_along, half_across, lk_in, lk_out):  # pragma: no cover
+           half_along, half_across, lk_in, lk_out, prior_cum, prior_len):  # pragma: no cover
     """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`); counts each
     row's resampling and collapse into ``resamples`` and ``collapses``."""
     U, N = edge.shape
@@ -403,7 +403,7 @@ def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_
                     resamples[i] += 1
                     done = False
             else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
-                _prior_row(gen, i, edge, s, v, w, vmax, cum_len, length)
+                _prior_row(gen, i, edge, s, v, w, vmax, prior_cum, prior_len)
                 collapses[i] += 1
         if not done:
             for e in range(hist.shape[1]):
@@ -437,6 +437,9 @@ class ParticleBank:
         self.resample_threshold = float(resample_threshold)
         self.rng = rng
         self._cum_len = np.cumsum(net.length)
+        # the prior (and a collapsed filter's restart) covers the search area; refresh the whole network
+        self._prior_len = np.ascontiguousarray(net.area_length, dtype=np.float64)
+        self._prior_cum = np.cumsum(self._prior_len)
         self._succ_ptr = net.succ_ptr
         self._succ = net.succ
         self._deg = net.out_degree
@@ -452,16 +455,17 @@ class ParticleBank:
 
     # ---------------------------------------------------------------- prior
     def _uniform_positions(self, shape) -> tuple[np.ndarray, np.ndarray]:
-        """Points drawn uniformly over the network's length: (edge, s)."""
-        g = self.rng.random(shape) * self._cum_len[-1]
-        e = np.searchsorted(self._cum_len, g, side="right")
+        """Points drawn uniformly over the search area's roads (the whole network's without one): (edge, s)."""
+        g = self.rng.random(shape) * self._prior_cum[-1]
+        e = np.searchsorted(self._prior_cum, g, side="right")
         e = np.minimum(e, self.net.n_edges - 1)
-        start = self._cum_len[e] - self.net.length[e]
-        s = np.clip(g - start, 0.0, self.net.length[e])
+        start = self._prior_cum[e] - self._prior_len[e]
+        s = np.clip(g - start, 0.0, self._prior_len[e])
         return e.astype(np.int32), s
 
     def uniform_prior(self, uav: int | None = None) -> None:
-        """Reset UAV ``uav`` (or all) to the uniform prior over the network's length."""
+        """Reset UAV ``uav`` (or all) to the uniform prior over the search area's length
+        (:attr:`~cosim.world.network.RoadNetwork.in_area`: the whole network without a search area)."""
         rows = slice(None) if uav is None else slice(uav, uav + 1)
         shape = self.edge[rows].shape
         e, s = self._uniform_positions(shape)
@@ -517,7 +521,7 @@ class ParticleBank:
         _frame(self.rng, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, self._who, float(dt),
                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
                self._cum_len, self._succ_ptr, self._succ, self._deg, likelihood is not None, self.net.lut_bbox,
-               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out)
+               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len)
         return hist
 
     # --------------------------------------------------------------- update

@@ -30,14 +30,17 @@ def main_import(args) -> int:
             raise UserError(exc.message, key="--name") from None
     common = dict(out_dir=args.out, lefthand=args.lefthand, keep_tls=args.keep_tls, timeout_s=args.timeout,
                   max_mb=args.max_mb)
+    margin = getattr(args, "margin", None)
     if args.recipe:
-        res = import_recipe(args.recipe, name=args.name, crop=crop, overpass_url=args.overpass_url, **common)
+        res = import_recipe(args.recipe, name=args.name, crop=crop, overpass_url=args.overpass_url, margin_m=margin,
+                            **common)
     elif args.osm:
-        res = import_osm(args.osm, name=args.name or _default_name(args), crop=crop, **common)
+        res = import_osm(args.osm, name=args.name or _default_name(args), crop=crop, margin_m=margin or 0.0, **common)
     else:
         if crop is not None:
             raise UserError("--crop goes with --osm or --recipe; --bbox already crops to its box", key="--crop")
         bbox = parse_bbox(args.bbox, key="--bbox")
-        res = import_osm(bbox=bbox, name=args.name or _default_name(args), overpass_url=args.overpass_url, **common)
+        res = import_osm(bbox=bbox, name=args.name or _default_name(args), overpass_url=args.overpass_url,
+                         margin_m=margin or 0.0, **common)
     print(res.summary())
     return 0

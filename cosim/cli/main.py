@@ -47,6 +47,9 @@ def _add_import(sub) -> None:
     src.add_argument("--osm", help="an OSM XML file (.osm, .osm.xml, .osm.gz, .osm.bz2)")
     src.add_argument("--bbox", help="download this bounding box: south,west,north,east in degrees")
     p.add_argument("--crop", dest="crop_bbox", help="with --osm: crop to south,west,north,east")
+    p.add_argument("--margin", type=float, default=None, metavar="METRES",
+                   help="the crop (or --bbox) box is the search area; build the network over it plus this margin "
+                        "so one-way streets cut at its border keep their loops (a recipe's margin_m)")
     p.add_argument("--name", help="network name (file NAME.net.xml in the cache)")
     p.add_argument("--out", help="output folder (default: the cache folder)")
     p.add_argument("--overpass-url", default=None, help="Overpass API endpoint for --bbox")

@@ -279,7 +279,7 @@ class Simulation:
                             collision_radius_m=a.collision_radius_m, avoidance_step_m=a.avoidance_step_m,
                             climb_rate_mps=a.climb_rate_mps, start_xy=start)
         self.cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera)
-        self.comm_radius = sc.comm_radius(net.size_m)
+        self.comm_radius = sc.comm_radius(net.area_size_m)  # comms.radius_frac: of the search area's size
         p = sc.planner
         self.planners = [make_planner(p.kind, net, alpha=sc.camera.alpha, beta=sc.camera.beta, rng=st.planners[i],
                                       horizon_edges=p.horizon_edges, edge_target=p.edge_target,
@@ -539,7 +539,7 @@ class Simulation:
             s = outcome(sc, self.seed, self.agent_seed, status=self._status or "running",
                         acquisition=self.acquisition, localized=self.localized, captured_by=self.captured_by,
                         t=t, steps=getattr(self, "tick", 0), reinsertions=int(self.traffic.reinsertions),
-                        map_size_m=float(self.net.size_m), comm_radius_m=float(self.comm_radius),
+                        map_size_m=float(self.net.area_size_m), comm_radius_m=float(self.comm_radius),
                         agents=agent_counters(self),
                         timing={"wall_time_s": time.perf_counter() - self._t_start, "startup_s": self.startup_s
                                 if hasattr(self, "startup_s") else None, "loop_wall_time_s": wall_loop,

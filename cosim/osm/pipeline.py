@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -91,8 +92,15 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                crop: BBox | None = None, out_dir: str | os.PathLike | None = None, lefthand: bool = False,
                keep_tls: bool = False, overpass_url: str | None = None, timeout_s: float = 120.0,
                max_mb: float = 64.0, typemaps: tuple[str, ...] | list[str] = DEFAULT_TYPEMAPS,
-               extra_options: tuple[str, ...] | list[str] = (), recipe: str | None = None) -> ImportResult:
+               extra_options: tuple[str, ...] | list[str] = (), recipe: str | None = None,
+               margin_m: float = 0.0) -> ImportResult:
     """Import a local OSM file (``osm``, optionally cropped to ``crop``) or download ``bbox``.
+
+    With ``margin_m > 0`` the crop (or download) box is the *search area*: the network is built over
+    the box grown by ``margin_m`` on every side, so one-way streets cut at the box's border can close
+    their loops through the margin and stay in the strongly connected part; the search area is
+    recorded in the meta (``search_area``: the box in degrees and in network metres, and the edges
+    and length inside it), where :func:`cosim.world.network.load_network` finds it.
 
     Writes ``NAME.net.xml`` and ``NAME.meta.json`` into ``out_dir`` (default: the cache's networks
     folder). Nothing is left in ``out_dir`` but these two files, whatever fails.
@@ -112,6 +120,15 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             raise UserError("OSM file not found", file=str(src_path), key="--osm")
     elif crop is None:
         crop = bbox
+    if margin_m < 0 or not math.isfinite(margin_m):
+        raise UserError(f"must be a finite number >= 0, got {margin_m:g}", key="--margin")
+    search = None
+    if margin_m > 0:
+        if crop is None:
+            raise UserError("a margin needs a crop or bbox: the box is the search area", key="--margin")
+        search, crop = crop, crop.grown(margin_m)
+        if bbox is not None:
+            bbox = crop
     typemaps = tuple(typemaps)
     type_files = [str(typemap_path(t)) for t in typemaps]
     drivable = drivable_highways(typemaps)
@@ -183,6 +200,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             "recipe": recipe,
             "source": source,
             "crop_bbox": crop.as_list() if crop else None,
+            "search_area": _search_area(net, search, margin_m) if search is not None else None,
             "crop_size_m": [round(v, 1) for v in crop.size_m()] if crop else None,
             "keep_tls": keep_tls,
             "lefthand": lefthand,
@@ -209,6 +227,19 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return ImportResult(name, net_path, meta_path, meta)
+
+
+def _search_area(net, box: BBox, margin_m: float) -> dict:
+    """The search area's record in the meta: the box in degrees and network metres, what lies inside."""
+    from cosim.world.network import area_mask
+
+    xs, ys = net.lonlat_to_xy([box.west, box.east, box.west, box.east], [box.south, box.south, box.north, box.north])
+    xy = [float(min(xs)), float(min(ys)), float(max(xs)), float(max(ys))]
+    inside = area_mask(net, xy)
+    return {"bbox": box.as_list(), "bbox_xy": [round(v, 3) for v in xy], "margin_m": float(margin_m),
+            "size_m": [round(v, 1) for v in box.size_m()], "edges_inside": int(inside.sum()),
+            "length_inside_m": round(float(net.length[inside].sum()), 1), "edges_total": int(net.n_edges),
+            "length_total_m": round(float(net.length.sum()), 1), "rule": "an edge is inside when its midpoint is"}
 
 
 __all__ = ["ImportResult", "import_osm"]

@@ -35,6 +35,7 @@ class Recipe:
     bbox: BBox | None = None  # source.bbox (download)
     overpass_url: str | None = None
     crop: BBox | None = None
+    margin_m: float = 0.0  # with crop: the crop is the search area, the network spans it plus this margin
     grid: str | None = None
     lefthand: bool = False
     keep_tls: bool = False
@@ -42,7 +43,7 @@ class Recipe:
     netconvert_args: tuple[str, ...] = ()
 
 
-_RECIPE_KEYS = {"name", "kind", "description", "attribution", "source", "crop", "grid", "options"}
+_RECIPE_KEYS = {"name", "kind", "description", "attribution", "source", "crop", "margin_m", "grid", "options"}
 _SOURCE_KEYS = {"file", "bbox", "overpass_url"}
 _OPTION_KEYS = {"lefthand", "keep_tls", "typemaps", "netconvert_args"}
 
@@ -106,12 +107,21 @@ def load_recipe(path: str | os.PathLike) -> Recipe:
         r.overpass_url = str(src["overpass_url"])
     if "crop" in data:
         r.crop = parse_bbox(data["crop"], key="crop", file=f)
+    if "margin_m" in data:
+        m = data["margin_m"]
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m < 5000:
+            raise UserError(f"must be metres in [0, 5000), got {m!r}", file=f, key="margin_m")
+        if r.crop is None and r.bbox is None:
+            raise UserError("a margin needs a crop (or source.bbox): that box is the search area", file=f,
+                            key="margin_m")
+        r.margin_m = float(m)
     return r
 
 
 def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: str | os.PathLike | None = None,
                   crop: BBox | None = None, lefthand: bool = False, keep_tls: bool = False,
-                  overpass_url: str | None = None, timeout_s: float = 120.0, max_mb: float = 64.0) -> ImportResult:
+                  overpass_url: str | None = None, timeout_s: float = 120.0, max_mb: float = 64.0,
+                  margin_m: float | None = None) -> ImportResult:
     """Build the network a recipe describes. Keyword arguments override (or add to) the recipe."""
     r = load_recipe(path)
     name = name or r.name
@@ -140,7 +150,7 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
         return ImportResult(name, out, meta_path, meta)
     common = dict(name=name, out_dir=out_dir, lefthand=lefthand or r.lefthand, keep_tls=keep_tls or r.keep_tls,
                   timeout_s=timeout_s, max_mb=max_mb, typemaps=r.typemaps, extra_options=r.netconvert_args,
-                  recipe=str(r.path))
+                  recipe=str(r.path), margin_m=r.margin_m if margin_m is None else margin_m)
     if r.file is not None:
         return import_osm(find_osm_file(r.file, recipe=str(r.path)), crop=crop or r.crop, **common)
     return import_osm(bbox=r.bbox, crop=crop or r.crop, overpass_url=overpass_url or r.overpass_url, **common)

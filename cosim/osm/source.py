@@ -54,6 +54,13 @@ class BBox:
         k = 6371008.8 * math.pi / 180
         return (self.east - self.west) * k * math.cos(lat), (self.north - self.south) * k
 
+    def grown(self, margin_m: float) -> "BBox":
+        """This box with ``margin_m`` metres added on every side (spherical approximation)."""
+        k = 6371008.8 * math.pi / 180
+        dlat = margin_m / k
+        dlon = margin_m / (k * math.cos(math.radians((self.south + self.north) / 2)))
+        return BBox(self.south - dlat, self.west - dlon, self.north + dlat, self.east + dlon)
+
     def as_list(self) -> list[float]:
         return [self.south, self.west, self.north, self.east]
 

@@ -75,6 +75,7 @@ class RoadNetwork:
     proj: str | None = None  # PROJ string, if the network is geo-referenced
     offset: tuple[float, float] = (0.0, 0.0)  # SUMO netOffset: net xy = projected xy + offset
     dropped_edges: int = 0  # passenger edges outside the largest strongly connected part
+    search_bbox: tuple[float, float, float, float] | None = None  # the search area (net metres), if imported so
     index: dict[str, int] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -153,9 +154,34 @@ class RoadNetwork:
 
     @cached_property
     def size_m(self) -> float:
-        """Map size: the diagonal of the bounding box (used by ``comms.radius_frac``)."""
+        """The network's size: the diagonal of its bounding box."""
         x0, y0, x1, y1 = self.bbox
         return math.hypot(x1 - x0, y1 - y0)
+
+    # ----------------------------------------------------------- search area
+    @property
+    def area_bbox(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the search area: the box the network was imported for without its
+        margin (``cosim import-osm --margin``), else the whole network's bounding box."""
+        return self.search_bbox if self.search_bbox is not None else self.bbox
+
+    @cached_property
+    def area_size_m(self) -> float:
+        """Map size: the diagonal of the search area (``comms.radius_frac`` and ``map_size_m`` use it)."""
+        x0, y0, x1, y1 = self.area_bbox
+        return math.hypot(x1 - x0, y1 - y0)
+
+    @cached_property
+    def in_area(self) -> np.ndarray:
+        """bool[E]: edges in the search area (midpoint inside :attr:`area_bbox`); all of them without one."""
+        if self.search_bbox is None:
+            return np.ones(self.n_edges, dtype=bool)
+        return area_mask(self, self.search_bbox)
+
+    @cached_property
+    def area_length(self) -> np.ndarray:
+        """float64[E]: each edge's length inside the search area's edges, 0 for the margin's (prior weights)."""
+        return np.where(self.in_area, self.length, 0.0)
 
     # -------------------------------------------------------------- geometry
     def positions(self, edge: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -309,6 +335,13 @@ class RoadNetwork:
         return g
 
 
+def area_mask(net: "RoadNetwork", box) -> np.ndarray:
+    """bool[E]: the edges of ``net`` whose midpoint lies in ``box`` = (xmin, ymin, xmax, ymax), metres."""
+    mid = net.positions_exact(np.arange(net.n_edges), net.length / 2.0)
+    x0, y0, x1, y1 = box
+    return (mid[:, 0] >= x0) & (mid[:, 0] <= x1) & (mid[:, 1] >= y0) & (mid[:, 1] <= y1)
+
+
 def _read_meta(path: Path) -> dict:
     meta = path.with_name(path.name.replace(".net.xml", ".meta.json"))
     if meta.exists():
@@ -415,14 +448,15 @@ def load_network(path: str | Path) -> RoadNetwork:
 
     proj = None
     offset = (0.0, 0.0)
+    meta = _read_meta(path)
     if net.hasGeoProj():
         proj = net._location.get("projParameter")  # sumolib keeps the <location> attributes here
         off = net.getLocationOffset()
         offset = (float(off[0]), float(off[1]))
-    else:
-        meta = _read_meta(path)
-        if meta.get("proj"):
-            proj = meta["proj"]
+    elif meta.get("proj"):
+        proj = meta["proj"]
+    area = (meta.get("search_area") or {}).get("bbox_xy")
+    search_bbox = tuple(float(v) for v in area) if area else None
     ids = [None] * n_nodes
     for k, v in node_index.items():
         ids[v] = k
@@ -430,4 +464,5 @@ def load_network(path: str | Path) -> RoadNetwork:
         path=path, edge_ids=[e.getID() for e in kept_edges], from_node=from_node, to_node=to_node,
         length=length, speed_limit=speed, shape_ptr=shape_ptr, shape_xy=shape_xy, shape_cum=shape_cum,
         succ_ptr=succ_ptr, succ=succ, node_ids=ids, node_xy=np.asarray(node_xy), node_out_ptr=node_out_ptr,
-        node_out=node_out, proj=proj, offset=offset, dropped_edges=len(edges) - len(kept_edges))
+        node_out=node_out, proj=proj, offset=offset, dropped_edges=len(edges) - len(kept_edges),
+        search_bbox=search_bbox)

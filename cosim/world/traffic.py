@@ -210,8 +210,8 @@ class Traffic:
         ls.vehicletype.setSpeedFactor(TARGET_TYPE, 1.0)
         ls.vehicletype.setParameter(TARGET_TYPE, "speedDev", "0")
         ls.vehicletype.setColor(TARGET_TYPE, (255, 0, 0, 255))
-        # start: an edge drawn in proportion to its length, a point drawn uniformly along it
-        p = self.net.length / self.net.length.sum()
+        # start: an edge of the search area drawn in proportion to its length, a point uniformly along it
+        p = self.net.area_length / self.net.area_length.sum()
         e = int(rng.choice(self.net.n_edges, p=p))
         frac = float(rng.uniform(0.1, 0.9))
         self._add_target(e, frac)
