@@ -179,7 +179,7 @@ def test_registered_planner_and_fusion_none(lab):
 
 
 @pytest.mark.parametrize("key, value, known", [("planner.kind", "nonesuch", "mi, random, random_goal"),
-                                               ("comms.fusion", "nonesuch", "hellinger, hellinger_joint, none"),
+                                               ("comms.fusion", "nonesuch", "hellinger, hellinger_joint, geometric"),
                                                ("planner.kind", "no_such_module:X", "cannot import")])
 def test_unknown_component_names_are_exit_2_naming_the_key(key, value, known, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "--set", f"{key}={value}", "--quiet"],

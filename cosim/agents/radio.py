@@ -69,12 +69,15 @@ class Radio:
         i, j = np.nonzero(np.triu(m, 1))
         return list(zip(i.tolist(), j.tolist()))
 
-    def deliver(self, xyz: np.ndarray, pmfs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def deliver(self, xyz: np.ndarray, pmfs: np.ndarray, counts: np.ndarray | None = None,
+                payload_bytes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One comms tick: every UAV broadcasts its pmf snapshot; returns ``(delivered, payload)``.
 
         ``delivered[j, i]`` is True when UAV i received UAV j's message; ``payload`` ``(U, E)``
         float32 is what the messages carry (each sender's pmf rounded to float32; a message holds its
-        sender's non-zero bins). Updates the accounting.
+        sender's non-zero bins). Updates the accounting: per receiver in range, sender j is charged
+        ``counts[j]`` messages (default 1) and ``HEADER_BYTES + payload_bytes[j]`` bytes (default: 8 per
+        non-zero pmf bin), whatever the fusion rule puts in them.
         """
         reach = in_range(xyz[:, :2], self.radius_m)
         payload = pmfs.astype(np.float32)
@@ -84,8 +87,10 @@ class Radio:
         if self.loss_prob > 0:
             delivered = reach & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
         fan_out = reach.sum(axis=1)
-        self.messages_sent += fan_out
-        self.bytes_sent += fan_out * (HEADER_BYTES + 8 * np.count_nonzero(pmfs > 0, axis=1))
+        if payload_bytes is None:
+            payload_bytes = 8 * np.count_nonzero(pmfs > 0, axis=1)
+        self.messages_sent += fan_out if counts is None else fan_out * counts
+        self.bytes_sent += fan_out * (HEADER_BYTES + payload_bytes)
         self.received += delivered.sum(axis=0)
         return delivered, payload
 

@@ -186,6 +186,26 @@ def _observe(edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx
 
 
 @numba.njit(cache=True)
+def _observe_items(rows, edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
+                   half_along, half_across, lk_in, lk_out):  # pragma: no cover
+    """Item k: multiply row ``rows[k]``'s weights by one camera frame's likelihood (footprint k) and
+    normalise the row; returns which items left the row with weight (False: every weight vanished)."""
+    N = edge.shape[1]
+    near = np.empty(bbox.shape[0], dtype=np.bool_)
+    ok = np.ones(rows.shape[0], dtype=np.bool_)
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[k], cy[k],
+                           cos_yaw[k], sin_yaw[k], half_along[k], half_across[k], lk_in[k], lk_out[k])
+        if tot > 0.0 and np.isfinite(tot):
+            for q in range(N):
+                w[i, q] = w[i, q] / tot
+        else:
+            ok[k] = False
+    return ok
+
+
+@numba.njit(cache=True)
 def _systematic_row(i, u0, w, edge, s, v, idx, e2, s2, v2):  # pragma: no cover
     """Systematic resampling of row i in place: particle k copies the first j whose cumulative weight
     reaches (u0 + k) / N (a merge walk, equal to searchsorted on the cumsum)."""
@@ -547,6 +567,32 @@ class ParticleBank:
                        np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out)
         self._normalise(tot)
 
+    def observe_items(self, rows, likelihood: tuple[np.ndarray, np.ndarray], xy: np.ndarray, yaw: np.ndarray,
+                      half_along: np.ndarray, half_across: np.ndarray) -> np.ndarray:
+        """Camera frames applied to chosen rows, in order, in one compiled call (eq. 3 per frame).
+
+        Item k multiplies row ``rows[k]``'s weights by the likelihood of one footprint (centre ``xy[k]``,
+        ``yaw[k]``, half sizes) and detection (``likelihood`` = per-item ``(lk_in, lk_out)``), then
+        normalises that row. A row whose weights all vanish restarts from the prior (counted in
+        ``collapses``). Fusion rules that exchange camera frames use it (no predict, no resampling).
+        Returns the rows touched, sorted.
+        """
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        if rows.size == 0:
+            return rows
+        lk_in, lk_out = (np.ascontiguousarray(x, dtype=np.float64) for x in likelihood)
+        xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+        yaw = np.ascontiguousarray(yaw, dtype=np.float64)
+        net = self.net
+        ok = _observe_items(rows, self.edge, self.s, self.w, net.lut_bbox, *net.lut, np.ascontiguousarray(xy[:, 0]),
+                            np.ascontiguousarray(xy[:, 1]), np.cos(yaw), np.sin(yaw),
+                            np.ascontiguousarray(half_along, dtype=np.float64),
+                            np.ascontiguousarray(half_across, dtype=np.float64), lk_in, lk_out)
+        for i in np.unique(rows[~ok]):
+            self.collapses[i] += 1
+            self.uniform_prior(int(i))
+        return np.unique(rows)
+
     def update(self, likelihood: np.ndarray) -> None:
         """Bayes correction (eq. 3) with ``likelihood (U, N)``; recovers from weight collapse."""
         self.w *= likelihood
@@ -658,6 +704,7 @@ def compile_kernels(net: RoadNetwork) -> None:
     bank.frame(0.1)
     bank.predict(0.1)
     bank.observe(lk, np.zeros((1, 2)), np.zeros(1), one, one)
+    bank.observe_items(np.zeros(1, dtype=np.int64), lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.resample_if_needed()
     bank.w[:] = [[1.0, 0.0]]
     bank.resample_if_needed()

@@ -6,14 +6,25 @@ beliefs in place: the particle bank's rows and their edge pmfs. Rules are regist
 :data:`FUSION_RULES`; a scenario picks one with ``comms.fusion`` (a registered name or
 ``"module:attr"``).
 
-Built-ins:
+Built-ins (each with its equation in docs/method.md):
 
 ``hellinger`` (default; alias ``sequential``)
     Eq. 13 / 27 folded over the received pmfs in sender-id order, then eq. 28 once per receiver.
 ``hellinger_joint`` (alias ``joint``)
     One n-way barycentre r ∝ (Σ_j √p_j)² of the receiver's own pmf and all received ones, then eq. 28.
+``geometric``
+    The log-linear pool (normalised geometric mean, Chernoff fusion with equal weights)
+    r ∝ Π_j p̃_j^{1/n} over the receiver's own and the n − 1 received pmfs, each first floored by mixing
+    in ``comms.geometric_floor`` of the uniform-by-length pmf; then eq. 28.
+``measurements``
+    No pmfs: each UAV broadcasts its own camera frames (time, footprint, z) and relays the ones it
+    received, up to ``comms.relay_hops`` times; a receiver applies every frame it has not applied yet
+    to its own filter (eq. 3 with eq. 30–33).
+``centralized``
+    A reference, not a radio: one team filter fed by every UAV's camera frame, whose pmf every UAV
+    takes (eq. 28) at every comms tick, whatever the radio delivers.
 ``none``
-    Ignores every message (the radio still runs and counts its traffic): the "no cooperation" reference.
+    No belief exchange; the radio still carries poses (κ and the avoidance altitudes use them).
 
 A message carries what :class:`Messages` holds: every sender's pmf snapshot (float32, taken before any
 fusion), its pose, and the camera frames (detections and footprints) of the team since the previous
@@ -23,6 +34,7 @@ comms tick, so a rule may fuse beliefs, replay team mates' observations, or do n
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -65,18 +77,48 @@ class Messages:
         return np.flatnonzero(self.delivered[:, i])
 
 
+@dataclass(frozen=True)
+class FusionContext:
+    """What a fusion rule is set up with, once per trial (:meth:`FusionRule.setup`)."""
+
+    net: Any  #: the RoadNetwork
+    n_uavs: int
+    rng: np.random.Generator  #: the rule's own random stream (from the agent seed)
+    bank: ParticleBank  #: every UAV's filter (rows by UAV id)
+    frame_period_s: float  #: time between camera frames
+    scenario: Any = None
+
+
+#: payload of one camera frame in a message: sender id and frame index (int32 each), time (float64),
+#: footprint centre, yaw and half sizes (float32 x 5), z (1 byte), padded to 8
+FRAME_BYTES = 40
+
+
 class FusionRule:
     """Base class of fusion rules.
 
-    Subclasses override :meth:`fuse`. A rule object lives for one trial (the engine builds one per trial
-    with ``rule_class(scenario)``); it may keep state across comms ticks.
+    Subclasses override :meth:`fuse`. A rule object lives for one trial: the engine builds it with
+    ``rule_class(scenario)`` and calls :meth:`setup` once the filters exist; it may keep state across
+    comms ticks.
     """
 
-    #: the rule reads ``Messages.frames`` (the engine then keeps the frames of each comms period)
+    #: the rule reads ``Messages.frames`` (the engine then keeps the team's frames of each comms period)
     uses_frames: bool = False
+    #: False: :meth:`fuse` is called at every comms tick, also when the radio delivered nothing
+    needs_delivery: bool = True
 
     def __init__(self, scenario=None):
         self.scenario = scenario
+        self.ctx: FusionContext | None = None
+
+    def setup(self, ctx: FusionContext) -> None:
+        """Called once per trial, after the filters are built and before the first comms tick."""
+        self.ctx = ctx
+
+    def outgoing(self, pmf: np.ndarray, frames: tuple) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """What each UAV sends at this comms tick, for the radio's accounting: ``(messages, payload bytes)``
+        per delivery, arrays (U,); ``(None, None)``: one message with the pmf's non-zero bins (8 bytes each)."""
+        return None, None
 
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
         """Update the receivers' beliefs in place; return bool (U,): which beliefs changed.
@@ -105,10 +147,182 @@ class HellingerJoint(Hellinger):
 
 
 class NoFusion(FusionRule):
-    """Messages are delivered and counted, beliefs are left alone."""
+    """No belief exchange: messages carry only poses (the header), beliefs are left alone."""
+
+    def outgoing(self, pmf, frames):
+        U = len(pmf)
+        return np.ones(U, dtype=np.int64), np.zeros(U, dtype=np.int64)
 
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
         return np.zeros(len(pmf), dtype=bool)
+
+
+def geometric_pool(own: np.ndarray, received: np.ndarray, delivered: np.ndarray, floor: float,
+                   prior: np.ndarray) -> np.ndarray:
+    """The log-linear pool of every receiver (rows of ``own``) with the pmfs it received.
+
+    r_i ∝ exp( (log p̃_i + Σ_{j → i} log p̃_j) / n_i ),  p̃ = (1 − floor) p + floor · prior,
+    n_i = 1 + (number of messages i got); rows that got nothing are returned as they are (``own``).
+    ``received`` (U, E) holds the senders' pmfs, ``delivered[j, i]`` who got whose.
+    """
+    own = np.asarray(own, dtype=np.float64)
+    got = delivered.any(axis=0)
+    out = own.copy()
+    if not got.any():
+        return out
+    lo = np.log((1.0 - floor) * own + floor * prior)
+    lr = np.log((1.0 - floor) * np.asarray(received, dtype=np.float64) + floor * prior)
+    d = delivered.astype(np.float64)
+    acc = lo + d.T @ lr  # own log-pmf plus the received ones, per receiver
+    n = 1.0 + d.sum(axis=0)
+    a = acc[got] / n[got, None]
+    a -= a.max(axis=1, keepdims=True)
+    r = np.exp(a)
+    out[got] = r / r.sum(axis=1, keepdims=True)
+    return out
+
+
+class Geometric(FusionRule):
+    """The log-linear pool of the receiver's and the received pmfs (equal weights), then eq. 28."""
+
+    def setup(self, ctx: FusionContext) -> None:
+        super().setup(ctx)
+        length = np.asarray(ctx.net.length, dtype=np.float64)
+        self.prior = length / length.sum()
+        self.floor = float(getattr(getattr(self.scenario, "comms", None), "geometric_floor", 1e-3))
+
+    def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
+        fused = geometric_pool(pmf, msgs.pmf, msgs.delivered, self.floor, self.prior)
+        got = msgs.receivers
+        bank.apply_pmfs(fused, got, pmf)
+        return got
+
+
+def _frame_items(_unused, keys) -> tuple:
+    """Arrays for :meth:`ParticleBank.observe_items` from ``[(frame, uav), ...]``."""
+    f = [fr for fr, _ in keys]
+    j = np.array([u for _, u in keys], dtype=np.int64)
+    pick = lambda name: np.array([getattr(fr, name)[u] for fr, u in zip(f, j)], dtype=np.float64)  # noqa: E731
+    xy = np.array([fr.xy[u] for fr, u in zip(f, j)], dtype=np.float64).reshape(-1, 2)
+    return (pick("lk_in"), pick("lk_out")), xy, pick("yaw"), pick("half_along"), pick("half_across")
+
+
+def apply_frames(bank: ParticleBank, rows, items) -> np.ndarray:
+    """Apply camera observations to filter rows: ``rows[k]`` gets ``items[k]`` = (CameraFrame, uav).
+
+    The one place both frame-exchanging rules (``measurements``, ``centralized``) update beliefs, so
+    they apply the same likelihood (eq. 3 with eq. 30–33) in the same way. Returns the rows touched."""
+    if not len(items):
+        return np.zeros(0, dtype=np.int64)
+    lk, xy, yaw, ha, hc = _frame_items(None, items)
+    return bank.observe_items(np.asarray(rows, dtype=np.int64), lk, xy, yaw, ha, hc)
+
+
+class Centralized(FusionRule):
+    """One team filter fed by every UAV's camera frame, whatever the radio delivers; every UAV takes its pmf.
+
+    A reference for what full sharing gives (not a bound: UAVs planning on one shared belief may herd).
+    The team filter has the UAVs' own filter settings and its own random stream; at every comms tick it
+    predicts to each new frame's time and applies the whole team's observations of that frame, resamples
+    when due, and every UAV's filter is reweighted to its pmf (eq. 28).
+    """
+
+    uses_frames = True
+    needs_delivery = False
+
+    def setup(self, ctx: FusionContext) -> None:
+        super().setup(ctx)
+        b = ctx.bank
+        self.team = ParticleBank(ctx.net, 1, b.N, max_speed_mps=b.vmax, speed_noise_mps=b.sigma,
+                                 refresh_prob=b.refresh_prob, resample_threshold=b.resample_threshold, rng=ctx.rng)
+        self.t = 0.0
+
+    def outgoing(self, pmf, frames):
+        U = len(pmf)
+        return np.ones(U, dtype=np.int64), np.zeros(U, dtype=np.int64)  # the radio carries poses only
+
+    def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
+        U = len(pmf)
+        for fr in msgs.frames:
+            self.team.predict(fr.t - self.t)
+            self.t = fr.t
+            apply_frames(self.team, np.zeros(U, dtype=np.int64), [(fr, j) for j in range(U)])
+            self.team.resample_if_needed()
+        team_pmf = self.team.histogram_one(0)
+        rows = np.ones(U, dtype=bool)
+        bank.apply_pmfs(np.broadcast_to(team_pmf, pmf.shape).copy(), rows, pmf)
+        return np.ones(U, dtype=np.int64)  # one team update per UAV
+
+
+class Measurements(FusionRule):
+    """Camera frames instead of pmfs: own frames broadcast, received ones relayed up to ``relay_hops`` times.
+
+    Each UAV keeps the frames it knows, by (UAV, frame index). At a comms tick it sends the frames it
+    learnt since its last send (its own of this period, and received ones whose hop count allows one
+    more relay); every receiver applies each frame it has not applied yet (never its own) to its own
+    filter. A frame of the current camera period is exact (the particles are at that frame's time);
+    an older one is applied to the current particles as if it were current (the target's motion since
+    is ignored), and frames older than ``comms.frame_max_age_s`` are dropped.
+    """
+
+    uses_frames = True
+
+    def setup(self, ctx: FusionContext) -> None:
+        super().setup(ctx)
+        c = getattr(self.scenario, "comms", None)
+        self.hops = int(getattr(c, "relay_hops", 2))
+        self.max_age = float(getattr(c, "frame_max_age_s", 2.0))
+        U = ctx.n_uavs
+        self.known: list[dict] = [dict() for _ in range(U)]  # per UAV: (uav, index) -> (frame, hops so far)
+        self.outbox: list[list] = [[] for _ in range(U)]  # per UAV: keys to send at the next comms tick
+        self.applied: list[set] = [set() for _ in range(U)]
+
+    def _key(self, fr: CameraFrame, j: int) -> tuple[int, int]:
+        return j, int(round(fr.t / self.ctx.frame_period_s))
+
+    def outgoing(self, pmf, frames):
+        U = len(pmf)
+        for fr in frames:  # each UAV's own frames of this period go out first
+            for j in range(U):
+                key = self._key(fr, j)
+                self.known[j][key] = (fr, 0)
+                self.applied[j].add(key)  # its own filter applied it already
+                self.outbox[j].append(key)
+        n = np.array([len(b) for b in self.outbox], dtype=np.int64)
+        return n, n * FRAME_BYTES
+
+    def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
+        U = len(pmf)
+        sent = [list(b) for b in self.outbox]
+        self.outbox = [[] for _ in range(U)]
+        rows, items = [], []
+        applied = np.zeros(U, dtype=np.int64)
+        for i in range(U):
+            for j in msgs.senders_of(i):
+                for key in sent[j]:
+                    entry = self.known[j].get(key)
+                    if entry is None or key in self.known[i] or key[0] == i:
+                        continue
+                    fr, h = entry
+                    if msgs.t - fr.t > self.max_age + 1e-9:
+                        continue
+                    self.known[i][key] = (fr, h + 1)
+                    if h + 1 <= self.hops:
+                        self.outbox[i].append(key)  # relay it at the next comms tick
+                    if key not in self.applied[i]:
+                        self.applied[i].add(key)
+                        rows.append(i)
+                        items.append((fr, key[0]))
+                        applied[i] += 1
+        horizon = msgs.t - self.max_age - 1e-9  # forget what is too old to matter: the stores stay small
+        for i in range(U):
+            self.known[i] = {k: v for k, v in self.known[i].items() if v[0].t >= horizon}
+            self.applied[i] = {k for k in self.applied[i] if k[1] * self.ctx.frame_period_s >= horizon}
+        if rows:
+            touched = apply_frames(bank, rows, items)
+            for i in touched:
+                pmf[i] = bank.histogram_one(int(i))
+        return applied
 
 
 def _check_rule(obj) -> None:
@@ -120,6 +334,9 @@ def _check_rule(obj) -> None:
 FUSION_RULES: Registry[type[FusionRule]] = Registry("fusion rule", "comms.fusion", _check_rule)
 FUSION_RULES.register("hellinger", Hellinger, aliases=("sequential",))
 FUSION_RULES.register("hellinger_joint", HellingerJoint, aliases=("joint",))
+FUSION_RULES.register("geometric", Geometric)
+FUSION_RULES.register("measurements", Measurements)
+FUSION_RULES.register("centralized", Centralized)
 FUSION_RULES.register("none", NoFusion)
 
 

@@ -68,6 +68,9 @@ class CommsConfig:
     rate_hz: float = 4.0
     loss_prob: float = 0.0
     fusion: str = "hellinger"  # a registered fusion rule (cosim.belief.rules.FUSION_RULES) or "module:attr"
+    relay_hops: int = 2  # fusion "measurements": how many times a camera frame is relayed onwards
+    frame_max_age_s: float = 2.0  # fusion "measurements": older frames received are dropped, not applied
+    geometric_floor: float = 1e-3  # fusion "geometric": each pmf mixed with this much of the uniform prior
 
 
 @dataclass
@@ -316,6 +319,12 @@ def validate(sc: Scenario) -> None:
         bad("comms.radius_frac", f"must be >= 0, got {m.radius_frac:g}")
     if not 0.0 <= m.loss_prob <= 1.0:
         bad("comms.loss_prob", f"must be in [0, 1], got {m.loss_prob:g}")
+    if m.relay_hops < 0:
+        bad("comms.relay_hops", f"must be >= 0, got {m.relay_hops}")
+    if m.frame_max_age_s < 0:
+        bad("comms.frame_max_age_s", f"must be >= 0, got {m.frame_max_age_s:g}")
+    if not 0.0 < m.geometric_floor < 1.0:
+        bad("comms.geometric_floor", f"must be in (0, 1), got {m.geometric_floor:g}")
     resolve_components(sc)
     if p.horizon_edges < 1:
         bad("planner.horizon_edges", f"must be at least 1, got {p.horizon_edges}")

@@ -23,11 +23,12 @@ class Streams:
     filter: np.random.Generator
     radio: np.random.Generator
     planners: list[np.random.Generator]
+    fusion: np.random.Generator  #: the fusion rule's own (the centralised team filter draws from it)
 
 
 def make_streams(seed: int, agent_seed: int, n_uavs: int) -> Streams:
     world = np.random.SeedSequence(int(seed)).spawn(2)
-    agents = np.random.SeedSequence(int(agent_seed)).spawn(4)
+    agents = np.random.SeedSequence(int(agent_seed)).spawn(5)  # children 0-3 are those of spawn(4): unchanged
     return Streams(
         target=np.random.default_rng(world[0]),
         sumo_seed=int(world[1].generate_state(1)[0] % (2**31 - 1)),
@@ -35,4 +36,5 @@ def make_streams(seed: int, agent_seed: int, n_uavs: int) -> Streams:
         filter=np.random.default_rng(agents[1]),
         radio=np.random.default_rng(agents[2]),
         planners=[np.random.default_rng(s) for s in agents[3].spawn(n_uavs)],
+        fusion=np.random.default_rng(agents[4]),
     )

@@ -33,7 +33,7 @@ from cosim.agents.camera import Cameras, footprint_half_sizes, footprints_contai
 from cosim.agents.radio import Radio
 from cosim.agents.uav import UAVTeam
 from cosim.belief.particles import ParticleBank
-from cosim.belief.rules import CameraFrame, FusionRule, Messages, make_fusion_rule
+from cosim.belief.rules import CameraFrame, FusionContext, FusionRule, Messages, make_fusion_rule
 from cosim.common.errors import UserError
 from cosim.config.scenario import Scenario, load_scenario
 from cosim.engine.observers import Observer
@@ -298,6 +298,9 @@ class Simulation:
             self.pmf = self.bank.histogram()
         self.radio = Radio(U, self.comm_radius, sc.comms.loss_prob, st.radio)
         self.rule: FusionRule = make_fusion_rule(sc.comms.fusion, sc, base_dir=sc.base_dir, file=sc.source)
+        if self.bank is not None:
+            self.rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=self.bank,
+                                          frame_period_s=sc.ticks(sc.camera.rate_hz) * sc.sim.dt, scenario=sc))
         self.fusions = np.zeros(U, dtype=np.int64)
         self.detections = np.zeros(U, dtype=np.int64)
         self.false_positives = np.zeros(U, dtype=np.int64)
@@ -488,19 +491,22 @@ class Simulation:
         if self.bank is None:
             return
         t0 = time.perf_counter() if self._timers else 0.0
-        team = self.team
-        delivered, payload = self.radio.deliver(team.xyz, self.pmf)
+        team, rule = self.team, self.rule
         frames, self.frames = tuple(self.frames), []
-        if not delivered.any():
-            return
-        msgs = Messages(self.tick * self.dt, readonly(delivered), readonly(payload), readonly(team.xyz.copy()), frames)
-        self.messages = msgs
         try:
-            fused = np.asarray(self.rule.fuse(self.bank, self.pmf, msgs), dtype=bool)
+            counts, nbytes = rule.outgoing(self.pmf, frames)
+            delivered, payload = self.radio.deliver(team.xyz, self.pmf, counts, nbytes)
+            if not delivered.any() and rule.needs_delivery:
+                return
+            msgs = Messages(self.tick * self.dt, readonly(delivered), readonly(payload), readonly(team.xyz.copy()),
+                            frames)
+            self.messages = msgs
+            fused = np.asarray(rule.fuse(self.bank, self.pmf, msgs))
         except Exception as exc:
-            raise ComponentError(f"fusion rule {self.scenario.comms.fusion!r} at t = {msgs.t:.2f} s: "
+            raise ComponentError(f"fusion rule {self.scenario.comms.fusion!r} at t = {self.tick * self.dt:.2f} s: "
                                  f"{type(exc).__name__}: {exc}") from exc
-        self.fusions += delivered.sum(axis=0) * fused
+        # a bool per receiver: it fused every message it got; an integer: the rule counted its own fusions
+        self.fusions += delivered.sum(axis=0) * fused if fused.dtype == bool else fused.astype(np.int64)
         if self._timers:
             self._stage("fusion", t0)
         for o in self.observers:

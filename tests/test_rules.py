@@ -1,0 +1,163 @@
+"""Fusion rules (comms.fusion): their maths against closed forms, measurements == centralised on a replayed
+log of camera frames, and every rule in whole trials and in a sweep."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cosim
+from cosim.agents.camera import likelihood_factors
+from cosim.belief.fusion import fuse
+from cosim.belief.particles import ParticleBank
+from cosim.belief.rules import (FUSION_RULES, CameraFrame, Centralized, FusionContext, Measurements, Messages,
+                                geometric_pool)
+from cosim.engine.state import readonly
+
+REPO = Path(__file__).resolve().parents[1]
+RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
+
+
+def test_every_rule_is_registered():
+    assert [n for n in FUSION_RULES.names()] == list(RULES[:2]) + ["geometric", "measurements", "centralized", "none"]
+
+
+def test_geometric_pool_is_the_normalised_geometric_mean_of_the_floored_pmfs():
+    p = np.array([0.5, 0.3, 0.2, 0.0])
+    q = np.array([0.2, 0.2, 0.0, 0.6])
+    s = np.array([0.1, 0.6, 0.2, 0.1])
+    prior = np.full(4, 0.25)
+    floor = 1e-3
+    tilde = lambda x: (1 - floor) * x + floor * prior  # noqa: E731
+    own = np.stack([p, q, s])
+    # receiver 0 hears 1 and 2; receiver 1 hears 0; receiver 2 hears nobody
+    delivered = np.array([[False, True, False], [True, False, False], [True, False, False]])
+    r = geometric_pool(own, own.astype(np.float32), delivered, floor, prior)
+    want0 = (tilde(p) * tilde(q) * tilde(s)) ** (1 / 3)
+    want1 = np.sqrt(tilde(q) * tilde(p))
+    np.testing.assert_allclose(r[0], want0 / want0.sum(), rtol=1e-6)
+    np.testing.assert_allclose(r[1], want1 / want1.sum(), rtol=1e-6)
+    np.testing.assert_array_equal(r[2], s)  # got nothing: its own pmf
+    # negative evidence is kept: q cleared bin 2, so the pool keeps it low; eq. 13 keeps a quarter of p's mass
+    assert r[1][2] < fuse(p, q)[2] / 4
+
+
+def _bank(net, U, seed=0):
+    bank = ParticleBank(net, U, 800, max_speed_mps=8.0, refresh_prob=0.0, resample_threshold=0.0,
+                        rng=np.random.default_rng(seed))
+    bank.edge[:] = bank.edge[0]
+    bank.s[:] = bank.s[0]
+    bank.v[:] = bank.v[0]
+    bank.w[:] = bank.w[0]
+    return bank
+
+
+def test_measurements_under_full_comms_match_the_centralised_update_on_a_replayed_log(lab_net):
+    """Identical particle sets, a fixed log of camera frames, no predict or resample between frames: each
+    UAV's filter after its own frame and its team mates' relayed frames has the team filter's pmf."""
+    U, K, period = 3, 12, 0.25
+    rng = np.random.default_rng(42)
+    bank = _bank(lab_net, U)
+    meas, cent = Measurements(cosim.load_scenario(None)), Centralized(cosim.load_scenario(None))
+    meas.setup(FusionContext(lab_net, U, np.random.default_rng(1), bank, period))
+    cent.setup(FusionContext(lab_net, U, np.random.default_rng(2), bank, period))
+    team = cent.team
+    team.edge[:], team.s[:], team.v[:], team.w[:] = bank.edge[:1], bank.s[:1], bank.v[:1], bank.w[:1]
+    x0, y0, x1, y1 = lab_net.bbox
+    pmf = bank.histogram()
+    every = np.ones((U, U), dtype=bool) & ~np.eye(U, dtype=bool)
+    for k in range(K):
+        t = (k + 1) * period
+        cent.t = t  # the replay has no prediction: the team filter is at the frame's time already
+        z = (rng.random(U) < 0.3).astype(np.int8)
+        lk = likelihood_factors(z, 0.02, 0.2)
+        xy = np.column_stack([rng.uniform(x0, x1, U), rng.uniform(y0, y1, U)])
+        fr = CameraFrame(t, readonly(z), readonly(xy), readonly(rng.uniform(0, 6.3, U)), readonly(np.full(U, 12.0)),
+                         readonly(np.full(U, 9.0)), readonly(lk[0]), readonly(lk[1]))
+        bank.observe(lk, fr.xy, fr.yaw, fr.half_along, fr.half_across)  # each UAV's own filter, its own frame
+        pmf[:] = bank.histogram()
+        meas.outgoing(pmf, (fr,))
+        msgs = Messages(t, readonly(every), readonly(pmf.astype(np.float32)), readonly(np.zeros((U, 3))), (fr,))
+        applied = meas.fuse(bank, pmf, msgs)
+        assert applied.tolist() == [U - 1] * U  # every team mate's frame, once
+        scratch = _bank(lab_net, U)  # the centralised rule also reweights the UAVs' filters: not compared here
+        cent.fuse(scratch, scratch.histogram(), msgs)
+        want = team.histogram_one(0)
+        for i in range(U):
+            np.testing.assert_allclose(pmf[i], want, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(bank.histogram_one(i), want, rtol=0, atol=1e-9)
+    assert np.abs(want - bank.histogram_one(0)).max() < 1e-9 and want.max() > 2.0 / lab_net.n_edges
+
+
+def test_measurements_relay_frames_across_a_chain_up_to_the_hop_limit(lab_net):
+    """A — B — C in a line (A and C out of range): A's frame reaches C through B's relay one comms tick later,
+    and with relay_hops = 0 never."""
+    U, period = 3, 0.25
+    chain = np.array([[False, True, False], [True, False, True], [False, True, False]])
+    for hops, reaches in ((1, True), (0, False)):
+        sc = cosim.load_scenario(None, [f"comms.relay_hops={hops}"])
+        bank = _bank(lab_net, U)
+        rule = Measurements(sc)
+        rule.setup(FusionContext(lab_net, U, np.random.default_rng(1), bank, period))
+        pmf = bank.histogram()
+        z = np.array([1, 0, 0], dtype=np.int8)
+        lk = likelihood_factors(z, 0.02, 0.2)
+        fr = CameraFrame(period, readonly(z), readonly(np.zeros((U, 2))), readonly(np.zeros(U)), readonly(np.full(U, 9.0)),
+                         readonly(np.full(U, 9.0)), readonly(lk[0]), readonly(lk[1]))
+        n1, b1 = rule.outgoing(pmf, (fr,))
+        a1 = rule.fuse(bank, pmf, Messages(period, readonly(chain), readonly(pmf.astype(np.float32)),
+                                           readonly(np.zeros((U, 3))), (fr,)))
+        n2, b2 = rule.outgoing(pmf, ())
+        a2 = rule.fuse(bank, pmf, Messages(2 * period, readonly(chain), readonly(pmf.astype(np.float32)),
+                                           readonly(np.zeros((U, 3))), ()))
+        assert n1.tolist() == [1, 1, 1] and b1.tolist() == [40, 40, 40]
+        assert a1.tolist() == [1, 2, 1]  # B hears A's and C's frames, A and C hear B's
+        assert n2.tolist() == ([1, 2, 1] if reaches else [0, 0, 0])  # B relays A's and C's, A and C relay B's
+        assert a2.tolist() == ([1, 0, 1] if reaches else [0, 0, 0])  # C gets A's frame, A gets C's
+
+
+@pytest.fixture(scope="module")
+def team_trials():
+    out = {}
+    with cosim.Runner() as runner:
+        for rule in RULES:
+            sc = cosim.load_scenario(None, ["sim.max_time_s=20", "agents.count=3", "comms.radius_frac=1.0",
+                                            "camera.enabled=true", f"comms.fusion={rule}"])
+            out[rule] = cosim.run_trial(sc, 9, runner=runner)
+    return out
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_every_rule_runs_a_trial_and_counts_its_traffic(rule, team_trials):
+    s = team_trials[rule]
+    assert s["status"] in ("captured", "censored"), s["error"]
+    ticks = int(round(s["sim_time_s"] * 4))  # comms at 4 Hz
+    for a in s["agents"]:
+        assert a["messages_sent"] >= 2 * (ticks - 1)  # two team mates in range at every tick
+        if rule in ("none", "centralized"):  # poses only: the 32-byte header
+            assert a["bytes_sent"] == 32 * a["messages_sent"]
+        if rule == "none":
+            assert a["fusions"] == 0
+        elif rule == "centralized":
+            assert a["fusions"] == ticks  # one team update per comms tick, radio or not
+        elif rule == "measurements":
+            assert a["fusions"] >= 2 * (ticks - 1)  # each team mate's frame of every period
+            assert a["bytes_sent"] >= 32 * a["messages_sent"]
+        else:
+            assert a["fusions"] == 2 * ticks and a["bytes_sent"] > 32 * a["messages_sent"]
+
+
+def test_every_rule_in_a_sweep(tmp_path):
+    f = tmp_path / "rules.toml"
+    f.write_text('trials = 1\nseed = 3\n[set]\n"sim.max_time_s" = 10.0\n"comms.radius_frac" = 1.0\n' +
+                 "".join(f'[configs.{r}]\n"comms.fusion" = "{r}"\n' for r in RULES))
+    db = tmp_path / "r.db"
+    subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(f), "--db", str(db), "--workers", "2",
+                    "--quiet"], check=True, timeout=300)
+    rows = dict(sqlite3.connect(db).execute("SELECT config, status FROM trials").fetchall())
+    assert sorted(rows) == sorted(RULES) and set(rows.values()) <= {"captured", "censored"}
