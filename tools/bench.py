@@ -17,6 +17,7 @@ rrd_mb_per_uav_min        {net: {config: MB}}  .rrd size (10^6 bytes) per UAV pe
 trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.study.executors.run_local), with start-up
 peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (RUSAGE_CHILDREN)
 scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
+rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each comms.fusion rule (same seeds)
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -50,12 +51,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_filter import ReferenceFilter  # noqa: E402
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
-        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale")
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion")
 GROUPS = ("sumo", "filters", "fusion", "planning", "other")
 MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
 TRIAL_NET = "aguascalientes_centro"
 TRIAL_CONFIGS = ("A2D100P3", "A4D100P3", "A6D100P5")
 SCALE_NET = "grid30"
+FUSION_NET = "aguascalientes_downtown"  # the downtown city: search area + margin
+FUSION_RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
 PAPER_TOML = ROOT / "scenarios" / "aguascalientes_paper.toml"
 PAPER_OVERRIDES = ["camera.alpha=0.01", "camera.beta=0.05", "agents.speed_mps=10.0", "target.max_speed_mps=4.0",
                    "agents.altitude_m=40.0"]
@@ -647,6 +650,23 @@ def main(argv=None) -> int:
                 res["scale"][SCALE_NET][label] = row
                 extra["top"][f"{SCALE_NET} {label}"] = top
 
+    if "rtf_fusion" in only:
+        net = get_net(FUSION_NET)
+        if net is None:
+            res["rtf_fusion"] = {FUSION_NET: None}
+        else:
+            res["rtf_fusion"] = {FUSION_NET: {}}
+            runner().run(scenario(FUSION_NET, "A2D100P3", 5.0), seed=99)
+            rows = res["rtf_fusion"][FUSION_NET]
+            for rule in FUSION_RULES:
+                log(f"rtf_fusion_{rule} A4D100P3 on {FUSION_NET} ({len(seeds)} seeds, max {T:g} s) ...")
+                r = run_trials_median(scenario(FUSION_NET, "A4D100P3", T, [f"comms.fusion={rule}"]), seeds,
+                                      repeats=1 if q else 3)
+                rows[rule] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
+            ref = rows["hellinger"]["rtf"]
+            for rule in FUSION_RULES:
+                rows[rule]["vs_hellinger"] = rows[rule]["rtf"] / ref if ref else None
+
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     log(f"total bench time {time.perf_counter() - t_all:.0f} s")
@@ -706,6 +726,11 @@ def report(out: dict, extra: dict) -> None:
             rows.append(("scale", f"{net} {label}", fmt(row["rtf"], "x"),
                          "ms/sim-s " + " ".join(f"{k} {fmt(x)}" for k, x in row["wall_ms_per_sim_s"].items())
                          + ("" if not g else "; growth " + " ".join(f"{k} {fmt(x)}x" for k, x in g.items()))))
+    for net, d in (out.get("rtf_fusion") or {}).items():
+        for rule, row in (d or {}).items():
+            rel = row.get("vs_hellinger")
+            rows.append((f"rtf_fusion_{rule}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x hellinger (target >= 0.5): {'met' if rel and rel >= 0.5 else 'NOT met'}"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:
