@@ -89,6 +89,8 @@ BUILTIN_GRIDS: dict[str, GridRecipe] = {
     "lab_grid": GridRecipe("lab_grid", number=5, length_m=30.0),
     # Larger grids: search takes minutes. grid6 keeps ~30 particles per edge at N = 4000.
     "grid6": GridRecipe("grid6", number=6, length_m=100.0),
+    # 9 x 9 junctions of 60 m blocks: the studies' grid (the paper's settings: scenarios/paper_sim_grid9.toml)
+    "grid9": GridRecipe("grid9", number=9, length_m=60.0),
     "grid10": GridRecipe("grid10", number=10, length_m=60.0),
     "grid30": GridRecipe("grid30", number=30, length_m=60.0),
 }
