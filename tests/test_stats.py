@@ -174,3 +174,77 @@ def test_report_on_100k_rows_is_fast(tmp_path):
     stats.report(db, tmp_path / "rep")
     elapsed = time.perf_counter() - t0
     assert elapsed < 60, f"report on 100k rows took {elapsed:.1f} s"
+
+
+# ---------------------------------------------------------------------- paired statistics
+def make_paired_store(path, samples: dict[str, np.ndarray], *, lost: dict[str, dict[int, str]] | None = None,
+                      max_time_s=900.0, master_seed=7):
+    """A sweep-like store: trial k of every configuration faces the same target (one master seed);
+    ``lost[config][k]`` = "failed" or "timeout" replaces that trial's row."""
+    lost = lost or {}
+    with ResultsStore(path) as st:
+        st.put_configs([{"name": n, "position": i, "max_time_s": max_time_s, "camera_rate_hz": 4.0}
+                        for i, n in enumerate(samples)])
+        rows = []
+        for n, xs in samples.items():
+            for k, x in enumerate(np.asarray(xs, float)):
+                base = {"config": n, "trial": k, "master_seed": master_seed, "max_time_s": max_time_s}
+                if k in lost.get(n, {}):
+                    rows.append({**base, "status": lost[n][k], "sim_time_s": 10.0})
+                    continue
+                cap = x < max_time_s
+                rows.append({**base, "status": "captured" if cap else "censored", "captured": int(cap),
+                             "acquisition_time_s": float(x) if cap else None, "sim_time_s": float(min(x, max_time_s))})
+        st.put_many(rows)
+        st.set_meta({"sweep_name": "paired", "master_seed": master_seed})
+    return path
+
+
+def _paired_data(tmp_path):
+    rng = np.random.default_rng(5)
+    base = rng.exponential(120.0, 40) + 5.0
+    fast = np.maximum(1.0, base * 0.7 + rng.normal(0, 5, 40))
+    base[3] = fast[3] = 900.0  # both censored: a zero difference
+    lost = {"A": {5: "failed"}, "B": {9: "timeout", 5: "failed"}}
+    db = make_paired_store(tmp_path / "p.db", {"A": fast, "B": base, "C": base[::-1].copy()}, lost=lost)
+    keep = np.array([k not in (5, 9) for k in range(40)])
+    return db, fast[keep], base[keep]
+
+
+def test_compare_matches_scipy_and_brute_force_on_fixed_data(tmp_path):
+    from scipy.stats import wilcoxon
+
+    db, a, b = _paired_data(tmp_path)
+    data = {c.name: c for c in stats.load(db)}
+    assert stats.is_paired(list(data.values()))
+    r = stats.compare(data["A"], data["B"], B=500)
+    assert r["n"] == 38 and r["dropped"] == 2  # trial 5 failed in both, 9 timed out in B: two pairs dropped
+    assert r["p_a_faster"] == pytest.approx(wilcoxon(b, a, alternative="greater").pvalue, rel=1e-12)
+    assert r["p_two_sided"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
+    d = a - b
+    walsh = [(d[i] + d[j]) / 2 for i in range(d.size) for j in range(i, d.size)]
+    assert r["hl_shift_s"] == pytest.approx(np.median(walsh), rel=1e-12)
+    assert r["hl_lo_s"] < r["hl_shift_s"] < r["hl_hi_s"] < 0  # A is faster, the interval excludes 0
+    assert r["median_a_s"] == pytest.approx(np.median(a)) and r["median_b_s"] == pytest.approx(np.median(b))
+    # the paired test sees what the unpaired one needs more data for
+    assert r["p_a_faster"] < mannwhitneyu(b, a, alternative="greater").pvalue
+
+
+def test_report_uses_the_signed_rank_test_on_paired_stores_and_compare_prints(tmp_path, capsys):
+    from scipy.stats import wilcoxon
+
+    db, a, b = _paired_data(tmp_path)
+    res = stats.report(db, tmp_path / "rep", bootstrap=9)
+    assert res["paired"]
+    i, j = res["names"].index("B"), res["names"].index("A")
+    assert res["p"][i, j] == pytest.approx(wilcoxon(b, a, alternative="greater").pvalue, rel=1e-12)
+    assert (tmp_path / "rep" / "ranksum_pairs.csv").exists()
+    assert "signed-rank" in (tmp_path / "rep" / "report.md").read_text()
+    # the rank-sum test stays available, and is what the report gives unpaired stores
+    np.testing.assert_allclose(res["p_ranksum"], stats.wilcoxon_matrix([c.times for c in stats.load(db)]))
+    assert cli_main(["report", str(db), "--compare", "A", "B"]) == 0
+    out = capsys.readouterr().out
+    assert "38 paired trials (2 dropped" in out and "Hodges-Lehmann" in out and "signed-rank" in out
+    assert cli_main(["report", str(db), "--compare", "A", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert cli_main(["report", str(db)]) == 2  # neither --out nor --compare

@@ -91,7 +91,11 @@ def _cmd_sweep(args) -> int:
 def _add_report(sub) -> None:
     p = sub.add_parser("report", help="figures and tables from a sweep's results store")
     p.add_argument("db", help="SQLite results store")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", help="output folder (the full report)")
+    p.add_argument("--compare", nargs=2, metavar=("A", "B"),
+                   help="print the paired comparison of configuration A against B (no --out needed)")
+    p.add_argument("--test", choices=("auto", "signed-rank", "rank-sum"), default="auto",
+                   help="the Fig. 8 matrix's test: signed-rank on the paired trials when they pair up (auto)")
     p.set_defaults(func=_cmd_report)
 
 

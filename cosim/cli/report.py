@@ -1,18 +1,49 @@
-"""``cosim report DB --out DIR``: the report of a sweep's results store (computed by :mod:`cosim.report.stats`)."""
+"""``cosim report DB --out DIR`` (the report of a sweep's results store, computed by :mod:`cosim.report.stats`)
+and ``cosim report DB --compare A B`` (one paired comparison, printed)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from cosim.common.errors import UserError
-from cosim.report.stats import report
+from cosim.report.stats import compare, is_paired, load, report
+
+
+def format_compare(r: dict) -> str:
+    """The paired comparison of :func:`cosim.report.stats.compare` as a few lines of text."""
+    pct = 100 * r["shift_of_b_median"]
+    faster = "faster" if r["hl_shift_s"] < 0 else "slower"
+    return "\n".join([
+        f"{r['a']} vs {r['b']}: {r['n']} paired trials ({r['dropped']} dropped: failed or timed out in one of them)",
+        f"  median {r['a']} {r['median_a_s']:.2f} s, {r['b']} {r['median_b_s']:.2f} s",
+        f"  Hodges-Lehmann shift {r['a']} - {r['b']}: {r['hl_shift_s']:+.2f} s, 95 % bootstrap interval "
+        f"[{r['hl_lo_s']:+.2f}, {r['hl_hi_s']:+.2f}] s ({pct:+.0f} % of {r['b']}'s median: {r['a']} {faster})",
+        f"  Wilcoxon signed-rank: p = {r['p_a_faster']:.3g} (H1: {r['a']} faster), p = {r['p_two_sided']:.3g} "
+        "(two-sided)",
+    ])
 
 
 def main_report(args) -> int:
-    """``cosim report DB --out DIR``."""
+    """``cosim report DB --out DIR`` and/or ``--compare A B``."""
     db = Path(args.db)
     if not db.exists():
         raise UserError("results store does not exist", file=str(db))
-    res = report(db, args.out)
-    print(f"report: {len(res['names'])} configurations -> {Path(args.out) / 'report.md'}")
+    if not args.out and not args.compare:
+        raise UserError("give --out DIR (the report) or --compare A B", key="--out")
+    if args.compare:
+        data = {c.name: c for c in load(db)}
+        for name in args.compare:
+            if name not in data:
+                raise UserError(f"no configuration {name!r} in the store (have: {', '.join(data)})", file=str(db),
+                                key="--compare")
+        a, b = (data[n] for n in args.compare)
+        if not is_paired([a, b]):
+            raise UserError("the two configurations' trials do not pair up (different master seeds or no trial "
+                            "indices): compare them with the report's rank-sum test instead", file=str(db),
+                            key="--compare")
+        print(format_compare(compare(a, b)))
+    if args.out:
+        res = report(db, args.out, test=getattr(args, "test", "auto"))
+        print(f"report: {len(res['names'])} configurations ({'paired signed-rank' if res['paired'] else 'rank-sum'} "
+              f"tests) -> {Path(args.out) / 'report.md'}")
     return 0

@@ -229,6 +229,9 @@ class ConfigData:
     n_rows: int
     n_failed: int
     n_timeout: int
+    trials: np.ndarray = None  # trial index of each entry of ``times``
+    lost_trials: np.ndarray = None  # trial indices of the rows that failed or timed out
+    master_seeds: tuple = ()  # the master seeds of the rows (one for a sweep's own store)
 
     @property
     def random(self) -> bool:
@@ -279,8 +282,104 @@ def load(db: str | os.PathLike) -> list[ConfigData]:
             comm=frac if frac is not None else metres, comm_unit="frac" if frac is not None else "m",
             unit_s=1.0 / rate if rate else 1.0, times=times.astype(float), captured=cap[use], max_time_s=T,
             km_times=km_t, km_events=km_e, n_rows=int(sel.sum()),
-            n_failed=int((status == "failed").sum()), n_timeout=int(tout.sum())))
+            n_failed=int((status == "failed").sum()), n_timeout=int(tout.sum()),
+            trials=o.trial[sel][use], lost_trials=o.trial[sel][(status == "failed") | tout],
+            master_seeds=tuple(sorted(set(o.master_seed[sel].tolist())))))
     return out
+
+
+# ====================================================================== paired comparisons
+def is_paired(data: list[ConfigData]) -> bool:
+    """True when the configurations' trials pair up: one master seed for all and trial indices that
+    name the same targets (the common-random-number design of ``cosim sweep``)."""
+    seeds = {s for c in data for s in c.master_seeds}
+    return len(seeds) == 1 and -1 not in seeds and all(c.trials is not None and (c.trials >= 0).all() for c in data)
+
+
+@dataclass
+class Pairs:
+    """The paired trials of two configurations: ``a[k]`` and ``b[k]`` are trial ``trial[k]`` of each."""
+
+    a: np.ndarray
+    b: np.ndarray
+    trial: np.ndarray
+    dropped: int  # trials that failed or timed out in one configuration or both
+
+
+def pair_up(a: ConfigData, b: ConfigData) -> Pairs:
+    """Trials finished (captured or censored) in both; a trial that failed or timed out in either is dropped
+    (and counted)."""
+    common, ia, ib = np.intersect1d(a.trials, b.trials, assume_unique=True, return_indices=True)
+    every = np.union1d(np.union1d(a.trials, a.lost_trials), np.union1d(b.trials, b.lost_trials))
+    return Pairs(a.times[ia], b.times[ib], common, int(every.size - common.size))
+
+
+def signed_rank_p(x: np.ndarray, y: np.ndarray, alternative: str = "greater") -> float:
+    """``scipy.stats.wilcoxon(x, y, alternative=...)`` on the paired differences, zero differences
+    dropped (Wilcoxon's convention; two censored trials are a zero); 1.0 when every pair ties."""
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(x, float) - np.asarray(y, float)
+    if not np.any(d != 0):
+        return 1.0
+    return float(wilcoxon(x, y, zero_method="wilcox", alternative=alternative).pvalue)
+
+
+def hodges_lehmann(d: np.ndarray) -> float:
+    """The Hodges-Lehmann estimate of a paired shift: the median of the Walsh averages (d_i + d_j) / 2, i <= j."""
+    d = np.asarray(d, dtype=float)
+    if d.size == 0:
+        return math.nan
+    i, j = np.triu_indices(d.size)
+    return float(np.median((d[i] + d[j]) / 2.0))
+
+
+def hl_interval(d: np.ndarray, *, level: float = 0.95, B: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of :func:`hodges_lehmann` (pairs resampled with replacement)."""
+    d = np.asarray(d, dtype=float)
+    n = d.size
+    if n == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    i, j = np.triu_indices(n)
+    est = np.empty(B)
+    for b in range(B):
+        x = d[rng.integers(0, n, n)]
+        est[b] = np.median((x[i] + x[j]) / 2.0)
+    lo, hi = np.quantile(est, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
+
+
+def compare(a: ConfigData, b: ConfigData, *, B: int = 2000) -> dict[str, Any]:
+    """Paired comparison of ``a`` against ``b``: medians, the signed-rank p-values and the HL shift a − b
+    (negative: ``a`` is faster) with a bootstrap 95 % interval."""
+    pr = pair_up(a, b)
+    d = pr.a - pr.b
+    lo, hi = hl_interval(d, B=B)
+    med_b = float(np.median(pr.b)) if pr.b.size else math.nan
+    shift = hodges_lehmann(d)
+    return {"a": a.name, "b": b.name, "n": int(d.size), "dropped": pr.dropped,
+            "median_a_s": float(np.median(pr.a)) if pr.a.size else math.nan, "median_b_s": med_b,
+            "p_a_faster": signed_rank_p(pr.b, pr.a, "greater") if d.size else math.nan,
+            "p_two_sided": signed_rank_p(pr.a, pr.b, "two-sided") if d.size else math.nan,
+            "hl_shift_s": shift, "hl_lo_s": lo, "hl_hi_s": hi,
+            "shift_of_b_median": shift / med_b if med_b else math.nan}
+
+
+def signed_rank_matrix(data: list[ConfigData]) -> np.ndarray:
+    """p[i, j] of the one-tailed signed-rank test on the paired trials, H1: t_i > t_j (the paired Fig. 8)."""
+    n = len(data)
+    p = np.full((n, n), np.nan)
+    pairs = {}
+    for i in range(n):
+        for j in range(i + 1, n):
+            pairs[i, j] = pair_up(data[i], data[j])
+    for (i, j), pr in pairs.items():
+        if pr.a.size == 0:
+            continue
+        p[i, j] = signed_rank_p(pr.a, pr.b, "greater")
+        p[j, i] = signed_rank_p(pr.b, pr.a, "greater")
+    return p
 
 
 def summary_rows(data: list[ConfigData]) -> list[dict[str, Any]]:
@@ -491,8 +590,13 @@ def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
     write_text(path, buf.getvalue())
 
 
-def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP) -> dict[str, Any]:
-    """Write every table and figure of the report into ``out``; returns what was computed."""
+def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP,
+           test: str = "auto") -> dict[str, Any]:
+    """Write every table and figure of the report into ``out``; returns what was computed.
+
+    ``test``: ``"auto"`` (the signed-rank test on the paired trials when the store's trials pair up,
+    :func:`is_paired`; the rank-sum test otherwise), ``"signed-rank"`` or ``"rank-sum"``.
+    """
     from cosim.common.atomic import prepare_parent, write_text
 
     out = Path(out)
@@ -508,9 +612,18 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     cols = list(summ[0])
     _write_csv(out / "summary.csv", cols, [[r[c] for c in cols] for r in summ])
 
-    # ---- rank tests
+    # ---- rank tests: paired (signed-rank) when the trials pair up, else rank-sum; rank-sum stays available
     samples = [c.times for c in data]
-    p = wilcoxon_matrix(samples)
+    if test not in ("auto", "signed-rank", "rank-sum"):
+        raise UserError(f"unknown test {test!r}; expected auto, signed-rank or rank-sum", key="--test")
+    paired = is_paired(data) if test == "auto" else test == "signed-rank"
+    p_ranksum = wilcoxon_matrix(samples)
+    p = signed_rank_matrix(data) if paired else p_ranksum
+    test_name = ("one-tailed Wilcoxon signed-rank test on the paired trials" if paired
+                 else "one-tailed Wilcoxon rank-sum test")
+    if paired:
+        _write_csv(out / "ranksum_pairs.csv", ["row", "column", "p"],
+                   [[names[i], names[j], p_ranksum[i, j]] for i in range(n) for j in range(n) if i != j])
     off = ~np.eye(n, dtype=bool)
     p_holm = np.full_like(p, np.nan)
     p_holm[off] = holm(p[off])
@@ -543,7 +656,8 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     # ---- figures
     figs = plot_boxes(data, out) + plot_km(data, out)
     figs += plot_matrix(names, rej, out, "fig8_wilcoxon",
-                        "o: H1 t_row > t_col accepted (one-tailed rank-sum, 5 %, uncorrected); . : not rejected")
+                        f"o: H1 t_row > t_col accepted ({'paired signed-rank' if paired else 'one-tailed rank-sum'}, "
+                        "5 %, uncorrected); . : not rejected")
     figs += plot_matrix(names, rej_holm, out, "fig8_wilcoxon_holm",
                         f"as Fig. 8 with Holm's correction over {n * (n - 1)} ordered pairs")
 
@@ -580,12 +694,15 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
               "(R = random search), colour = communication distance; boxes at the 0.25/0.5/0.75 quantiles, "
               "whiskers at the range.",
               "* `km.png` / `.svg` — Kaplan-Meier curves of the time to acquisition (censoring handled properly).",
-              "* `fig8_wilcoxon.png` — Fig. 8 style: at (row i, column j) an open circle when the one-tailed "
-              "Wilcoxon rank-sum test accepts H1: t_i > t_j at 5 % (column j is significantly faster), "
+              f"* `fig8_wilcoxon.png` — Fig. 8 style: at (row i, column j) an open circle when the {test_name} "
+              "accepts H1: t_i > t_j at 5 % (column j is significantly faster), "
               "a dot otherwise. `fig8_wilcoxon_holm.png` is the same with Holm's correction.", "",
               "![Fig. 7](fig7_boxes.png)", "", "![Kaplan-Meier](km.png)", "", "![Fig. 8](fig8_wilcoxon.png)", ""]
+    how = ("`scipy.stats.wilcoxon(alternative=\"greater\")` on the trials both configurations finished, "
+           "paired by trial index (common random numbers); zero differences dropped" if paired else
+           "`scipy.stats.mannwhitneyu(alternative=\"greater\")`")
     lines += ["## Rank tests (`wilcoxon_pairs.csv`, `wilcoxon_matrix*.csv`)", "",
-              f"{n * (n - 1)} ordered pairs (`scipy.stats.mannwhitneyu(alternative=\"greater\")`): "
+              f"{n * (n - 1)} ordered pairs, {test_name} ({how}): "
               f"{int(rej.sum())} rejections of H0 uncorrected (as in the paper), {int(rej_holm.sum())} after "
               "Holm's correction over the whole family.", ""]
     faster = sorted(((int(rej[:, j].sum()), names[j]) for j in range(n)), reverse=True)[:5]
@@ -608,4 +725,5 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
                   "(the paper rejected both models for its data).", ""]
     write_text(out / "report.md", "\n".join(lines))
     return {"names": names, "p": p, "p_holm": p_holm, "reject": rej, "reject_holm": rej_holm, "summary": summ,
+            "paired": paired, "p_ranksum": p_ranksum,
             "ks": ks, "figures": figs}

@@ -135,9 +135,10 @@ class ResultsStore:
                                  (config, int(trial))).fetchone()
 
     def outcome_rows(self) -> list[tuple]:
-        """(config, status, captured, acquisition_time_s, max_time_s, sim_time_s) of every row."""
-        return self.conn.execute("SELECT config, status, captured, acquisition_time_s, max_time_s, sim_time_s "
-                                 "FROM trials").fetchall()
+        """(config, status, captured, acquisition_time_s, max_time_s, sim_time_s, trial, master_seed) of
+        every row."""
+        return self.conn.execute("SELECT config, status, captured, acquisition_time_s, max_time_s, sim_time_s, "
+                                 "trial, master_seed FROM trials").fetchall()
 
     def iter_rows(self, columns: list[str] | None = None, batch: int = 5000) -> Iterator[list[tuple]]:
         cols = columns or COLUMN_NAMES
@@ -188,6 +189,8 @@ class Outcomes:
     max_time_s: np.ndarray  # the trial's time limit
     sim_time_s: np.ndarray
     meta: dict[str, str]
+    trial: np.ndarray = None  # int trial index per row (trial k of every configuration faces the same target)
+    master_seed: np.ndarray = None  # per row (-1 where not stored)
 
 
 def read_outcomes(path: str | os.PathLike) -> Outcomes:
@@ -212,8 +215,10 @@ def read_outcomes(path: str | os.PathLike) -> Outcomes:
     t[~captured] = np.nan
     mx = np.array([np.nan if r[4] is None else r[4] for r in rows], dtype=float)
     st = np.array([np.nan if r[5] is None else r[5] for r in rows], dtype=float)
+    trial = np.array([-1 if r[6] is None else r[6] for r in rows], dtype=np.int64)
+    master = np.array([-1 if r[7] is None else r[7] for r in rows], dtype=np.int64)
     return Outcomes(configs=[c for c in configs if c["name"] in present], names=names, config=cfg,
-                    status=status, time_s=t, max_time_s=mx, sim_time_s=st, meta=meta)
+                    status=status, time_s=t, max_time_s=mx, sim_time_s=st, meta=meta, trial=trial, master_seed=master)
 
 
 def export(store: ResultsStore, out: str | os.PathLike) -> int:
