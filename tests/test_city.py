@@ -162,3 +162,5 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     d = rnd - mi
     p = stats.wilcoxon(d[d != 0], alternative="greater").pvalue
     assert p < 0.05, (np.median(mi), np.median(rnd), p)
+    # the numbers the docstring states (same seeds, same summary: they are exact until a change of streams)
+    assert (np.median(mi), np.median(rnd)) == (56.25, 135.125) and p == pytest.approx(0.0018674, rel=1e-4)

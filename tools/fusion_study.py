@@ -1,0 +1,96 @@
+"""Tables of a fusion-rule study (sweeps/fusion_*.toml) for docs/results.md.
+
+    python tools/fusion_study.py out/fusion_downtown.db [--none-suffix None]
+
+Per configuration: paired trials, capture rate, median and quartiles of the time to acquisition
+(censored at sim.max_time_s), the median first localisation, messages and bytes per UAV; then, per comm
+radius, every rule against ``none`` on the paired trials: the Hodges-Lehmann shift with its bootstrap
+95 % interval, as a fraction of none's median, and the one-tailed signed-rank p (rule faster), with
+Holm's correction over the non-centralised rules.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sqlite3
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cosim.report import stats  # noqa: E402
+
+RULES = {"Hel": "hellinger", "HelJ": "hellinger_joint", "Geo": "geometric", "Meas": "measurements",
+         "Cent": "centralized", "None": "none"}
+
+
+def extras(db: str) -> dict[str, dict[str, float]]:
+    """Per configuration: median localized time, mean messages and bytes per UAV (from the summaries)."""
+    out: dict[str, dict[str, list]] = {}
+    con = sqlite3.connect(db)
+    for cfg, loc, js in con.execute("SELECT config, localized_time_s, summary_json FROM trials "
+                                    "WHERE status IN ('captured', 'censored')"):
+        d = out.setdefault(cfg, {"loc": [], "msg": [], "bytes": [], "loc_n": 0, "n": 0})
+        d["n"] += 1
+        if loc is not None:
+            d["loc"].append(loc)
+        s = json.loads(js) if js else {}
+        ag = s.get("agents") or []
+        if ag:
+            d["msg"].append(np.mean([a["messages_sent"] for a in ag]))
+            d["bytes"].append(np.mean([a["bytes_sent"] for a in ag]))
+    return {k: {"localized_frac": len(v["loc"]) / max(1, v["n"]),
+                "localized_median_s": float(np.median(v["loc"])) if v["loc"] else float("nan"),
+                "messages_per_uav": float(np.mean(v["msg"])) if v["msg"] else float("nan"),
+                "kbytes_per_uav": float(np.mean(v["bytes"])) / 1e3 if v["bytes"] else float("nan")}
+            for k, v in out.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("db")
+    args = ap.parse_args(argv)
+    data = {c.name: c for c in stats.load(args.db)}
+    ex = extras(args.db)
+    print("| configuration | n | captured | median s | q25–q75 s | localized (≥ 0.5 on the true edge) | "
+          "median first localisation s | messages / UAV | kB / UAV |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, c in data.items():
+        q = np.quantile(c.times, [0.25, 0.5, 0.75])
+        e = ex.get(name, {})
+        print(f"| {name} | {c.times.size} | {100 * c.captured.mean():.0f} % | {q[1]:.1f} | {q[0]:.1f}–{q[2]:.1f} | "
+              f"{100 * e.get('localized_frac', float('nan')):.0f} % | {e.get('localized_median_s', float('nan')):.1f} | "
+              f"{e.get('messages_per_uav', float('nan')):.0f} | {e.get('kbytes_per_uav', float('nan')):.0f} |")
+    for radius in sorted({n.split("P")[0] for n in data if "None" in n}):
+        none = data.get(f"{radius}P3None")
+        if none is None:
+            continue
+        rows = []
+        for short, rule in RULES.items():
+            c = data.get(f"{radius}P3{short}")
+            if c is None or short == "None":
+                continue
+            rows.append((rule, stats.compare(c, none)))
+        for other in ("A4Rand",):
+            if other in data:
+                rows.append(("random search", stats.compare(data[other], none)))
+        fam = [i for i, (rule, _) in enumerate(rows) if rule not in ("centralized", "random search")]
+        adj = stats.holm(np.array([rows[i][1]["p_a_faster"] for i in fam]))
+        holm = {i: a for i, a in zip(fam, adj)}
+        print(f"\n{radius} (comm radius {radius[3:]} % of the map): each rule against `none`, paired trials")
+        print("\n| rule | pairs | median s (none) | HL shift s [95 % CI] | shift / none's median | p (rule faster) | "
+              "p Holm |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for i, (rule, r) in enumerate(rows):
+            h = f"{holm[i]:.3g}" if i in holm else "—"
+            print(f"| {rule} | {r['n']} | {r['median_a_s']:.1f} ({r['median_b_s']:.1f}) | {r['hl_shift_s']:+.1f} "
+                  f"[{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}] | {100 * r['shift_of_b_median']:+.0f} % | "
+                  f"{r['p_a_faster']:.3g} | {h} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
