@@ -198,8 +198,10 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def test_two_hour_trial_keeps_memory_flat():
-    sc = load_scenario(None, ["camera.enabled=false", "sim.max_time_s=7200", "agents.count=4",
+def test_hour_long_trial_keeps_memory_flat():
+    """An hour of simulated time (72 000 ticks, 14 400 comms ticks of 4 UAVs fusing): memory stays within
+    10 % of its level after the first fifth (two hours until the engine's tests needed the room)."""
+    sc = load_scenario(None, ["camera.enabled=false", "sim.max_time_s=3600", "agents.count=4",
                               "comms.radius_frac=1.0"])
     samples = []
     stop = threading.Event()
@@ -215,7 +217,7 @@ def test_two_hour_trial_keeps_memory_flat():
         s = r.run(sc, seed=1)
     stop.set()
     th.join()
-    assert s["status"] == "censored" and s["sim_time_s"] == pytest.approx(7200)
+    assert s["status"] == "censored" and s["sim_time_s"] == pytest.approx(3600)
     warm = samples[len(samples) // 5]
     assert max(samples[len(samples) // 5:]) < 1.10 * warm, (warm, max(samples))
 
