@@ -40,3 +40,12 @@ def test_trace_observer_writes_a_csv(tmp_path):
     assert "wrote" in out
     lines = (tmp_path / "trace.csv").read_text().splitlines()
     assert lines[0].startswith("t_s,target_x") and len(lines) > 20
+
+
+def test_env_random_policy_prints_returns(tmp_path):
+    import pytest
+
+    pytest.importorskip("pettingzoo")
+    out = run(EX / "env_random_policy.py", "--episodes", "2", cwd=tmp_path)
+    lines = [ln for ln in out.splitlines() if ln.startswith("episode")]
+    assert len(lines) == 2 and "return" in lines[0]

@@ -14,8 +14,8 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "cosim"
 
 #: lowest first; a module may import its own layer and the layers before it
-LAYERS = ("common", "world", "agents", "belief", "planning", "config", "osm", "engine", "viz", "study", "report",
-          "cli")
+LAYERS = ("common", "world", "agents", "belief", "planning", "config", "osm", "engine", "env", "viz", "study",
+          "report", "cli")
 #: third-party modules that only one place may import
 ONLY_IN = {"rerun": ("viz",), "sqlite3": ("study/store.py",), "libsumo": ("world/traffic.py",)}
 

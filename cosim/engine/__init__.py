@@ -6,11 +6,11 @@ and loaded networks across trials), ``tools/bench.py`` (stage timings through an
 
 from cosim.engine.observers import STAGES, Observer, Progress, StageTimes
 from cosim.engine.seeds import Streams, make_streams
-from cosim.engine.simulation import (CHECK_TICKS, STATUSES, ComponentError, Interruptible, Runner, Simulation,
-                                     TrialRunner, check_start_positions, compile_kernels)
+from cosim.engine.simulation import (CHECK_TICKS, STATUSES, ComponentError, Interruptible, LiveSimulationError,
+                                     Runner, Simulation, TrialRunner, check_start_positions, compile_kernels)
 from cosim.engine.state import Event, Particles, State, readonly
 from cosim.engine.summary import format_result, versions
 
 __all__ = ["Simulation", "Runner", "TrialRunner", "State", "Event", "Particles", "Observer", "Progress", "StageTimes",
-           "STAGES", "STATUSES", "CHECK_TICKS", "ComponentError", "Interruptible", "Streams", "make_streams", "check_start_positions",
-           "compile_kernels", "format_result", "versions", "readonly"]
+           "STAGES", "STATUSES", "CHECK_TICKS", "ComponentError", "Interruptible", "LiveSimulationError", "Streams",
+           "make_streams", "check_start_positions", "compile_kernels", "format_result", "versions", "readonly"]

@@ -49,6 +49,10 @@ STATUSES = ("captured", "censored", "interrupted", "failed", "timeout")
 CHECK_TICKS = 1024  # ticks between the periodic checks (trial timeout; SUMO's route upkeep happens there too)
 
 
+class LiveSimulationError(RuntimeError):
+    """A second live Simulation in one process (libsumo runs one simulation per process)."""
+
+
 class ComponentError(RuntimeError):
     """A planner or fusion rule raised: the trial fails, naming the component, the UAV and the time."""
 
@@ -188,7 +192,7 @@ class Simulation:
 
     def __init__(self, scenario: Scenario | str | Path | None = None, seed: int = 1, agent_seed: int | None = None,
                  observers: Iterable[Observer] = (), *, runner: Runner | None = None,
-                 trial_timeout_s: float | None = None):
+                 trial_timeout_s: float | None = None, external_decisions: bool = False):
         self.scenario = sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         for key, v in (("seed", seed), ("agent_seed", agent_seed)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
@@ -206,6 +210,11 @@ class Simulation:
         self._interrupt: Interruptible | None = None
         self._loop_wall = 0.0
         self._step_t0: float | None = None
+        #: decisions from outside (cosim.env): the loop pauses where a UAV needs a path and at camera frames
+        self.external = bool(external_decisions)
+        self.actions: dict[int, np.ndarray] = {}  # external mode: each deciding UAV's path, set before resuming
+        self.pending: dict[int, PlanView] = {}  # external mode: the views of the UAVs that must decide now
+        self._gen = None
         self.state = State(self)
 
     # ------------------------------------------------------------ lifecycle
@@ -245,8 +254,8 @@ class Simulation:
         draw the filters' priors and plan every UAV's first path. Returns :attr:`state`."""
         live = Simulation._live
         if live is not None and live is not self:
-            raise RuntimeError("another cosim Simulation is live in this process (libsumo runs one simulation "
-                               "per process); close() it first, or run trials one after another")
+            raise LiveSimulationError("another cosim Simulation is live in this process (libsumo runs one "
+                                      "simulation per process); close() it first, or run trials one after another")
         if self._status is not None:
             raise RuntimeError("this Simulation was already set up; make a new one for another trial "
                                "(pass runner= to keep SUMO and the network loaded)")
@@ -327,10 +336,13 @@ class Simulation:
         self._deadline = None if self.trial_timeout_s is None else self._t_start + self.trial_timeout_s
         for o in self.observers:
             o.on_start(self)
-        timers, self._timers = self._timers, []  # the first legs are start-up: not in the stage times
-        for i in self.team.step(0.0):
-            self._plan(int(i))
-        self._timers = timers
+        self._first = self.team.step(0.0)  # the first legs
+        if not self.external:  # (decided from outside, they are the env's first decisions)
+            timers, self._timers = self._timers, []  # start-up: not in the stage times
+            for i in self._first:
+                self._plan(int(i))
+            self._timers = timers
+            self._first = ()
 
     # ------------------------------------------------------------- stepping
     def step(self, ticks: int = 1) -> bool:
@@ -339,9 +351,12 @@ class Simulation:
             self.reset()
         if self.done:
             return False
+        if self.external:
+            raise RuntimeError("a Simulation with external decisions is driven by decide(), not step()")
         self._step_t0 = time.perf_counter()
         try:
-            self._advance(min(self.tick + max(1, int(ticks)), self.max_ticks))
+            for _ in self._advance(min(self.tick + max(1, int(ticks)), self.max_ticks)):
+                pass  # only an external-decision run pauses
         except KeyboardInterrupt:
             self._finish("interrupted")
         except BaseException as exc:
@@ -364,7 +379,7 @@ class Simulation:
                     self.reset()
                 while self.step(self.max_ticks):
                     pass
-        except UserError:
+        except (UserError, LiveSimulationError):
             raise
         except Exception:  # noqa: BLE001 - recorded in the summary by _fail
             pass
@@ -372,10 +387,51 @@ class Simulation:
             self._interrupt = None
         return self.summary()
 
-    def _advance(self, end: int) -> None:
-        """The loop: event to event until tick ``end`` or the trial's end."""
+    def decide(self) -> tuple[int, ...] | None:
+        """External-decision mode (``cosim.env``): run to the next pause and return the UAVs that must choose
+        a path now (their views in :attr:`pending`; set :attr:`actions` before the next call), or ``()`` at
+        a camera frame, or None when the trial has ended."""
+        if self._status is None:
+            self.reset()
+        if self.done:
+            return None
+        if self._gen is None:
+            self._gen = self._advance(self.max_ticks)
+        self._step_t0 = time.perf_counter()
+        try:
+            need = next(self._gen)
+        except StopIteration:
+            need = None
+        except KeyboardInterrupt:
+            self._finish("interrupted")
+            need = None
+        except BaseException as exc:
+            self._fail(exc)
+            raise
+        finally:
+            self._loop_wall += time.perf_counter() - self._step_t0
+            self._step_t0 = None
+        if need is None:
+            if self._status == "running":
+                self._finish("censored")
+            return None
+        return need
+
+    def _pause(self, need) -> Iterable[tuple[int, ...]]:
+        """External mode: show the deciding UAVs' views and wait for their paths."""
+        self.pending = {int(i): self._view(int(i)) for i in need}
+        yield tuple(self.pending)
+
+    def _advance(self, end: int):
+        """The loop: event to event until tick ``end`` or the trial's end (a generator that pauses only with
+        external decisions: where UAVs need a path, and after each camera frame)."""
         team, traffic, dt, every, sim_every = self.team, self.traffic, self.dt, self._every, self._sim_every
         timed = self._stage if self._timers else None
+        if self.external and len(self._first):  # the first legs
+            yield from self._pause(self._first)
+            for i in self._first:
+                self._plan(int(i))
+            self._first = ()
         while self.tick < end:
             nxt = min(min((self.tick // p + 1) * p for p in every), end)
             n = nxt - self.tick
@@ -384,6 +440,8 @@ class Simulation:
             while self.tick < nxt:  # 1. the UAVs fly; a UAV at a junction plans at that tick
                 k, need = team.advance(nxt - self.tick, dt)
                 self.tick += k
+                if self.external and len(need):
+                    yield from self._pause(need)
                 for i in need:
                     self._plan(int(i))
             if timed:  # flight without the planning inside it: the stages do not nest
@@ -400,6 +458,8 @@ class Simulation:
             if captured:
                 self._finish("captured")
                 return
+            if self.external and tick % self.cam_period == 0:
+                yield ()  # a camera frame: an external decider's step ends here too
             if self._interrupt is not None and self._interrupt.requested:
                 self._finish("interrupted")
                 return
@@ -427,21 +487,31 @@ class Simulation:
         known[i] = False
         return known
 
-    def _plan(self, i: int) -> None:
-        t0 = time.perf_counter() if self._timers else 0.0
+    def _view(self, i: int) -> PlanView:
+        """What UAV ``i`` knows now (read-only views; κ and team mates' paths computed on first access)."""
         team = self.team
         known = self._known(i)
-        view = PlanView(uav=i, t=self.tick * self.dt, node=int(team.node[i]), net=self.net, c_opt=self.c_opt,
+        return PlanView(uav=i, t=self.tick * self.dt, node=int(team.node[i]), net=self.net, c_opt=self.c_opt,
                         pmf=None if self.pmf is None else readonly(self.pmf[i]), xyz=readonly(team.xyz[i]),
                         yaw=float(team.yaw[i]), team_xyz=readonly(team.xyz), known=readonly(known),
                         kappa=lambda: readonly(self._kappa(known)),
                         team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
                                             for j in np.flatnonzero(known)})
+
+    def _plan(self, i: int) -> None:
+        t0 = time.perf_counter() if self._timers else 0.0
+        team = self.team
         try:
-            path = self.planners[i].plan(view)
+            if self.external:
+                who = "the external decision"
+                path = self.actions.pop(i)
+                self.pending.pop(i, None)
+            else:
+                who = f"planner {self.scenario.planner.kind!r}"
+                path = self.planners[i].plan(self._view(i))
             team.set_path(i, path)
         except Exception as exc:
-            raise ComponentError(f"planner {self.scenario.planner.kind!r} of UAV {i} at t = {view.t:.2f} s: "
+            raise ComponentError(f"{who} of UAV {i} at t = {self.tick * self.dt:.2f} s: "
                                  f"{type(exc).__name__}: {exc}") from exc
         if self._timers:
             self._plan_s += self._stage("planning", t0) - t0
@@ -536,6 +606,8 @@ class Simulation:
         """The trial's summary (the fields of the README's "Summary JSON"); final once the trial ended."""
         if self._summary is not None:
             return self._summary
+        if self._status is None:
+            raise RuntimeError("this Simulation has not been set up yet (reset(), step() or run())")
         sc = self.scenario
         if self._status == "failed":
             s = failed_summary(sc, self.seed, self.agent_seed, self._error, time.perf_counter() - self._t_start)

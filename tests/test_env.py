@@ -1,0 +1,87 @@
+"""The PettingZoo environment (cosim.env): the API test, MIPolicy reproduces cosim run, seeded random
+policies are reproducible, one live env per process."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pettingzoo")
+
+import cosim  # noqa: E402
+from cosim.env import MIPolicy, RandomPolicy, parallel_env  # noqa: E402
+
+SHORT = ["sim.max_time_s=60"]
+
+
+def test_parallel_api_test_passes():
+    from pettingzoo.test import parallel_api_test
+
+    env = parallel_env(None, overrides=SHORT)
+    try:
+        parallel_api_test(env, num_cycles=200)
+        assert env.observation_space("uav_0") is env.observation_space("uav_0")
+        assert env.action_space("uav_1") is env.action_space("uav_1")
+    finally:
+        env.close()
+
+
+def _episode(env, policy, seed):
+    obs, infos = env.reset(seed=seed)
+    pol = policy(env) if isinstance(policy, type) else policy
+    total, steps = 0.0, 0
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step(pol(obs))
+        total += rew["uav_0"]
+        steps += 1
+    s = env.sim.summary()
+    env.close()
+    return s, total, steps
+
+
+@pytest.mark.parametrize("seed", [7, 2, 3])
+def test_mi_policy_reproduces_cosim_run(seed):
+    s, total, steps = _episode(parallel_env(None, overrides=["sim.max_time_s=120"]), MIPolicy, seed)
+    ref = cosim.run_trial(cosim.load_scenario(None, ["sim.max_time_s=120"]), seed)
+    assert s["status"] == ref["status"] and s["acquisition_time_s"] == ref["acquisition_time_s"]
+    assert [a["distance_m"] for a in s["agents"]] == [a["distance_m"] for a in ref["agents"]]
+    assert steps > 10
+    if s["status"] == "captured":  # -1 per simulated second, +100 at acquisition
+        assert total == pytest.approx(100.0 - s["acquisition_time_s"])
+
+
+def test_random_policies_are_reproducible_and_random_policy_is_the_baseline():
+    def seeded(seed):
+        rng = np.random.default_rng(seed)
+
+        def pol(obs):
+            return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()
+                    if o["action_mask"].any()}
+        return pol
+
+    a = _episode(parallel_env(None, overrides=SHORT), seeded(5), 11)[0]
+    b = _episode(parallel_env(None, overrides=SHORT), seeded(5), 11)[0]
+    strip = lambda s: {k: v for k, v in s.items() if k != "timing"}  # noqa: E731
+    assert strip(a) == strip(b)
+    over = SHORT + ["planner.kind=random"]
+    s = _episode(parallel_env(None, overrides=over), RandomPolicy, 4)[0]
+    ref = cosim.run_trial(cosim.load_scenario(None, over), 4)
+    assert strip(s)["acquisition_time_s"] == ref["acquisition_time_s"]
+    assert [x["distance_m"] for x in s["agents"]] == [x["distance_m"] for x in ref["agents"]]
+
+
+def test_a_second_live_env_is_a_clear_error_and_bad_actions_are_named():
+    one, two = parallel_env(None, overrides=SHORT), parallel_env(None, overrides=SHORT)
+    try:
+        obs, infos = one.reset(seed=1)
+        with pytest.raises(cosim.engine.LiveSimulationError, match="one simulation per process"):
+            two.reset(seed=2)
+        deciding = [a for a, inf in infos.items() if inf["deciding"]]
+        assert deciding and all(obs[a]["action_mask"].any() for a in deciding)
+        with pytest.raises(ValueError, match="must act"):
+            one.step({})
+        with pytest.raises(ValueError, match="not one of"):
+            one.step({a: 99 for a in deciding})
+    finally:
+        one.close()
+        two.close()
