@@ -161,3 +161,11 @@ def test_every_rule_in_a_sweep(tmp_path):
                     "--quiet"], check=True, timeout=300)
     rows = dict(sqlite3.connect(db).execute("SELECT config, status FROM trials").fetchall())
     assert sorted(rows) == sorted(RULES) and set(rows.values()) <= {"captured", "censored"}
+
+
+def test_frames_are_not_kept_when_no_filter_runs():
+    """A frame-exchanging rule with a planner that uses no belief: the engine keeps no frames (no growth)."""
+    sc = cosim.load_scenario(None, ["sim.max_time_s=30", "planner.kind=random", "comms.fusion=measurements"])
+    with cosim.Simulation(sc, 2) as sim:
+        while sim.step(37):
+            assert len(sim.frames) <= 1

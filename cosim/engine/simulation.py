@@ -558,11 +558,11 @@ class Simulation:
 
     def _comms(self) -> None:
         """The radio delivers each UAV's pmf snapshot; the fusion rule updates the receivers' beliefs."""
+        frames, self.frames = tuple(self.frames), []  # the camera frames of this comms period
         if self.bank is None:
             return
         t0 = time.perf_counter() if self._timers else 0.0
         team, rule = self.team, self.rule
-        frames, self.frames = tuple(self.frames), []
         try:
             counts, nbytes = rule.outgoing(self.pmf, frames)
             delivered, payload = self.radio.deliver(team.xyz, self.pmf, counts, nbytes)
