@@ -10,6 +10,7 @@ The package in layers, each importing only the ones before it::
     config    scenarios: TOML, defaults, validation, --set overrides
     osm       importing OpenStreetMap cities
     engine    Simulation (the steppable trial), seeds, state views, summary, observers
+    env       the PettingZoo environment (extra 'env')
     viz       Rerun recording
     study     one trial with recording (run_trial), sweeps, the results store, executors
     report    statistics and figures
