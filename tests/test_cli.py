@@ -115,3 +115,28 @@ def test_spawn_without_a_display_is_a_clear_error(tmp_path):
     assert proc.returncode == 2
     assert "cosim: error: --spawn: " in proc.stderr and "--rrd FILE" in proc.stderr
     assert list(tmp_path.iterdir()) == []  # no recording, no .part left behind
+
+
+def test_rough_edges_a_new_user_met(tmp_path):
+    """Negative seeds are the user's error; a scenario without a name is named after its file; a missing
+    network names the scenario file; a bad --set of a sweep is blamed on the command line; a failed
+    report leaves no folder; the result line says "localized" only when it happened."""
+    r = cosim("run", "--seed", "-1", "--quiet", cwd=tmp_path)
+    assert r.returncode == 2 and "--seed" in r.stderr and r.stderr.count("\n") == 1
+    f = tmp_path / "mine.toml"
+    f.write_text('[network]\nname = "grid6"\n[sim]\nmax_time_s = 3.0\n')
+    r = cosim("run", str(f), cwd=tmp_path)
+    assert r.returncode == 0 and "cosim run: mine on grid6" in r.stderr and "never localized" not in r.stdout
+    g = tmp_path / "nonet.toml"
+    g.write_text('[network]\nname = "nosuchnet"\n')
+    r = cosim("run", str(g), "--quiet", cwd=tmp_path)
+    assert r.returncode == 2 and "nonet.toml" in r.stderr and "network.name" in r.stderr
+    r = cosim("sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", str(tmp_path / "s.db"), "--set",
+              "agents.count=0", "--quiet", cwd=tmp_path)
+    assert r.returncode == 2 and "--set agents.count=0" in r.stderr and "smoke.toml" not in r.stderr
+    from cosim.study.store import ResultsStore
+
+    with ResultsStore(tmp_path / "empty.db"):
+        pass
+    r = cosim("report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep"), cwd=tmp_path)
+    assert r.returncode == 2 and not (tmp_path / "rep").exists()

@@ -7,6 +7,7 @@ import signal
 import sys
 
 from cosim.common.atomic import prepare_parent, write_text
+from cosim.common.errors import UserError
 from cosim.config.scenario import check_sandbox, load_scenario
 from cosim.engine import format_result
 from cosim.study.trial import run_trial
@@ -14,6 +15,9 @@ from cosim.world.cache import scenario_network
 
 
 def main_run(args) -> int:
+    for key, v in (("--seed", args.seed), ("--agent-seed", args.agent_seed)):
+        if v is not None and v < 0:
+            raise UserError(f"must be a non-negative integer, got {v}", key=key)
     sc = load_scenario(args.scenario, args.overrides)
     if getattr(args, "sandbox", False):
         check_sandbox(sc)

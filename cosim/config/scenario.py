@@ -384,4 +384,6 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> 
         return build_scenario({}, parsed)
     p = Path(path)
     data, _ = read_toml(p, what="scenario file")
+    if "name" not in data:  # a file without a name is named after itself, not after the built-in default
+        data = {"name": p.stem, **data}
     return build_scenario(data, parsed, source=str(p), base_dir=str(p.resolve().parent))

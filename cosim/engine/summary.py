@@ -68,9 +68,9 @@ def format_result(s: dict[str, Any]) -> str:
         head = f"Trial failed: {s.get('error')}"
     else:
         head = f"Trial {s['status']} at {s['sim_time_s']:.2f} s"
-    loc = s.get("localized_time_s")
+    loc = s.get("localized_time_s")  # said only when it happened (rare before capture: no news otherwise)
     loc_txt = f"first localized (>= 0.5 of a filter's mass on the target's edge) at {loc:.2f} s; " if loc is not None \
-        else "never localized; "
+        else ""
     wall = tm.get("wall_time_s") or 0.0
     rtf_txt = f"{rtf:,.0f}x real time" if rtf else "n/a"
     net = (s.get("config") or {}).get("network") or {}

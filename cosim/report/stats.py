@@ -600,10 +600,10 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     from cosim.common.atomic import prepare_parent, write_text
 
     out = Path(out)
-    prepare_parent(out / "report.md", key="--out")
     data = load(db)
     if not data or all(c.times.size == 0 for c in data):
         raise UserError("no finished trials (captured or censored) in this store", file=str(db))
+    prepare_parent(out / "report.md", key="--out")  # only now: a failed report leaves no empty folder
     names = [c.name for c in data]
     n = len(data)
 

@@ -85,6 +85,7 @@ class Sweep:
     file_hash: str  # sha256 of the sweep file's bytes
     _base_data: dict = field(default_factory=dict, repr=False)
     _scenarios: dict = field(default_factory=dict, repr=False)
+    cli_overrides: tuple[str, ...] = ()  # cosim sweep --set KEY=VALUE, applied last to every configuration
 
     def config(self, name: str) -> ConfigSpec:
         for c in self.configs:
@@ -107,6 +108,9 @@ class Sweep:
         try:
             return build_scenario(self._base_data, list(spec.overrides), source=source, base_dir=base_dir)
         except UserError as exc:
+            cli = {o.split("=", 1)[0].strip(): o for o in self.cli_overrides}
+            if exc.key in cli:  # the value came from the command line, not from the sweep file
+                raise UserError(f"{exc.message} (configuration {spec.name})", key=f"--set {cli[exc.key]}") from None
             table = "grid" if spec.origin == "grid" else f"configs.{spec.name}"
             keys = [k for k, _ in spec.overrides]
             if exc.key in keys:
@@ -233,7 +237,8 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sweep:
 
     sw = Sweep(path=p, name=name, description=description, base=base, trials=trials, seed=seed,
                configs=configs, file_hash=hashlib.sha256(raw + "".join(f"\n--set {o}" for o in overrides)
-                                                         .encode()).hexdigest(), _base_data=base_data)
+                                                         .encode()).hexdigest(), _base_data=base_data,
+               cli_overrides=overrides)
     if base is not None:
         try:
             build_scenario(base_data, [], source=str(base), base_dir=str(base.parent))

@@ -136,4 +136,11 @@ def scenario_network(sc) -> Path:
     """The network file scenario ``sc`` runs on: its ``network.file`` (resolved against its folder) or
     the cached network ``network.name`` (a built-in grid is generated on first use)."""
     path = sc.network_file_path()
-    return path if path is not None else resolve_network(str(sc.network.name))
+    if path is not None:
+        return path
+    try:
+        return resolve_network(str(sc.network.name))
+    except UserError as exc:  # name the scenario file that asked for it
+        if exc.file is None and getattr(sc, "source", None):
+            raise UserError(exc.message, file=sc.source, key=exc.key) from None
+        raise
