@@ -25,6 +25,10 @@ def main_run(args) -> int:
         prepare_parent(args.summary, key="--summary")
     if args.rrd:
         prepare_parent(args.rrd, key="--rrd")
+    if args.spawn:
+        from cosim.viz.recorder import check_display
+
+        check_display()  # before SUMO starts: one line, at once
     net_file = scenario_network(sc)
     if not args.quiet:
         print(f"cosim run: {sc.name} on {net_file.name}, {sc.agents.count} UAVs, planner {sc.planner.kind}, "

@@ -137,12 +137,24 @@ def _map_zoom(size_m: float, lat_deg: float) -> float:
     return float(min(19.0, max(1.0, math.log2(metres_per_tile_z0 * (800 / 256) / (1.3 * size_m)))))
 
 
+SPAWN_HINT = "record with --rrd FILE and open it later with `rerun FILE`"
+
+
+def check_display() -> None:
+    """A live viewer needs a display: on Linux without ``DISPLAY`` or ``WAYLAND_DISPLAY`` say so in one
+    line at once (the viewer itself would print its windowing errors and die after many seconds)."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError(f"a live viewer needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; {SPAWN_HINT}",
+                        key="--spawn")
+
+
 def _spawn_viewer(rec, *, connect: bool) -> None:
     """Start the Rerun viewer that ships with rerun-sdk (found beside this Python, else on PATH)."""
     import socket
 
+    check_display()
     exe = Path(sys.executable).parent / "rerun"
-    hint = "record with --rrd FILE and open it later with `rerun FILE`"
+    hint = SPAWN_HINT
     try:
         rr.spawn(port=VIEWER_PORT, connect=connect, recording=rec,
                  executable_path=str(exe) if exe.exists() else None)
