@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.viz.recorder import Recorder, pmf_colors, subsample_indices, weight_colors
+from cosim.viz.recorder import Recorder, pmf_colors, subsample_indices, uav_color, weight_colors
 
 U = 3
 
@@ -296,3 +296,11 @@ def test_size_budget(net, tmp_path):
         SyntheticTrial(net, n_uavs=n_uavs, n_particles=4000).run(rec, seconds=seconds)
     per_uav_min = path.stat().st_size / n_uavs / (seconds / 60.0)
     assert per_uav_min <= 2e6, f"{per_uav_min / 1e6:.2f} MB per UAV per simulated minute"
+
+
+def test_no_uav_is_drawn_in_the_target_red():
+    """The target is red; no UAV colour is within a small distance of it (UAV 3 was (214, 39, 40))."""
+    from cosim.viz.recorder import _TARGET_RGB
+
+    target = np.array(_TARGET_RGB, dtype=float)
+    assert min(np.linalg.norm(uav_color(i).astype(float) - target) for i in range(20)) > 80

@@ -61,9 +61,9 @@ _FLUSH_TIMEOUT_S = 120.0
 VIEWER_PORT = 9876  # rerun's default gRPC port
 _log = logging.getLogger(__name__)
 
-# tab10, one colour per UAV (cycled)
+# tab10 without its red (the target's colour), one colour per UAV (cycled)
 _PALETTE = np.array([
-    [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
+    [31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189],
     [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207],
 ], dtype=np.uint8)
 _TARGET_RGB = (230, 30, 30)
