@@ -5,13 +5,35 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import threading
 
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
 from cosim.config.scenario import check_sandbox, load_scenario
-from cosim.engine import format_result
+from cosim.engine import Observer, format_result
 from cosim.study.trial import run_trial
 from cosim.world.cache import scenario_network
+
+
+class SlowStartNotice(Observer):
+    """One line on stderr when setting a trial up takes longer than ``after_s``: the first run after an
+    install compiles the numerical kernels (about 20 s; numba caches them for later runs)."""
+
+    def __init__(self, after_s: float = 3.0):
+        self._timer = threading.Timer(after_s, self._say)
+        self._timer.daemon = True
+        self._timer.start()
+
+    @staticmethod
+    def _say() -> None:
+        print("cosim: still setting up: the first run after an install compiles the numerical kernels "
+              "(about 20 s; later runs load them from numba's cache)", file=sys.stderr, flush=True)
+
+    def on_start(self, sim) -> None:
+        self.cancel()
+
+    def cancel(self) -> None:
+        self._timer.cancel()
 
 
 def main_run(args) -> int:
@@ -35,8 +57,13 @@ def main_run(args) -> int:
               f"seed {args.seed}", file=sys.stderr)
     # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
-                        progress=not args.quiet, trial_timeout_s=args.trial_timeout)
+    observers = [] if args.quiet else [SlowStartNotice()]
+    try:
+        summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
+                            progress=not args.quiet, trial_timeout_s=args.trial_timeout, observers=observers)
+    finally:
+        for o in observers:
+            o.cancel()
     if args.summary:
         write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
     print(format_result(summary))
