@@ -419,7 +419,7 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
     for ext in ("png", "svg"):
         p = out / f"{stem}.{ext}"
         with temp_path(p) as tmp:
-            fig.savefig(tmp, format=ext, dpi=120)
+            fig.savefig(tmp, format=ext, dpi=120, bbox_inches="tight", pad_inches=0.1)  # captions never clipped
         paths.append(p)
     return paths
 
@@ -522,13 +522,15 @@ def plot_km(data: list[ConfigData], out: Path) -> list[Path]:
         for i, c in enumerate(cs):
             t, s = kaplan_meier(c.km_times, c.km_events)
             end = max(float(c.km_times.max()) if c.km_times.size else 0.0, float(t[-1]))
-            ls = "--" if c.random else "-"
-            ax.step(np.append(t, end), np.append(s, s[-1]), where="post", lw=1.0, ls=ls, color=cmap(i),
+            # random search: black dashed and a little heavier (a pale viridis yellow vanished on white)
+            ls, colour, lw = ("--", "black", 1.4) if c.random else ("-", cmap(i), 1.0)
+            ax.step(np.append(t, end), np.append(s, s[-1]), where="post", lw=lw, ls=ls, color=colour,
                     label=c.name)
         ax.set_title(title)
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, ncol=2 if len(cs) > 6 else 1, frameon=False)
+        # curves fall from 1 towards 0: the upper right is where they are not, once they have started
+        ax.legend(fontsize=6, ncol=2 if len(cs) > 6 else 1, frameon=True, framealpha=0.85, loc="upper right")
     axes[0][0].set_ylabel("P(target not yet acquired)")
     fig.text(0.01, 0.01, "Kaplan-Meier estimate; trials not captured by max_time_s (or timed out) are "
                          "right-censored; dashed = random search", fontsize=7, ha="left", va="bottom")
