@@ -141,3 +141,22 @@ def test_rough_edges_a_new_user_met(tmp_path):
         pass
     r = cosim("report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep"), cwd=tmp_path)
     assert r.returncode == 2 and not (tmp_path / "rep").exists()
+
+
+def test_figure_of_a_trial(tmp_path):
+    """--figure draws the trial's map, tracks and detections; the trace holds a row per camera frame."""
+    fig = tmp_path / "out" / "trial.png"
+    r = cosim("run", "--seed", "7", "--set", "sim.max_time_s=40", "--figure", str(fig), "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+    assert [p.name for p in fig.parent.iterdir()] == ["trial.png"]  # no temporary file left
+    bad = cosim("run", "--figure", str(tmp_path / "trial.gif"), "--quiet", cwd=tmp_path)
+    assert bad.returncode == 2 and "--figure" in bad.stderr
+
+    import cosim as api
+    from cosim.report.trajectory import TrajectoryTrace
+
+    trace = TrajectoryTrace()
+    s = api.run_trial(api.load_scenario(None, ["sim.max_time_s=40"]), 7, observers=[trace])
+    assert len(trace.target) == len(trace.uavs) == 1 + int(round(s["sim_time_s"] * 4))
+    assert s["status"] == "captured" and s["captured_by"] in {u for u, _, _ in trace.true_hits}

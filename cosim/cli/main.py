@@ -24,6 +24,7 @@ def _add_run(sub) -> None:
     p.add_argument("--rrd", help="write a Rerun recording to this file")
     p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
     p.add_argument("--summary", help="write the summary JSON to this file")
+    p.add_argument("--figure", help="draw the trajectories (map, target, UAVs, detections) into this .png/.svg/.pdf")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop the trial after this much wall-clock time")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -6,6 +6,7 @@ import json
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
@@ -47,6 +48,11 @@ def main_run(args) -> int:
         prepare_parent(args.summary, key="--summary")
     if args.rrd:
         prepare_parent(args.rrd, key="--rrd")
+    figure = getattr(args, "figure", None)
+    if figure:
+        if Path(figure).suffix.lower() not in (".png", ".svg", ".pdf"):
+            raise UserError("the figure must end in .png, .svg or .pdf", file=figure, key="--figure")
+        prepare_parent(figure, key="--figure")
     if args.spawn:
         from cosim.viz.recorder import check_display
 
@@ -57,14 +63,26 @@ def main_run(args) -> int:
               f"seed {args.seed}", file=sys.stderr)
     # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    observers = [] if args.quiet else [SlowStartNotice()]
+    notice = [] if args.quiet else [SlowStartNotice()]
+    observers = list(notice)
+    trace = None
+    if figure:
+        from cosim.report.trajectory import TrajectoryTrace
+
+        trace = TrajectoryTrace()
+        observers.append(trace)
     try:
         summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
                             progress=not args.quiet, trial_timeout_s=args.trial_timeout, observers=observers)
     finally:
-        for o in observers:
+        for o in notice:
             o.cancel()
     if args.summary:
         write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
+    if trace is not None and trace.summary is not None:
+        from cosim.report.trajectory import plot_trajectories
+        from cosim.world.network import load_network
+
+        plot_trajectories(load_network(net_file), trace, figure)
     print(format_result(summary))
     return 0 if summary["status"] in ("captured", "censored") else 1
