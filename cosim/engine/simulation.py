@@ -353,10 +353,18 @@ class Simulation:
             return False
         if self.external:
             raise RuntimeError("a Simulation with external decisions is driven by decide(), not step()")
+        self._drive(self._advance(min(self.tick + max(1, int(ticks)), self.max_ticks)))  # never pauses here
+        return not self.done
+
+    def _drive(self, loop):
+        """Run the loop generator to its next pause and return what it yielded, or None once it stops (the
+        range is done, or the trial ended: at ``sim.max_time_s`` as censored). Counts the loop's wall time;
+        Ctrl-C ends the trial as "interrupted"; any other exception fails it and propagates."""
         self._step_t0 = time.perf_counter()
         try:
-            for _ in self._advance(min(self.tick + max(1, int(ticks)), self.max_ticks)):
-                pass  # only an external-decision run pauses
+            return next(loop)
+        except StopIteration:
+            pass
         except KeyboardInterrupt:
             self._finish("interrupted")
         except BaseException as exc:
@@ -367,7 +375,7 @@ class Simulation:
             self._step_t0 = None
         if self._status == "running" and self.tick >= self.max_ticks:
             self._finish("censored")
-        return not self.done
+        return None
 
     def run(self) -> dict[str, Any]:
         """Run the trial to its end and return its summary; a trial that raises (a SUMO error, a planner's
@@ -397,25 +405,7 @@ class Simulation:
             return None
         if self._gen is None:
             self._gen = self._advance(self.max_ticks)
-        self._step_t0 = time.perf_counter()
-        try:
-            need = next(self._gen)
-        except StopIteration:
-            need = None
-        except KeyboardInterrupt:
-            self._finish("interrupted")
-            need = None
-        except BaseException as exc:
-            self._fail(exc)
-            raise
-        finally:
-            self._loop_wall += time.perf_counter() - self._step_t0
-            self._step_t0 = None
-        if need is None:
-            if self._status == "running":
-                self._finish("censored")
-            return None
-        return need
+        return self._drive(self._gen)
 
     def _pause(self, need) -> Iterable[tuple[int, ...]]:
         """External mode: show the deciding UAVs' views and wait for their paths."""
