@@ -178,7 +178,7 @@ def test_registered_planner_and_fusion_none(lab):
     assert all(a["messages_sent"] > 0 and a["fusions"] == 0 and a["resamples"] >= 0 for a in s["agents"])
 
 
-@pytest.mark.parametrize("key, value, known", [("planner.kind", "nonesuch", "mi, random, random_goal"),
+@pytest.mark.parametrize("key, value, known", [("planner.kind", "nonesuch", "mi, eig, random, random_goal"),
                                                ("comms.fusion", "nonesuch", "hellinger, hellinger_joint, geometric"),
                                                ("planner.kind", "no_such_module:X", "cannot import")])
 def test_unknown_component_names_are_exit_2_naming_the_key(key, value, known, tmp_path):

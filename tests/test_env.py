@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("pettingzoo")
 
 import cosim  # noqa: E402
-from cosim.env import MIPolicy, RandomPolicy, parallel_env  # noqa: E402
+from cosim.env import EIGPolicy, MIPolicy, PlannerPolicy, RandomPolicy, parallel_env  # noqa: E402
 
 SHORT = ["sim.max_time_s=60"]
 
@@ -48,6 +48,19 @@ def test_mi_policy_reproduces_cosim_run(seed):
     assert steps > 10
     if s["status"] == "captured":  # -1 per simulated second, +100 at acquisition
         assert total == pytest.approx(100.0 - s["acquisition_time_s"])
+
+
+def test_eig_policy_reproduces_cosim_run():
+    over = ["sim.max_time_s=60", "planner.kind=eig"]
+    s = _episode(parallel_env(None, overrides=over), EIGPolicy, 3)[0]
+    ref = cosim.run_trial(cosim.load_scenario(None, over), 3)
+    assert s["sim_time_s"] == ref["sim_time_s"] and s["acquisition_time_s"] == ref["acquisition_time_s"]
+    assert [a["distance_m"] for a in s["agents"]] == [a["distance_m"] for a in ref["agents"]]
+    assert sum(a["distance_m"] for a in s["agents"]) > 100.0
+    with pytest.raises(ValueError, match="planner.kind = 'eig'"):
+        EIGPolicy(parallel_env(None, overrides=SHORT))
+    env = parallel_env(None, overrides=over)
+    assert _episode(env, PlannerPolicy, 3)[0]["agents"] == s["agents"]
 
 
 def test_random_policies_are_reproducible_and_random_policy_is_the_baseline():

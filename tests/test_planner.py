@@ -43,10 +43,13 @@ def grid(tmp_path_factory):
     return net
 
 
-def make_net(n_nodes: int, arcs: list[tuple[int, int]], lengths: list[float] | None = None) -> RoadNetwork:
-    """A hand-made RoadNetwork: junctions on a circle, straight edges, no turn successors."""
-    ang = 2 * np.pi * np.arange(n_nodes) / n_nodes
-    node_xy = np.c_[100 * np.cos(ang), 100 * np.sin(ang)]
+def make_net(n_nodes: int, arcs: list[tuple[int, int]], lengths: list[float] | None = None,
+             node_xy: np.ndarray | None = None, turns: bool = False) -> RoadNetwork:
+    """A hand-made RoadNetwork: junctions on a circle (or at ``node_xy``), straight edges; no turn successors,
+    or with ``turns`` every out-edge of an edge's end junction."""
+    if node_xy is None:
+        ang = 2 * np.pi * np.arange(n_nodes) / n_nodes
+        node_xy = np.c_[100 * np.cos(ang), 100 * np.sin(ang)]
     frm = np.array([a for a, _ in arcs], dtype=np.int32)
     to = np.array([b for _, b in arcs], dtype=np.int32)
     shapes = []
@@ -66,11 +69,14 @@ def make_net(n_nodes: int, arcs: list[tuple[int, int]], lengths: list[float] | N
     node_out_ptr = np.zeros(n_nodes + 1, dtype=np.int64)
     node_out_ptr[1:] = np.cumsum([len(x) for x in out_lists])
     node_out = np.array([e for x in out_lists for e in x], dtype=np.int32)
+    succ_lists = [out_lists[b] if turns else [] for _, b in arcs]
+    succ_ptr = np.zeros(len(arcs) + 1, dtype=np.int64)
+    succ_ptr[1:] = np.cumsum([len(x) for x in succ_lists])
+    succ = np.array([e for x in succ_lists for e in x], dtype=np.int32)
     return RoadNetwork(
         path=Path("hand.net.xml"), edge_ids=[f"e{i}" for i in range(len(arcs))], from_node=frm, to_node=to,
         length=length, speed_limit=np.full(len(arcs), 10.0), shape_ptr=shape_ptr, shape_xy=np.vstack(shapes),
-        shape_cum=np.concatenate(cums), succ_ptr=np.zeros(len(arcs) + 1, dtype=np.int64),
-        succ=np.zeros(0, dtype=np.int32), node_ids=[f"n{i}" for i in range(n_nodes)], node_xy=node_xy,
+        shape_cum=np.concatenate(cums), succ_ptr=succ_ptr, succ=succ, node_ids=[f"n{i}" for i in range(n_nodes)], node_xy=node_xy,
         node_out_ptr=node_out_ptr, node_out=node_out)
 
 

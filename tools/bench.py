@@ -9,7 +9,9 @@ filter_step_us            {net: us}  one UAV's frame (predict + camera update + 
                           edge histogram), N = 4000, per UAV when 4 UAVs are stepped together (ParticleBank)
 reference_filter_step_us  {net: us}  the same frames with tools/reference_filter.py, one UAV at a time
 fusion_us                 {net: us}  one pairwise fusion: both edge histograms + eq. 27 + eq. 28 reweighting
-plan_us                   {net: {"P1"|"P3"|"P5": us}}  one MIPlanner.plan call (median over start junctions)
+plan_us                   {net: {"P1"|"P3"|"P5": us, "eig"|"eig_coord": us}}  one plan call (median over start
+                          junctions): MIPlanner at P = 1, 3, 5; EIGPlanner at horizon_s = 20 s, P = 8, 128
+                          look-ahead particles, alone and with 3 team mates' plans (on aguascalientes_downtown too)
 rtf                       {net: {config: x}}  simulated time / loop wall time over several seeds, viz off
 time_share                {net: {config: {sumo, filters, fusion, planning, other}}}  cProfile of one trial
 rtf_rrd                   {net: {config: x}}  as rtf with a Rerun recording (rrd=...)
@@ -18,6 +20,7 @@ trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.study.ex
 peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (RUSAGE_CHILDREN)
 scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
 rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each comms.fusion rule (same seeds)
+rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig, eig + coordination (same seeds)
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -51,13 +54,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_filter import ReferenceFilter  # noqa: E402
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
-        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion")
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner")
 GROUPS = ("sumo", "filters", "fusion", "planning", "other")
 MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
 TRIAL_NET = "aguascalientes_centro"
 TRIAL_CONFIGS = ("A2D100P3", "A4D100P3", "A6D100P5")
 SCALE_NET = "grid30"
 FUSION_NET = "aguascalientes_downtown"  # the downtown city: search area + margin
+PLANNER_CONFIGS = {"mi": [], "eig": ["planner.kind=eig"], "eig_coord": ["planner.kind=eig", "planner.coordinate=true"]}
 FUSION_RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
 PAPER_TOML = ROOT / "scenarios" / "aguascalientes_paper.toml"
 PAPER_OVERRIDES = ["camera.alpha=0.01", "camera.beta=0.05", "agents.speed_mps=10.0", "target.max_speed_mps=4.0",
@@ -203,7 +207,7 @@ def bench_fusion(name: str, calls: int) -> float | None:
 # ============================================================ 4. planning
 def bench_plan(name: str, calls: int) -> dict | None:
     from cosim.belief.particles import ParticleBank
-    from cosim.planning import make_planner
+    from cosim.planning import ParticleView, PlanView, TeamPlan, make_planner
 
     net = get_net(name)
     if net is None:
@@ -213,18 +217,49 @@ def bench_plan(name: str, calls: int) -> dict | None:
         bank.predict(0.25)
     pmf = bank.histogram()[0]
     kappa = np.zeros(net.n_edges, dtype=bool)
-    nodes = np.random.default_rng(6).integers(0, net.n_nodes, size=calls)
+    starts = np.flatnonzero(np.diff(net.node_out_ptr) > 0)
+    nodes = np.random.default_rng(6).choice(starts, size=calls)
     out = {}
-    for P in (1, 3, 5):
-        pl = make_planner("mi", net, horizon_edges=P, alpha=0.01, beta=0.05, rng=np.random.default_rng(P))
+
+    def timed(fn):
         for v in nodes[: max(1, calls // 10)]:
-            pl.path(int(v), pmf, kappa)
+            fn(int(v))
         samples = []
         for v in nodes:
             t0 = time.perf_counter()
-            pl.path(int(v), pmf, kappa)
+            fn(int(v))
             samples.append(time.perf_counter() - t0)
-        out[f"P{P}"] = median_us(samples)
+        return median_us(samples)
+
+    for P in (1, 3, 5):
+        pl = make_planner("mi", net, horizon_edges=P, alpha=0.01, beta=0.05, rng=np.random.default_rng(P))
+        out[f"P{P}"] = timed(lambda v: pl.path(v, pmf, kappa))
+    part = ParticleView(bank.edge[0], bank.s[0], bank.v[0], bank.w[0])
+    rng = np.random.default_rng(7)
+    mates = {}
+    for j in (1, 2, 3):  # three team mates flying 8-edge random walks from random junctions
+        v, edges = int(rng.choice(starts)), []
+        for _ in range(8):
+            outs = net.out_edges(v)
+            if len(outs) == 0:
+                break
+            edges.append(int(rng.choice(outs)))
+            v = int(net.to_node[edges[-1]])
+        mates[j] = TeamPlan(j, 0.0, np.asarray(edges, dtype=np.int64), 0.0)
+    for label, coord in (("eig", False), ("eig_coord", True)):
+        sc = scenario(name, "A4D100P8", 900.0, ["planner.kind=eig", "planner.horizon_s=20.0", "planner.samples=128",
+                                                f"planner.coordinate={str(coord).lower()}"])
+        pl = make_planner("eig", net, horizon_edges=8, alpha=0.01, beta=0.05, rng=np.random.default_rng(9),
+                          uav=0, n_uavs=4, scenario=sc)
+
+        def plan(v, pl=pl, coord=coord):
+            view = PlanView(uav=0, t=0.0, node=v, net=net, c_opt=0.481, pmf=pmf, xyz=np.zeros(3), yaw=0.0,
+                            team_xyz=np.zeros((4, 3)), known=np.ones(4, dtype=bool), kappa=lambda: kappa,
+                            team_paths=dict, particles=lambda: part, team_plans=lambda: mates if coord else {},
+                            next_frame_s=0.1)
+            pl.plan(view)
+
+        out[label] = timed(plan)
     return out
 
 
@@ -576,7 +611,7 @@ def main(argv=None) -> int:
             res["fusion_us"][name] = bench_fusion(name, calls=30 if q else 200)
     if "plan_us" in only:
         res["plan_us"] = {}
-        for name in MICRO_NETS:
+        for name in MICRO_NETS + (FUSION_NET,):
             log(f"planning on {name} ...")
             res["plan_us"][name] = bench_plan(name, calls=30 if q else 200)
 
@@ -667,6 +702,22 @@ def main(argv=None) -> int:
             for rule in FUSION_RULES:
                 rows[rule]["vs_hellinger"] = rows[rule]["rtf"] / ref if ref else None
 
+    if "rtf_planner" in only:
+        net = get_net(FUSION_NET)
+        if net is None:
+            res["rtf_planner"] = {FUSION_NET: None}
+        else:
+            res["rtf_planner"] = {FUSION_NET: {}}
+            runner().run(scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.kind=eig"]), seed=99)
+            rows = res["rtf_planner"][FUSION_NET]
+            for label, over in PLANNER_CONFIGS.items():
+                log(f"rtf_planner {label} A4D100P3 on {FUSION_NET} ({len(seeds)} seeds, max {T:g} s) ...")
+                r = run_trials_median(scenario(FUSION_NET, "A4D100P3", T, over), seeds, repeats=1 if q else 3)
+                rows[label] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
+            ref = rows["mi"]["rtf"]
+            for label in PLANNER_CONFIGS:
+                rows[label]["vs_mi"] = rows[label]["rtf"] / ref if ref else None
+
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     log(f"total bench time {time.perf_counter() - t_all:.0f} s")
@@ -731,6 +782,12 @@ def report(out: dict, extra: dict) -> None:
             rel = row.get("vs_hellinger")
             rows.append((f"rtf_fusion_{rule}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x hellinger (target >= 0.5): {'met' if rel and rel >= 0.5 else 'NOT met'}"))
+    for net, d in (out.get("rtf_planner") or {}).items():
+        for label, row in (d or {}).items():
+            rel = row.get("vs_mi")
+            rows.append((f"rtf_planner_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x mi" + ("" if label == "mi" else
+                                              f" (target >= 200x: {'met' if row['rtf'] >= 200 else 'NOT met'})")))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:

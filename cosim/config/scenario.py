@@ -25,6 +25,7 @@ from typing import Any
 from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
 from cosim.common.errors import UserError
 from cosim.config.toml import parse_override, read_toml
+from cosim.planning.eig import DEFAULT_BEAM, DEFAULT_HORIZON_S, DEFAULT_SAMPLES, DEFAULT_SCORE, SCORES
 
 
 @dataclass
@@ -75,10 +76,15 @@ class CommsConfig:
 
 @dataclass
 class PlannerConfig:
-    kind: str = "mi"  # a registered planner (cosim.planning.PLANNERS: mi, random, random_goal) or "module:attr"
+    kind: str = "mi"  # a registered planner (cosim.planning.PLANNERS: mi, eig, random, random_goal) or "module:attr"
     horizon_edges: int = 3
     edge_target: str = "edge"  # "edge": |w - C_opt| (eq. 37) | "path": |w - C_opt / P|
     collision_cost: float = 10.0
+    horizon_s: float = DEFAULT_HORIZON_S  # eig: seconds of flight a path looks ahead (with horizon_edges: first wins)
+    samples: int = DEFAULT_SAMPLES  # eig: look-ahead particles drawn from the UAV's filter
+    beam: int = DEFAULT_BEAM  # eig: partial paths kept per level (exhaustive below)
+    score: str = DEFAULT_SCORE  # eig: "eig" (expected information of the frames) | "detect" (first-detection prob.)
+    coordinate: bool = False  # UAVs send their plans with their messages; eig counts team mates' planned looks
 
 
 @dataclass
@@ -332,6 +338,14 @@ def validate(sc: Scenario) -> None:
         bad("planner.edge_target", f"must be 'edge' (eq. 37) or 'path' (C_opt / P); got {p.edge_target!r}")
     if p.collision_cost < 0:
         bad("planner.collision_cost", f"must be >= 0, got {p.collision_cost:g}")
+    if not (p.horizon_s > 0 and math.isfinite(p.horizon_s)):
+        bad("planner.horizon_s", f"must be a positive number of seconds, got {p.horizon_s!r}")
+    if p.samples < 1:
+        bad("planner.samples", f"must be at least 1, got {p.samples}")
+    if p.beam < 1:
+        bad("planner.beam", f"must be at least 1, got {p.beam}")
+    if p.score not in SCORES:
+        bad("planner.score", f"must be one of {', '.join(SCORES)}; got {p.score!r}")
     if sc.traffic.background_vehicles < 0:
         bad("traffic.background_vehicles", f"must be >= 0, got {sc.traffic.background_vehicles}")
     if sc.viz.particle_subsample < 1:

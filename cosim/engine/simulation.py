@@ -40,7 +40,7 @@ from cosim.engine.observers import Observer
 from cosim.engine.seeds import make_streams
 from cosim.engine.state import Event, State, readonly
 from cosim.engine.summary import agent_counters, failed_summary, outcome, versions
-from cosim.planning import PlanView, make_planner
+from cosim.planning import ParticleView, PlanView, TeamPlan, make_planner
 from cosim.world.cache import scenario_network
 from cosim.world.network import RoadNetwork, load_network
 from cosim.world.traffic import Traffic
@@ -321,6 +321,11 @@ class Simulation:
         self.frames: list[CameraFrame] = []  # since the last comms tick, for rules that use them
         self.messages: Messages | None = None
         self.in_footprint = np.zeros(U, dtype=bool)
+        # planner.coordinate: the latest plan each UAV received from each team mate (by radio, or made at
+        # the same tick by a lower-id UAV in radio range)
+        self.coordinate = bool(p.coordinate)
+        self.plan_inbox: list[dict[int, TeamPlan]] = [{} for _ in range(U)]
+        self._planned_tick = np.full(U, -1, dtype=np.int64)
         # the schedule
         dt = sc.sim.dt
         self.dt = dt
@@ -478,15 +483,25 @@ class Simulation:
         return known
 
     def _view(self, i: int) -> PlanView:
-        """What UAV ``i`` knows now (read-only views; κ and team mates' paths computed on first access)."""
-        team = self.team
+        """What UAV ``i`` knows now (read-only views; κ, team mates' paths and particles on first access)."""
+        team, bank = self.team, self.bank
         known = self._known(i)
+        particles = (lambda: None) if bank is None else (lambda: ParticleView(
+            readonly(bank.edge[i]), readonly(bank.s[i]), readonly(bank.v[i]), readonly(bank.w[i])))
         return PlanView(uav=i, t=self.tick * self.dt, node=int(team.node[i]), net=self.net, c_opt=self.c_opt,
                         pmf=None if self.pmf is None else readonly(self.pmf[i]), xyz=readonly(team.xyz[i]),
                         yaw=float(team.yaw[i]), team_xyz=readonly(team.xyz), known=readonly(known),
                         kappa=lambda: readonly(self._kappa(known)),
                         team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
-                                            for j in np.flatnonzero(known)})
+                                            for j in np.flatnonzero(known)},
+                        particles=particles, team_plans=lambda: dict(self.plan_inbox[i]),
+                        next_frame_s=(-self.tick % self.cam_period) * self.dt)
+
+    def _team_plan(self, j: int) -> TeamPlan:
+        """UAV ``j``'s plan as its message carries it now."""
+        team = self.team
+        edges = readonly(np.asarray(team.planned_edges(j), dtype=np.int64))
+        return TeamPlan(j, self.tick * self.dt, edges, float(team.s[j]) if team.edge[j] >= 0 else 0.0)
 
     def _plan(self, i: int) -> None:
         t0 = time.perf_counter() if self._timers else 0.0
@@ -498,8 +513,14 @@ class Simulation:
                 self.pending.pop(i, None)
             else:
                 who = f"planner {self.scenario.planner.kind!r}"
+                if self.coordinate:  # plans made at this tick by lower-id UAVs in radio range count as received
+                    r = self.comm_radius
+                    for j in np.flatnonzero(self._planned_tick[:i] == self.tick):
+                        if r > 0 and np.hypot(*(team.xy[j] - team.xy[i])) <= r:
+                            self.plan_inbox[i][int(j)] = self._team_plan(int(j))
                 path = self.planners[i].plan(self._view(i))
             team.set_path(i, path)
+            self._planned_tick[i] = self.tick
         except Exception as exc:
             raise ComponentError(f"{who} of UAV {i} at t = {self.tick * self.dt:.2f} s: "
                                  f"{type(exc).__name__}: {exc}") from exc
@@ -555,7 +576,16 @@ class Simulation:
         team, rule = self.team, self.rule
         try:
             counts, nbytes = rule.outgoing(self.pmf, frames)
+            plans = None
+            if self.coordinate:  # each message also carries its sender's plan: 4 bytes per edge id + 8 for s
+                plans = [self._team_plan(j) for j in range(self.U)]
+                if nbytes is None:
+                    nbytes = 8 * np.count_nonzero(self.pmf > 0, axis=1)
+                nbytes = np.asarray(nbytes) + np.array([4 * len(q.edges) + 8 for q in plans])
             delivered, payload = self.radio.deliver(team.xyz, self.pmf, counts, nbytes)
+            if plans is not None:
+                for j, i in zip(*np.nonzero(delivered)):
+                    self.plan_inbox[int(i)][int(j)] = plans[int(j)]
             if not delivered.any() and rule.needs_delivery:
                 return
             msgs = Messages(self.tick * self.dt, readonly(delivered), readonly(payload), readonly(team.xyz.copy()),

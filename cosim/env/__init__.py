@@ -194,6 +194,21 @@ class MIPolicy(_BuiltinPolicy):
         super().__init__(env)
 
 
+class PlannerPolicy(_BuiltinPolicy):
+    """The scenario's own planner (``planner.kind``: ``mi``, ``eig``, ``random`` or yours) for every UAV: the
+    env then reproduces ``cosim run`` with that scenario."""
+
+
+class EIGPolicy(_BuiltinPolicy):
+    """The expected-information planner for every UAV (the scenario's planner must be ``eig``)."""
+
+    def __init__(self, env: CosimParallelEnv):
+        if env.scenario.planner.kind != "eig":
+            raise ValueError(f"EIGPolicy needs planner.kind = 'eig' in the env's scenario, got "
+                             f"{env.scenario.planner.kind!r}")
+        super().__init__(env)
+
+
 class RandomPolicy(_BuiltinPolicy):
     """The random-walk baseline for every UAV (the scenario's planner must be ``random``)."""
 
@@ -203,4 +218,4 @@ class RandomPolicy(_BuiltinPolicy):
         super().__init__(env)
 
 
-__all__ = ["CosimParallelEnv", "parallel_env", "MIPolicy", "RandomPolicy"]
+__all__ = ["CosimParallelEnv", "parallel_env", "MIPolicy", "EIGPolicy", "PlannerPolicy", "RandomPolicy"]

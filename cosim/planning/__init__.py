@@ -2,6 +2,7 @@
 
 :class:`Planner` is the base class (:mod:`cosim.planning.base`); the built-ins are registered in
 :data:`PLANNERS` as ``"mi"`` (the paper's information planner, :mod:`cosim.planning.mi`) and
+``"eig"`` (the expected information of the frames along a path, :mod:`cosim.planning.eig`) and
 ``"random"`` / ``"random_goal"`` (the naive baseline, :mod:`cosim.planning.baselines`).
 """
 
@@ -9,12 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.planning.base import PLANNERS, Planner, PlannerContext, PlanView
+from cosim.planning.base import PLANNERS, ParticleView, Planner, PlannerContext, PlanView, TeamPlan
 from cosim.planning.baselines import RandomGoalPlanner, RandomWalkPlanner
+from cosim.planning.eig import EIGPlanner
 from cosim.planning.mi import EDGE_TARGETS, MIPlanner, best_path, binary_mi, c_opt, edge_costs
 from cosim.world.network import RoadNetwork
 
 PLANNERS.register("mi", MIPlanner)
+PLANNERS.register("eig", EIGPlanner)
 PLANNERS.register("random", RandomWalkPlanner)
 PLANNERS.register("random_goal", RandomGoalPlanner)
 
@@ -48,5 +51,5 @@ def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng:
     return planner
 
 
-__all__ = ["PLANNERS", "Planner", "PlannerContext", "PlanView", "MIPlanner", "RandomWalkPlanner",
+__all__ = ["PLANNERS", "Planner", "PlannerContext", "PlanView", "ParticleView", "TeamPlan", "MIPlanner", "EIGPlanner", "RandomWalkPlanner",
            "RandomGoalPlanner", "make_planner", "c_opt", "binary_mi", "edge_costs", "best_path", "EDGE_TARGETS"]

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,6 +42,37 @@ class PlannerContext:
     scenario: Any = None  #: the whole (validated) Scenario, for a planner's own settings; do not modify
 
 
+class ParticleView(NamedTuple):
+    """One UAV's particles (read-only views): edge, s (m along it), v (m/s), normalised weight w."""
+
+    edge: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+
+@dataclass(frozen=True)
+class TeamPlan:
+    """A team mate's plan as a UAV received it (``planner.coordinate``): at time ``t`` the sender was ``s``
+    metres along ``edges[0]`` and meant to fly on along ``edges``."""
+
+    sender: int
+    t: float
+    edges: np.ndarray  #: int64: the sender's edge at ``t``, then the rest of its plan
+    s: float
+
+    def now(self, t: float, speed_mps: float, net: RoadNetwork) -> tuple[np.ndarray, float]:
+        """Where the sender is at ``t``, flying at ``speed_mps``: (the edges still ahead, metres along the first);
+        empty when it has flown past the plan's end."""
+        d = self.s + speed_mps * max(t - self.t, 0.0)
+        for k, e in enumerate(self.edges):
+            L = float(net.length[e])
+            if d < L:
+                return self.edges[k:], d
+            d -= L
+        return self.edges[:0], 0.0
+
+
 class PlanView:
     """What UAV ``uav`` knows when it reaches junction ``node`` at time ``t`` (read-only views).
 
@@ -50,7 +81,9 @@ class PlanView:
 
     def __init__(self, *, uav: int, t: float, node: int, net: RoadNetwork, c_opt: float, pmf: np.ndarray | None,
                  xyz: np.ndarray, yaw: float, team_xyz: np.ndarray, known: np.ndarray,
-                 kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]]):
+                 kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]],
+                 particles: Callable[[], ParticleView | None] = lambda: None,
+                 team_plans: Callable[[], dict[int, TeamPlan]] = dict, next_frame_s: float = 0.0):
         self.uav = uav
         self.t = t
         self.node = node
@@ -61,8 +94,11 @@ class PlanView:
         self.yaw = yaw  #: heading, rad
         self.team_xyz = team_xyz  #: (U, 3) every UAV's position (use ``known`` for what this UAV knows)
         self.known = known  #: bool (U,): team mates this UAV knows of (in radio range or within r_c)
+        self.next_frame_s = next_frame_s  #: time from now to the next camera frame, s
         self._kappa = kappa
         self._team_paths = team_paths
+        self._particles = particles
+        self._team_plans = team_plans
 
     @cached_property
     def kappa(self) -> np.ndarray:
@@ -73,6 +109,17 @@ class PlanView:
     def team_paths(self) -> dict[int, np.ndarray]:
         """Known team mates' planned edges (the rest of their current plans), by UAV id."""
         return self._team_paths()
+
+    @cached_property
+    def particles(self) -> ParticleView | None:
+        """This UAV's own particles, or None when no filter runs."""
+        return self._particles()
+
+    @cached_property
+    def team_plans(self) -> dict[int, TeamPlan]:
+        """The latest plan received from each team mate by radio (``planner.coordinate``; else empty), with
+        the plans made at this tick by lower-id UAVs in radio range."""
+        return self._team_plans()
 
 
 class Planner:
