@@ -29,18 +29,30 @@ def test_prior_is_uniform_over_length(lab_net):
 
 
 def test_camera_off_mass_spreads_and_stays_on_graph(lab_net):
-    bank = make_bank(lab_net, U=2, N=4000, refresh_prob=0.0)
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    net = lab_net
+    bank = make_bank(net, U=2, N=4000, refresh_prob=0.0)
     bank.edge[:] = 0
     bank.s[:] = 0.0
-    for _ in range(200):
+    # road distance from the start point (edge 0, s = 0) to the start of every edge, along successor chains
+    rows = np.repeat(np.arange(net.n_edges), np.diff(net.succ_ptr))
+    g = csr_matrix((net.length[rows] + 1e-12, (rows, net.succ)), shape=(net.n_edges, net.n_edges))
+    to_start = dijkstra(g, indices=0)
+    for k in range(1, 201):
         bank.predict(0.25)
-        assert_on_graph(bank, lab_net)
+        assert_on_graph(bank, net)
+        if k <= 12:  # every particle is within road distance v_max t of where it started (and so, reachable)
+            travelled = to_start[bank.edge] + bank.s
+            assert np.isfinite(travelled).all()
+            assert travelled.max() <= bank.vmax * 0.25 * k + 1e-6
+            if k == 12:
+                assert travelled.max() > 0.5 * bank.vmax * 0.25 * k  # some went far: the bound is not vacuous
     pmf = bank.histogram()
     assert pmf.sum(axis=1) == pytest.approx([1.0, 1.0])
     assert pmf[0, 0] < 0.2  # it left the start edge
     assert (pmf[0] > 0).sum() > 20  # and spread over many edges
-    # particles only ever moved along successor chains: every reached edge is reachable
-    assert set(np.nonzero(pmf[0])[0]) <= set(range(lab_net.n_edges))
 
 
 def test_successor_moves_follow_the_graph(lab_net):

@@ -311,10 +311,25 @@ def test_kappa_diverts_path_from_other_uav(grid):
     assert tuple(path.tolist()) in optimal
 
 
-def test_collision_cost_dominates_information_cost():
-    # default c = 10 > P * max I_e for P <= 5: any kappa-free path beats any path with a flagged edge
-    cmax = max(c_opt(0.01, 0.05), 1 - c_opt(0.01, 0.05))
-    assert 5 * cmax < 10.0
+def test_default_collision_cost_dominates_information_cost():
+    """With the default c (scenario and make_planner), a 5-edge path with one flagged edge and perfect
+    information (every mass at C_opt) loses to a κ-free path with the worst (every mass 0: I_e = C_opt,
+    the largest I_e of a zero edge); a c below 5 C_opt would not keep the UAVs apart."""
+    from cosim.config.scenario import PlannerConfig
+
+    C = c_opt(0.01, 0.05)
+    # two 5-edge chains from junction 0 back to it: A = edges 0-4, B = edges 5-9
+    arcs = [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (0, 5), (5, 6), (6, 7), (7, 8), (8, 0)]
+    net = make_net(9, arcs)
+    pmf = np.r_[np.full(5, C), np.zeros(5)]
+    kappa = np.zeros(net.n_edges, dtype=bool)
+    kappa[2] = True
+    default = make_planner("mi", net, alpha=0.01, beta=0.05, rng=np.random.default_rng(0), horizon_edges=5)
+    assert default.collision_cost == PlannerConfig().collision_cost
+    assert default.path(0, pmf, kappa).tolist() == [5, 6, 7, 8, 9]
+    weak = make_planner("mi", net, alpha=0.01, beta=0.05, rng=np.random.default_rng(0), horizon_edges=5,
+                        collision_cost=0.9 * 5 * C)
+    assert weak.path(0, pmf, kappa).tolist() == [0, 1, 2, 3, 4]
 
 
 def test_edge_target_path_uses_c_opt_over_p():

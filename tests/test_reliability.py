@@ -122,6 +122,7 @@ def test_weight_collapse_in_a_trial_never_reaches_the_summary():
         s = r.run(sc, seed=2)
     json.dumps(s, allow_nan=False)
     assert s["status"] in ("captured", "censored")
+    assert sum(a["filter_collapses"] for a in s["agents"]) > 0  # the case this test is about did happen
 
 
 # ------------------------------------------------------------------ property tests

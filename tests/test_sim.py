@@ -38,7 +38,9 @@ def test_lab_grid_trial_reaches_acquisition(runner):
     assert len(s["agents"]) == 2
     for a in s["agents"]:
         assert a["distance_m"] > 0
-        assert a["messages_sent"] >= 0 and a["bytes_sent"] >= 0
+        assert a["bytes_sent"] >= 32 * a["messages_sent"]  # a 32-byte header per message at least
+    # two UAVs, no loss: whenever they are in range both send, so both count the same messages
+    assert s["agents"][0]["messages_sent"] == s["agents"][1]["messages_sent"]
     assert set(s["versions"]) >= {"cosim", "sumo", "numpy", "rerun-sdk"}
     assert s["config"]["camera"]["alpha"] == 0.0247
     json.dumps(s, allow_nan=False)  # no NaN reaches a summary
