@@ -160,3 +160,40 @@ def test_figure_of_a_trial(tmp_path):
     s = api.run_trial(api.load_scenario(None, ["sim.max_time_s=40"]), 7, observers=[trace])
     assert len(trace.target) == len(trace.uavs) == 1 + int(round(s["sim_time_s"] * 4))
     assert s["status"] == "captured" and s["captured_by"] in {u for u, _, _ in trace.true_hits}
+
+
+def test_trace_file_and_cosim_plot(tmp_path, capsys):
+    """--trace writes the per-frame trace; cosim plot draws it (with the final belief); a trace read back is
+    the trace written."""
+    from cosim.report.trajectory import TrajectoryTrace
+
+    tr = tmp_path / "trial.npz"
+    r = cosim("run", "--seed", "7", "--set", "sim.max_time_s=40", "--trace", str(tr), "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    back = TrajectoryTrace.load(tr)
+    s = back.summary
+    assert s["status"] == "captured" and len(back.t) == len(back.uavs) == 1 + int(round(s["sim_time_s"] * 4))
+    last = len(back.t) - 1  # the acquisition frame: the capturing UAV's detection is a true one
+    assert back.t[-1] == s["acquisition_time_s"]
+    assert s["captured_by"] in {h[1] for h, ok in zip(back.hits, back.hit_true) if ok and h[0] == last}
+    assert back.final_pmf.shape[0] > 0 and abs(back.final_pmf.sum() - 1.0) < 1e-9
+    for fig, extra in ((tmp_path / "a.png", []), (tmp_path / "b.svg", ["--belief"])):
+        assert main(["plot", str(tr), "--out", str(fig), *extra]) == 0
+        assert fig.stat().st_size > 20_000
+    assert "final belief" in (tmp_path / "b.svg").read_text()  # the colour bar of --belief
+    capsys.readouterr()
+    for args, key in ((["plot", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x.png")], "TRACE"),
+                      (["plot", str(tr), "--out", str(tmp_path / "x.gif")], "--out"),
+                      (["run", "--trace", str(tmp_path / "t.json"), "--quiet"], "--trace")):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert key in err and err.count("\n") == 1, err
+
+
+def test_warmup_compiles_the_kernels(capsys):
+    from cosim.planning.eig import _search
+
+    assert main(["warmup"]) == 0
+    out = capsys.readouterr()
+    assert "kernels ready" in out.out and "compiling kernels" in out.err
+    assert _search.signatures  # the eig planner's search kernel is compiled in this process

@@ -412,6 +412,19 @@ def test_report_on_the_smoke_store(local_db, tmp_path):
     assert "| A2P3 | 4 |" in md and "| A2Rand | 4 |" in md
 
 
+def test_report_trajectories_rerun_the_slowest_trials(local_db, tmp_path):
+    out = tmp_path / "report"
+    assert cli_main(["report", str(local_db), "--out", str(out), "--trajectories", "1"]) == 0
+    got = rows(local_db)
+    for c in ("A2P3", "A2Rand"):
+        trials = {k: r for (cc, k), r in got.items() if cc == c}
+        slowest = max(trials, key=lambda k: (trials[k]["status"] == "censored", trials[k]["acquisition_time_s"] or 0))
+        figs = list((out / "trajectories").glob(f"{c}_trial*.png"))
+        assert [f.name for f in figs] == [f"{c}_trial{slowest}.png"]
+        assert figs[0].read_bytes().startswith(b"\x89PNG") and figs[0].stat().st_size > 20_000
+    assert cli_main(["report", str(local_db), "--trajectories", "1"]) == 2  # needs --out
+
+
 def test_every_sweep_file_in_the_repository_loads():
     for path in sorted((ROOT / "sweeps").glob("*.toml")):
         sw = load_sweep(path)

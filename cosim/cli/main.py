@@ -1,4 +1,4 @@
-"""Command line: ``cosim run | import-osm | sweep | report``.
+"""Command line: ``cosim run | import-osm | sweep | report | plot | view | warmup``.
 
 A :class:`~cosim.errors.UserError` becomes one line on stderr and exit code 2 (``--debug`` shows the
 traceback); anything else is a bug and shows its traceback.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from cosim import __version__
 from cosim.common.errors import UserError
@@ -23,8 +24,14 @@ def _add_run(sub) -> None:
                    help="override a scenario key, e.g. --set agents.count=4 (repeatable)")
     p.add_argument("--rrd", help="write a Rerun recording to this file")
     p.add_argument("--spawn", action="store_true", help="stream to a live Rerun viewer")
+    p.add_argument("--serve-web", action="store_true",
+                   help="stream to Rerun's web viewer served on 127.0.0.1 (prints the URL; Ctrl-C stops it)")
+    p.add_argument("--port", type=int, default=9090, help="with --serve-web: the web viewer's HTTP port (9090)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="with --serve-web: the data (gRPC) port (9876)")
     p.add_argument("--summary", help="write the summary JSON to this file")
     p.add_argument("--figure", help="draw the trajectories (map, target, UAVs, detections) into this .png/.svg/.pdf")
+    p.add_argument("--trace", help="write the trial's trace (positions per camera frame, detections, final belief) "
+                                   "into this .npz, for cosim plot")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop the trial after this much wall-clock time")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -97,6 +104,9 @@ def _add_report(sub) -> None:
                    help="print the paired comparison of configuration A against B (no --out needed)")
     p.add_argument("--test", choices=("auto", "signed-rank", "rank-sum"), default="auto",
                    help="the Fig. 8 matrix's test: signed-rank on the paired trials when they pair up (auto)")
+    p.add_argument("--trajectories", type=int, default=0, metavar="K",
+                   help="with --out: re-run the K slowest trials of each configuration from their stored seeds and "
+                        "draw their trajectories into OUT/trajectories/")
     p.set_defaults(func=_cmd_report)
 
 
@@ -104,6 +114,92 @@ def _cmd_report(args) -> int:
     from cosim.cli.report import main_report
 
     return main_report(args)
+
+
+def _add_warmup(sub) -> None:
+    p = sub.add_parser("warmup", help="compile the numerical kernels now (the first run does it otherwise)",
+                       description="Compile (numba) every kernel of the simulation loop and the eig planner on the "
+                                   "built-in lab grid, so that the first cosim run starts at once. Kernels are "
+                                   "cached beside the installed package; run this once after an install.")
+    p.set_defaults(func=_cmd_warmup)
+
+
+def _cmd_warmup(args) -> int:
+    import time
+
+    t0 = time.perf_counter()
+    print("cosim warmup: compiling kernels (first run only, ~30 s) ...", file=sys.stderr, flush=True)
+    from cosim.engine.simulation import compile_kernels
+    from cosim.planning.eig import compile_kernels as compile_eig
+    from cosim.world.cache import resolve_network
+    from cosim.world.network import load_network
+
+    net = load_network(resolve_network("lab_grid"))
+    compile_kernels(net)
+    compile_eig(net)
+    print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")
+    return 0
+
+
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="draw a trial's trajectories from its trace (cosim run --trace)",
+                       description="Draw a trial's trajectory figure (roads, target and UAV tracks, footprints at "
+                                   "detections, false positives, the acquisition point) from a cosim run --trace file.")
+    p.add_argument("trace", help="a trace file (.npz) from cosim run --trace")
+    p.add_argument("--out", required=True, help="the figure: .png, .svg or .pdf")
+    p.add_argument("--belief", action="store_true", help="colour the roads by the team's final belief")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_plot(args) -> int:
+    from cosim.report.trajectory import TrajectoryTrace, plot_trajectories
+    from cosim.world.network import load_network
+
+    tr = TrajectoryTrace.load(args.trace)
+    if Path(args.out).suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise UserError("the figure must end in .png, .svg or .pdf", file=args.out, key="--out")
+    if not Path(tr.net_path).is_file():
+        raise UserError(f"the trace's network {tr.net_path} is not there any more (import it again)",
+                        file=args.trace, key="TRACE")
+    out = plot_trajectories(load_network(tr.net_path), tr, args.out, belief=args.belief, key="--out")
+    print(f"cosim plot: {out}")
+    return 0
+
+
+def _add_view(sub) -> None:
+    p = sub.add_parser("view", help="open a recording (.rrd) in Rerun's viewer, native or in a browser",
+                       description="Open a recording in Rerun's native viewer (needs a display), or with --web "
+                                   "serve Rerun's web viewer and the recording on 127.0.0.1 and print the URL. "
+                                   "From another machine: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 "
+                                   "user@host, then open the URL there.")
+    p.add_argument("file", nargs="?", help="a recording from cosim run --rrd (with --web it may be left out: "
+                                           "an empty viewer that waits for cosim run --serve-web data)")
+    p.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 instead")
+    p.add_argument("--port", type=int, default=9090, help="the web viewer's HTTP port (9090)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="the data (gRPC) port (9876)")
+    p.set_defaults(func=_cmd_view)
+
+
+def _cmd_view(args) -> int:
+    from cosim.viz.viewer import serve_web, stop_on_sigterm, view_native
+
+    stop_on_sigterm()
+    if not args.web:
+        if args.file is None:
+            raise UserError("give a recording to open (or --web for an empty web viewer)", key="FILE")
+        return view_native(args.file, debug=args.debug)
+    viewer = serve_web(args.file, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
+    try:
+        print(f"cosim view: serving {args.file or 'an empty viewer'} at {viewer.url}", flush=True)
+        print(f"cosim view: server pid {viewer.pid}; Ctrl-C stops it; from another machine forward both ports: "
+              f"ssh -L {args.port}:127.0.0.1:{args.port} -L {args.grpc_port}:127.0.0.1:{args.grpc_port} user@host",
+              file=sys.stderr, flush=True)
+        viewer.wait()
+    except KeyboardInterrupt:
+        print("cosim view: stopped", file=sys.stderr)
+    finally:
+        viewer.stop()
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -115,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_import(sub)
     _add_sweep(sub)
     _add_report(sub)
+    _add_plot(sub)
+    _add_view(sub)
+    _add_warmup(sub)
     return parser
 
 

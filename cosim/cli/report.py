@@ -42,8 +42,19 @@ def main_report(args) -> int:
                             "indices): compare them with the report's rank-sum test instead", file=str(db),
                             key="--compare")
         print(format_compare(compare(a, b)))
+    k = int(getattr(args, "trajectories", 0) or 0)
+    if k < 0:
+        raise UserError(f"must be >= 0, got {k}", key="--trajectories")
+    if k and not args.out:
+        raise UserError("--trajectories K draws into OUT/trajectories: give --out DIR", key="--trajectories")
     if args.out:
         res = report(db, args.out, test=getattr(args, "test", "auto"))
         print(f"report: {len(res['names'])} configurations ({'paired signed-rank' if res['paired'] else 'rank-sum'} "
               f"tests) -> {Path(args.out) / 'report.md'}")
+    if k:
+        from cosim.report.trajectory import slowest_trajectories
+
+        figs = slowest_trajectories(db, Path(args.out) / "trajectories", k)
+        print(f"report: {len(figs)} trajectory figures -> {Path(args.out) / 'trajectories'}")
     return 0
+

@@ -27,8 +27,8 @@ class SlowStartNotice(Observer):
 
     @staticmethod
     def _say() -> None:
-        print("cosim: still setting up: the first run after an install compiles the numerical kernels "
-              "(about 20 s; later runs load them from numba's cache)", file=sys.stderr, flush=True)
+        print("cosim: compiling kernels, first run only, ~30 s (cosim warmup does it ahead; later runs load them "
+              "from numba's cache)", file=sys.stderr, flush=True)
 
     def on_start(self, sim) -> None:
         self.cancel()
@@ -53,6 +53,14 @@ def main_run(args) -> int:
         if Path(figure).suffix.lower() not in (".png", ".svg", ".pdf"):
             raise UserError("the figure must end in .png, .svg or .pdf", file=figure, key="--figure")
         prepare_parent(figure, key="--figure")
+    trace_file = getattr(args, "trace", None)
+    if trace_file:
+        if Path(trace_file).suffix.lower() != ".npz":
+            raise UserError("the trace must end in .npz (a NumPy archive; see cosim plot --help)", file=trace_file,
+                            key="--trace")
+        prepare_parent(trace_file, key="--trace")
+    if args.spawn and getattr(args, "serve_web", False):
+        raise UserError("--spawn opens the native viewer, --serve-web the web viewer: choose one", key="--serve-web")
     if args.spawn:
         from cosim.viz.recorder import check_display
 
@@ -63,26 +71,54 @@ def main_run(args) -> int:
               f"seed {args.seed}", file=sys.stderr)
     # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    web = None
+    rrd = args.rrd
+    observers = []
+    if getattr(args, "serve_web", False):
+        from cosim.viz import RecorderObserver
+        from cosim.viz.viewer import serve_web, stop_on_sigterm
+
+        stop_on_sigterm()
+        web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
+        print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
+        observers.append(RecorderObserver(rrd, connect=web.grpc_url))
+        rrd = None
     notice = [] if args.quiet else [SlowStartNotice()]
-    observers = list(notice)
+    observers += notice
     trace = None
-    if figure:
+    if figure or trace_file:
         from cosim.report.trajectory import TrajectoryTrace
 
         trace = TrajectoryTrace()
         observers.append(trace)
     try:
-        summary = run_trial(sc, args.seed, args.agent_seed, rrd=args.rrd, spawn=args.spawn,
+        summary = run_trial(sc, args.seed, args.agent_seed, rrd=rrd, spawn=args.spawn,
                             progress=not args.quiet, trial_timeout_s=args.trial_timeout, observers=observers)
+    except BaseException:
+        if web is not None:
+            web.stop()
+        raise
     finally:
         for o in notice:
             o.cancel()
     if args.summary:
         write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
-    if trace is not None and trace.summary is not None:
+    if trace_file and trace is not None and trace.summary is not None:
+        trace.save(trace_file)
+    if figure and trace is not None and trace.summary is not None:
         from cosim.report.trajectory import plot_trajectories
         from cosim.world.network import load_network
 
         plot_trajectories(load_network(net_file), trace, figure)
     print(format_result(summary))
-    return 0 if summary["status"] in ("captured", "censored") else 1
+    code = 0 if summary["status"] in ("captured", "censored") else 1
+    if web is not None:
+        print(f"cosim run: the trial ended; still serving it at {web.url} (Ctrl-C stops the server)",
+              file=sys.stderr, flush=True)
+        try:
+            web.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            web.stop()
+    return code

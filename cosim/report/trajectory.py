@@ -1,5 +1,17 @@
 """A trial's trajectories as a static figure for papers: the map, the target's track, the UAVs' tracks,
-detections and the acquisition point (``cosim run --figure trial.png``)."""
+footprints at detections, false positives, the acquisition point and optionally the final belief
+(``cosim run --figure trial.png``, ``cosim plot TRACE --out trial.png``, ``cosim report DB --trajectories K``).
+
+The trace file (``cosim run --trace trial.npz``) is a compressed NumPy archive, one row per camera frame:
+
+    t (F,)                 frame times, s (row 0: the start)
+    target_xy (F, 2)       the target, network metres
+    uav_xy (F, U, 2)       the UAVs (footprint centres)
+    hits (D, 7)            detections: frame row, UAV, x, y, yaw (rad), half along, half across (m)
+    hit_true (D,)          the target was in that footprint (else a false positive)
+    final_pmf (E,)         the team's mean edge pmf at the end (empty without filters)
+    summary_json ()        the trial's summary (JSON text); net_path (): the network file it ran on
+"""
 
 from __future__ import annotations
 
@@ -19,31 +31,99 @@ class TrajectoryTrace(Observer):
     """Records, at every camera frame, where the target and the UAVs were and what the cameras said."""
 
     def __init__(self) -> None:
+        self.t: list[float] = []
         self.target: list[tuple[float, float]] = []
         self.uavs: list[np.ndarray] = []
-        self.true_hits: list[tuple[int, float, float]] = []  # (uav, x, y) of detections with the target inside
-        self.false_hits: list[tuple[int, float, float]] = []  # (uav, x, y): footprint centres of false positives
+        self.hits: list[tuple[int, int, float, float, float, float, float]] = []  # row, uav, x, y, yaw, along, across
+        self.hit_true: list[bool] = []
+        self.final_pmf = np.zeros(0)
+        self.net_path: str = ""
         self.summary: dict[str, Any] | None = None
+
+    @property
+    def true_hits(self) -> list[tuple[int, float, float]]:
+        """(uav, x, y) of the detections with the target inside the footprint."""
+        return [(h[1], h[2], h[3]) for h, ok in zip(self.hits, self.hit_true) if ok]
+
+    @property
+    def false_hits(self) -> list[tuple[int, float, float]]:
+        """(uav, x, y): footprint centres of the false positives."""
+        return [(h[1], h[2], h[3]) for h, ok in zip(self.hits, self.hit_true) if not ok]
 
     def on_start(self, sim) -> None:
         st = sim.state
+        self.net_path = str(sim.net.path)
+        self.t.append(st.t)
         self.target.append((st.target.x, st.target.y))
         self.uavs.append(st.uav_xyz[:, :2].copy())
 
     def on_camera(self, sim, frame) -> None:
         st = sim.state
+        row = len(self.t)
+        self.t.append(float(frame.t))
         self.target.append((st.target.x, st.target.y))
         self.uavs.append(np.asarray(frame.xy).copy())
         for i in np.flatnonzero(frame.z == 1):
             x, y = frame.xy[i]
-            (self.true_hits if st.in_footprint[i] else self.false_hits).append((int(i), float(x), float(y)))
+            self.hits.append((row, int(i), float(x), float(y), float(frame.yaw[i]), float(frame.half_along[i]),
+                              float(frame.half_across[i])))
+            self.hit_true.append(bool(st.in_footprint[i]))
 
     def on_end(self, sim, summary) -> None:
+        pmf = sim.state.pmf
+        self.final_pmf = np.zeros(0) if pmf is None else np.asarray(pmf, dtype=np.float64).mean(axis=0)
         self.summary = summary
 
+    # ------------------------------------------------------------------ the trace file
+    def save(self, path: str | Path, *, key: str = "--trace") -> Path:
+        """Write the trace (see the module docstring) atomically; returns the path."""
+        import json
 
-def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: str | None = None) -> Path:
-    """Draw ``trace`` on ``net`` into ``out`` (.png, .svg or .pdf), atomically; returns the path."""
+        from cosim.common.atomic import temp_path
+
+        path = Path(path)
+        U = self.uavs[0].shape[0] if self.uavs else 0
+        with temp_path(path, key=key) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(
+                    f, t=np.asarray(self.t, dtype=np.float64), target_xy=np.asarray(self.target, dtype=np.float64),
+                    uav_xy=np.stack(self.uavs) if self.uavs else np.zeros((0, U, 2)),
+                    hits=np.asarray(self.hits, dtype=np.float64).reshape(-1, 7),
+                    hit_true=np.asarray(self.hit_true, dtype=bool), final_pmf=np.asarray(self.final_pmf),
+                    summary_json=np.asarray(json.dumps(self.summary or {}, allow_nan=False)),
+                    net_path=np.asarray(self.net_path))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrajectoryTrace":
+        """Read a trace written by :meth:`save` (``cosim run --trace``)."""
+        import json
+
+        from cosim.common.errors import UserError
+
+        p = Path(path)
+        if not p.is_file():
+            raise UserError("no such trace file", file=str(p), key="TRACE")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                tr = cls()
+                tr.t = z["t"].tolist()
+                tr.target = [tuple(r) for r in z["target_xy"].tolist()]
+                tr.uavs = list(z["uav_xy"])
+                tr.hits = [(int(r[0]), int(r[1]), *map(float, r[2:])) for r in z["hits"]]
+                tr.hit_true = z["hit_true"].tolist()
+                tr.final_pmf = z["final_pmf"]
+                tr.summary = json.loads(str(z["summary_json"]))
+                tr.net_path = str(z["net_path"])
+        except (OSError, ValueError, KeyError) as exc:
+            raise UserError(f"not a cosim trace (cosim run --trace FILE.npz): {exc}", file=str(p), key="TRACE") from None
+        return tr
+
+
+def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: str | None = None,
+                      belief: bool = False, key: str = "--figure") -> Path:
+    """Draw ``trace`` on ``net`` into ``out`` (.png, .svg or .pdf), atomically; returns the path. ``belief``
+    colours the roads by the team's final mean edge pmf (when the trace has one)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -59,7 +139,18 @@ def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: st
     segs = [pts[ptr[e]:ptr[e + 1]] for e in range(net.n_edges)]
     from matplotlib.collections import LineCollection
 
-    ax.add_collection(LineCollection(segs, colors="#b0b0b0", linewidths=1.0, zorder=1))
+    pmf = np.asarray(trace.final_pmf)
+    if belief and pmf.shape == (net.n_edges,) and pmf.sum() > 0:
+        from matplotlib.colors import LogNorm
+
+        vals = np.maximum(pmf, 1e-6)
+        lc = LineCollection(segs, array=vals, cmap="viridis", norm=LogNorm(vmin=1e-6, vmax=max(vals.max(), 1e-5)),
+                            linewidths=2.5, alpha=0.55, zorder=1)
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, orientation="horizontal", fraction=0.04, pad=0.13, shrink=0.6,
+                     label="final belief: the team's mean edge pmf (log scale)")
+    else:
+        ax.add_collection(LineCollection(segs, colors="#b0b0b0", linewidths=1.0, zorder=1))
     if net.search_bbox is not None:
         a, b, c, d = net.search_bbox
         ax.add_patch(plt.Rectangle((a, b), c - a, d - b, fill=False, ls=":", lw=1.0, ec="#606060", zorder=1,
@@ -72,6 +163,13 @@ def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: st
         col = _UAV_COLOURS[i % len(_UAV_COLOURS)]
         ax.plot(uav[:, i, 0], uav[:, i, 1], color=col, lw=1.1, alpha=0.9, zorder=2, label=f"UAV {i}")
         ax.plot(*uav[0, i], marker="o", color=col, ms=6, zorder=4)
+    for hit, ok in zip(trace.hits, trace.hit_true):  # the footprints at detections
+        _, i, x, y, yaw, ha, hc = hit
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        corners = np.array([[ha, hc], [-ha, hc], [-ha, -hc], [ha, -hc], [ha, hc]])
+        poly = np.c_[x + corners[:, 0] * c - corners[:, 1] * s_, y + corners[:, 0] * s_ + corners[:, 1] * c]
+        ax.plot(poly[:, 0], poly[:, 1], color=_UAV_COLOURS[int(i) % len(_UAV_COLOURS)], lw=0.6,
+                ls="-" if ok else "--", alpha=0.8, zorder=4)
     if trace.false_hits:
         fp = np.array([(x, y) for _, x, y in trace.false_hits])
         ax.scatter(fp[:, 0], fp[:, 1], marker="x", s=18, c="#303030", lw=0.8, zorder=5, label="false positive")
@@ -91,16 +189,59 @@ def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: st
     ax.set_title(title or f"{s.get('name', 'trial')}, seed {s.get('seed')}: {s.get('status')} at "
                           f"{s.get('sim_time_s', 0.0):.1f} s", fontsize=10)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-    fig.text(0.01, 0.01, "squares / circles: start positions; tracks sampled at every camera frame", fontsize=7)
+    fig.text(0.01, 0.01, "squares / circles: start positions; tracks sampled at every camera frame; rectangles: "
+                         "footprints at detections (dashed: false positives)", fontsize=7)
     suffix = out.suffix.lower().lstrip(".")
     if suffix not in ("png", "svg", "pdf"):
         from cosim.common.errors import UserError
 
         plt.close(fig)
-        raise UserError("the figure must end in .png, .svg or .pdf", file=str(out), key="--figure")
+        raise UserError("the figure must end in .png, .svg or .pdf", file=str(out), key=key)
     try:
-        with temp_path(out, key="--figure") as tmp:
+        with temp_path(out, key=key) as tmp:
             fig.savefig(tmp, format=suffix, dpi=150, bbox_inches="tight")
     finally:
         plt.close(fig)
     return out
+
+
+def slowest_trajectories(db: str | Path, out_dir: str | Path, k: int) -> list[Path]:
+    """Re-run the ``k`` slowest trials of each configuration (censored ones first, then the longest
+    acquisitions; failed and timed-out trials are skipped) from their stored seeds and scenario, and draw
+    each one's trajectories into ``out_dir/CONFIG_trialN.png``. Progress on stderr."""
+    import json
+    import sys
+
+    from cosim.config.scenario import build_scenario
+    from cosim.engine import Runner
+    from cosim.study.store import ResultsStore
+    from cosim.world.network import load_network
+
+    with ResultsStore(db, create=False) as store:
+        configs = [(c["name"], c["scenario_json"]) for c in store.configs()]
+        sweep_file = store.meta().get("sweep_file")
+        by_config: dict[str, list[tuple]] = {}
+        for batch in store.iter_rows(["config", "trial", "world_seed", "agent_seed", "status", "acquisition_time_s"]):
+            for c, *r in batch:
+                if r[3] in ("captured", "censored"):
+                    by_config.setdefault(c, []).append(tuple(r))
+    jobs = []
+    for name, sc_json in configs:
+        rows = sorted(by_config.get(name, []), key=lambda r: (r[3] != "censored", -(r[4] or 0.0), r[0]))
+        jobs += [(name, sc_json, r) for r in rows[:k]]
+    base_dir = str(Path(sweep_file).parent) if sweep_file else None
+    figs = []
+    with Runner() as runner:
+        for n, (name, sc_json, (trial, ws, ags, status, acq)) in enumerate(jobs, 1):
+            sc = build_scenario(json.loads(sc_json), base_dir=base_dir)
+            print(f"report: trajectories {n}/{len(jobs)}: {name} trial {trial} ({status}"
+                  f"{'' if acq is None else f' at {acq:.1f} s'})", file=sys.stderr, flush=True)
+            tr = TrajectoryTrace()
+            s = runner.run(sc, int(ws), int(ags), observers=[tr])
+            if s["status"] != status or s["acquisition_time_s"] != acq:
+                print(f"report: warning: {name} trial {trial} re-ran as {s['status']} at {s['sim_time_s']:.1f} s, "
+                      f"not as stored (the code changed since the sweep?)", file=sys.stderr)
+            figs.append(plot_trajectories(load_network(tr.net_path), tr, Path(out_dir) / f"{name}_trial{trial}.png",
+                                          title=f"{name}, trial {trial}: {s['status']} at {s['sim_time_s']:.1f} s",
+                                          key="--trajectories"))
+    return figs

@@ -21,13 +21,15 @@ from cosim.viz.recorder import Recorder, subsample_indices
 
 
 class RecorderObserver(Observer):
-    """Record a trial with Rerun: into ``rrd`` (a file path), to a live viewer (``spawn``), or both."""
+    """Record a trial with Rerun: into ``rrd`` (a file path), to a live viewer (``spawn``) or a running server
+    (``connect``: its gRPC url, e.g. :attr:`cosim.viz.viewer.WebViewer.grpc_url`), or a file and a viewer."""
 
-    def __init__(self, rrd: str | None = None, *, spawn: bool = False):
-        if rrd is None and not spawn:
-            raise ValueError("RecorderObserver needs rrd or spawn=True")
+    def __init__(self, rrd: str | None = None, *, spawn: bool = False, connect: str | None = None):
+        if rrd is None and not spawn and not connect:
+            raise ValueError("RecorderObserver needs rrd, spawn=True or connect (a gRPC url)")
         self.rrd = rrd
         self.spawn = spawn
+        self.connect = connect
         self.recorder: Recorder | None = None
 
     def periods(self, sim) -> list[int]:
@@ -41,6 +43,7 @@ class RecorderObserver(Observer):
         self._partners: dict[int, tuple[int, ...]] = {}
         self._idx = subsample_indices(sc.filter.particles, sc.viz.particle_subsample)
         self.recorder = Recorder(sim.net, n_uavs=sc.agents.count, rrd_path=self.rrd, spawn=self.spawn,
+                                 connect=self.connect,
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()

@@ -230,10 +230,10 @@ class Recorder:
     """
 
     def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
-                 app_id: str = "cosim", recording_id: str | None = None,
+                 connect: str | None = None, app_id: str = "cosim", recording_id: str | None = None,
                  particle_subsample: int = 500, uav_altitude_m: float = 20.0, flush_s: float = 0.25) -> None:
-        if rrd_path is None and not spawn:
-            raise ValueError("Recorder needs rrd_path or spawn=True (without either, do not build one)")
+        if rrd_path is None and not spawn and not connect:
+            raise ValueError("Recorder needs rrd_path, spawn=True or connect (without any, do not build one)")
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs}")
         if int(particle_subsample) < 1:
@@ -244,7 +244,7 @@ class Recorder:
         self.uav_altitude_m = float(uav_altitude_m)
         self.geo = bool(getattr(net, "has_geo", False))
         self.rrd_path: Path | None = Path(rrd_path) if rrd_path is not None else None
-        self.spawn = bool(spawn)
+        self.spawn = bool(spawn or connect)  # a live viewer (spawned, or a server at ``connect``)
         self._tmp: Path | None = None
         self._closed = False
         self._map_logged = False
@@ -266,7 +266,10 @@ class Recorder:
         try:
             if self.rrd_path is not None:
                 self._tmp = reserve_temp(self.rrd_path)
-            if spawn and self._tmp is not None:
+            if connect:  # a running server (cosim run --serve-web), and the file if asked for
+                sinks = [rr.GrpcSink(connect)] + ([rr.FileSink(str(self._tmp))] if self._tmp is not None else [])
+                self.rec.set_sinks(*sinks)
+            elif spawn and self._tmp is not None:
                 # viewer and file: spawn without connecting, then tee the stream into both sinks
                 _spawn_viewer(self.rec, connect=False)
                 self.rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self._tmp)))
@@ -360,14 +363,24 @@ class Recorder:
         x0, y0, x1, y1 = self.net.bbox
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         size = max(math.hypot(x1 - x0, y1 - y0), 10.0)
+        # the 3D view opens on the search area (the whole net without one), from the south, close enough that
+        # it fills the view (at 0.9 / 0.8 of the net's diagonal it filled about a third)
+        a0, b0, a1, b1 = getattr(self.net, "area_bbox", self.net.bbox)
+        ax, ay = (a0 + a1) / 2, (b0 + b1) / 2
+        asize = max(math.hypot(a1 - a0, b1 - b0), 10.0)
         view3d = rrb.Spatial3DView(
             origin="world", name="World 3D",
-            eye_controls=rrb.EyeControls3D(position=[cx, cy - 0.9 * size, 0.8 * size],
-                                           look_target=[cx, cy, 0.0], eye_up=[0.0, 0.0, 1.0]))
+            eye_controls=rrb.EyeControls3D(position=[ax, ay - 0.7 * asize, 0.6 * asize],
+                                           look_target=[ax, ay, 0.0], eye_up=[0.0, 0.0, 1.0]))
+        # no legends: they covered the curves, and the viewer (0.46) ignores a legend's corner; the series
+        # have the UAVs' colours (as labelled in the 3D view) and their names show on hover
         series = rrb.Vertical(
-            rrb.TimeSeriesView(origin="scalars/entropy", name="Entropy of edge pmf"),
-            rrb.TimeSeriesView(origin="scalars/true_edge_mass", name="Mass on the target's edge"),
-            rrb.TimeSeriesView(origin="scalars/disagreement", name="Team disagreement Δ(k)"),
+            rrb.TimeSeriesView(origin="scalars/entropy", name="Entropy of edge pmf (per UAV)",
+                               plot_legend=rrb.PlotLegend(visible=False)),
+            rrb.TimeSeriesView(origin="scalars/true_edge_mass", name="Mass on the target's edge (per UAV)",
+                               plot_legend=rrb.PlotLegend(visible=False)),
+            rrb.TimeSeriesView(origin="scalars/disagreement", name="Team disagreement Δ(k)",
+                               plot_legend=rrb.PlotLegend(visible=False)),
         )
         left = rrb.Vertical(view3d, rrb.TextLogView(origin="events", name="Events"), row_shares=[3, 1])
         if self.geo:
@@ -404,9 +417,17 @@ class Recorder:
         rec.log("scalars/true_edge_mass", rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log("scalars/disagreement", rr.SeriesLines(names=["Δ(k)"], colors=[(0, 0, 0)]), static=True)
         if self.geo:
-            rec.log("map/target", rr.GeoPoints.from_fields(colors=[_TARGET_RGB], radii=rr.Radius.ui_points(7.0)),
-                    static=True)
-            rec.log("map/uavs", rr.GeoPoints.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0)), static=True)
+            # the map view draws no text: class ids name the points (the viewer shows them on hover and in the
+            # selection panel), and the target is drawn larger than any UAV
+            rec.log("map", rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="target",
+                                                                                           color=_TARGET_RGB))]
+                                                + [rr.ClassDescription(info=rr.AnnotationInfo(id=i + 1, label=f"uav {i}",
+                                                                                            color=colors[i]))
+                                                   for i in range(U)]), static=True)
+            rec.log("map/target", rr.GeoPoints.from_fields(colors=[_TARGET_RGB], radii=rr.Radius.ui_points(9.0),
+                                                           class_ids=[0]), static=True)
+            rec.log("map/uavs", rr.GeoPoints.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0),
+                                                         class_ids=list(range(1, U + 1))), static=True)
             rec.log("map/footprints", rr.GeoLineStrings.from_fields(colors=colors, radii=rr.Radius.ui_points(2.0)),
                     static=True)
 
