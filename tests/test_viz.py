@@ -172,7 +172,9 @@ def test_archetypes_and_blueprint(recording, rerun_cli):
     for col in ("/map/uavs@GeoPoints:positions", "/map/roads@GeoLineStrings:line_strings",
                 "/map/footprints@GeoLineStrings:line_strings", "/world/uav/0/pmf@LineStrips3D:colors",
                 "/world/uav/0/particles@Points3D:positions", "/scalars/entropy@Scalars:scalars",
-                "/events@TextLog:text", "/world/target@Boxes3D:rotation_axis_angles"):
+                "/events@TextLog:text", "/world/target@Boxes3D:rotation_axis_angles",
+                # the map view draws no text: its points are labelled through class ids ("target", "uav i")
+                "/map@AnnotationContext:context", "/map/target@GeoPoints:class_ids", "/map/uavs@GeoPoints:class_ids"):
         assert col in out.stdout, col
     out = _run(rerun_cli, "rrd", "print", "-vvv", str(recording))
     assert out.returncode == 0, out.stderr
@@ -304,3 +306,26 @@ def test_no_uav_is_drawn_in_the_target_red():
 
     target = np.array(_TARGET_RGB, dtype=float)
     assert min(np.linalg.norm(uav_color(i).astype(float) - target) for i in range(20)) > 80
+
+
+def test_viewer_layout_opens_close_with_legends_off_the_curves(net, tmp_path):
+    """The 3D view opens on the search area from about one area-diagonal away (it used to open at 1.2
+    net-diagonals, the city a third of the view), and no time-series legend covers its curves."""
+    import math
+
+    rec = Recorder(net, n_uavs=2, rrd_path=tmp_path / "layout.rrd")
+    try:
+        left, right = rec._blueprint().root_container.contents
+        eye = left.contents[0].properties["EyeControls3D"]
+        pos = eye.position.as_arrow_array().to_pylist()[0]
+        look = eye.look_target.as_arrow_array().to_pylist()[0]
+        a0, b0, a1, b1 = net.area_bbox
+        assert look[:2] == pytest.approx([(a0 + a1) / 2, (b0 + b1) / 2])
+        dist = math.dist(pos, look)
+        assert 0.7 <= dist / math.hypot(a1 - a0, b1 - b0) <= 1.0
+        series = [v for c in right.contents for v in (getattr(c, "contents", None) or [c])
+                  if type(v).__name__ == "TimeSeriesView"]
+        assert len(series) == 3
+        assert all(v.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False] for v in series)
+    finally:
+        rec.abort()
