@@ -116,3 +116,33 @@ def test_view_errors_are_one_line_naming_the_input(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "view", str(bad), "--web"], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 2 and ".rrd" in proc.stderr
+
+
+def test_run_serve_web_streams_a_live_run_and_stops_its_server(tmp_path):
+    """cosim run --serve-web: the page is served on 127.0.0.1 while the trial runs and after it ends (the
+    gRPC server holds the stream); SIGINT stops it, and both ports close."""
+    import socket
+    import urllib.request
+
+    port, grpc = free_port(), free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "--serve-web", "--port", str(port),
+                             "--grpc-port", str(grpc), "--set", "sim.max_time_s=30", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        lines = []
+        while not any("still serving" in ln for ln in lines):
+            ln = proc.stderr.readline()
+            assert ln, f"cosim run --serve-web ended early: {''.join(lines)}"
+            lines.append(ln)
+        assert f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy" in lines[0]
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        assert "<html" in page.lower()
+        with socket.create_connection(("127.0.0.1", grpc), timeout=2):
+            pass
+    finally:
+        os.kill(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and ("acquired the target" in out or "Not captured" in out)
+    for p in (port, grpc):
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", p), timeout=0.5).close()
