@@ -14,11 +14,23 @@ header (sender id, time, pose x, y, z).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from cosim.world.buildings import crossing
+
 HEADER_BYTES = 32
+
+#: the obstacle model's defaults (``comms.*``): Veins' example configuration (veins/examples/veins: 20 mW =
+#: 13 dBm at 5.89 GHz, free-space exponent 2, the decoder's floor at -110 dBm) and its
+#: SimpleObstacleShadowing building type (9 dB per wall cut, 0.4 dB per metre inside; Sommer et al.,
+#: "A computationally inexpensive empirical model of IEEE 802.11p radio shadowing in urban environments",
+#: WONS 2011). ref_loss_db is the free-space loss at 1 m: 20 log10(4 pi f / c) at 5.89 GHz.
+OBSTACLE_DEFAULTS = {"tx_power_dbm": 13.0, "ref_loss_db": 47.86, "path_loss_exponent": 2.0, "wall_loss_db": 9.0,
+                     "metre_loss_db": 0.4, "rx_threshold_dbm": -110.0}
 
 
 @dataclass
@@ -52,20 +64,66 @@ def in_range(xy: np.ndarray, radius_m: float) -> np.ndarray:
     return m
 
 
-class Radio:
-    """The team's radio links (one generator for message loss)."""
+@numba.njit(cache=True)
+def _received_power(xyz, tx, ref, n, wall_db, metre_db, h, x0, y0, inv_cell):  # pragma: no cover
+    """dBm received for every pair (symmetric): log-distance path loss plus the buildings' term."""
+    U = xyz.shape[0]
+    out = np.full((U, U), -np.inf)
+    for i in range(U):
+        for j in range(i + 1, U):
+            d = math.sqrt((xyz[i, 0] - xyz[j, 0]) ** 2 + (xyz[i, 1] - xyz[j, 1]) ** 2 + (xyz[i, 2] - xyz[j, 2]) ** 2)
+            walls, inside = crossing(xyz[i, 0], xyz[i, 1], xyz[i, 2], xyz[j, 0], xyz[j, 1], xyz[j, 2], h, x0, y0,
+                                     inv_cell)
+            p = tx - ref - 10.0 * n * math.log10(max(d, 1.0)) - wall_db * walls - metre_db * inside
+            out[i, j] = p
+            out[j, i] = p
+    return out
 
-    def __init__(self, n_uavs: int, radius_m: float, loss_prob: float, rng: np.random.Generator):
+
+class Radio:
+    """The team's radio links (one generator for message loss).
+
+    ``model = "disk"``: every pair within ``radius_m`` hears each other. ``"obstacle"`` (needs ``grid``, a
+    :class:`cosim.world.buildings.HeightGrid`): within the radius (a hard cap), a pair hears each other when
+    the received power — ``tx − ref − 10 n log10(d / 1 m) − wall·walls − metre·metres`` over the 3D line
+    between them, buildings counted only where the line passes below their roofs — reaches ``threshold``.
+    ``margin`` holds the last tick's received power minus the threshold (dB) per pair.
+    """
+
+    def __init__(self, n_uavs: int, radius_m: float, loss_prob: float, rng: np.random.Generator, *,
+                 model: str = "disk", grid=None, params: dict | None = None):
         self.U = int(n_uavs)
         self.radius_m = float(radius_m)
         self.loss_prob = float(loss_prob)
         self.rng = rng
+        self.model = model
+        if model not in ("disk", "obstacle"):
+            raise ValueError(f"unknown radio model {model!r}")
+        if model == "obstacle" and grid is None:
+            raise ValueError("the obstacle radio needs the buildings' height grid")
+        self.grid = grid
+        self.params = {**OBSTACLE_DEFAULTS, **(params or {})}
         self.messages_sent = np.zeros(self.U, dtype=np.int64)
         self.bytes_sent = np.zeros(self.U, dtype=np.int64)
         self.received = np.zeros(self.U, dtype=np.int64)
+        self.messages_lost = np.zeros(self.U, dtype=np.int64)  #: per sender: deliveries lost (obstacles, loss)
+        self.margin: np.ndarray | None = None
+
+    def reach(self, xyz: np.ndarray) -> np.ndarray:
+        """Who can hear whom now: the disk, and with the obstacle model the received power (bool (U, U))."""
+        r = in_range(xyz[:, :2], self.radius_m)
+        if self.model == "obstacle" and r.any():
+            p = self.params
+            power = _received_power(np.ascontiguousarray(xyz, dtype=np.float64), p["tx_power_dbm"], p["ref_loss_db"],
+                                    p["path_loss_exponent"], p["wall_loss_db"], p["metre_loss_db"], *self.grid.args())
+            self.margin = power - p["rx_threshold_dbm"]
+            return r & (self.margin >= 0.0)
+        return r
 
     def links(self, xy: np.ndarray) -> list[tuple[int, int]]:
-        m = in_range(xy, self.radius_m)
+        """Linked pairs (i < j): within the radius; with the obstacle model ``xy`` must be ``(U, 3)`` and the
+        received power must reach the threshold too."""
+        m = self.reach(xy) if self.model == "obstacle" and xy.shape[1] == 3 else in_range(xy[:, :2], self.radius_m)
         i, j = np.nonzero(np.triu(m, 1))
         return list(zip(i.tolist(), j.tolist()))
 
@@ -79,13 +137,17 @@ class Radio:
         ``counts[j]`` messages (default 1) and ``HEADER_BYTES + payload_bytes[j]`` bytes (default: 8 per
         non-zero pmf bin), whatever the fusion rule puts in them.
         """
-        reach = in_range(xyz[:, :2], self.radius_m)
+        disk = in_range(xyz[:, :2], self.radius_m)
+        reach = disk & (self.reach(xyz) if self.model == "obstacle" and disk.any() else True)
         payload = pmfs.astype(np.float32)
-        if not reach.any():
+        if not disk.any():
             return reach, payload
         delivered = reach
         if self.loss_prob > 0:
             delivered = reach & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
+        if self.model == "obstacle":  # attempted: every receiver within the radius; lost: behind buildings too
+            reach = disk
+        self.messages_lost += (reach & ~delivered).sum(axis=1)
         fan_out = reach.sum(axis=1)
         if payload_bytes is None:
             payload_bytes = 8 * np.count_nonzero(pmfs > 0, axis=1)

@@ -35,6 +35,7 @@ import math
 import numba
 import numpy as np
 
+from cosim.world.buildings import sight_clear
 from cosim.world.network import RoadNetwork
 
 _EMPTY = np.zeros(0)
@@ -130,11 +131,14 @@ def _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, le
 
 @numba.njit(cache=True)
 def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw,
-                 sin_yaw, half_along, half_across, lk_in, lk_out):  # pragma: no cover
+                 sin_yaw, half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden,
+                 cz):  # pragma: no cover
     """Multiply row i's weights by the camera likelihood in place; returns their new sum.
 
     Only particles on edges whose lookup-table box comes within the footprint's circumradius of its
-    centre are located (``near``, scratch of E booleans); the others are outside for certain.
+    centre are located (``near``, scratch of E booleans); the others are outside for certain. With
+    ``sight_on`` (camera occlusion) a particle in the footprint counts as inside only when its edge is not
+    in a tunnel (``hidden``) and the ray to the camera at height ``cz`` clears the buildings (``sh``...).
     """
     N = edge.shape[1]
     r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
@@ -166,6 +170,8 @@ def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut
             a = dx * cos_yaw + dy * sin_yaw
             b = -dx * sin_yaw + dy * cos_yaw
             inside = abs(a) <= half_along and abs(b) <= half_across
+            if inside and sight_on:
+                inside = not hidden[e] and sight_clear(x, y, cx, cy, cz, sh, sx0, sy0, sinv)
         ww = w[i, k] * (lk_in if inside else lk_out)
         w[i, k] = ww
         acc += ww
@@ -174,20 +180,22 @@ def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut
 
 @numba.njit(cache=True)
 def _observe(edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
-             half_along, half_across, lk_in, lk_out):  # pragma: no cover
+             half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden, cz):  # pragma: no cover
     """Multiply every row's weights by its camera likelihood in place; returns the new weight sums."""
     U = edge.shape[0]
     tot = np.zeros(U)
     near = np.empty(bbox.shape[0], dtype=np.bool_)
     for i in range(U):
         tot[i] = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[i], cy[i],
-                              cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i])
+                              cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i], sight_on,
+                              sh, sx0, sy0, sinv, hidden, cz[i])
     return tot
 
 
 @numba.njit(cache=True)
 def _observe_items(rows, edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
-                   half_along, half_across, lk_in, lk_out):  # pragma: no cover
+                   half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden,
+                   cz):  # pragma: no cover
     """Item k: multiply row ``rows[k]``'s weights by one camera frame's likelihood (footprint k) and
     normalise the row; returns which items left the row with weight (False: every weight vanished)."""
     N = edge.shape[1]
@@ -196,7 +204,8 @@ def _observe_items(rows, edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_
     for k in range(rows.shape[0]):
         i = rows[k]
         tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[k], cy[k],
-                           cos_yaw[k], sin_yaw[k], half_along[k], half_across[k], lk_in[k], lk_out[k])
+                           cos_yaw[k], sin_yaw[k], half_along[k], half_across[k], lk_in[k], lk_out[k], sight_on, sh,
+                           sx0, sy0, sinv, hidden, cz[k])
         if tot > 0.0 and np.isfinite(tot):
             for q in range(N):
                 w[i, q] = w[i, q] / tot
@@ -391,7 +400,8 @@ def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, c
 @numba.njit(cache=True)
 def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
            length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
-           half_along, half_across, lk_in, lk_out, prior_cum, prior_len):  # pragma: no cover
+           half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
+           cz):  # pragma: no cover
     """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`); counts each
     row's resampling and collapse into ``resamples`` and ``collapses``."""
     U, N = edge.shape
@@ -407,7 +417,7 @@ def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_
         if observe:
             tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
                                xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in[i],
-                               lk_out[i])
+                               lk_out[i], sight_on, sh, sx0, sy0, sinv, hidden, cz[i])
             if tot > 0.0 and np.isfinite(tot):
                 for e in range(hist.shape[1]):
                     hist[i, e] = 0.0
@@ -471,7 +481,24 @@ class ParticleBank:
         self.collapses = np.zeros(self.U, dtype=np.int64)
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         self._victims = self._new_e = None  # scratch of apply_pmfs, allocated on first use
+        self.set_sight(None)
         self.uniform_prior()
+
+    def set_sight(self, grid=None, hidden: np.ndarray | None = None, default_z_m: float = 0.0) -> None:
+        """Camera occlusion (``camera.occlusion``): ``grid`` a :class:`cosim.world.buildings.HeightGrid`,
+        ``hidden`` bool (E,) edges in tunnels; a particle in a footprint then counts as inside only if the
+        camera sees it. ``default_z_m``: the camera height of frames that carry none. None: no occlusion."""
+        if grid is None:
+            self._sight = (False, np.zeros((1, 1), dtype=np.float32), 0.0, 0.0, 1.0, np.zeros(self.net.n_edges, bool))
+        else:
+            hid = np.zeros(self.net.n_edges, bool) if hidden is None else np.ascontiguousarray(hidden, dtype=np.bool_)
+            self._sight = (True, *grid.args(), hid)
+        self.sight_default_z = float(default_z_m)
+
+    def _cz(self, z, n: int) -> np.ndarray:
+        if z is None:
+            return np.full(n, self.sight_default_z)
+        return _per_uav(z, n) if np.ndim(z) == 0 else np.ascontiguousarray(z, dtype=np.float64).reshape(n)
 
     # ---------------------------------------------------------------- prior
     def _uniform_positions(self, shape) -> tuple[np.ndarray, np.ndarray]:
@@ -516,7 +543,7 @@ class ParticleBank:
     # ---------------------------------------------------------------- frame
     def frame(self, dt: float, likelihood: tuple[np.ndarray, np.ndarray] | None = None,
               uav_xy: np.ndarray | None = None, yaw: np.ndarray | None = None, half_along=None,
-              half_across=None) -> np.ndarray:
+              half_across=None, uav_z=None) -> np.ndarray:
         """One camera frame of every filter in one compiled pass; returns the edge pmfs ``(U, E)``.
 
         ``likelihood`` is ``(lk_in, lk_out)`` per UAV, the camera model's p(z | inside / outside the
@@ -541,7 +568,8 @@ class ParticleBank:
         _frame(self.rng, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, self._who, float(dt),
                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
                self._cum_len, self._succ_ptr, self._succ, self._deg, likelihood is not None, self.net.lut_bbox,
-               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len)
+               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len, *self._sight,
+               self._cz(uav_z, U))
         return hist
 
     # --------------------------------------------------------------- update
@@ -550,7 +578,7 @@ class ParticleBank:
         return self.net.positions(self.edge, self.s)
 
     def observe(self, likelihood: tuple[np.ndarray, np.ndarray], uav_xy: np.ndarray, yaw: np.ndarray,
-                half_along: np.ndarray, half_across: np.ndarray) -> None:
+                half_along: np.ndarray, half_across: np.ndarray, uav_z=None) -> None:
         """Camera correction of every filter in one pass (eq. 3 with eq. 30-33).
 
         Equivalent to ``update(Cameras.likelihood(z, in_footprint(positions(), ...)))`` without the
@@ -564,11 +592,12 @@ class ParticleBank:
                        np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
                        np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
                        np.broadcast_to(np.asarray(half_along, dtype=np.float64), (self.U,)).copy(),
-                       np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out)
+                       np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out,
+                       *self._sight, self._cz(uav_z, self.U))
         self._normalise(tot)
 
     def observe_items(self, rows, likelihood: tuple[np.ndarray, np.ndarray], xy: np.ndarray, yaw: np.ndarray,
-                      half_along: np.ndarray, half_across: np.ndarray) -> np.ndarray:
+                      half_along: np.ndarray, half_across: np.ndarray, z=None) -> np.ndarray:
         """Camera frames applied to chosen rows, in order, in one compiled call (eq. 3 per frame).
 
         Item k multiplies row ``rows[k]``'s weights by the likelihood of one footprint (centre ``xy[k]``,
@@ -587,7 +616,8 @@ class ParticleBank:
         ok = _observe_items(rows, self.edge, self.s, self.w, net.lut_bbox, *net.lut, np.ascontiguousarray(xy[:, 0]),
                             np.ascontiguousarray(xy[:, 1]), np.cos(yaw), np.sin(yaw),
                             np.ascontiguousarray(half_along, dtype=np.float64),
-                            np.ascontiguousarray(half_across, dtype=np.float64), lk_in, lk_out)
+                            np.ascontiguousarray(half_across, dtype=np.float64), lk_in, lk_out, *self._sight,
+                            self._cz(z, len(rows)))
         for i in np.unique(rows[~ok]):
             self.collapses[i] += 1
             self.uniform_prior(int(i))

@@ -55,6 +55,7 @@ class CameraFrame:
     half_across: np.ndarray  #: (U,) half size across the heading, m
     lk_in: np.ndarray  #: (U,) p(z | target inside the footprint) (:func:`cosim.agents.camera.likelihood_factors`)
     lk_out: np.ndarray  #: (U,) p(z | target outside)
+    alt: np.ndarray | None = None  #: (U,) camera heights, m (for camera occlusion)
 
 
 @dataclass(frozen=True)
@@ -204,7 +205,8 @@ def _frame_items(_unused, keys) -> tuple:
     j = np.array([u for _, u in keys], dtype=np.int64)
     pick = lambda name: np.array([getattr(fr, name)[u] for fr, u in zip(f, j)], dtype=np.float64)  # noqa: E731
     xy = np.array([fr.xy[u] for fr, u in zip(f, j)], dtype=np.float64).reshape(-1, 2)
-    return (pick("lk_in"), pick("lk_out")), xy, pick("yaw"), pick("half_along"), pick("half_across")
+    alt = None if any(fr.alt is None for fr in f) else pick("alt")
+    return (pick("lk_in"), pick("lk_out")), xy, pick("yaw"), pick("half_along"), pick("half_across"), alt
 
 
 def apply_frames(bank: ParticleBank, rows, items) -> np.ndarray:
@@ -214,8 +216,8 @@ def apply_frames(bank: ParticleBank, rows, items) -> np.ndarray:
     they apply the same likelihood (eq. 3 with eq. 30–33) in the same way. Returns the rows touched."""
     if not len(items):
         return np.zeros(0, dtype=np.int64)
-    lk, xy, yaw, ha, hc = _frame_items(None, items)
-    return bank.observe_items(np.asarray(rows, dtype=np.int64), lk, xy, yaw, ha, hc)
+    lk, xy, yaw, ha, hc, alt = _frame_items(None, items)
+    return bank.observe_items(np.asarray(rows, dtype=np.int64), lk, xy, yaw, ha, hc, alt)
 
 
 class Centralized(FusionRule):

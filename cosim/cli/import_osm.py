@@ -29,7 +29,7 @@ def main_import(args) -> int:
         except UserError as exc:
             raise UserError(exc.message, key="--name") from None
     common = dict(out_dir=args.out, lefthand=args.lefthand, keep_tls=args.keep_tls, timeout_s=args.timeout,
-                  max_mb=args.max_mb)
+                  max_mb=args.max_mb, buildings=not getattr(args, "no_buildings", False))
     margin = getattr(args, "margin", None)
     if args.recipe:
         res = import_recipe(args.recipe, name=args.name, crop=crop, overpass_url=args.overpass_url, margin_m=margin,

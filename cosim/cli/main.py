@@ -65,6 +65,9 @@ def _add_import(sub) -> None:
     p.add_argument("--max-mb", type=float, default=64.0, help="download size cap, MB")
     p.add_argument("--lefthand", action="store_true", help="left-hand traffic")
     p.add_argument("--keep-tls", action="store_true", help="keep traffic lights (default: discard)")
+    p.add_argument("--no-buildings", action="store_true",
+                   help="skip the building footprints and heights (NAME.buildings.npz, for camera.occlusion and "
+                        "comms.model = \"obstacle\")")
     p.set_defaults(func=_cmd_import)
 
 

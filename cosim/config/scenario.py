@@ -23,15 +23,19 @@ from pathlib import Path
 from typing import Any
 
 from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
+from cosim.agents.radio import OBSTACLE_DEFAULTS
 from cosim.common.errors import UserError
 from cosim.config.toml import parse_override, read_toml
 from cosim.planning.eig import DEFAULT_BEAM, DEFAULT_HORIZON_S, DEFAULT_SAMPLES, DEFAULT_SCORE, SCORES
+from cosim.world.buildings import DEFAULT_HEIGHT_M
 
 
 @dataclass
 class NetworkConfig:
     file: str | None = None  # a SUMO .net.xml, relative to the scenario file
     name: str | None = "lab_grid"  # a network in the cache folder (built-in or imported)
+    buildings: str | None = None  # a buildings file (NAME.buildings.npz); default: the one beside the net
+    building_height_m: float = DEFAULT_HEIGHT_M  # height of buildings without height or building:levels tags
 
 
 @dataclass
@@ -52,6 +56,7 @@ class CameraConfig:
     beta: float = DEFAULT_BETA  # false-negative rate  P(z=0 | target inside the footprint)
     fov_deg: list = field(default_factory=lambda: [64.0, 50.0])  # horizontal, vertical
     rate_hz: float = 4.0
+    occlusion: bool = False  # buildings block the view; roads in tunnels are never seen (needs buildings)
 
 
 @dataclass
@@ -72,6 +77,13 @@ class CommsConfig:
     relay_hops: int = 2  # fusion "measurements": how many times a camera frame is relayed onwards
     frame_max_age_s: float = 2.0  # fusion "measurements": older frames received are dropped, not applied
     geometric_floor: float = 1e-3  # fusion "geometric": each pmf mixed with this much of the uniform prior
+    model: str = "disk"  # "disk": every pair within the radius; "obstacle": path loss + buildings (needs buildings)
+    tx_power_dbm: float = OBSTACLE_DEFAULTS["tx_power_dbm"]  # obstacle model (defaults: Veins' example)
+    ref_loss_db: float = OBSTACLE_DEFAULTS["ref_loss_db"]  # free-space loss at 1 m (5.89 GHz)
+    path_loss_exponent: float = OBSTACLE_DEFAULTS["path_loss_exponent"]
+    wall_loss_db: float = OBSTACLE_DEFAULTS["wall_loss_db"]  # per wall crossed below a roof (Sommer et al. 2011)
+    metre_loss_db: float = OBSTACLE_DEFAULTS["metre_loss_db"]  # per metre below a roof (Sommer et al. 2011)
+    rx_threshold_dbm: float = OBSTACLE_DEFAULTS["rx_threshold_dbm"]  # the least received power that decodes
 
 
 @dataclass
@@ -331,6 +343,15 @@ def validate(sc: Scenario) -> None:
         bad("comms.frame_max_age_s", f"must be >= 0, got {m.frame_max_age_s:g}")
     if not 0.0 < m.geometric_floor < 1.0:
         bad("comms.geometric_floor", f"must be in (0, 1), got {m.geometric_floor:g}")
+    if m.model not in ("disk", "obstacle"):
+        bad("comms.model", f"must be 'disk' or 'obstacle', got {m.model!r}")
+    if not (sc.network.building_height_m > 0 and math.isfinite(sc.network.building_height_m)):
+        bad("network.building_height_m", f"must be a positive height in metres, got {sc.network.building_height_m!r}")
+    if m.path_loss_exponent <= 0:
+        bad("comms.path_loss_exponent", f"must be positive, got {m.path_loss_exponent:g}")
+    for key, v in (("comms.wall_loss_db", m.wall_loss_db), ("comms.metre_loss_db", m.metre_loss_db)):
+        if v < 0:
+            bad(key, f"must be >= 0 dB, got {v:g}")
     resolve_components(sc)
     if p.horizon_edges < 1:
         bad("planner.horizon_edges", f"must be at least 1, got {p.horizon_edges}")

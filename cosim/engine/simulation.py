@@ -21,6 +21,7 @@ same trial as :meth:`Simulation.run`.
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
@@ -30,7 +31,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from cosim.agents.camera import Cameras, footprint_half_sizes, footprints_contain
-from cosim.agents.radio import Radio
+from cosim.agents.radio import Radio, in_range
 from cosim.agents.uav import UAVTeam
 from cosim.belief.particles import ParticleBank
 from cosim.belief.rules import CameraFrame, FusionContext, FusionRule, Messages, make_fusion_rule
@@ -42,6 +43,7 @@ from cosim.engine.state import Event, State, readonly
 from cosim.engine.summary import agent_counters, failed_summary, outcome, versions
 from cosim.planning import ParticleView, PlanView, TeamPlan, make_planner
 from cosim.world.cache import scenario_network
+from cosim.world.buildings import buildings_and_grid, buildings_path, sight_clear, visible_road
 from cosim.world.network import RoadNetwork, load_network
 from cosim.world.traffic import Traffic
 
@@ -296,6 +298,11 @@ class Simulation:
                                       collision_radius_m=a.collision_radius_m, comm_radius_m=self.comm_radius,
                                       scenario=sc, base_dir=sc.base_dir) for i in range(U)]
         self.c_opt = self.planners[0].ctx.c_opt
+        self.buildings = self.height_grid = None
+        self.hidden_edges = None
+        self.canyon = {"visible_m": 0.0, "road_m": 0.0, "frames": 0, "pairs_in_range": 0, "pairs_linked": 0}
+        if sc.camera.occlusion or sc.comms.model == "obstacle":
+            self._load_buildings(sc, net)
         # the filters (and so fusion) run only when some UAV's planner uses its belief
         self.bank: ParticleBank | None = None
         self.pmf: np.ndarray | None = None
@@ -305,7 +312,10 @@ class Simulation:
                                      speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                                      resample_threshold=f.resample_threshold, rng=st.filter)
             self.pmf = self.bank.histogram()
-        self.radio = Radio(U, self.comm_radius, sc.comms.loss_prob, st.radio)
+        m = sc.comms
+        self.radio = Radio(U, self.comm_radius, m.loss_prob, st.radio, model=m.model, grid=self.height_grid,
+                           params={k: getattr(m, k) for k in ("tx_power_dbm", "ref_loss_db", "path_loss_exponent",
+                                                               "wall_loss_db", "metre_loss_db", "rx_threshold_dbm")})
         self.rule: FusionRule = make_fusion_rule(sc.comms.fusion, sc, base_dir=sc.base_dir, file=sc.source)
         if self.bank is not None:
             self.rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=self.bank,
@@ -348,6 +358,28 @@ class Simulation:
                 self._plan(int(i))
             self._timers = timers
             self._first = ()
+
+    def _load_buildings(self, sc: Scenario, net: RoadNetwork) -> None:
+        """The buildings (``network.buildings``, else the file beside the net) for occlusion and the obstacle
+        radio; a network without them is a user error naming the key that needs them."""
+        key = "camera.occlusion" if sc.camera.occlusion else "comms.model"
+        if sc.network.buildings:
+            p = Path(sc.network.buildings)
+            if not p.is_absolute() and sc.base_dir:
+                p = Path(sc.base_dir) / p
+        else:
+            p = buildings_path(net.path)
+        if not p.is_file():
+            how = ("name a buildings file with network.buildings" if sc.network.name is None else
+                   f"import it again with cosim import-osm (buildings are extracted unless --no-buildings), "
+                   f"or name a buildings file with network.buildings")
+            raise UserError(f"{key} needs buildings, and network {sc.network.name or sc.network.file!r} has none "
+                            f"({p} does not exist): {how}", file=sc.source, key=key)
+        from cosim.world import buildings as _b
+
+        _b.compile_kernels()
+        self.buildings, self.height_grid = buildings_and_grid(p, sc.network.building_height_m, net.bbox)
+        self.hidden_edges = self.buildings.hidden_edges(net) if sc.camera.occlusion else None
 
     # ------------------------------------------------------------- stepping
     def step(self, ticks: int = 1) -> bool:
@@ -536,15 +568,18 @@ class Simulation:
         xyz = team.xyz
         along, across = footprint_half_sizes(xyz[:, 2], cams.fov_deg)
         inside = footprints_contain(self.pose.x, self.pose.y, xyz, team.yaw, along, across)
+        if self.hidden_edges is not None:  # camera occlusion: a target in a tunnel or behind a building is unseen
+            self._occlude(inside, xyz, along, across)
         z = cams.observe(inside) if sc.camera.enabled else np.zeros(self.U, dtype=np.int8)
         lk = cams.factors(z)
         frame_dt = self.cam_period * self.dt
         if self.bank is not None:
             self.pmf = self.bank.frame(frame_dt, lk if sc.camera.enabled else None, xyz[:, :2], team.yaw, along,
-                                       across)
+                                       across, xyz[:, 2])
         self.in_footprint = inside
         self.frame = CameraFrame(t, readonly(z), readonly(xyz[:, :2].copy()), readonly(team.yaw.copy()),
-                                 readonly(along), readonly(across), readonly(lk[0]), readonly(lk[1]))
+                                 readonly(along), readonly(across), readonly(lk[0]), readonly(lk[1]),
+                                 readonly(xyz[:, 2].copy()))
         if self.rule.uses_frames:
             self.frames.append(self.frame)
         if self.pmf is not None and self.localized is None and self.pmf[:, self.pose.edge].max() >= 0.5:
@@ -567,6 +602,24 @@ class Simulation:
             o.on_camera(self, self.frame)
         return hit
 
+    def _occlude(self, inside: np.ndarray, xyz: np.ndarray, along: np.ndarray, across: np.ndarray) -> None:
+        """Camera occlusion at a frame: the target counts as inside a footprint only if that camera sees it;
+        and the visible road length of every footprint is added up (the summary's ``canyon``)."""
+        g, net = self.height_grid, self.net
+        hidden = self.hidden_edges[self.pose.edge]
+        yaw = self.team.yaw
+        al, ac = np.broadcast_to(along, (self.U,)), np.broadcast_to(across, (self.U,))
+        for i in range(self.U):
+            if inside[i]:
+                inside[i] = not hidden and sight_clear(self.pose.x, self.pose.y, xyz[i, 0], xyz[i, 1], xyz[i, 2],
+                                                       *g.args())
+            vis, tot = visible_road(xyz[i, 0], xyz[i, 1], xyz[i, 2], math.cos(yaw[i]), math.sin(yaw[i]), float(al[i]),
+                                    float(ac[i]), self.hidden_edges, net.lut_bbox, net.lut.ptr, net.lut.last,
+                                    net.lut.inv_step, net.lut.x, net.lut.y, *g.args())
+            self.canyon["visible_m"] += vis
+            self.canyon["road_m"] += tot
+        self.canyon["frames"] += self.U
+
     def _comms(self) -> None:
         """The radio delivers each UAV's pmf snapshot; the fusion rule updates the receivers' beliefs."""
         frames, self.frames = tuple(self.frames), []  # the camera frames of this comms period
@@ -583,6 +636,10 @@ class Simulation:
                     nbytes = 8 * np.count_nonzero(self.pmf > 0, axis=1)
                 nbytes = np.asarray(nbytes) + np.array([4 * len(q.edges) + 8 for q in plans])
             delivered, payload = self.radio.deliver(team.xyz, self.pmf, counts, nbytes)
+            if self.radio.model == "obstacle":  # link up-time: pairs within the radius whose link holds
+                disk = np.triu(in_range(team.xy, self.comm_radius), 1)
+                self.canyon["pairs_in_range"] += int(disk.sum())
+                self.canyon["pairs_linked"] += int((disk & (self.radio.margin >= 0)).sum())
             if plans is not None:
                 for j, i in zip(*np.nonzero(delivered)):
                     self.plan_inbox[int(i)][int(j)] = plans[int(j)]
@@ -642,6 +699,13 @@ class Simulation:
                         timing={"wall_time_s": time.perf_counter() - self._t_start, "startup_s": self.startup_s
                                 if hasattr(self, "startup_s") else None, "loop_wall_time_s": wall_loop,
                                 "real_time_factor": (t / wall_loop) if wall_loop > 0 else None})
+        if self.scenario.camera.occlusion or self.scenario.comms.model == "obstacle":
+            c = getattr(self, "canyon", None) or {}
+            s["canyon"] = {
+                "visible_road_m_per_frame": c.get("visible_m", 0.0) / max(c.get("frames", 0), 1),
+                "road_in_footprint_m_per_frame": c.get("road_m", 0.0) / max(c.get("frames", 0), 1),
+                "visible_share": c.get("visible_m", 0.0) / c["road_m"] if c.get("road_m") else None,
+                "link_uptime": c["pairs_linked"] / c["pairs_in_range"] if c.get("pairs_in_range") else None}
         s["versions"] = versions()
         s["config"] = sc.to_dict()
         if self.done:

@@ -93,7 +93,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                keep_tls: bool = False, overpass_url: str | None = None, timeout_s: float = 120.0,
                max_mb: float = 64.0, typemaps: tuple[str, ...] | list[str] = DEFAULT_TYPEMAPS,
                extra_options: tuple[str, ...] | list[str] = (), recipe: str | None = None,
-               margin_m: float = 0.0) -> ImportResult:
+               margin_m: float = 0.0, buildings: bool = True) -> ImportResult:
     """Import a local OSM file (``osm``, optionally cropped to ``crop``) or download ``bbox``.
 
     With ``margin_m > 0`` the crop (or download) box is the *search area*: the network is built over
@@ -102,8 +102,9 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
     recorded in the meta (``search_area``: the box in degrees and in network metres, and the edges
     and length inside it), where :func:`cosim.world.network.load_network` finds it.
 
-    Writes ``NAME.net.xml`` and ``NAME.meta.json`` into ``out_dir`` (default: the cache's networks
-    folder). Nothing is left in ``out_dir`` but these two files, whatever fails.
+    Writes ``NAME.net.xml``, ``NAME.meta.json`` and (unless ``buildings=False``) ``NAME.buildings.npz`` —
+    footprints, heights and tunnel edges, :mod:`cosim.osm.buildings` — into ``out_dir`` (default: the
+    cache's networks folder). Nothing is left in ``out_dir`` but these files, whatever fails.
     """
     t0 = time.perf_counter()
     if (osm is None) == (bbox is None):
@@ -220,9 +221,24 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             "netconvert_time_s": round(sum(runs), 3),
             "attribution": ATTRIBUTION,
         }
+        from cosim.world.buildings import buildings_path
+
+        bfile = None
+        if buildings:
+            from cosim.osm.buildings import extract_buildings, write_buildings
+
+            arrays, bcounts = extract_buildings(src_path, net, crop)
+            bfile = write_buildings(work / "buildings.npz", arrays)
+            meta["buildings"] = {"file": buildings_path(net_path).name, **bcounts}
+        else:
+            meta["buildings"] = None
         meta["import_time_s"] = round(time.perf_counter() - t0, 3)
         # meta first: a reader that sees the net also sees its meta
         meta_path = write_text(_meta_path(net_path), json.dumps(meta, indent=2) + "\n")
+        if bfile is not None:
+            os.replace(bfile, buildings_path(net_path))
+        else:
+            buildings_path(net_path).unlink(missing_ok=True)  # an older import's buildings do not fit this net
         os.replace(current, net_path)  # same folder: an atomic rename
     finally:
         shutil.rmtree(work, ignore_errors=True)

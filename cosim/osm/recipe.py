@@ -121,7 +121,7 @@ def load_recipe(path: str | os.PathLike) -> Recipe:
 def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: str | os.PathLike | None = None,
                   crop: BBox | None = None, lefthand: bool = False, keep_tls: bool = False,
                   overpass_url: str | None = None, timeout_s: float = 120.0, max_mb: float = 64.0,
-                  margin_m: float | None = None) -> ImportResult:
+                  margin_m: float | None = None, buildings: bool = True) -> ImportResult:
     """Build the network a recipe describes. Keyword arguments override (or add to) the recipe."""
     r = load_recipe(path)
     name = name or r.name
@@ -150,7 +150,7 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
         return ImportResult(name, out, meta_path, meta)
     common = dict(name=name, out_dir=out_dir, lefthand=lefthand or r.lefthand, keep_tls=keep_tls or r.keep_tls,
                   timeout_s=timeout_s, max_mb=max_mb, typemaps=r.typemaps, extra_options=r.netconvert_args,
-                  recipe=str(r.path), margin_m=r.margin_m if margin_m is None else margin_m)
+                  recipe=str(r.path), margin_m=r.margin_m if margin_m is None else margin_m, buildings=buildings)
     if r.file is not None:
         return import_osm(find_osm_file(r.file, recipe=str(r.path)), crop=crop or r.crop, **common)
     return import_osm(bbox=r.bbox, crop=crop or r.crop, overpass_url=overpass_url or r.overpass_url, **common)

@@ -47,6 +47,8 @@ class RecorderObserver(Observer):
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
+        if getattr(sim, "buildings", None) is not None:
+            self.recorder.log_buildings(sim.buildings)
 
     def on_plan(self, sim, uav: int) -> None:
         self.recorder.log_paths(sim.state.t, uav, sim.state.paths[uav].tolist())
@@ -73,7 +75,7 @@ class RecorderObserver(Observer):
             xyz = st.uav_xyz
             corners = footprint_corners(xyz[:, :2], st.uav_yaw, xyz[:, 2], sim.cameras.fov_deg)
             rec.log_tick(t, target_xy=np.array([st.target.x, st.target.y]), target_heading=st.target.heading,
-                         uav_xyz=xyz.copy(), footprints=corners, links=sim.radio.links(xyz[:, :2]))
+                         uav_xyz=xyz.copy(), footprints=corners, links=sim.radio.links(xyz))
         parts = st.particles
         if parts is not None and tick % per["particles"] == 0:
             # only the logged subsample is located (the recorder would pick the same particles)

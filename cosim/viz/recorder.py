@@ -452,6 +452,48 @@ class Recorder:
                                                    radii=rr.Radius.ui_points(1.5)), static=True)
         self._map_logged = True
 
+    def log_buildings(self, buildings) -> None:
+        """Static buildings (a :class:`cosim.world.buildings.Buildings`): extruded footprints as one 3D mesh
+        (``world/buildings``; roofs triangulated with shapely's constrained Delaunay, walls as quads) and
+        outlines on the map (``map/buildings``)."""
+        import shapely
+
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+        verts, tris, base = [], [], 0
+        outlines = []
+        for b in range(buildings.n):
+            rings = buildings.rings(b)
+            hgt = float(buildings.height[b])
+            poly = shapely.Polygon(rings[0], holes=rings[1:])
+            for ring in rings:  # walls
+                n = len(ring)
+                bottom = np.column_stack([ring, np.zeros(n)])
+                top = np.column_stack([ring, np.full(n, hgt)])
+                verts += [bottom, top]
+                k = np.arange(n)
+                k1 = (k + 1) % n
+                tris.append(np.column_stack([base + k, base + k1, base + n + k1]))
+                tris.append(np.column_stack([base + k, base + n + k1, base + n + k]))
+                base += 2 * n
+            roof = shapely.constrained_delaunay_triangles(poly)
+            for tri in shapely.get_parts(roof):
+                xy = np.asarray(tri.exterior.coords)[:3]
+                verts.append(np.column_stack([xy, np.full(3, hgt)]))
+                tris.append(np.array([[base, base + 1, base + 2]]))
+                base += 3
+            outlines.append(np.vstack([rings[0], rings[0][:1]]))
+        if not verts:
+            return
+        rec = self.rec
+        rec.log("world/buildings", rr.Mesh3D(vertex_positions=np.vstack(verts).astype(np.float32),
+                                             triangle_indices=np.vstack(tris).astype(np.uint32),
+                                             albedo_factor=[(170, 170, 180, 255)]), static=True)
+        if self.geo:
+            rec.log("map/buildings", rr.GeoLineStrings(lat_lon=[self._lat_lon(o) for o in outlines],
+                                                       colors=[(120, 120, 130)], radii=rr.Radius.ui_points(0.8)),
+                    static=True)
+
     def log_tick(self, t: float, *, target_xy, target_heading: float, uav_xyz, footprints,
                  links: Iterable[Sequence[int]]) -> None:
         """Poses at time ``t``.
