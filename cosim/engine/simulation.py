@@ -371,8 +371,8 @@ class Simulation:
             p = buildings_path(net.path)
         if not p.is_file():
             how = ("name a buildings file with network.buildings" if sc.network.name is None else
-                   f"import it again with cosim import-osm (buildings are extracted unless --no-buildings), "
-                   f"or name a buildings file with network.buildings")
+                   "import it again with cosim import-osm (buildings are extracted unless --no-buildings), "
+                   "or name a buildings file with network.buildings")
             raise UserError(f"{key} needs buildings, and network {sc.network.name or sc.network.file!r} has none "
                             f"({p} does not exist): {how}", file=sc.source, key=key)
         from cosim.world import buildings as _b
