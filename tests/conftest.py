@@ -48,3 +48,31 @@ def aguascalientes_downtown(aguascalientes_centro):
     from cosim.osm import import_recipe
 
     return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_downtown.toml")
+
+
+def _import_osm_file(cosim_cache, name: str, **kw):
+    from cosim.osm import import_osm, osm_search_path
+
+    for d in osm_search_path():
+        f = d / f"{name}.osm.xml.gz"
+        if f.is_file():
+            return import_osm(f, name=name, **kw)
+    pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
+
+
+@pytest.fixture(scope="session")
+def west_oakland(cosim_cache):
+    """The tiny West Oakland extract, imported once per session (a real, geo-referenced net)."""
+    return _import_osm_file(cosim_cache, "west_oakland", buildings=False)
+
+
+@pytest.fixture(scope="session")
+def monaco(cosim_cache):
+    """Monaco with its buildings (networks/monaco.toml), imported once per session."""
+    from pathlib import Path
+
+    from cosim.osm import import_recipe, osm_search_path
+
+    if not any((d / "monaco.osm.xml.gz").is_file() for d in osm_search_path()):
+        pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
+    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "monaco.toml")

@@ -21,6 +21,10 @@ peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (
 scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
 rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each comms.fusion rule (same seeds)
 rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig, eig + coordination (same seeds)
+los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one camera ray (ground to 40 m), one
+                          UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
+rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
+                          occlusion, obstacle radio, both (same seeds)
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -54,13 +58,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reference_filter import ReferenceFilter  # noqa: E402
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
-        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner")
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "los_us",
+        "rtf_canyon")
 GROUPS = ("sumo", "filters", "fusion", "planning", "other")
 MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
 TRIAL_NET = "aguascalientes_centro"
 TRIAL_CONFIGS = ("A2D100P3", "A4D100P3", "A6D100P5")
 SCALE_NET = "grid30"
 FUSION_NET = "aguascalientes_downtown"  # the downtown city: search area + margin
+CANYON_NET = "monaco"
+CANYON_TOML = ROOT / "scenarios" / "monaco_canyon.toml"
+CANYON_CONFIGS = {"plain": [], "occlusion": ["camera.occlusion=true"], "obstacle": ["comms.model=obstacle"],
+                  "both": ["camera.occlusion=true", "comms.model=obstacle"]}
 PLANNER_CONFIGS = {"mi": [], "eig": ["planner.kind=eig"], "eig_coord": ["planner.kind=eig", "planner.coordinate=true"]}
 FUSION_RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
 PAPER_TOML = ROOT / "scenarios" / "aguascalientes_paper.toml"
@@ -260,6 +269,33 @@ def bench_plan(name: str, calls: int) -> dict | None:
             pl.plan(view)
 
         out[label] = timed(plan)
+    return out
+
+
+def bench_los(net, calls: int) -> dict:
+    """Median µs of one camera ray, one pair's obstacle term and one footprint's visible road, on random
+    positions over the network's buildings (monaco: the default 10 m height)."""
+    from cosim.world.buildings import buildings_and_grid, buildings_path, crossing, sight_clear, visible_road
+
+    b, g = buildings_and_grid(buildings_path(net.path), 10.0, net.bbox)
+    rng = np.random.default_rng(3)
+    x0, y0, x1, y1 = net.bbox
+    pts = np.column_stack([rng.uniform(x0, x1, calls), rng.uniform(y0, y1, calls)])
+    hidden = b.hidden_edges(net)
+    lut = net.lut
+    out = {}
+    for label, fn in (
+            ("sight_ray", lambda p: sight_clear(p[0], p[1], p[0] + 20.0, p[1] + 15.0, 40.0, *g.args())),
+            ("radio_pair", lambda p: crossing(p[0], p[1], 40.0, p[0] + 300.0, p[1] + 200.0, 40.0, *g.args())),
+            ("visible_road", lambda p: visible_road(p[0], p[1], 40.0, 1.0, 0.0, 18.7, 25.0, hidden, net.lut_bbox,
+                                                    lut.ptr, lut.last, lut.inv_step, lut.x, lut.y, *g.args()))):
+        fn(pts[0])
+        samples = []
+        for p in pts:
+            t0 = time.perf_counter()
+            fn(p)
+            samples.append(time.perf_counter() - t0)
+        out[label] = median_us(samples)
     return out
 
 
@@ -718,6 +754,29 @@ def main(argv=None) -> int:
             for label in PLANNER_CONFIGS:
                 rows[label]["vs_mi"] = rows[label]["rtf"] / ref if ref else None
 
+    if only & {"los_us", "rtf_canyon"}:
+        net = get_net(CANYON_NET)
+        if net is None:
+            res.update({k: {CANYON_NET: None} for k in ("los_us", "rtf_canyon") if k in only})
+        else:
+            if "los_us" in only:
+                log(f"line of sight on {CANYON_NET} ...")
+                res["los_us"] = {CANYON_NET: bench_los(net, calls=300 if q else 3000)}
+            if "rtf_canyon" in only:
+                from cosim.config.scenario import load_scenario
+
+                res["rtf_canyon"] = {CANYON_NET: {}}
+                rows = res["rtf_canyon"][CANYON_NET]
+                runner().run(load_scenario(CANYON_TOML, ["sim.max_time_s=5", *CANYON_CONFIGS["both"]]), seed=99)
+                for label, over in CANYON_CONFIGS.items():
+                    log(f"rtf_canyon {label} A4D100P3 on {CANYON_NET} ({len(seeds)} seeds, max {T:g} s) ...")
+                    sc = load_scenario(CANYON_TOML, [f"sim.max_time_s={T}", *over])
+                    r = run_trials_median(sc, seeds, repeats=1 if q else 3)
+                    rows[label] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
+                ref = rows["plain"]["rtf"]
+                for label in CANYON_CONFIGS:
+                    rows[label]["vs_plain"] = rows[label]["rtf"] / ref if ref else None
+
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     log(f"total bench time {time.perf_counter() - t_all:.0f} s")
@@ -788,6 +847,15 @@ def report(out: dict, extra: dict) -> None:
             rows.append((f"rtf_planner_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x mi" + ("" if label == "mi" else
                                               f" (target >= 200x: {'met' if row['rtf'] >= 200 else 'NOT met'})")))
+    for net, d in (out.get("los_us") or {}).items():
+        if d:
+            rows.append(("los_us", net, "  ".join(f"{k} {fmt(v, ' us')}" for k, v in d.items()), ""))
+    for net, d in (out.get("rtf_canyon") or {}).items():
+        for label, row in (d or {}).items():
+            rel = row.get("vs_plain")
+            rows.append((f"rtf_canyon_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x plain" + (f" (target >= 100x: {'met' if row['rtf'] >= 100 else 'NOT met'})"
+                                                   if label == "both" else "")))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:
