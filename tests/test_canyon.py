@@ -184,4 +184,6 @@ def test_monaco_imports_with_its_buildings_and_runs_in_the_canyon(monaco, tmp_pa
     out = subprocess.run([sys.executable, "-m", "rerun", "rrd", "print", str(rrd)], capture_output=True, text=True,
                          timeout=120)
     assert "/world/buildings" in out.stdout and "/map/buildings" in out.stdout
+    assert "/scalars/visible_road" in out.stdout  # the visible road under each footprint, a time series
+    assert any("/world/comms" in ln and "LineStrips3D:colors" in ln and "strips" in ln for ln in out.stdout.splitlines())
     json.dumps(s, allow_nan=False)

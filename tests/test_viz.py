@@ -329,3 +329,12 @@ def test_viewer_layout_opens_close_with_legends_off_the_curves(net, tmp_path):
         assert all(v.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False] for v in series)
     finally:
         rec.abort()
+
+
+def test_link_colours_follow_the_radio_margin():
+    from cosim.viz.recorder import margin_colors
+
+    c = margin_colors(np.array([-5.0, 0.0, 15.0, 30.0, 80.0])).astype(int)
+    assert c[0].tolist() == c[1].tolist() and c[1][0] > 200 and c[1][1] < 60  # red at (or below) the threshold
+    assert c[2][0] > 200 and c[2][1] > 180  # yellow half way
+    assert c[3].tolist() == c[4].tolist() and c[3][1] > c[3][0]  # green from 30 dB on

@@ -300,6 +300,7 @@ class Simulation:
         self.c_opt = self.planners[0].ctx.c_opt
         self.buildings = self.height_grid = None
         self.hidden_edges = None
+        self.visible_now = np.zeros(U)  # visible road under each footprint at the last frame (occlusion), m
         self.canyon = {"visible_m": 0.0, "road_m": 0.0, "frames": 0, "pairs_in_range": 0, "pairs_linked": 0}
         if sc.camera.occlusion or sc.comms.model == "obstacle":
             self._load_buildings(sc, net)
@@ -616,6 +617,7 @@ class Simulation:
             vis, tot = visible_road(xyz[i, 0], xyz[i, 1], xyz[i, 2], math.cos(yaw[i]), math.sin(yaw[i]), float(al[i]),
                                     float(ac[i]), self.hidden_edges, net.lut_bbox, net.lut.ptr, net.lut.last,
                                     net.lut.inv_step, net.lut.x, net.lut.y, *g.args())
+            self.visible_now[i] = vis
             self.canyon["visible_m"] += vis
             self.canyon["road_m"] += tot
         self.canyon["frames"] += self.U

@@ -43,7 +43,7 @@ class RecorderObserver(Observer):
         self._partners: dict[int, tuple[int, ...]] = {}
         self._idx = subsample_indices(sc.filter.particles, sc.viz.particle_subsample)
         self.recorder = Recorder(sim.net, n_uavs=sc.agents.count, rrd_path=self.rrd, spawn=self.spawn,
-                                 connect=self.connect,
+                                 connect=self.connect, canyon=getattr(sim, "hidden_edges", None) is not None,
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
@@ -74,8 +74,11 @@ class RecorderObserver(Observer):
         if tick % per["tick"] == 0:
             xyz = st.uav_xyz
             corners = footprint_corners(xyz[:, :2], st.uav_yaw, xyz[:, 2], sim.cameras.fov_deg)
+            radio = sim.radio
+            links = radio.links(xyz)
+            margin = None if radio.model != "obstacle" or radio.margin is None else [radio.margin[i, j] for i, j in links]
             rec.log_tick(t, target_xy=np.array([st.target.x, st.target.y]), target_heading=st.target.heading,
-                         uav_xyz=xyz.copy(), footprints=corners, links=sim.radio.links(xyz))
+                         uav_xyz=xyz.copy(), footprints=corners, links=links, link_margin_db=margin)
         parts = st.particles
         if parts is not None and tick % per["particles"] == 0:
             # only the logged subsample is located (the recorder would pick the same particles)
@@ -89,6 +92,8 @@ class RecorderObserver(Observer):
                 rec.log_pmf(t, u, pmf[u])
             rec.log_scalars(t, entropy=entropy(pmf), true_edge_mass=pmf[:, st.target_edge].copy(),
                             disagreement=disagreement(pmf))
+            if getattr(sim, "hidden_edges", None) is not None:
+                rec.log_visible_road(t, sim.visible_now)
 
     def on_end(self, sim, summary: dict[str, Any]) -> None:
         if self.recorder is None:

@@ -123,6 +123,14 @@ def pmf_colors(pmf: np.ndarray) -> np.ndarray:
     return out
 
 
+def margin_colors(margin_db: np.ndarray) -> np.ndarray:
+    """RGB uint8 per link from its margin over the radio threshold: red at 0 dB, yellow at 15, green at 30+."""
+    f = np.clip(np.asarray(margin_db, dtype=float) / 30.0, 0.0, 1.0)[:, None]
+    red, yellow, green = np.array([220, 40, 40.0]), np.array([230, 200, 30.0]), np.array([40, 170, 60.0])
+    c = np.where(f < 0.5, red + (yellow - red) * (2 * f), yellow + (green - yellow) * (2 * f - 1))
+    return c.astype(np.uint8)
+
+
 def subsample_indices(n: int, k: int) -> np.ndarray:
     """``k`` evenly strided indices of ``range(n)`` (all of them when ``n <= k``); deterministic."""
     if n <= k:
@@ -230,7 +238,8 @@ class Recorder:
     """
 
     def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
-                 connect: str | None = None, app_id: str = "cosim", recording_id: str | None = None,
+                 connect: str | None = None, canyon: bool = False, app_id: str = "cosim",
+                 recording_id: str | None = None,
                  particle_subsample: int = 500, uav_altitude_m: float = 20.0, flush_s: float = 0.25) -> None:
         if rrd_path is None and not spawn and not connect:
             raise ValueError("Recorder needs rrd_path, spawn=True or connect (without any, do not build one)")
@@ -245,6 +254,7 @@ class Recorder:
         self.geo = bool(getattr(net, "has_geo", False))
         self.rrd_path: Path | None = Path(rrd_path) if rrd_path is not None else None
         self.spawn = bool(spawn or connect)  # a live viewer (spawned, or a server at ``connect``)
+        self.canyon = bool(canyon)  # camera occlusion: a series of the visible road under each footprint
         self._tmp: Path | None = None
         self._closed = False
         self._map_logged = False
@@ -381,6 +391,8 @@ class Recorder:
                                plot_legend=rrb.PlotLegend(visible=False)),
             rrb.TimeSeriesView(origin="scalars/disagreement", name="Team disagreement Δ(k)",
                                plot_legend=rrb.PlotLegend(visible=False)),
+            *([rrb.TimeSeriesView(origin="scalars/visible_road", name="Visible road under each footprint (m)",
+                                  plot_legend=rrb.PlotLegend(visible=False))] if self.canyon else []),
         )
         left = rrb.Vertical(view3d, rrb.TextLogView(origin="events", name="Events"), row_shares=[3, 1])
         if self.geo:
@@ -416,6 +428,8 @@ class Recorder:
         rec.log("scalars/entropy", rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log("scalars/true_edge_mass", rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log("scalars/disagreement", rr.SeriesLines(names=["Δ(k)"], colors=[(0, 0, 0)]), static=True)
+        if self.canyon:
+            rec.log("scalars/visible_road", rr.SeriesLines(names=names, colors=colors), static=True)
         if self.geo:
             # the map view draws no text: class ids name the points (the viewer shows them on hover and in the
             # selection panel), and the target is drawn larger than any UAV
@@ -495,7 +509,7 @@ class Recorder:
                     static=True)
 
     def log_tick(self, t: float, *, target_xy, target_heading: float, uav_xyz, footprints,
-                 links: Iterable[Sequence[int]]) -> None:
+                 links: Iterable[Sequence[int]], link_margin_db: Sequence[float] | None = None) -> None:
         """Poses at time ``t``.
 
         Parameters
@@ -510,6 +524,9 @@ class Recorder:
             ``(U, 4, 2)`` ground corners of each camera footprint, in order around the rectangle.
         links
             ``(i, j)`` pairs of UAVs within communication range.
+        link_margin_db
+            With the obstacle radio: each link's received power above the threshold, dB; the links are then
+            coloured by it, red at 0 dB through yellow to green at 30 dB and more.
         """
         U = self.n_uavs
         txy = np.asarray(target_xy, dtype=np.float32).reshape(2)
@@ -523,7 +540,11 @@ class Recorder:
             self._row(f"world/uav/{i}", rr.Boxes3D, t, 1, centers=uav[i:i + 1])
             self._row(f"world/uav/{i}/footprint", rr.LineStrips3D, t, 1, strips=loops3[i:i + 1])
         pairs = np.asarray([tuple(p) for p in links], dtype=np.intp).reshape(-1, 2)
-        self._row("world/comms", rr.LineStrips3D, t, len(pairs), strips=uav[pairs])
+        if link_margin_db is None:
+            self._row("world/comms", rr.LineStrips3D, t, len(pairs), strips=uav[pairs])
+        else:
+            self._row("world/comms", rr.LineStrips3D, t, len(pairs), strips=uav[pairs],
+                      colors=margin_colors(np.asarray(link_margin_db, dtype=float).reshape(len(pairs))))
         if self.geo:
             self._row("map/target", rr.GeoPoints, t, 1, positions=self._lat_lon(txy)[None, :])
             self._row("map/uavs", rr.GeoPoints, t, U, positions=self._lat_lon(uav[:, :2]))
@@ -576,6 +597,11 @@ class Recorder:
         self._row("scalars/true_edge_mass", rr.Scalars, t, U,
                   scalars=np.asarray(true_edge_mass, dtype=np.float64).reshape(U))
         self._row("scalars/disagreement", rr.Scalars, t, 1, scalars=np.array([float(disagreement)]))
+
+    def log_visible_road(self, t: float, metres) -> None:
+        """Per-UAV visible road length under the footprint at the last frame (camera occlusion), m."""
+        self._row("scalars/visible_road", rr.Scalars, t, self.n_uavs,
+                  scalars=np.asarray(metres, dtype=np.float64).reshape(self.n_uavs))
 
     _LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 
