@@ -147,3 +147,21 @@ def test_network_without_strongly_connected_part(tmp_path):
         <edges><edge id="ab" from="a" to="b"/><edge id="bc" from="b" to="c"/></edges>""")
     with pytest.raises(UserError, match="strongly connected"):
         load_network(net_file)
+
+
+def test_edges_near_through_the_segment_grid_is_the_exact_test(lab_net):
+    """κ's range query looks segments up in a grid; it must mark exactly the edges a scan of every
+    segment marks (points inside, on and outside the net; radii below and above the cell size)."""
+    net = lab_net
+    a, ab, l2s, seg_edge = net._segments
+    rng = np.random.default_rng(4)
+    x0, y0, x1, y1 = net.bbox
+    for _ in range(200):
+        xy = np.c_[rng.uniform(x0 - 40, x1 + 40, 4), rng.uniform(y0 - 40, y1 + 40, 4)]
+        r = float(rng.choice([0.3, 5.0, 25.0, 60.0]))
+        want = np.zeros(net.n_edges, bool)
+        for p in xy:
+            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / l2s, 0.0, 1.0)
+            want[seg_edge[((a + t[:, None] * ab - p) ** 2).sum(axis=1) < r * r]] = True
+        assert (net.edges_near(xy, r) == want).all()
+    assert not net.edges_near(np.zeros((0, 2)), 5.0).any()

@@ -28,12 +28,14 @@ from functools import cached_property
 from pathlib import Path
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from cosim.common.errors import UserError
 
 VCLASS = "passenger"
 LUT_STEP_M = 0.5  # resolution of the s -> (x, y) lookup table
+SEGMENT_CELL_M = 20.0  # cell of the segment grid behind RoadNetwork.edges_near
 
 
 class PositionTable(NamedTuple):
@@ -250,27 +252,44 @@ class RoadNetwork:
     def edges_near(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
         """Boolean mask of the edges whose polyline passes within ``radius_m`` of any point in ``xy``.
 
-        ``xy`` is ``(k, 2)``. Used for the collision cost κ_e of eq. 38.
+        ``xy`` is ``(k, 2)``. Used for the collision cost κ_e of eq. 38. The segments are looked up in a
+        uniform grid (:attr:`_segment_grid`, cells of ``SEGMENT_CELL_M``), so a query costs the segments
+        near its points, not all of them; the answer is the exact test of every such segment.
         """
-        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        xy = np.ascontiguousarray(np.atleast_2d(np.asarray(xy, dtype=float)))
         mask = np.zeros(self.n_edges, dtype=bool)
         if len(xy) == 0:
             return mask
         a, ab, l2s, seg_edge = self._segments
-        r2 = radius_m * radius_m
-        for p in xy:
-            # only segments whose bounding box comes within the radius
-            near = np.nonzero((np.minimum(a[:, 0], a[:, 0] + ab[:, 0]) <= p[0] + radius_m)
-                              & (np.maximum(a[:, 0], a[:, 0] + ab[:, 0]) >= p[0] - radius_m)
-                              & (np.minimum(a[:, 1], a[:, 1] + ab[:, 1]) <= p[1] + radius_m)
-                              & (np.maximum(a[:, 1], a[:, 1] + ab[:, 1]) >= p[1] - radius_m))[0]
-            if near.size == 0:
-                continue
-            an, abn = a[near], ab[near]
-            t = np.clip(np.einsum("ij,ij->i", p - an, abn) / l2s[near], 0.0, 1.0)
-            d2 = np.sum((an + t[:, None] * abn - p) ** 2, axis=1)
-            mask[seg_edge[near[d2 < r2]]] = True
+        g0x, g0y, inv, nx, ny, ptr, idx = self._segment_grid
+        _edges_near(xy, float(radius_m), a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask)
         return mask
+
+    @cached_property
+    def _segment_grid(self):
+        """Segments by grid cell (CSR over cells of ``SEGMENT_CELL_M``): a segment is listed in every cell its
+        bounding box touches."""
+        a, ab, _, _ = self._segments
+        lo = np.minimum(a, a + ab)
+        hi = np.maximum(a, a + ab)
+        g0 = lo.min(axis=0) if len(a) else np.zeros(2)
+        inv = 1.0 / SEGMENT_CELL_M
+        span = (hi.max(axis=0) - g0) if len(a) else np.zeros(2)
+        nx, ny = int(span[0] * inv) + 1, int(span[1] * inv) + 1
+        i0 = ((lo - g0) * inv).astype(np.int64)
+        i1 = ((hi - g0) * inv).astype(np.int64)
+        cells, segs = [], []
+        for s in range(len(a)):
+            xs, ys = np.arange(i0[s, 0], i1[s, 0] + 1), np.arange(i0[s, 1], i1[s, 1] + 1)
+            c = (ys[:, None] * nx + xs[None, :]).ravel()
+            cells.append(c)
+            segs.append(np.full(len(c), s, dtype=np.int64))
+        cells = np.concatenate(cells) if cells else np.zeros(0, np.int64)
+        segs = np.concatenate(segs) if segs else np.zeros(0, np.int64)
+        order = np.argsort(cells, kind="stable")
+        ptr = np.zeros(nx * ny + 1, dtype=np.int64)
+        np.add.at(ptr, cells + 1, 1)
+        return float(g0[0]), float(g0[1]), inv, nx, ny, np.cumsum(ptr), segs[order]
 
     @cached_property
     def _segments(self):
@@ -466,3 +485,28 @@ def load_network(path: str | Path) -> RoadNetwork:
         succ_ptr=succ_ptr, succ=succ, node_ids=ids, node_xy=np.asarray(node_xy), node_out_ptr=node_out_ptr,
         node_out=node_out, proj=proj, offset=offset, dropped_edges=len(edges) - len(kept_edges),
         search_bbox=search_bbox)
+
+
+@numba.njit(cache=True)
+def _edges_near(xy, r, a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask):  # pragma: no cover
+    """Mark in ``mask`` the edges of the segments within ``r`` of any point (the grid's cells in reach)."""
+    r2 = r * r
+    for k in range(xy.shape[0]):
+        px, py = xy[k, 0], xy[k, 1]
+        cx0 = max(int((px - r - g0x) * inv), 0)
+        cx1 = min(int((px + r - g0x) * inv), nx - 1)
+        cy0 = max(int((py - r - g0y) * inv), 0)
+        cy1 = min(int((py + r - g0y) * inv), ny - 1)
+        for cy in range(cy0, cy1 + 1):
+            for cx in range(cx0, cx1 + 1):
+                c = cy * nx + cx
+                for q in range(ptr[c], ptr[c + 1]):
+                    s = idx[q]
+                    if mask[seg_edge[s]]:
+                        continue
+                    t = ((px - a[s, 0]) * ab[s, 0] + (py - a[s, 1]) * ab[s, 1]) / l2s[s]
+                    t = min(max(t, 0.0), 1.0)
+                    dx = a[s, 0] + t * ab[s, 0] - px
+                    dy = a[s, 1] + t * ab[s, 1] - py
+                    if dx * dx + dy * dy < r2:
+                        mask[seg_edge[s]] = True
