@@ -169,3 +169,55 @@ def test_fuse_inboxes_equals_fusing_each_receivers_messages(joint):
     np.testing.assert_array_equal(radio.messages_sent, in_reach.sum(axis=1))  # attempts, lost or not
     np.testing.assert_array_equal(radio.received, [len(m) for m in inbox])
     assert radio.received.sum() < radio.messages_sent.sum()  # some were lost
+
+
+def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
+    """The O(U E) shared sums (receivers with the same closed inbox) give every receiver the pool of its
+    own inbox, summed message by message (joint: the compiled per-receiver kernel; geometric: the matrix
+    product), to rounding — for full, partial and no comms."""
+    from cosim.belief.fusion import _fuse_inboxes, fuse_inboxes
+    from cosim.belief.rules import geometric_pool
+
+    rng = np.random.default_rng(8)
+    U, E = 7, 40
+    for density in (1.0, 0.5, 0.2, 0.0):
+        p = rng.random((U, E)) ** 3
+        p[:, rng.random(E) < 0.2] = 0.0  # bins empty for everyone
+        p /= p.sum(axis=1, keepdims=True)
+        q = p.astype(np.float32)
+        d = rng.random((U, U)) < density
+        np.fill_diagonal(d, False)
+        got, gg = fuse_inboxes(p, q, d, joint=True)
+        want = np.empty_like(p)
+        sq = np.where(d.any(axis=1)[:, None], np.sqrt(q.astype(np.float64)), 0.0)
+        wg = _fuse_inboxes(p, sq, d, True, want)
+        assert (gg == wg).all() and np.allclose(got, want, rtol=1e-12, atol=1e-15)
+        prior = np.full(E, 1.0 / E)
+        geo = geometric_pool(p, q, d, 1e-3, prior)
+        lo = np.log(0.999 * p + 1e-3 * prior)
+        lr = np.log(0.999 * q.astype(np.float64) + 1e-3 * prior)
+        acc = lo + d.T.astype(float) @ lr
+        n = 1.0 + d.sum(axis=0)
+        ref = p.copy()
+        for i in np.flatnonzero(d.any(axis=0)):
+            a = acc[i] / n[i]
+            r = np.exp(a - a.max())
+            ref[i] = r / r.sum()
+        assert np.allclose(geo, ref, rtol=1e-10, atol=1e-15)
+
+
+def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
+    """The row-parallel kernels (reweighting and relocation after fusion) draw nothing and touch only their
+    own row: a trial's summary does not depend on COSIM_THREADS."""
+    import cosim
+
+    for rule in ("hellinger", "hellinger_joint"):
+        sc = cosim.load_scenario(None, ["agents.count=6", "comms.radius_frac=1.0", f"comms.fusion={rule}",
+                                        "sim.max_time_s=60"])
+        out = []
+        for n in ("1", "2"):
+            monkeypatch.setenv("COSIM_THREADS", n)
+            s = cosim.run_trial(sc, 3)
+            out.append({k: v for k, v in s.items() if k != "timing"})
+        assert out[0] == out[1]
+        assert sum(a["fusions"] for a in out[0]["agents"]) > 100  # fusion (the parallel part) did run

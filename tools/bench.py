@@ -18,7 +18,8 @@ rtf_rrd                   {net: {config: x}}  as rtf with a Rerun recording (rrd
 rrd_mb_per_uav_min        {net: {config: MB}}  .rrd size (10^6 bytes) per UAV per simulated minute
 trials_per_min            {net: {config: {...}}}  2-worker sweep (cosim.study.executors.run_local), with start-up
 peak_rss_mb               {net: {config: MB}}  one trial in a fresh subprocess (RUSAGE_CHILDREN)
-scale                     {net: {config: {...}}}  rtf and per-component cost with 20/50 UAVs, 20 000 particles
+scale                     {net: {config: {...}}}  rtf and wall ms per simulated second per stage on grid30:
+                          A4/A20/A50/A100 at D20 hellinger and D100 hellinger_joint, A4 with 20 000 particles
 rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each comms.fusion rule (same seeds)
 rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig, eig + coordination (same seeds)
 los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one camera ray (ground to 40 m), one
@@ -66,6 +67,10 @@ TRIAL_NET = "aguascalientes_centro"
 TRIAL_CONFIGS = ("A2D100P3", "A4D100P3", "A6D100P5")
 SCALE_NET = "grid30"
 FUSION_NET = "aguascalientes_downtown"  # the downtown city: search area + margin
+#: scale rows on grid30: A{U}D{radius %}{rule}, and A4 with 20 000 particles
+SCALE_ROWS = tuple((f"A{u}D20Hel", f"A{u}D20P3", ["comms.fusion=hellinger"]) for u in (4, 20, 50, 100)) + tuple(
+    (f"A{u}D100HelJ", f"A{u}D100P3", ["comms.fusion=hellinger_joint"]) for u in (4, 20, 50, 100)) + (
+    ("A4D100Hel N20000", "A4D100P3", ["comms.fusion=hellinger", "filter.particles=20000"]),)
 CANYON_NET = "monaco"
 CANYON_TOML = ROOT / "scenarios" / "monaco_canyon.toml"
 CANYON_CONFIGS = {"plain": [], "occlusion": ["camera.occlusion=true"], "obstacle": ["comms.model=obstacle"],
@@ -703,23 +708,20 @@ def main(argv=None) -> int:
             res["scale"] = {SCALE_NET: {}}
             runner().run(scenario(SCALE_NET, "A2D100P3", 2.0), seed=99)
             base = None
-            for label, cfg, extra_over in (("A4 N4000", "A4D100P3", []), ("A20 N4000", "A20D100P3", []),
-                                           ("A50 N4000", "A50D100P3", []),
-                                           ("A4 N20000", "A4D100P3", ["filter.particles=20000"])):
+            for label, cfg, extra_over in SCALE_ROWS:
                 log(f"scale {label} on {SCALE_NET} (max {Ts:g} s) ...")
                 sc = scenario(SCALE_NET, cfg, Ts, extra_over)
                 r = run_trials(sc, [0])
                 share, per_tick, _ = stage_times(sc, [0])
                 extra["per_tick"][f"{SCALE_NET} {label}"] = per_tick
-                _, _, top = profile_trial(sc, [0])
                 ms = {g: share[g] * 1000.0 / r["rtf"] for g in GROUPS}  # wall ms per simulated second
-                row = {"rtf": r["rtf"], "edges": net.n_edges, "wall_ms_per_sim_s": ms, "time_share": share}
+                row = {"rtf": r["rtf"], "edges": net.n_edges, "uavs": sc.agents.count,
+                       "particles": sc.filter.particles, "wall_ms_per_sim_s": ms, "time_share": share}
                 if base is None:
                     base = ms
                 else:
-                    row["growth_vs_A4_N4000"] = {g: (ms[g] / base[g]) if base[g] > 0 else None for g in GROUPS}
+                    row["growth_vs_first"] = {g: (ms[g] / base[g]) if base[g] > 0 else None for g in GROUPS}
                 res["scale"][SCALE_NET][label] = row
-                extra["top"][f"{SCALE_NET} {label}"] = top
 
     if "rtf_fusion" in only:
         net = get_net(FUSION_NET)
@@ -832,7 +834,7 @@ def report(out: dict, extra: dict) -> None:
             rows.append(("peak_rss_mb", f"{net} {cfg}", fmt(v, " MB"), ""))
     for net, d in (out.get("scale") or {}).items():
         for label, row in (d or {}).items():
-            g = row.get("growth_vs_A4_N4000")
+            g = row.get("growth_vs_first")
             rows.append(("scale", f"{net} {label}", fmt(row["rtf"], "x"),
                          "ms/sim-s " + " ".join(f"{k} {fmt(x)}" for k, x in row["wall_ms_per_sim_s"].items())
                          + ("" if not g else "; growth " + " ".join(f"{k} {fmt(x)}x" for k, x in g.items()))))

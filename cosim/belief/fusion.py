@@ -102,8 +102,61 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
     if not delivered.flags.writeable:  # a read-only view (Messages) would compile a second kernel signature
         delivered = delivered.copy()
-    got = _fuse_inboxes(pmfs, sqrt_payload, delivered, bool(joint), out)
+    if joint:
+        return _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out)
+    got = _fold_sequential(pmfs, sqrt_payload, delivered, out)
     return out, got
+
+
+def _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out):
+    """The joint rule in O(U·E) where receivers share an inbox: receivers whose *closed* inbox (the senders
+    they heard, plus themselves) is the same set K — the whole team at full comms — share one sum
+    S_K = Σ_{j∈K} √q_j, and receiver i's is S_K − √q_i + √p_i (√q_i = 0 when i sent nothing). The same
+    pmf as summing its inbox one message at a time, up to floating-point rounding."""
+    U = pmfs.shape[0]
+    got = delivered.any(axis=0)
+    out[:] = pmfs
+    if not got.any():
+        return out, got
+    closed = delivered.copy()
+    np.fill_diagonal(closed, True)
+    groups: dict[bytes, list[int]] = {}
+    for i in np.flatnonzero(got):
+        groups.setdefault(closed[:, i].tobytes(), []).append(int(i))
+    for members in groups.values():
+        k = closed[:, members[0]]
+        S = sqrt_payload[k].sum(axis=0)
+        m = np.asarray(members)
+        a = S[None, :] - sqrt_payload[m] + np.sqrt(pmfs[m])
+        np.maximum(a, 0.0, out=a)  # (rounding can leave -0.0 where a bin is empty everywhere)
+        a *= a
+        tot = a.sum(axis=1, keepdims=True)
+        out[m] = np.divide(a, tot, out=np.zeros_like(a), where=tot > 0)
+    return out, got
+
+
+@numba.njit(cache=True, parallel=True)
+def _fold_sequential(pmfs, sqrt_payload, delivered, out):  # pragma: no cover
+    """The sequential rule (eq. 27 folded over each receiver's messages in sender-id order), receivers in
+    parallel threads: each writes only its own row, with the arithmetic of :func:`_fuse_inboxes` in the same
+    order, so the result is bit for bit that kernel's for any thread count."""
+    U, E = pmfs.shape
+    got = np.zeros(U, dtype=np.bool_)
+    for i in numba.prange(U):
+        for e in range(E):
+            out[i, e] = pmfs[i, e]
+        for j in range(U):
+            if not delivered[j, i]:
+                continue
+            got[i] = True
+            total = 0.0
+            for e in range(E):
+                a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
+                out[i, e] = a * a
+                total += out[i, e]
+            for e in range(E):
+                out[i, e] = out[i, e] / total if total > 0 else 0.0
+    return got
 
 
 def compile_kernels() -> None:

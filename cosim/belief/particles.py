@@ -361,21 +361,22 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     return moved
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _relocations(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
-    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``."""
-    for i in range(edge.shape[0]):
+    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``. Rows in parallel threads: a row
+    reads and writes only its own slices and draws nothing, so the result is the same for any thread count."""
+    for i in numba.prange(edge.shape[0]):
         moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _scale_rows(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
     """:func:`_scale_to_pmf` for every row with ``rows[i]``, writing its histogram into ``pmf[i]``
-    (which holds the row's histogram before, unless particles of the row moved)."""
-    empty = np.zeros(0)
-    for i in range(edge.shape[0]):
+    (which holds the row's histogram before, unless particles of the row moved). Rows in parallel threads
+    (each touches only its own row; no draws): the same result for any thread count."""
+    for i in numba.prange(edge.shape[0]):
         if rows[i]:
-            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else empty)
+            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
 
 
 @numba.njit(cache=True)

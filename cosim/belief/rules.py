@@ -171,11 +171,22 @@ def geometric_pool(own: np.ndarray, received: np.ndarray, delivered: np.ndarray,
     out = own.copy()
     if not got.any():
         return out
+    senders = delivered.any(axis=1)
     lo = np.log((1.0 - floor) * own + floor * prior)
-    lr = np.log((1.0 - floor) * np.asarray(received, dtype=np.float64) + floor * prior)
-    d = delivered.astype(np.float64)
-    acc = lo + d.T @ lr  # own log-pmf plus the received ones, per receiver
-    n = 1.0 + d.sum(axis=0)
+    lr = np.zeros_like(lo)
+    lr[senders] = np.log((1.0 - floor) * np.asarray(received, dtype=np.float64)[senders] + floor * prior)
+    n = 1.0 + delivered.sum(axis=0)
+    # receivers with the same closed inbox (senders heard, plus themselves; the whole team at full comms)
+    # share one sum of log-pmfs: O(U E) instead of a (U, U) x (U, E) product
+    closed = delivered.copy()
+    np.fill_diagonal(closed, True)
+    acc = np.empty_like(lo)
+    groups: dict[bytes, list[int]] = {}
+    for i in np.flatnonzero(got):
+        groups.setdefault(closed[:, i].tobytes(), []).append(int(i))
+    for members in groups.values():
+        m = np.asarray(members)
+        acc[m] = lr[closed[:, m[0]]].sum(axis=0)[None, :] - lr[m] + lo[m]
     a = acc[got] / n[got, None]
     a -= a.max(axis=1, keepdims=True)
     r = np.exp(a)

@@ -36,6 +36,7 @@ from cosim.agents.uav import UAVTeam
 from cosim.belief.particles import ParticleBank
 from cosim.belief.rules import CameraFrame, FusionContext, FusionRule, Messages, make_fusion_rule
 from cosim.common.errors import UserError
+from cosim.common.threads import set_threads
 from cosim.config.scenario import Scenario, load_scenario
 from cosim.engine.observers import Observer
 from cosim.engine.seeds import make_streams
@@ -275,6 +276,7 @@ class Simulation:
 
     def _setup(self) -> None:
         sc, net = self.scenario, self.net
+        set_threads()  # COSIM_THREADS, else every core (results do not depend on it)
         compile_kernels(net)
         self.traffic = traffic = self.runner.traffic_for(net, sc.sim.dt)
         U = self.U = sc.agents.count

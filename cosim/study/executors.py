@@ -40,6 +40,8 @@ def _close_runner() -> None:
 def _worker_init(parent_pid: int) -> None:
     """Initialiser of local worker processes: ignore Ctrl-C (the client handles it) and exit if orphaned."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not os.environ.get("COSIM_THREADS"):  # the workers fill the cores already: one thread each
+        os.environ["COSIM_THREADS"] = "1"
 
     def watch():
         while True:
