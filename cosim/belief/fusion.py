@@ -113,7 +113,6 @@ def _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out):
     they heard, plus themselves) is the same set K — the whole team at full comms — share one sum
     S_K = Σ_{j∈K} √q_j, and receiver i's is S_K − √q_i + √p_i (√q_i = 0 when i sent nothing). The same
     pmf as summing its inbox one message at a time, up to floating-point rounding."""
-    U = pmfs.shape[0]
     got = delivered.any(axis=0)
     out[:] = pmfs
     if not got.any():
