@@ -178,8 +178,10 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
     from cosim.belief.fusion import _fuse_inboxes, fuse_inboxes
     from cosim.belief.rules import geometric_pool
 
+    from cosim.belief.particles import PARALLEL_MIN_UAVS
+
     rng = np.random.default_rng(8)
-    U, E = 7, 40
+    U, E = PARALLEL_MIN_UAVS + 1, 40  # a team large enough for the grouped sums
     for density in (1.0, 0.5, 0.2, 0.0):
         p = rng.random((U, E)) ** 3
         p[:, rng.random(E) < 0.2] = 0.0  # bins empty for everyone
@@ -207,17 +209,17 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
 
 
 def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
-    """The row-parallel kernels (reweighting and relocation after fusion) draw nothing and touch only their
-    own row: a trial's summary does not depend on COSIM_THREADS."""
+    """The row-parallel kernels (the sequential fold, reweighting and relocation after fusion; teams of 8 and
+    more) draw nothing and touch only their own row: a trial's summary does not depend on COSIM_THREADS."""
     import cosim
 
     for rule in ("hellinger", "hellinger_joint"):
-        sc = cosim.load_scenario(None, ["agents.count=6", "comms.radius_frac=1.0", f"comms.fusion={rule}",
-                                        "sim.max_time_s=60"])
+        sc = cosim.load_scenario(None, ["agents.count=9", "comms.radius_frac=1.0", f"comms.fusion={rule}",
+                                        "sim.max_time_s=25"])
         out = []
         for n in ("1", "2"):
             monkeypatch.setenv("COSIM_THREADS", n)
             s = cosim.run_trial(sc, 3)
             out.append({k: v for k, v in s.items() if k != "timing"})
         assert out[0] == out[1]
-        assert sum(a["fusions"] for a in out[0]["agents"]) > 100  # fusion (the parallel part) did run
+        assert sum(a["fusions"] for a in out[0]["agents"]) > 50  # fusion (the parallel part) did run

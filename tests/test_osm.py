@@ -127,7 +127,7 @@ def test_fixture_city(city, _cache):
     assert _way_edges(ids, 102) and _way_edges(ids, 202)
     assert meta["counts"]["traffic_lights"] == 0 and "traffic_light" not in res.net_path.read_text()
     assert meta["source"]["kind"] == "file" and meta["crop_bbox"] is None
-    assert sorted(p.name for p in res.net_path.parent.iterdir()) == ["hand.meta.json", "hand.net.xml"]
+    assert sorted(p.name for p in res.net_path.parent.iterdir()) == ["hand.buildings.npz", "hand.meta.json", "hand.net.xml"]
     assert resolve_network("hand") == res.net_path
 
 
@@ -308,7 +308,7 @@ def test_bbox_download(server, tmp_path, capsys):
     assert rc == 0, captured.err
     assert "dl" in captured.out and "edges" in captured.out and "junctions" in captured.out
     assert "OpenStreetMap contributors" in captured.out
-    assert sorted(p.name for p in out.iterdir()) == ["dl.meta.json", "dl.net.xml"]
+    assert sorted(p.name for p in out.iterdir()) == ["dl.buildings.npz", "dl.meta.json", "dl.net.xml"]
     meta = json.loads((out / "dl.meta.json").read_text())
     assert meta["source"]["kind"] == "overpass" and meta["source"]["url"] == srv.url
     assert meta["crop_bbox"] == parse_bbox(FIXTURE_BBOX).as_list()

@@ -361,22 +361,47 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     return moved
 
 
-@numba.njit(cache=True, parallel=True)
+#: teams at least this large run the row-parallel kernels (smaller ones: the thread start-up costs more)
+PARALLEL_MIN_UAVS = 8
+
+
+@numba.njit(cache=True)
 def _relocations(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
-    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``. Rows in parallel threads: a row
-    reads and writes only its own slices and draws nothing, so the result is the same for any thread count."""
-    for i in numba.prange(edge.shape[0]):
+    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``."""
+    for i in range(edge.shape[0]):
         moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
 
 
 @numba.njit(cache=True, parallel=True)
+def _relocations_par(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
+    """:func:`_relocations` with rows in parallel threads: a row reads and writes only its own slices and
+    draws nothing, so the result is the same for any thread count."""
+    for i in numba.prange(edge.shape[0]):
+        moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
+
+
+@numba.njit(cache=True)
 def _scale_rows(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
     """:func:`_scale_to_pmf` for every row with ``rows[i]``, writing its histogram into ``pmf[i]``
-    (which holds the row's histogram before, unless particles of the row moved). Rows in parallel threads
-    (each touches only its own row; no draws): the same result for any thread count."""
+    (which holds the row's histogram before, unless particles of the row moved)."""
+    empty = np.zeros(0)
+    for i in range(edge.shape[0]):
+        if rows[i]:
+            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else empty)
+
+
+@numba.njit(cache=True, parallel=True)
+def _scale_rows_par(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
+    """:func:`_scale_rows` with rows in parallel threads (each touches only its own row; no draws): the same
+    result for any thread count."""
     for i in numba.prange(edge.shape[0]):
         if rows[i]:
             ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
+
+
+def parallel_rows(U: int) -> bool:
+    """Whether a team of ``U`` runs the row-parallel kernels: large enough, and more than one thread."""
+    return U >= PARALLEL_MIN_UAVS and numba.get_num_threads() > 1
 
 
 @numba.njit(cache=True)
@@ -708,7 +733,9 @@ class ParticleBank:
             self._victims = np.empty((U, N), dtype=np.int64)
             self._new_e = np.empty((U, N), dtype=self.edge.dtype)
         moved = np.zeros(U, dtype=np.int64)
-        _relocations(self.edge, self.w, pmf, fused, rows, self._victims, self._new_e, moved)
+        par = parallel_rows(U)
+        (_relocations_par if par else _relocations)(self.edge, self.w, pmf, fused, rows, self._victims, self._new_e,
+                                                    moved)
         for i in np.flatnonzero(moved):
             m = int(moved[i])
             victims, new_e = self._victims[i, :m], self._new_e[i, :m]
@@ -717,7 +744,7 @@ class ParticleBank:
             self.s[i, victims] = self.rng.random(m) * self.net.length[new_e]
             self.v[i, victims] = self.rng.random(m) * self.vmax
         ok = np.ones(U, dtype=np.bool_)
-        _scale_rows(self.edge, self.w, fused, pmf, rows, moved, ok)
+        (_scale_rows_par if par else _scale_rows)(self.edge, self.w, fused, pmf, rows, moved, ok)
         for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
             self.collapses[i] += 1
             self.uniform_prior(int(i))
