@@ -49,32 +49,46 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
+    """Receiver i's sequential fold: eq. 27 with each message it got, in sender-id order, into ``out[i]``;
+    True if it got any."""
+    U, E = pmfs.shape
+    for e in range(E):
+        out[i, e] = pmfs[i, e]
+    got = False
+    for j in range(U):
+        if not delivered[j, i]:
+            continue
+        got = True
+        total = 0.0
+        for e in range(E):
+            a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
+            out[i, e] = a * a
+            total += out[i, e]
+        for e in range(E):
+            out[i, e] = out[i, e] / total if total > 0 else 0.0
+    return got
+
+
+@numba.njit(cache=True)
 def _fuse_inboxes(pmfs, sqrt_payload, delivered, joint, out):  # pragma: no cover
     U, E = pmfs.shape
     got = np.zeros(U, dtype=np.bool_)
     acc = np.empty(E)
     for i in range(U):
+        if not joint:
+            got[i] = _fold_row(i, pmfs, sqrt_payload, delivered, out)
+            continue
         for e in range(E):
             out[i, e] = pmfs[i, e]
-        if joint:
-            for e in range(E):
-                acc[e] = math.sqrt(pmfs[i, e])
+            acc[e] = math.sqrt(pmfs[i, e])
         for j in range(U):
             if not delivered[j, i]:
                 continue
             got[i] = True
-            if joint:
-                for e in range(E):
-                    acc[e] += sqrt_payload[j, e]
-            else:
-                total = 0.0
-                for e in range(E):
-                    a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
-                    out[i, e] = a * a
-                    total += out[i, e]
-                for e in range(E):
-                    out[i, e] = out[i, e] / total if total > 0 else 0.0
-        if joint and got[i]:
+            for e in range(E):
+                acc[e] += sqrt_payload[j, e]
+        if got[i]:
             total = 0.0
             for e in range(E):
                 out[i, e] = acc[e] * acc[e]
@@ -141,25 +155,12 @@ def _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out):
 
 @numba.njit(cache=True, parallel=True)
 def _fold_sequential(pmfs, sqrt_payload, delivered, out):  # pragma: no cover
-    """The sequential rule (eq. 27 folded over each receiver's messages in sender-id order), receivers in
-    parallel threads: each writes only its own row, with the arithmetic of :func:`_fuse_inboxes` in the same
-    order, so the result is bit for bit that kernel's for any thread count."""
-    U, E = pmfs.shape
+    """The sequential rule with receivers in parallel threads: :func:`_fold_row` per receiver (each writes
+    only its own row), so the result is bit for bit :func:`_fuse_inboxes`'s for any thread count."""
+    U = pmfs.shape[0]
     got = np.zeros(U, dtype=np.bool_)
     for i in numba.prange(U):
-        for e in range(E):
-            out[i, e] = pmfs[i, e]
-        for j in range(U):
-            if not delivered[j, i]:
-                continue
-            got[i] = True
-            total = 0.0
-            for e in range(E):
-                a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
-                out[i, e] = a * a
-                total += out[i, e]
-            for e in range(E):
-                out[i, e] = out[i, e] / total if total > 0 else 0.0
+        got[i] = _fold_row(i, pmfs, sqrt_payload, delivered, out)
     return got
 
 
