@@ -168,9 +168,15 @@ def parallel_env(scenario: Scenario | str | None = None, **options) -> CosimPara
 
 
 class _BuiltinPolicy:
-    """The engine's own planner of each UAV, asked at the env's decision points."""
+    """The engine's own planner of each UAV, asked at the env's decision points. A subclass that names a
+    ``kind`` needs the scenario's ``planner.kind`` to be it."""
+
+    kind: str | None = None
 
     def __init__(self, env: CosimParallelEnv):
+        if self.kind is not None and env.scenario.planner.kind != self.kind:
+            raise ValueError(f"{type(self).__name__} needs planner.kind = {self.kind!r} in the env's scenario, got "
+                             f"{env.scenario.planner.kind!r}")
         self.env = env
 
     def __call__(self, observations=None) -> dict[str, int]:
@@ -187,35 +193,24 @@ class MIPolicy(_BuiltinPolicy):
     """The paper's planner for every UAV: the env then reproduces ``cosim run`` with ``planner.kind = "mi"``
     (the scenario's planner must be ``mi``)."""
 
-    def __init__(self, env: CosimParallelEnv):
-        if env.scenario.planner.kind != "mi":
-            raise ValueError(f"MIPolicy needs planner.kind = 'mi' in the env's scenario, got "
-                             f"{env.scenario.planner.kind!r}")
-        super().__init__(env)
-
-
-class PlannerPolicy(_BuiltinPolicy):
-    """The scenario's own planner (``planner.kind``: ``mi``, ``eig``, ``random`` or yours) for every UAV: the
-    env then reproduces ``cosim run`` with that scenario."""
+    kind = "mi"
 
 
 class EIGPolicy(_BuiltinPolicy):
     """The expected-information planner for every UAV (the scenario's planner must be ``eig``)."""
 
-    def __init__(self, env: CosimParallelEnv):
-        if env.scenario.planner.kind != "eig":
-            raise ValueError(f"EIGPolicy needs planner.kind = 'eig' in the env's scenario, got "
-                             f"{env.scenario.planner.kind!r}")
-        super().__init__(env)
+    kind = "eig"
 
 
 class RandomPolicy(_BuiltinPolicy):
     """The random-walk baseline for every UAV (the scenario's planner must be ``random``)."""
 
-    def __init__(self, env: CosimParallelEnv):
-        if env.scenario.planner.kind != "random":
-            raise ValueError(f"RandomPolicy needs planner.kind = 'random', got {env.scenario.planner.kind!r}")
-        super().__init__(env)
+    kind = "random"
+
+
+class PlannerPolicy(_BuiltinPolicy):
+    """The scenario's own planner (``planner.kind``: ``mi``, ``eig``, ``random`` or yours) for every UAV: the
+    env then reproduces ``cosim run`` with that scenario."""
 
 
 __all__ = ["CosimParallelEnv", "parallel_env", "MIPolicy", "EIGPolicy", "PlannerPolicy", "RandomPolicy"]
