@@ -71,6 +71,8 @@ FUSION_NET = "aguascalientes_downtown"  # the downtown city: search area + margi
 SCALE_ROWS = tuple((f"A{u}D20Hel", f"A{u}D20P3", ["comms.fusion=hellinger"]) for u in (4, 20, 50, 100)) + tuple(
     (f"A{u}D100HelJ", f"A{u}D100P3", ["comms.fusion=hellinger_joint"]) for u in (4, 20, 50, 100)) + (
     ("A4D100Hel N20000", "A4D100P3", ["comms.fusion=hellinger", "filter.particles=20000"]),)
+#: the same at the downtown city's E (412 edges), for the growth law in E
+SCALE_ROWS_DOWNTOWN = tuple((f"A{u}D100HelJ", f"A{u}D100P3", ["comms.fusion=hellinger_joint"]) for u in (4, 20, 50))
 CANYON_NET = "monaco"
 CANYON_TOML = ROOT / "scenarios" / "monaco_canyon.toml"
 CANYON_CONFIGS = {"plain": [], "occlusion": ["camera.occlusion=true"], "obstacle": ["comms.model=obstacle"],
@@ -700,20 +702,22 @@ def main(argv=None) -> int:
                 log(f"peak RSS {cfg} on {TRIAL_NET} ...")
                 res["peak_rss_mb"][TRIAL_NET][cfg] = bench_rss(TRIAL_NET, cfg, T)
     if "scale" in only:
-        net = get_net(SCALE_NET)
-        if net is None:
-            res["scale"] = {SCALE_NET: None}
-        else:
-            Ts = 10.0 if q else 30.0
-            res["scale"] = {SCALE_NET: {}}
-            runner().run(scenario(SCALE_NET, "A2D100P3", 2.0), seed=99)
+        res["scale"] = {}
+        Ts = 10.0 if q else 30.0
+        for net_name, rows_spec in ((SCALE_NET, SCALE_ROWS), (FUSION_NET, SCALE_ROWS_DOWNTOWN)):
+            net = get_net(net_name)
+            if net is None:
+                res["scale"][net_name] = None
+                continue
+            res["scale"][net_name] = {}
+            runner().run(scenario(net_name, "A2D100P3", 2.0), seed=99)
             base = None
-            for label, cfg, extra_over in SCALE_ROWS:
-                log(f"scale {label} on {SCALE_NET} (max {Ts:g} s) ...")
-                sc = scenario(SCALE_NET, cfg, Ts, extra_over)
+            for label, cfg, extra_over in rows_spec:
+                log(f"scale {label} on {net_name} (max {Ts:g} s) ...")
+                sc = scenario(net_name, cfg, Ts, extra_over)
                 r = run_trials(sc, [0])
                 share, per_tick, _ = stage_times(sc, [0])
-                extra["per_tick"][f"{SCALE_NET} {label}"] = per_tick
+                extra["per_tick"][f"{net_name} {label}"] = per_tick
                 ms = {g: share[g] * 1000.0 / r["rtf"] for g in GROUPS}  # wall ms per simulated second
                 row = {"rtf": r["rtf"], "edges": net.n_edges, "uavs": sc.agents.count,
                        "particles": sc.filter.particles, "wall_ms_per_sim_s": ms, "time_share": share}
@@ -721,7 +725,7 @@ def main(argv=None) -> int:
                     base = ms
                 else:
                     row["growth_vs_first"] = {g: (ms[g] / base[g]) if base[g] > 0 else None for g in GROUPS}
-                res["scale"][SCALE_NET][label] = row
+                res["scale"][net_name][label] = row
 
     if "rtf_fusion" in only:
         net = get_net(FUSION_NET)
