@@ -113,7 +113,7 @@ def test_spawn_without_a_display_is_a_clear_error(tmp_path):
     rrd = tmp_path / "live.rrd"
     proc = cosim("run", "--spawn", "--rrd", str(rrd), "--set", "sim.max_time_s=5", "--quiet", timeout=120)
     assert proc.returncode == 2
-    assert "cosim: error: --spawn: " in proc.stderr and "--rrd FILE" in proc.stderr
+    assert "cosim: error: --spawn: " in proc.stderr and "--serve-web" in proc.stderr and "--rrd FILE" in proc.stderr
     assert proc.stderr.count("\n") == 1, proc.stderr  # one line: no viewer's windowing errors before it
     assert list(tmp_path.iterdir()) == []  # no recording, no .part left behind
 

@@ -111,6 +111,13 @@ def test_view_errors_are_one_line_naming_the_input(tmp_path):
                          (["view"], "give a recording")):
         proc = subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and needle in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):  # the native viewer needs one
+        env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+        rec = tmp_path / "x.rrd"
+        rec.write_bytes(b"RRF2")
+        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "view", str(rec)], capture_output=True, text=True,
+                              timeout=60, env=env)
+        assert proc.returncode == 2 and "needs a display" in proc.stderr and "--web" in proc.stderr, proc.stderr
     bad = tmp_path / "notes.txt"
     bad.write_text("x")
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "view", str(bad), "--web"], capture_output=True,

@@ -145,15 +145,16 @@ def _map_zoom(size_m: float, lat_deg: float) -> float:
     return float(min(19.0, max(1.0, math.log2(metres_per_tile_z0 * (800 / 256) / (1.3 * size_m)))))
 
 
-SPAWN_HINT = "record with --rrd FILE and open it later with `rerun FILE`"
+SPAWN_HINT = ("use --serve-web (Rerun's web viewer on 127.0.0.1, for a browser here or over ssh), or record "
+              "with --rrd FILE and open it later with `cosim view FILE --web`")
 
 
-def check_display() -> None:
+def check_display(key: str = "--spawn", hint: str = SPAWN_HINT) -> None:
     """A live viewer needs a display: on Linux without ``DISPLAY`` or ``WAYLAND_DISPLAY`` say so in one
     line at once (the viewer itself would print its windowing errors and die after many seconds)."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError(f"a live viewer needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; {SPAWN_HINT}",
-                        key="--spawn")
+        raise UserError(f"a live viewer needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; {hint}",
+                        key=key)
 
 
 def _spawn_viewer(rec, *, connect: bool) -> None:

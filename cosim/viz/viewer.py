@@ -175,7 +175,8 @@ def view_native(path: str | os.PathLike, *, debug: bool = False) -> int:
     p = Path(path)
     if not p.is_file():
         raise UserError(f"no such recording: {p}", key="FILE")
-    check_display()
+    check_display("FILE", f"serve it to a browser instead: cosim view {p} --web (on 127.0.0.1; ssh -L the two "
+                          f"ports to look from another machine)")
     out = None if debug else subprocess.DEVNULL
     proc = subprocess.Popen(rerun_cli() + [str(p)], stdout=out, stderr=out, start_new_session=True)
     try:
