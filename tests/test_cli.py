@@ -190,10 +190,22 @@ def test_trace_file_and_cosim_plot(tmp_path, capsys):
         assert key in err and err.count("\n") == 1, err
 
 
-def test_warmup_compiles_the_kernels(capsys):
-    from cosim.planning.eig import _search
-
-    assert main(["warmup"]) == 0
-    out = capsys.readouterr()
-    assert "kernels ready" in out.out and "compiling kernels" in out.err
-    assert _search.signatures  # the eig planner's search kernel is compiled in this process
+def test_warmup_compiles_the_kernels(tmp_path):
+    """In a fresh process no kernel is compiled; after cosim warmup the loop's and the eig planner's are
+    (compiled, or loaded from numba's cache), and it says so."""
+    code = """
+import numba
+from cosim.belief import particles
+from cosim.planning import eig
+from cosim.world import buildings
+ks = [particles._frame, eig._search, eig._lookahead, buildings.sight_clear]
+assert not any(k.signatures for k in ks)
+from cosim.cli.main import main
+assert main(["warmup"]) == 0
+print([len(k.signatures) for k in ks])
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env=os.environ.copy(), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "compiling kernels" in proc.stderr and "kernels ready" in proc.stdout
+    assert all(n >= 1 for n in eval(proc.stdout.strip().splitlines()[-1]))

@@ -121,9 +121,10 @@ def _cmd_report(args) -> int:
 
 def _add_warmup(sub) -> None:
     p = sub.add_parser("warmup", help="compile the numerical kernels now (the first run does it otherwise)",
-                       description="Compile (numba) every kernel of the simulation loop and the eig planner on the "
-                                   "built-in lab grid, so that the first cosim run starts at once. Kernels are "
-                                   "cached beside the installed package; run this once after an install.")
+                       description="Compile (numba) every kernel of the simulation loop, the eig planner and the "
+                                   "line-of-sight tests on the built-in lab grid, so that the first cosim run starts "
+                                   "at once. Kernels are cached beside the installed package; run this once after an "
+                                   "install.")
     p.set_defaults(func=_cmd_warmup)
 
 
@@ -134,12 +135,14 @@ def _cmd_warmup(args) -> int:
     print("cosim warmup: compiling kernels (first run only, ~30 s) ...", file=sys.stderr, flush=True)
     from cosim.engine.simulation import compile_kernels
     from cosim.planning.eig import compile_kernels as compile_eig
+    from cosim.world.buildings import compile_kernels as compile_buildings
     from cosim.world.cache import resolve_network
     from cosim.world.network import load_network
 
     net = load_network(resolve_network("lab_grid"))
     compile_kernels(net)
     compile_eig(net)
+    compile_buildings()
     print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")
     return 0
 
