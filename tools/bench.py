@@ -279,6 +279,21 @@ def bench_plan(name: str, calls: int) -> dict | None:
     return out
 
 
+def rtf_rows(scenarios: dict, ref: str, warmup, seeds, repeats: int, what: str) -> dict:
+    """A4D100P3-style rows: rtf of each labelled scenario on the same seeds (median of ``repeats``), and each
+    one's ratio to the ``ref`` row as ``vs_<ref>``; ``warmup`` runs first (compilation, SUMO start)."""
+    runner().run(warmup, seed=99)
+    rows = {}
+    for label, sc in scenarios.items():
+        log(f"{what}: {label} ({len(seeds)} seeds, max {sc.sim.max_time_s:g} s) ...")
+        r = run_trials_median(sc, seeds, repeats=repeats)
+        rows[label] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
+    base = rows[ref]["rtf"]
+    for label in rows:
+        rows[label][f"vs_{ref}"] = rows[label]["rtf"] / base if base else None
+    return rows
+
+
 def bench_los(net, calls: int) -> dict:
     """Median µs of one camera ray, one pair's obstacle term and one footprint's visible road, on random
     positions over the network's buildings (monaco: the default 10 m height)."""
@@ -729,36 +744,16 @@ def main(argv=None) -> int:
 
     if "rtf_fusion" in only:
         net = get_net(FUSION_NET)
-        if net is None:
-            res["rtf_fusion"] = {FUSION_NET: None}
-        else:
-            res["rtf_fusion"] = {FUSION_NET: {}}
-            runner().run(scenario(FUSION_NET, "A2D100P3", 5.0), seed=99)
-            rows = res["rtf_fusion"][FUSION_NET]
-            for rule in FUSION_RULES:
-                log(f"rtf_fusion_{rule} A4D100P3 on {FUSION_NET} ({len(seeds)} seeds, max {T:g} s) ...")
-                r = run_trials_median(scenario(FUSION_NET, "A4D100P3", T, [f"comms.fusion={rule}"]), seeds,
-                                      repeats=1 if q else 3)
-                rows[rule] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
-            ref = rows["hellinger"]["rtf"]
-            for rule in FUSION_RULES:
-                rows[rule]["vs_hellinger"] = rows[rule]["rtf"] / ref if ref else None
+        res["rtf_fusion"] = {FUSION_NET: None if net is None else rtf_rows(
+            {rule: scenario(FUSION_NET, "A4D100P3", T, [f"comms.fusion={rule}"]) for rule in FUSION_RULES},
+            "hellinger", scenario(FUSION_NET, "A2D100P3", 5.0), seeds, 1 if q else 3, f"rtf_fusion on {FUSION_NET}")}
 
     if "rtf_planner" in only:
         net = get_net(FUSION_NET)
-        if net is None:
-            res["rtf_planner"] = {FUSION_NET: None}
-        else:
-            res["rtf_planner"] = {FUSION_NET: {}}
-            runner().run(scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.kind=eig"]), seed=99)
-            rows = res["rtf_planner"][FUSION_NET]
-            for label, over in PLANNER_CONFIGS.items():
-                log(f"rtf_planner {label} A4D100P3 on {FUSION_NET} ({len(seeds)} seeds, max {T:g} s) ...")
-                r = run_trials_median(scenario(FUSION_NET, "A4D100P3", T, over), seeds, repeats=1 if q else 3)
-                rows[label] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
-            ref = rows["mi"]["rtf"]
-            for label in PLANNER_CONFIGS:
-                rows[label]["vs_mi"] = rows[label]["rtf"] / ref if ref else None
+        res["rtf_planner"] = {FUSION_NET: None if net is None else rtf_rows(
+            {label: scenario(FUSION_NET, "A4D100P3", T, over) for label, over in PLANNER_CONFIGS.items()},
+            "mi", scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.kind=eig"]), seeds, 1 if q else 3,
+            f"rtf_planner on {FUSION_NET}")}
 
     if only & {"los_us", "rtf_canyon"}:
         net = get_net(CANYON_NET)
@@ -771,17 +766,11 @@ def main(argv=None) -> int:
             if "rtf_canyon" in only:
                 from cosim.config.scenario import load_scenario
 
-                res["rtf_canyon"] = {CANYON_NET: {}}
-                rows = res["rtf_canyon"][CANYON_NET]
-                runner().run(load_scenario(CANYON_TOML, ["sim.max_time_s=5", *CANYON_CONFIGS["both"]]), seed=99)
-                for label, over in CANYON_CONFIGS.items():
-                    log(f"rtf_canyon {label} A4D100P3 on {CANYON_NET} ({len(seeds)} seeds, max {T:g} s) ...")
-                    sc = load_scenario(CANYON_TOML, [f"sim.max_time_s={T}", *over])
-                    r = run_trials_median(sc, seeds, repeats=1 if q else 3)
-                    rows[label] = {"rtf": r["rtf"], "captured": r["captured"], "trials": r["trials"]}
-                ref = rows["plain"]["rtf"]
-                for label in CANYON_CONFIGS:
-                    rows[label]["vs_plain"] = rows[label]["rtf"] / ref if ref else None
+                res["rtf_canyon"] = {CANYON_NET: rtf_rows(
+                    {label: load_scenario(CANYON_TOML, [f"sim.max_time_s={T}", *over])
+                     for label, over in CANYON_CONFIGS.items()}, "plain",
+                    load_scenario(CANYON_TOML, ["sim.max_time_s=5", *CANYON_CONFIGS["both"]]), seeds, 1 if q else 3,
+                    f"rtf_canyon on {CANYON_NET}")}
 
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
