@@ -77,7 +77,9 @@ def _lookahead(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax, sigma, 
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
             _predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, length, cum_len, succ_ptr, succ, deg)
-        for m in range(M):  # the lookup table's point (RoadNetwork.positions), written out: a call costs 10x
+        # the lookup table's point (RoadNetwork.positions), written out as uav._fly and particles._observe_row
+        # write it: a call per point cost 10x (measured: ~50 ns against ~4 ns; docs/benchmarks.md)
+        for m in range(M):
             e = edge[0, m]
             f = s[0, m] * lut_inv_step[e]
             j = int(f)
@@ -197,6 +199,14 @@ def _sweep_chain(edges, s0, w, W, px, py, n_frames, first_off, frame_dt, speed, 
 
 # ------------------------------------------------------------------------------------ path search
 @numba.njit(cache=True)
+def _level(n, max_edges, M):  # pragma: no cover
+    """Arrays of one level of partial paths: junction, edges so far, distance, total weight, P(no detection),
+    score, κ count, the path, the sample weights."""
+    return (np.empty(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.ones(n),
+            np.zeros(n), np.zeros(n, dtype=np.int64), np.empty((n, max_edges), dtype=np.int64), np.empty((n, M)))
+
+
+@numba.njit(cache=True)
 def _search(start, node_out_ptr, node_out, to_node, length, kappa, max_edges, max_dist, beam, w0, W0, px, py,
             n_frames, first_off, frame_dt, speed, along, across, alpha, beta, vmax, mode, lut_ptr, lut_inv_step,
             lut_last, lut_x, lut_y, bbox, out_path, out_len, out_score, out_nk):  # pragma: no cover
@@ -207,26 +217,9 @@ def _search(start, node_out_ptr, node_out, to_node, length, kappa, max_edges, ma
     for v in range(node_out_ptr.shape[0] - 1):
         deg_max = max(deg_max, node_out_ptr[v + 1] - node_out_ptr[v])
     cap = beam * deg_max
-    # current level
-    c_node = np.empty(beam, dtype=np.int64)
-    c_len = np.zeros(beam, dtype=np.int64)
-    c_dist = np.zeros(beam)
-    c_W = np.zeros(beam)
-    c_pnd = np.ones(beam)
-    c_score = np.zeros(beam)
-    c_nk = np.zeros(beam, dtype=np.int64)
-    c_path = np.empty((beam, max_edges), dtype=np.int64)
-    c_w = np.empty((beam, M))
-    # next level
-    n_node = np.empty(cap, dtype=np.int64)
-    n_len = np.zeros(cap, dtype=np.int64)
-    n_dist = np.zeros(cap)
-    n_W = np.zeros(cap)
-    n_pnd = np.ones(cap)
-    n_score = np.zeros(cap)
-    n_nk = np.zeros(cap, dtype=np.int64)
-    n_path = np.empty((cap, max_edges), dtype=np.int64)
-    n_w = np.empty((cap, M))
+    # the current level (at most ``beam`` partial paths) and the next one (each of them extended)
+    c_node, c_len, c_dist, c_W, c_pnd, c_score, c_nk, c_path, c_w = _level(beam, max_edges, M)
+    n_node, n_len, n_dist, n_W, n_pnd, n_score, n_nk, n_path, n_w = _level(cap, max_edges, M)
     cand = np.empty(M, dtype=np.int64)
     c_node[0] = start
     c_W[0] = W0
