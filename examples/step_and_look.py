@@ -1,6 +1,6 @@
 """Step a trial and look at the UAVs' beliefs as it runs.
 
-    python examples/step_and_look.py [--seed 7] [--every 5]
+    python examples/step_and_look.py [--seed 4] [--every 5]
 
 Every ``--every`` simulated seconds it prints, per UAV, the belief mass on the edge the target is
 really on, the pmf's entropy and the UAV's most likely edge; the run ends with the summary line.
@@ -18,7 +18,7 @@ from cosim.engine import format_result
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--every", type=float, default=5.0, help="simulated seconds between prints")
     ap.add_argument("--max-time", type=float, default=60.0)
     args = ap.parse_args(argv)

@@ -6,6 +6,12 @@ import os
 
 import pytest
 
+# pytest-xdist already runs one worker per core: a worker's trials use one thread each, as sweep workers do
+# (with two workers of two threads on two cores, the idle threads' spinning slowed some tests 7x). Tests of
+# the thread count set it themselves (COSIM_THREADS, numba.set_num_threads).
+if os.environ.get("PYTEST_XDIST_WORKER") and not os.environ.get("COSIM_THREADS"):
+    os.environ["COSIM_THREADS"] = "1"
+
 
 @pytest.fixture(scope="session", autouse=True)
 def cosim_cache(tmp_path_factory):

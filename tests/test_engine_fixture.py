@@ -31,7 +31,7 @@ CASES: dict[str, tuple[str | None, list[str], int, int | None, bool]] = {
                             "agents.count=3"], 3, None, False),
     "lab_loss_path_P2": (None, ["sim.max_time_s=120", "comms.loss_prob=0.3", "comms.radius_frac=1.0",
                                 "planner.edge_target=path", "planner.horizon_edges=2"], 2, 50, False),
-    "grid6_A4": (None, ["sim.max_time_s=120", "network.name=grid6", "agents.count=4"], 5, None, False),
+    "grid6_A4": (None, ["sim.max_time_s=120", "network.name=grid6", "agents.count=4"], 4, None, False),
     "grid6_A4_bg_rrd": (None, ["sim.max_time_s=60", "network.name=grid6", "agents.count=4",
                                "traffic.background_vehicles=4", "comms.fusion=joint"], 7, None, True),
     # the paper's scenario on the stand-in it was pinned on (the scenario moved to the downtown city since)

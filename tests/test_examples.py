@@ -18,7 +18,7 @@ def run(*args, cwd=None):
 
 
 def test_step_and_look_prints_beliefs_as_the_trial_runs(tmp_path):
-    out = run(EX / "step_and_look.py", "--seed", "7", "--every", "5", cwd=tmp_path)
+    out = run(EX / "step_and_look.py", "--seed", "4", "--every", "5", cwd=tmp_path)
     lines = [ln for ln in out.splitlines() if ln.startswith("t = ")]
     assert len(lines) >= 5 and "mass on target's edge" in lines[0]
     assert out.splitlines()[-1].startswith("Captured")

@@ -149,26 +149,30 @@ def test_apply_pmf_matches_fused_pmf_including_empty_edges(lab_net):
 
 
 def test_refresh_recovers_an_impoverished_filter(lab_net):
-    """A filter that holds no particle near a (parked) target finds it again only thanks to refresh."""
+    """A filter that holds no particle near a (parked) target finds it again only thanks to refresh.
+
+    "Near" is the camera's footprint over the target: it covers the target's edge and the road of the
+    opposite direction (lab_grid's edges are 30 m), and the filter may settle on either."""
     e = 30
     target = lab_net.positions(np.array([e]), np.array([lab_net.length[e] / 2]))
     masses = {}
-    for refresh in (0.0, 0.002):
-        bank = make_bank(lab_net, U=1, N=4000, seed=3, refresh_prob=refresh, speed_noise_mps=0.0)
-        bank.edge[:] = 0  # everything on one far edge, parked
-        bank.s[:] = 1.0
-        bank.v[:] = 0.0
-        cam = Cameras(0.0247, 0.2304, (64, 50), np.random.default_rng(4))
-        for _ in range(400):
-            bank.predict(0.25)
+    for seed in (3, 4, 7):
+        for refresh in (0.0, 0.002):
+            bank = make_bank(lab_net, U=1, N=4000, seed=seed, refresh_prob=refresh, speed_noise_mps=0.0)
+            bank.edge[:] = 0  # everything on one far edge, parked
+            bank.s[:] = 1.0
             bank.v[:] = 0.0
-            inside = in_footprint(bank.positions(), target, np.array([0.0]), np.array([20.0]), (64, 50))
-            z = cam.observe(np.array([True]))
-            bank.update(cam.likelihood(z, inside))
-            bank.resample_if_needed()
-        masses[refresh] = bank.histogram()[0, e]
-    assert masses[0.0] == 0.0
-    assert masses[0.002] > 0.3
+            cam = Cameras(0.0247, 0.2304, (64, 50), np.random.default_rng(4))
+            for _ in range(400):
+                bank.predict(0.25)
+                bank.v[:] = 0.0
+                inside = in_footprint(bank.positions(), target, np.array([0.0]), np.array([20.0]), (64, 50))
+                z = cam.observe(np.array([True]))
+                bank.update(cam.likelihood(z, inside))
+                bank.resample_if_needed()
+            masses[seed, refresh] = bank.w[inside].sum()
+        assert masses[seed, 0.0] == 0.0
+        assert masses[seed, 0.002] > 0.9, masses
 
 
 def test_observe_equals_update_with_camera_likelihood(lab_net):

@@ -209,17 +209,23 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
 
 
 def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
-    """The row-parallel kernels (the sequential fold, reweighting and relocation after fusion; teams of 8 and
-    more) draw nothing and touch only their own row: a trial's summary does not depend on COSIM_THREADS."""
-    import cosim
+    """The row-parallel kernels (every team's camera frame, each row with its own generator; the sequential
+    fold, reweighting and relocation after fusion for teams of 8 and more) touch only their own row and draw
+    from no shared stream: a trial's summary does not depend on COSIM_THREADS."""
+    import numba
 
-    for rule in ("hellinger", "hellinger_joint"):
-        sc = cosim.load_scenario(None, ["agents.count=9", "comms.radius_frac=1.0", f"comms.fusion={rule}",
+    import cosim
+    from cosim.belief.particles import parallel_frames, parallel_rows
+
+    for count, rule in ((9, "hellinger"), (9, "hellinger_joint"), (3, "hellinger")):
+        sc = cosim.load_scenario(None, [f"agents.count={count}", "comms.radius_frac=1.0", f"comms.fusion={rule}",
                                         "sim.max_time_s=25"])
         out = []
         for n in ("1", "2"):
             monkeypatch.setenv("COSIM_THREADS", n)
             s = cosim.run_trial(sc, 3)
+            assert numba.get_num_threads() == int(n)
+            assert parallel_frames(count) == (n == "2") and parallel_rows(count) == (n == "2" and count >= 8)
             out.append({k: v for k, v in s.items() if k != "timing"})
         assert out[0] == out[1]
         assert sum(a["fusions"] for a in out[0]["agents"]) > 50  # fusion (the parallel part) did run

@@ -145,7 +145,7 @@ def test_the_filter_matters(runner):
     assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
     assert np.median(mi) < np.median(rnd)
     # the numbers docs/results.md quotes (exact for these seeds until a change of random streams)
-    assert (np.median(mi), np.median(rnd)) == (372.75, 517.375) and res.pvalue == pytest.approx(0.0078363, rel=1e-4)
+    assert (np.median(mi), np.median(rnd)) == (296.375, 517.375) and res.pvalue == pytest.approx(0.00050924, rel=1e-4), (np.median(mi), np.median(rnd), res.pvalue)
 
 
 def test_background_traffic_from_random_trips(runner):

@@ -20,9 +20,8 @@ Random numbers: it draws from its generator in exactly the order ParticleBank do
 * resampling: ``random()``.
 
 So a ParticleBank and reference filters started from the same state give the same particles and
-histograms: with one UAV, from two ``np.random.default_rng(seed)``; with U UAVs, from one shared
-stream when reference filter i makes its whole frame (``step``) before filter i + 1, which is the
-order in which ``ParticleBank.frame`` treats its rows.
+histograms when reference filter i draws from the same generator as the bank's row i (``rng[i]``:
+each row has its own stream, so the order in which the bank's threads treat the rows does not matter).
 
 Positions: the reference interpolates on the exact polylines; ``RoadNetwork.positions`` may use a
 lookup table that cuts polyline corners by less than its sample step / 2 (exact on straight parts).

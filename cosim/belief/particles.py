@@ -23,14 +23,17 @@ Edge histogram E_w(i, e) (eq. 6): the sum of the weights of the particles on eac
 
 Speed: the run loop calls :meth:`ParticleBank.frame`, one compiled (numba) pass per camera frame that
 predicts, corrects, resamples and histograms each UAV's row while it is in cache. The kernels draw
-from the filter's ``numpy.random.Generator`` itself (numba implements numpy's Generator methods on the
-same bit generator, number for number), so seeding stays numpy's and a junction uniform is drawn only
-for the particles that actually reach a junction in the frame.
+from the filters' ``numpy.random.Generator`` objects themselves (numba implements numpy's Generator
+methods on the same bit generator, number for number), so seeding stays numpy's and a junction uniform
+is drawn only for the particles that actually reach a junction in the frame. Each UAV's filter has its
+own generator, so the rows of a frame run in parallel threads with a result independent of the thread
+count (``COSIM_THREADS``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -399,6 +402,25 @@ def _scale_rows_par(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
             ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
 
 
+def _row_generators(rng, U: int) -> list[np.random.Generator]:
+    """The rows' generators: ``rng`` itself if it is a sequence of U generators, else ``rng.spawn(U)``."""
+    if isinstance(rng, np.random.Generator):
+        return list(rng.spawn(U))
+    gens = list(rng)
+    if len(gens) != U or not all(isinstance(g, np.random.Generator) for g in gens):
+        raise ValueError(f"rng: need one numpy Generator or a sequence of {U} (one per UAV), got {rng!r}")
+    return gens
+
+
+#: teams at least this large run the camera frame's rows in parallel threads
+PARALLEL_FRAME_MIN_UAVS = 2
+
+
+def parallel_frames(U: int) -> bool:
+    """Whether a team of ``U`` runs the camera frame's rows in parallel: more than one row and one thread."""
+    return U >= PARALLEL_FRAME_MIN_UAVS and numba.get_num_threads() > 1
+
+
 def parallel_rows(U: int) -> bool:
     """Whether a team of ``U`` runs the row-parallel kernels: large enough, and more than one thread."""
     return U >= PARALLEL_MIN_UAVS and numba.get_num_threads() > 1
@@ -416,56 +438,80 @@ def _sum_sq(w):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _predict(gen, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
+def _predict(gens, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
              deg):  # pragma: no cover
     for i in range(edge.shape[0]):
-        _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
-                     deg)
+        _predict_row(gens[i], i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr,
+                     succ, deg)
 
 
 @numba.njit(cache=True)
-def _frame(gen, edge, s, v, w, hist, resamples, collapses, who, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
-           length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
-           half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
-           cz):  # pragma: no cover
-    """One camera frame of every filter, row after row (see :meth:`ParticleBank.frame`); counts each
-    row's resampling and collapse into ``resamples`` and ``collapses``."""
-    U, N = edge.shape
-    idx = np.empty(N, dtype=np.int64)
-    e2 = np.empty(N, dtype=edge.dtype)
-    s2 = np.empty(N)
-    v2 = np.empty(N)
-    near = np.empty(bbox.shape[0], dtype=np.bool_)
-    for i in range(U):
-        _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
-                     deg)
-        done = False
-        if observe:
-            tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
-                               xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in[i],
-                               lk_out[i], sight_on, sh, sx0, sy0, sinv, hidden, cz[i])
-            if tot > 0.0 and np.isfinite(tot):
-                for e in range(hist.shape[1]):
-                    hist[i, e] = 0.0
-                sq = 0.0
-                for k in range(N):
-                    ww = w[i, k] / tot
-                    w[i, k] = ww
-                    sq += ww * ww
-                    hist[i, edge[i, k]] += ww
-                done = True
-                if 1.0 / sq < threshold * N:
-                    _systematic_row(i, gen.random(), w, edge, s, v, idx, e2, s2, v2)
-                    resamples[i] += 1
-                    done = False
-            else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
-                _prior_row(gen, i, edge, s, v, w, vmax, prior_cum, prior_len)
-                collapses[i] += 1
-        if not done:
+def _frame_row(gen, i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
+               length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy,
+               yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
+               cz):  # pragma: no cover
+    """One camera frame of row i, drawing only from ``gen`` (the row's generator) and touching only row
+    i's slices: predict, correct, resample when due, histogram (see :meth:`ParticleBank.frame`)."""
+    N = edge.shape[1]
+    who = np.empty(N, dtype=np.int64)
+    _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ, deg)
+    done = False
+    if observe:
+        near = np.empty(bbox.shape[0], dtype=np.bool_)
+        tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
+                           xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in[i],
+                           lk_out[i], sight_on, sh, sx0, sy0, sinv, hidden, cz[i])
+        if tot > 0.0 and np.isfinite(tot):
             for e in range(hist.shape[1]):
                 hist[i, e] = 0.0
+            sq = 0.0
             for k in range(N):
-                hist[i, edge[i, k]] += w[i, k]
+                ww = w[i, k] / tot
+                w[i, k] = ww
+                sq += ww * ww
+                hist[i, edge[i, k]] += ww
+            done = True
+            if 1.0 / sq < threshold * N:
+                _systematic_row(i, gen.random(), w, edge, s, v, who, np.empty(N, dtype=edge.dtype), np.empty(N),
+                                np.empty(N))
+                resamples[i] += 1
+                done = False
+        else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
+            _prior_row(gen, i, edge, s, v, w, vmax, prior_cum, prior_len)
+            collapses[i] += 1
+    if not done:
+        for e in range(hist.shape[1]):
+            hist[i, e] = 0.0
+        for k in range(N):
+            hist[i, edge[i, k]] += w[i, k]
+
+
+@numba.njit(cache=True)
+def _frame(gens, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold, length,
+           cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
+           half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
+           cz):  # pragma: no cover
+    """One camera frame of every filter, row after row (:func:`_frame_row` with row i's generator)."""
+    for i in range(edge.shape[0]):
+        _frame_row(gens[i], i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p,
+                   threshold, length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last,
+                   lut_x, lut_y, xy, yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh,
+                   sx0, sy0, sinv, hidden, cz)
+
+
+@numba.njit(cache=True, parallel=True)
+def _frame_par(gens, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
+               length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy,
+               yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
+               cz):  # pragma: no cover
+    """:func:`_frame` with rows in parallel threads: row i draws only from its own generator and writes only
+    its own slices, so the result is the same for any thread count and any order of the rows."""
+    for q in numba.prange(edge.shape[0]):
+        i = np.int64(q)
+        _frame_row(gens[i], i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p,
+                   threshold, length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last,
+                   lut_x, lut_y, xy, yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh,
+                   sx0, sy0, sinv, hidden, cz)
 
 
 class ParticleBank:
@@ -478,12 +524,14 @@ class ParticleBank:
     max_speed_mps : the target's maximum speed (known to the filters).
     speed_noise_mps : σ of the speed random walk, m/s per sqrt(s).
     refresh_prob : per-particle, per-frame probability of re-appearing uniformly on the network.
-    rng : the filters' generator.
+    rng : the filters' random streams: a sequence of U generators (row i draws only from ``rng[i]``), or
+        one generator, whose ``spawn(U)`` children are then the rows' streams. Because each row has its own
+        stream, the rows can run in parallel threads and a result never depends on the thread count.
     """
 
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator | Sequence[np.random.Generator]):
         self.net = net
         self.U = int(n_uavs)
         self.N = int(n_particles)
@@ -491,7 +539,8 @@ class ParticleBank:
         self.sigma = float(speed_noise_mps)
         self.refresh_prob = float(refresh_prob)
         self.resample_threshold = float(resample_threshold)
-        self.rng = rng
+        self.rngs = _row_generators(rng, self.U)
+        self._gens = numba.typed.List(self.rngs)  # what the kernels take (cheaper to pass than a Generator)
         self._cum_len = np.cumsum(net.length)
         # the prior (and a collapsed filter's restart) covers the search area; refresh the whole network
         self._prior_len = np.ascontiguousarray(net.area_length, dtype=np.float64)
@@ -527,9 +576,10 @@ class ParticleBank:
         return _per_uav(z, n) if np.ndim(z) == 0 else np.ascontiguousarray(z, dtype=np.float64).reshape(n)
 
     # ---------------------------------------------------------------- prior
-    def _uniform_positions(self, shape) -> tuple[np.ndarray, np.ndarray]:
-        """Points drawn uniformly over the search area's roads (the whole network's without one): (edge, s)."""
-        g = self.rng.random(shape) * self._prior_cum[-1]
+    def _uniform_positions(self, gen: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` points drawn from ``gen`` uniformly over the search area's roads (the whole network's without
+        one): (edge, s)."""
+        g = gen.random(n) * self._prior_cum[-1]
         e = np.searchsorted(self._prior_cum, g, side="right")
         e = np.minimum(e, self.net.n_edges - 1)
         start = self._prior_cum[e] - self._prior_len[e]
@@ -539,19 +589,17 @@ class ParticleBank:
     def uniform_prior(self, uav: int | None = None) -> None:
         """Reset UAV ``uav`` (or all) to the uniform prior over the search area's length
         (:attr:`~cosim.world.network.RoadNetwork.in_area`: the whole network without a search area)."""
-        rows = slice(None) if uav is None else slice(uav, uav + 1)
-        shape = self.edge[rows].shape
-        e, s = self._uniform_positions(shape)
-        self.edge[rows] = e
-        self.s[rows] = s
-        self.v[rows] = self.rng.random(shape) * self.vmax
-        self.w[rows] = 1.0 / self.N
+        for i in range(self.U) if uav is None else (int(uav),):
+            gen = self.rngs[i]  # ``random(N)`` positions, then ``random(N)`` speeds (as a collapsed frame does)
+            self.edge[i], self.s[i] = self._uniform_positions(gen, self.N)
+            self.v[i] = gen.random(self.N) * self.vmax
+            self.w[i] = 1.0 / self.N
 
     # -------------------------------------------------------------- predict
     def predict(self, dt: float) -> None:
         """Propagate every particle ``dt`` seconds with the road-graph motion model.
 
-        Random numbers, row after row (UAV 0 first), each row in this order:
+        Random numbers: row i draws from its own generator ``rngs[i]``, in this order:
         ``standard_normal(N)`` for the speeds (if σ > 0); one ``random()`` for each particle that
         passed its edge's end, in particle order (when a particle crosses several junctions in one
         frame the fractional remainder ``u·deg − j`` serves as the next uniform, which is again
@@ -560,7 +608,7 @@ class ParticleBank:
         the draw that passes the row's end is the last), ``random()`` for each one's position, then
         ``random()`` for each one's speed.
         """
-        _predict(self.rng, self.edge, self.s, self.v, self._who, float(dt), self.vmax, self._sigma_sqrt(dt),
+        _predict(self._gens, self.edge, self.s, self.v, self._who, float(dt), self.vmax, self._sigma_sqrt(dt),
                  self.refresh_prob, self.net.length, self._cum_len, self._succ_ptr, self._succ, self._deg)
 
     def _sigma_sqrt(self, dt: float) -> float:
@@ -578,7 +626,8 @@ class ParticleBank:
         :meth:`observe` (with its collapse recovery) and systematic resampling when due (one
         ``random()`` for the row), then the row's edge histogram (eq. 6). For one UAV it equals
         ``predict``, ``observe``, ``resample_if_needed`` and ``histogram`` called in turn, draw for
-        draw; with several UAVs each row draws everything it needs before the next row starts.
+        draw; with several UAVs, too, since each row draws only from its own generator. With more than one
+        thread (:func:`parallel_frames`) the rows run in parallel; the result is the same.
         Without ``likelihood`` (camera off) the filters only predict.
         """
         U = self.U
@@ -591,12 +640,15 @@ class ParticleBank:
             yaw = np.ascontiguousarray(yaw, dtype=np.float64)
             ha, hc = _per_uav(half_along, U), _per_uav(half_across, U)
             lk_in, lk_out = (_per_uav(x, U) for x in likelihood)
-        _frame(self.rng, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, self._who, float(dt),
-               self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
-               self._cum_len, self._succ_ptr, self._succ, self._deg, likelihood is not None, self.net.lut_bbox,
-               *self.net.lut, xy, yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len, *self._sight,
-               self._cz(uav_z, U))
+        (_frame_par if parallel_frames(U) else _frame)(*self._frame_args(hist, dt, likelihood is not None, xy, yaw, ha,
+                                                                         hc, lk_in, lk_out, uav_z))
         return hist
+
+    def _frame_args(self, hist, dt, observe, xy, yaw, ha, hc, lk_in, lk_out, uav_z) -> tuple:
+        return (self._gens, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, float(dt),
+                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
+                self._cum_len, self._succ_ptr, self._succ, self._deg, observe, self.net.lut_bbox, *self.net.lut, xy,
+                yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len, *self._sight, self._cz(uav_z, self.U))
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:
@@ -674,7 +726,8 @@ class ParticleBank:
         rows = np.nonzero(need)[0]
         if rows.size == 0:
             return need
-        _systematic(rows.astype(np.int64), self.rng.random(rows.size), self.w, self.edge, self.s, self.v)
+        u0 = np.array([self.rngs[i].random() for i in rows])
+        _systematic(rows.astype(np.int64), u0, self.w, self.edge, self.s, self.v)
         self.w[rows] = 1.0 / self.N
         self.resamples[rows] += 1
         return need
@@ -711,8 +764,9 @@ class ParticleBank:
             victims, new_e = victims[:moved], new_e[:moved]
             self.edge[i, victims] = new_e
             self.w[i, victims] = 1.0
-            self.s[i, victims] = self.rng.random(moved) * self.net.length[new_e]
-            self.v[i, victims] = self.rng.random(moved) * self.vmax
+            gen = self.rngs[i]
+            self.s[i, victims] = gen.random(moved) * self.net.length[new_e]
+            self.v[i, victims] = gen.random(moved) * self.vmax
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
         # (the histogram passed in is the row's when no particle moved)
         if not _scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
@@ -741,8 +795,9 @@ class ParticleBank:
             victims, new_e = self._victims[i, :m], self._new_e[i, :m]
             self.edge[i, victims] = new_e
             self.w[i, victims] = 1.0
-            self.s[i, victims] = self.rng.random(m) * self.net.length[new_e]
-            self.v[i, victims] = self.rng.random(m) * self.vmax
+            gen = self.rngs[i]
+            self.s[i, victims] = gen.random(m) * self.net.length[new_e]
+            self.v[i, victims] = gen.random(m) * self.vmax
         ok = np.ones(U, dtype=np.bool_)
         (_scale_rows_par if par else _scale_rows)(self.edge, self.w, fused, pmf, rows, moved, ok)
         for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
@@ -760,6 +815,9 @@ def compile_kernels(net: RoadNetwork) -> None:
     lk = (np.full(1, 0.9), np.full(1, 0.1))
     bank.frame(0.1, lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.frame(0.1)
+    for kernel in (_frame, _frame_par):  # both, whatever the thread count now
+        kernel(*bank._frame_args(np.empty((1, net.n_edges)), 0.1, True, np.zeros((1, 2)), np.zeros(1), one, one,
+                                 *lk, None))
     bank.predict(0.1)
     bank.observe(lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.observe_items(np.zeros(1, dtype=np.int64), lk, np.zeros((1, 2)), np.zeros(1), one, one)

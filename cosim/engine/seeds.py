@@ -2,7 +2,9 @@
 
 ``seed`` (the world: target start and turns, SUMO's ``--seed``, background traffic) and ``agent_seed``
 (cameras, filters, radio loss, planners) are each expanded into one generator per component, always
-in the same order, so adding a component at the end never shifts another's draws. Observers (the
+in the same order, so adding a component at the end never shifts another's draws. The filters and the
+planners have one generator per UAV (children of their component's seed), so UAVs can run in parallel
+threads without their draws depending on the order. Observers (the
 recorder, progress) draw nothing, so they cannot change a run.
 """
 
@@ -20,7 +22,7 @@ class Streams:
     target: np.random.Generator
     sumo_seed: int
     camera: np.random.Generator
-    filter: np.random.Generator
+    filters: list[np.random.Generator]  #: one per UAV's filter (so the filters' rows can run in parallel)
     radio: np.random.Generator
     planners: list[np.random.Generator]
     fusion: np.random.Generator  #: the fusion rule's own (the centralised team filter draws from it)
@@ -33,7 +35,7 @@ def make_streams(seed: int, agent_seed: int, n_uavs: int) -> Streams:
         target=np.random.default_rng(world[0]),
         sumo_seed=int(world[1].generate_state(1)[0] % (2**31 - 1)),
         camera=np.random.default_rng(agents[0]),
-        filter=np.random.default_rng(agents[1]),
+        filters=[np.random.default_rng(s) for s in agents[1].spawn(n_uavs)],
         radio=np.random.default_rng(agents[2]),
         planners=[np.random.default_rng(s) for s in agents[3].spawn(n_uavs)],
         fusion=np.random.default_rng(agents[4]),

@@ -313,7 +313,7 @@ class Simulation:
             f = sc.filter
             self.bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                                      speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
-                                     resample_threshold=f.resample_threshold, rng=st.filter)
+                                     resample_threshold=f.resample_threshold, rng=st.filters)
             self.pmf = self.bank.histogram()
         m = sc.comms
         self.radio = Radio(U, self.comm_radius, m.loss_prob, st.radio, model=m.model, grid=self.height_grid,
