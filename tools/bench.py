@@ -26,6 +26,9 @@ los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one 
                           UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
                           occlusion, obstacle radio, both (same seeds)
+threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, same}}}  A4D100P3 and A6D100P5 on one and
+                          on two threads (COSIM_THREADS), interleaved rounds on the same seeds; ratio = median of
+                          the rounds' rtf_2 / rtf_1; same = the trials' simulated times and captures agree
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -60,7 +63,7 @@ from reference_filter import ReferenceFilter  # noqa: E402
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
         "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "los_us",
-        "rtf_canyon")
+        "rtf_canyon", "threads")
 GROUPS = ("sumo", "filters", "fusion", "planning", "other")
 MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
 TRIAL_NET = "aguascalientes_centro"
@@ -459,6 +462,35 @@ def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
 
 
 # ============================================================ 7. sweep
+def bench_threads(T: float, seeds, rounds: int) -> dict:
+    """rtf on one thread and on two (``COSIM_THREADS``), interleaved by round, for A4D100P3 and A6D100P5."""
+    old = os.environ.get("COSIM_THREADS")
+    out = {}
+    try:
+        for cfg in ("A4D100P3", "A6D100P5"):
+            sc = scenario(TRIAL_NET, cfg, T)
+            runner().run(scenario(TRIAL_NET, cfg, 5.0), seed=99)  # warm
+            r1, r2, same = [], [], True
+            for k in range(rounds):
+                log(f"threads {cfg} on {TRIAL_NET}, round {k + 1}/{rounds} ...")
+                runs = {}
+                for n in ("1", "2"):
+                    os.environ["COSIM_THREADS"] = n
+                    runs[n] = run_trials(sc, seeds)
+                r1.append(runs["1"]["rtf"])
+                r2.append(runs["2"]["rtf"])
+                same &= (runs["1"]["sim_s"], runs["1"]["captured"]) == (runs["2"]["sim_s"], runs["2"]["captured"])
+            ratios = [b / a for a, b in zip(r1, r2)]
+            out[cfg] = {"rtf_1": statistics.median(r1), "rtf_2": statistics.median(r2),
+                        "ratio": statistics.median(ratios), "ratios": ratios, "same": same}
+    finally:
+        if old is None:
+            os.environ.pop("COSIM_THREADS", None)
+        else:
+            os.environ["COSIM_THREADS"] = old
+    return out
+
+
 def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
     tasks = [{"config": sc.name, "trial": k, "master_seed": 0, "world_seed": k, "agent_seed": 1000 + k,
               "scenario": sc, "trial_timeout_s": None} for k in range(trials)]
@@ -772,6 +804,10 @@ def main(argv=None) -> int:
                     load_scenario(CANYON_TOML, ["sim.max_time_s=5", *CANYON_CONFIGS["both"]]), seeds, 1 if q else 3,
                     f"rtf_canyon on {CANYON_NET}")}
 
+    if "threads" in only:
+        net = get_net(TRIAL_NET)
+        res["threads"] = {TRIAL_NET: None if net is None else bench_threads(T, seeds, rounds=1 if q else 4)}
+
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     log(f"total bench time {time.perf_counter() - t_all:.0f} s")
@@ -851,6 +887,11 @@ def report(out: dict, extra: dict) -> None:
             rows.append((f"rtf_canyon_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x plain" + (f" (target >= 100x: {'met' if row['rtf'] >= 100 else 'NOT met'})"
                                                    if label == "both" else "")))
+    for net, d in (out.get("threads") or {}).items():
+        for cfg, row in (d or {}).items():
+            rows.append(("threads", f"{net} {cfg}", f"{fmt(row['rtf_1'], 'x')} -> {fmt(row['rtf_2'], 'x')}",
+                         f"2 vs 1 thread {fmt(row['ratio'])}x (rounds {', '.join(fmt(x) for x in row['ratios'])}; "
+                         f"target >= 1.5: {'met' if row['ratio'] >= 1.5 else 'NOT met'}); same trials: {row['same']}"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:
