@@ -255,3 +255,17 @@ def test_apply_pmfs_equals_apply_pmf_row_by_row(lab_net):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(out, a.histogram())
     np.testing.assert_allclose(out[[0, 2]], fused[[0, 2]], atol=1e-12)
+
+
+def test_kth_smallest_equals_numpy_partition():
+    """The relocation's threshold (the heap for small k, np.partition otherwise) is np.partition's value,
+    with ties, infinities (the protected first particle of each edge) and every k."""
+    from cosim.belief.particles import _kth_smallest
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 300, 4000):
+        x = np.round(rng.random(n) * 20) / 20  # many ties
+        x[rng.random(n) < 0.3] = np.inf
+        for k in sorted({0, 1, n // 3, n - 1, min(63, n - 1), min(64, n - 1)}):
+            if k < n:
+                assert _kth_smallest(x, k) == np.partition(x, k)[k], (n, k)

@@ -288,6 +288,43 @@ def _scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _kth_smallest(x, k):  # pragma: no cover
+    """The k-th smallest value of ``x`` (0-based; ``np.partition(x, k)[k]``). For small k one pass with a
+    bounded max-heap of the k + 1 smallest values seen (most values are rejected by one comparison), else
+    ``np.partition``."""
+    if k >= 64:
+        return np.partition(x, k)[k]
+    m = k + 1
+    heap = np.empty(m)
+    n = 0
+    for v in x:
+        if n < m:  # push, sift up
+            c = n
+            heap[c] = v
+            n += 1
+            while c > 0:
+                p = (c - 1) // 2
+                if heap[p] >= heap[c]:
+                    break
+                heap[p], heap[c] = heap[c], heap[p]
+                c = p
+        elif v < heap[0]:  # replace the largest, sift down
+            heap[0] = v
+            c = 0
+            while True:
+                b, left = c, 2 * c + 1
+                if left < m and heap[left] > heap[b]:
+                    b = left
+                if left + 1 < m and heap[left + 1] > heap[b]:
+                    b = left + 1
+                if b == c:
+                    break
+                heap[b], heap[c] = heap[c], heap[b]
+                c = b
+    return heap[0]
+
+
+@numba.njit(cache=True)
 def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which edges.
 
@@ -342,7 +379,7 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
                     n_free += 1
             moved = min(moved, n_free)
         if moved:
-            thr = np.partition(post, moved - 1)[moved - 1]
+            thr = _kth_smallest(post, moved - 1)
             n_below = 0
             for k in range(N):
                 if post[k] < thr:
@@ -369,18 +406,38 @@ PARALLEL_MIN_UAVS = 8
 
 
 @numba.njit(cache=True)
-def _relocations(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
-    """:func:`_relocation` for every row with ``rows[i]``; fills ``moved``."""
+def _relocate_row(gen, i, edge, s, v, w, pmf, fused, victims, new_e, length, vmax):  # pragma: no cover
+    """:func:`_relocation` for row i, then the moves themselves: each victim goes to its new edge with weight
+    1, then ``random()`` per victim for its place along the edge, then ``random()`` per victim for its speed
+    (the draws of ``gen.random(m) * length``, ``gen.random(m) * vmax``). Returns the number moved."""
+    m = _relocation(i, edge, w, pmf, fused, victims, new_e)
+    for r in range(m):
+        edge[i, victims[r]] = new_e[r]
+        w[i, victims[r]] = 1.0
+    for r in range(m):
+        s[i, victims[r]] = gen.random() * length[new_e[r]]
+    for r in range(m):
+        v[i, victims[r]] = gen.random() * vmax
+    return m
+
+
+@numba.njit(cache=True)
+def _relocations(gens, edge, s, v, w, pmf, fused, rows, victims, new_e, moved, length, vmax):  # pragma: no cover
+    """:func:`_relocate_row` for every row with ``rows[i]`` (row i draws from ``gens[i]``); fills ``moved``."""
     for i in range(edge.shape[0]):
-        moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
+        moved[i] = _relocate_row(gens[i], i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length,
+                                 vmax) if rows[i] else 0
 
 
 @numba.njit(cache=True, parallel=True)
-def _relocations_par(edge, w, pmf, fused, rows, victims, new_e, moved):  # pragma: no cover
+def _relocations_par(gens, edge, s, v, w, pmf, fused, rows, victims, new_e, moved, length,
+                     vmax):  # pragma: no cover
     """:func:`_relocations` with rows in parallel threads: a row reads and writes only its own slices and
-    draws nothing, so the result is the same for any thread count."""
-    for i in numba.prange(edge.shape[0]):
-        moved[i] = _relocation(i, edge, w, pmf[i], fused[i], victims[i], new_e[i]) if rows[i] else 0
+    draws only from its own generator, so the result is the same for any thread count."""
+    for q in numba.prange(edge.shape[0]):
+        i = np.int64(q)
+        moved[i] = _relocate_row(gens[i], i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length,
+                                 vmax) if rows[i] else 0
 
 
 @numba.njit(cache=True)
@@ -788,16 +845,8 @@ class ParticleBank:
             self._new_e = np.empty((U, N), dtype=self.edge.dtype)
         moved = np.zeros(U, dtype=np.int64)
         par = parallel_rows(U)
-        (_relocations_par if par else _relocations)(self.edge, self.w, pmf, fused, rows, self._victims, self._new_e,
-                                                    moved)
-        for i in np.flatnonzero(moved):
-            m = int(moved[i])
-            victims, new_e = self._victims[i, :m], self._new_e[i, :m]
-            self.edge[i, victims] = new_e
-            self.w[i, victims] = 1.0
-            gen = self.rngs[i]
-            self.s[i, victims] = gen.random(m) * self.net.length[new_e]
-            self.v[i, victims] = gen.random(m) * self.vmax
+        (_relocations_par if par else _relocations)(self._gens, self.edge, self.s, self.v, self.w, pmf, fused, rows,
+                                                    self._victims, self._new_e, moved, self.net.length, self.vmax)
         ok = np.ones(U, dtype=np.bool_)
         (_scale_rows_par if par else _scale_rows)(self.edge, self.w, fused, pmf, rows, moved, ok)
         for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
