@@ -137,8 +137,8 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     """The paper's claim on the stand-in city: two UAVs with the MI planner and full-radius fusion
     (A2D100P3 of sweeps/paper_fig7.toml) acquire the target significantly faster than the random
     search of the same team (A2Rand): the first 60 of the study's trials (master seed 2017, common world
-    seeds), paired by trial, one-tailed Wilcoxon signed-rank at 5 % (p = 0.0009 since the filters have
-    one stream per UAV; 0.002 before; all 120 pairs: docs/results.md). 25 of the 120 pairs are
+    seeds), paired by trial, one-tailed Wilcoxon signed-rank at 5 % (p = 0.0006 since the filters have
+    one stream per UAV and the fold runs in square-root space; 0.002 before; all 120 pairs: docs/results.md). 25 of the 120 pairs are
     ties: on this map 19 of the 28 junctions have one out-edge, so both teams often fly the same path."""
     import numpy as np
     from scipy import stats
@@ -163,4 +163,4 @@ def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
     p = stats.wilcoxon(d[d != 0], alternative="greater").pvalue
     assert p < 0.05, (np.median(mi), np.median(rnd), p)
     # the numbers the docstring states (same seeds, same summary: they are exact until a change of streams)
-    assert (np.median(mi), np.median(rnd)) == (56.25, 135.125) and p == pytest.approx(0.00087844, rel=1e-4), (np.median(mi), np.median(rnd), p)
+    assert (np.median(mi), np.median(rnd)) == (56.25, 135.125) and p == pytest.approx(0.00062330, rel=1e-4), (np.median(mi), np.median(rnd), p)

@@ -51,22 +51,51 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True)
 def _fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
     """Receiver i's sequential fold: eq. 27 with each message it got, in sender-id order, into ``out[i]``;
-    True if it got any."""
+    True if it got any.
+
+    Folded in square-root space: with s = √r, eq. 27 is s ← (s + √q) / √Z, Z = Σ_e (s_e + √q_e)², so a
+    message costs one pass of additions and products (no square root or division per bin), and r = s² at
+    the end. Z is summed as four partial sums in a fixed order (bins e mod 4, then (z0 + z1) + (z2 + z3)),
+    without fast-math: the same result on every machine. Mathematically the fold of eq. 27 message by
+    message; numerically it differs from squaring and normalising after each message by ~1e-15 relative.
+    """
     U, E = pmfs.shape
+    row = out[i]
     for e in range(E):
-        out[i, e] = pmfs[i, e]
+        row[e] = math.sqrt(pmfs[i, e])
     got = False
     for j in range(U):
         if not delivered[j, i]:
             continue
         got = True
-        total = 0.0
+        q = sqrt_payload[j]
+        z0 = z1 = z2 = z3 = 0.0
+        e = 0
+        while e + 4 <= E:
+            a0 = row[e] + q[e]
+            a1 = row[e + 1] + q[e + 1]
+            a2 = row[e + 2] + q[e + 2]
+            a3 = row[e + 3] + q[e + 3]
+            row[e] = a0
+            row[e + 1] = a1
+            row[e + 2] = a2
+            row[e + 3] = a3
+            z0 += a0 * a0
+            z1 += a1 * a1
+            z2 += a2 * a2
+            z3 += a3 * a3
+            e += 4
+        while e < E:
+            a0 = row[e] + q[e]
+            row[e] = a0
+            z0 += a0 * a0
+            e += 1
+        z = (z0 + z1) + (z2 + z3)
+        f = 1.0 / math.sqrt(z) if z > 0 else 0.0
         for e in range(E):
-            a = math.sqrt(out[i, e]) + sqrt_payload[j, e]
-            out[i, e] = a * a
-            total += out[i, e]
-        for e in range(E):
-            out[i, e] = out[i, e] / total if total > 0 else 0.0
+            row[e] *= f
+    for e in range(E):
+        row[e] = row[e] * row[e] if got else pmfs[i, e]
     return got
 
 
