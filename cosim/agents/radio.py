@@ -58,10 +58,42 @@ def in_range(xy: np.ndarray, radius_m: float) -> np.ndarray:
     """Symmetric boolean matrix ``(U, U)``: pairs within ``radius_m`` (horizontal), diagonal False."""
     if radius_m <= 0:  # no radio: not even two UAVs at one point hear each other
         return np.zeros((len(xy), len(xy)), dtype=bool)
-    d = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-    m = d <= radius_m
-    np.fill_diagonal(m, False)
+    return _in_range(np.ascontiguousarray(xy, dtype=np.float64), float(radius_m))
+
+
+@numba.njit(cache=True)
+def _in_range(xy, r):  # pragma: no cover
+    U = xy.shape[0]
+    m = np.zeros((U, U), dtype=np.bool_)
+    for i in range(U):
+        for j in range(i + 1, U):
+            if math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]) <= r:  # C's hypot, as np.hypot
+                m[i, j] = True
+                m[j, i] = True
     return m
+
+
+@numba.njit(cache=True)
+def _account(reach, delivered, pmfs, counts, payload_bytes, header, sent, nbytes, received, lost):  # pragma: no cover
+    """One comms tick's accounting (see :meth:`Radio.deliver`); ``payload_bytes`` < 0: 8 per non-zero bin."""
+    U, E = pmfs.shape
+    for j in range(U):
+        fan = 0
+        for i in range(U):
+            if reach[j, i]:
+                fan += 1
+                if not delivered[j, i]:
+                    lost[j] += 1
+            if delivered[j, i]:
+                received[i] += 1
+        pb = payload_bytes[j]
+        if pb < 0:
+            pb = 0
+            for e in range(E):
+                if pmfs[j, e] > 0:
+                    pb += 8
+        sent[j] += fan * counts[j]
+        nbytes[j] += fan * (header + pb)
 
 
 @numba.njit(cache=True)
@@ -147,14 +179,16 @@ class Radio:
             delivered = reach & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
         if self.model == "obstacle":  # attempted: every receiver within the radius; lost: behind buildings too
             reach = disk
-        self.messages_lost += (reach & ~delivered).sum(axis=1)
-        fan_out = reach.sum(axis=1)
-        if payload_bytes is None:
-            payload_bytes = 8 * np.count_nonzero(pmfs > 0, axis=1)
-        self.messages_sent += fan_out if counts is None else fan_out * counts
-        self.bytes_sent += fan_out * (HEADER_BYTES + payload_bytes)
-        self.received += delivered.sum(axis=0)
+        _account(np.ascontiguousarray(reach), np.ascontiguousarray(delivered), np.ascontiguousarray(pmfs),
+                 self._per_sender(1 if counts is None else counts),
+                 self._per_sender(-1 if payload_bytes is None else payload_bytes),  # -1: 8 per non-zero bin
+                 HEADER_BYTES, self.messages_sent, self.bytes_sent, self.received, self.messages_lost)
         return delivered, payload
+
+    def _per_sender(self, x) -> np.ndarray:
+        out = np.empty(self.U, dtype=np.int64)  # a fresh C array: one kernel signature whatever the caller passed
+        out[:] = x
+        return out
 
     def exchange(self, xyz: np.ndarray, pmfs: np.ndarray) -> list[list[Message]]:
         """:meth:`deliver` as messages: per receiver, the messages it got, in sender order."""
@@ -166,3 +200,9 @@ class Radio:
             for i in np.flatnonzero(delivered[j]):
                 inbox[i].append(msg)
         return inbox
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the radio's kernels on a two-UAV tick."""
+    radio = Radio(2, 10.0, 0.0, np.random.default_rng(0))
+    radio.deliver(np.zeros((2, 3)), np.full((2, 2), 0.5))

@@ -115,12 +115,13 @@ def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | Non
 def compile_kernels(net: RoadNetwork) -> None:
     """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
     pays it as start-up, not loop time. Draws nothing from any trial's generators."""
-    from cosim.agents import camera, uav
+    from cosim.agents import camera, radio, uav
     from cosim.belief import fusion, particles
 
     particles.compile_kernels(net)
     uav.compile_kernels()
     camera.compile_kernels()
+    radio.compile_kernels()
     fusion.compile_kernels()
 
 
