@@ -330,8 +330,7 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
 
     Fills ``victims[:moved]`` and ``new_e[:moved]`` and returns ``moved``. Victims are the particles
     with the lowest weight after eq. 28, ties to the lower index, in index order; the first particle
-    of each occupied edge is never one of them. Draws nothing (numba's dispatch of a Generator
-    argument costs ~10 us, so the caller draws).
+    of each occupied edge is never one of them. Draws nothing: :func:`_relocate_row` moves them.
     """
     N = edge.shape[1]
     E = fused.shape[0]
@@ -814,16 +813,8 @@ class ParticleBank:
         own = np.ascontiguousarray(self.histogram_one(i) if own is None else own, dtype=np.float64)
         fused = np.ascontiguousarray(fused, dtype=np.float64)
         hist = np.empty(self.net.n_edges) if out is None else out
-        victims = self._who
-        new_e = np.empty(self.N, dtype=self.edge.dtype)
-        moved = _relocation(i, self.edge, self.w, own, fused, victims, new_e)
-        if moved:
-            victims, new_e = victims[:moved], new_e[:moved]
-            self.edge[i, victims] = new_e
-            self.w[i, victims] = 1.0
-            gen = self.rngs[i]
-            self.s[i, victims] = gen.random(moved) * self.net.length[new_e]
-            self.v[i, victims] = gen.random(moved) * self.vmax
+        moved = _relocate_row(self.rngs[i], int(i), self.edge, self.s, self.v, self.w, own, fused, self._who,
+                              np.empty(self.N, dtype=self.edge.dtype), self.net.length, self.vmax)
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
         # (the histogram passed in is the row's when no particle moved)
         if not _scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
@@ -831,7 +822,6 @@ class ParticleBank:
             self.uniform_prior(i)
             hist[:] = self.histogram_one(i)
         return moved
-
 
     def apply_pmfs(self, fused: np.ndarray, rows: np.ndarray, pmf: np.ndarray) -> np.ndarray:
         """:meth:`apply_pmf` for every UAV i with ``rows[i]``, in UAV order (the same draws), in two
