@@ -1,0 +1,70 @@
+"""One markdown table of a study: per configuration its captures, median and quartiles, and its paired
+comparison against a reference configuration (Hodges–Lehmann shift with its bootstrap 95 % interval,
+one-sided signed-rank p, H1: the row is faster), plus the mean paired difference of the times (censored
+trials at the limit) with a paired bootstrap 95 % interval. The tables of docs/results.md's eig section.
+
+    python tools/study_table.py out/eig_downtown.db --ref A4D100P3Hel \
+        --vs A4D100EigCMeas=A4D100P3Meas --vs A4D100EigMeas=A4D100P3Meas
+    python tools/study_table.py out/eig_downtown.db --ref A4D100P3Hel --only A4D100EigCHel A4D100EigHel
+
+Rows without a reference (the reference itself, A4Rand unless named with --vs) show no comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from cosim.report.stats import compare, load, pair_up
+
+
+def mean_diff(a, b, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    pr = pair_up(a, b)
+    d = pr.a - pr.b
+    if d.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    boot = np.array([d[rng.integers(0, d.size, d.size)].mean() for _ in range(B)])
+    lo, hi = np.quantile(boot, [0.025, 0.975])
+    return float(d.mean()), float(lo), float(hi)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("db")
+    ap.add_argument("--ref", required=True, help="the reference configuration")
+    ap.add_argument("--vs", action="append", default=[], metavar="CONFIG=REF", help="another reference for a row")
+    ap.add_argument("--only", nargs="*", help="these configurations, in this order (default: all)")
+    ap.add_argument("--title", default="config")
+    args = ap.parse_args(argv)
+    data = {c.name: c for c in load(args.db)}
+    refs = {}
+    for spec in args.vs:
+        name, _, ref = spec.partition("=")
+        refs[name] = ref
+    for name in [args.ref, *refs.values(), *refs]:
+        if name not in data:
+            sys.exit(f"{args.db}: no configuration {name!r} (have: {', '.join(data)})")
+    names = args.only or list(data)
+    print(f"| {args.title} | captured | median s | q25–q75 s | vs reference (HL, 95 %) | p (faster) | mean A − B [95 %] |")
+    print("|---|---|---|---|---|---|---|")
+    for name in names:
+        c = data[name]
+        q = np.quantile(c.times, [0.25, 0.5, 0.75])
+        ref = refs.get(name, None if name == args.ref or c.planner == "random" else args.ref)
+        cells = [name, str(int(c.captured.sum())), f"{q[1]:.1f}", f"{q[0]:.1f}–{q[2]:.1f}", "", "", ""]
+        if ref is not None:
+            r = compare(c, data[ref])
+            m, lo, hi = mean_diff(c, data[ref])
+            vs = "" if ref == args.ref else f" vs {ref}"
+            cells[4] = f"{r['hl_shift_s']:+.1f} [{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}]{vs}"
+            cells[5] = f"{r['p_a_faster']:.2g}"
+            cells[6] = f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+        print("| " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
