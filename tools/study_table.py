@@ -7,7 +7,11 @@ trials at the limit) with a paired bootstrap 95 % interval. The tables of docs/r
         --vs A4D100EigCMeas=A4D100P3Meas --vs A4D100EigMeas=A4D100P3Meas
     python tools/study_table.py out/eig_downtown.db --ref A4D100P3Hel --only A4D100EigCHel A4D100EigHel
 
+    python tools/study_table.py out/canyon_monaco.db --pairs OnDiskHel:OffDiskHel OnObsMeas:OnObsHel
+
 Rows without a reference (the reference itself, A4Rand unless named with --vs) show no comparison.
+``--pairs A:B ...`` prints instead, per pair, the share of identical pairs and the mean paired difference
+with its bootstrap interval (the means tables of the canyon section).
 """
 
 from __future__ import annotations
@@ -34,12 +38,28 @@ def mean_diff(a, b, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("db")
-    ap.add_argument("--ref", required=True, help="the reference configuration")
+    ap.add_argument("--ref", help="the reference configuration")
+    ap.add_argument("--pairs", nargs="*", metavar="A:B", help="mean paired differences of these pairs instead")
     ap.add_argument("--vs", action="append", default=[], metavar="CONFIG=REF", help="another reference for a row")
     ap.add_argument("--only", nargs="*", help="these configurations, in this order (default: all)")
     ap.add_argument("--title", default="config")
     args = ap.parse_args(argv)
     data = {c.name: c for c in load(args.db)}
+    if args.pairs:
+        print("| comparison | identical pairs | mean A − B |")
+        print("|---|---|---|")
+        for spec in args.pairs:
+            a, _, b = spec.partition(":")
+            for name in (a, b):
+                if name not in data:
+                    sys.exit(f"{args.db}: no configuration {name!r} (have: {', '.join(data)})")
+            pr = pair_up(data[a], data[b])
+            m, lo, hi = mean_diff(data[a], data[b])
+            print(f"| {a} − {b} | {np.mean(pr.a == pr.b):.0%} | {m:+.1f} s [{lo:+.1f}, {hi:+.1f}] "
+                  f"({pr.a.mean():.0f} vs {pr.b.mean():.0f} s) |")
+        return 0
+    if not args.ref:
+        ap.error("--ref is required (or --pairs)")
     refs = {}
     for spec in args.vs:
         name, _, ref = spec.partition("=")
