@@ -178,10 +178,10 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
     from cosim.belief.fusion import _fuse_inboxes, fuse_inboxes
     from cosim.belief.rules import geometric_pool
 
-    from cosim.belief.particles import PARALLEL_MIN_UAVS
+    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS
 
     rng = np.random.default_rng(8)
-    U, E = PARALLEL_MIN_UAVS + 1, 40  # a team large enough for the grouped sums
+    U, E = SHARED_SUMS_MIN_UAVS + 1, 40  # a team large enough for the grouped sums
     for density in (1.0, 0.5, 0.2, 0.0):
         p = rng.random((U, E)) ** 3
         p[:, rng.random(E) < 0.2] = 0.0  # bins empty for everyone
@@ -209,13 +209,14 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
 
 
 def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
-    """The row-parallel kernels (every team's camera frame, each row with its own generator; the sequential
-    fold, reweighting and relocation after fusion for teams of 8 and more) touch only their own row and draw
-    from no shared stream: a trial's summary does not depend on COSIM_THREADS."""
+    """The row-parallel kernels (the camera frame, each row with its own generator; the sequential fold,
+    reweighting and relocation after fusion, also drawing from the row's own generator) touch only their own
+    row: a trial's summary does not depend on COSIM_THREADS, for a 3-UAV team and for 9-UAV teams (which
+    also use the shared sums of hellinger_joint)."""
     import numba
 
     import cosim
-    from cosim.belief.particles import parallel_frames, parallel_rows
+    from cosim.belief.particles import parallel_rows
 
     for count, rule in ((9, "hellinger"), (9, "hellinger_joint"), (3, "hellinger")):
         sc = cosim.load_scenario(None, [f"agents.count={count}", "comms.radius_frac=1.0", f"comms.fusion={rule}",
@@ -225,7 +226,7 @@ def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
             monkeypatch.setenv("COSIM_THREADS", n)
             s = cosim.run_trial(sc, 3)
             assert numba.get_num_threads() == int(n)
-            assert parallel_frames(count) == (n == "2") and parallel_rows(count) == (n == "2" and count >= 8)
+            assert parallel_rows(count) == (n == "2")
             out.append({k: v for k, v in s.items() if k != "timing"})
         assert out[0] == out[1]
         assert sum(a["fusions"] for a in out[0]["agents"]) > 50  # fusion (the parallel part) did run

@@ -154,7 +154,7 @@ def test_rows_have_their_own_streams_and_any_thread_count_gives_the_same_bank(la
     generator stands for its ``spawn(U)`` children, and the parallel frame equals the serial one."""
     import numba
 
-    from cosim.belief.particles import parallel_frames
+    from cosim.belief.particles import parallel_rows
 
     U, N = 3, 2000
     cams = Cameras(ALPHA, BETA, FOV, np.random.default_rng(0))
@@ -163,7 +163,7 @@ def test_rows_have_their_own_streams_and_any_thread_count_gives_the_same_bank(la
     for threads in (1, 2):
         numba.set_num_threads(threads)
         try:
-            assert parallel_frames(U) == (threads == 2)
+            assert parallel_rows(U) == (threads == 2)
             bank = ParticleBank(lab_net, U, N, max_speed_mps=8.0, refresh_prob=0.01, rng=np.random.default_rng(6))
             hist = [_bank_frame(bank, cams, 0.5, z[f], xy[f], yaw[f]) for f in range(25)]
         finally:

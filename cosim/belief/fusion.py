@@ -145,10 +145,10 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
     if not delivered.flags.writeable:  # a read-only view (Messages) would compile a second kernel signature
         delivered = delivered.copy()
-    from cosim.belief.particles import PARALLEL_MIN_UAVS, parallel_rows
+    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS, parallel_rows
 
     U = pmfs.shape[0]
-    if joint and U >= PARALLEL_MIN_UAVS:  # large teams: shared sums (small ones: the plain loop is faster)
+    if joint and U >= SHARED_SUMS_MIN_UAVS:  # large teams: shared sums (small ones: the plain loop is faster)
         return _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out)
     if not joint and parallel_rows(U):
         return out, _fold_sequential(pmfs, sqrt_payload, delivered, out)

@@ -400,8 +400,9 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     return moved
 
 
-#: teams at least this large run the row-parallel kernels (smaller ones: the thread start-up costs more)
-PARALLEL_MIN_UAVS = 8
+#: teams at least this large share one sum per inbox in ``hellinger_joint`` and ``geometric`` (smaller ones:
+#: the plain per-receiver loops are faster; the two differ by rounding, so the threshold is part of a result)
+SHARED_SUMS_MIN_UAVS = 8
 
 
 @numba.njit(cache=True)
@@ -468,17 +469,14 @@ def _row_generators(rng, U: int) -> list[np.random.Generator]:
     return gens
 
 
-#: teams at least this large run the camera frame's rows in parallel threads
-PARALLEL_FRAME_MIN_UAVS = 2
-
-
-def parallel_frames(U: int) -> bool:
-    """Whether a team of ``U`` runs the camera frame's rows in parallel: more than one row and one thread."""
-    return U >= PARALLEL_FRAME_MIN_UAVS and numba.get_num_threads() > 1
+#: teams at least this large run their rows in parallel threads (the camera frame, the fold, eq. 28's
+#: reweighting and the relocation), when there is more than one thread; every row kernel gives the same
+#: result on any thread count
+PARALLEL_MIN_UAVS = 2
 
 
 def parallel_rows(U: int) -> bool:
-    """Whether a team of ``U`` runs the row-parallel kernels: large enough, and more than one thread."""
+    """Whether a team of ``U`` runs the row-parallel kernels: more than one row, and more than one thread."""
     return U >= PARALLEL_MIN_UAVS and numba.get_num_threads() > 1
 
 
@@ -683,7 +681,7 @@ class ParticleBank:
         ``random()`` for the row), then the row's edge histogram (eq. 6). For one UAV it equals
         ``predict``, ``observe``, ``resample_if_needed`` and ``histogram`` called in turn, draw for
         draw; with several UAVs, too, since each row draws only from its own generator. With more than one
-        thread (:func:`parallel_frames`) the rows run in parallel; the result is the same.
+        thread (:func:`parallel_rows`) the rows run in parallel; the result is the same.
         Without ``likelihood`` (camera off) the filters only predict.
         """
         U = self.U
@@ -696,7 +694,7 @@ class ParticleBank:
             yaw = np.ascontiguousarray(yaw, dtype=np.float64)
             ha, hc = _per_uav(half_along, U), _per_uav(half_across, U)
             lk_in, lk_out = (_per_uav(x, U) for x in likelihood)
-        (_frame_par if parallel_frames(U) else _frame)(*self._frame_args(hist, dt, likelihood is not None, xy, yaw, ha,
+        (_frame_par if parallel_rows(U) else _frame)(*self._frame_args(hist, dt, likelihood is not None, xy, yaw, ha,
                                                                          hc, lk_in, lk_out, uav_z))
         return hist
 

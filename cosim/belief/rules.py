@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from cosim.belief.fusion import fuse_inboxes
-from cosim.belief.particles import PARALLEL_MIN_UAVS, ParticleBank
+from cosim.belief.particles import SHARED_SUMS_MIN_UAVS, ParticleBank
 from cosim.common.registry import Registry
 
 
@@ -176,7 +176,7 @@ def geometric_pool(own: np.ndarray, received: np.ndarray, delivered: np.ndarray,
     lr = np.zeros_like(lo)
     lr[senders] = np.log((1.0 - floor) * np.asarray(received, dtype=np.float64)[senders] + floor * prior)
     n = 1.0 + delivered.sum(axis=0)
-    if len(own) < PARALLEL_MIN_UAVS:  # small teams: the matrix product is cheaper than grouping
+    if len(own) < SHARED_SUMS_MIN_UAVS:  # small teams: the matrix product is cheaper than grouping
         acc = lo + delivered.T.astype(np.float64) @ lr
         a = acc[got] / n[got, None]
         a -= a.max(axis=1, keepdims=True)

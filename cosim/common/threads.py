@@ -1,8 +1,8 @@
 """How many threads the compiled kernels may use in one trial (``COSIM_THREADS``).
 
-The kernels that run UAV rows in parallel (``numba.prange``: the filters' reweighting and relocation after
-fusion) touch only their own row and draw no random numbers, so a trial's result is the same for any
-thread count. Default: all cores (numba's own default); sweep worker processes use 1, since the workers
+The kernels that run UAV rows in parallel (``numba.prange``, teams of two UAVs and more: the filters'
+camera frame, the sequential fold, and the reweighting and relocation after fusion) touch only their own
+row and draw only from that UAV's own generator, so a trial's result is the same for any thread count. Default: all cores (numba's own default); sweep worker processes use 1, since the workers
 already fill the cores. ``COSIM_THREADS=N`` overrides both.
 """
 
