@@ -864,3 +864,6 @@ def compile_kernels(net: RoadNetwork) -> None:
     own = bank.histogram_one(0)
     bank.apply_pmf(0, np.full(net.n_edges, 1.0 / net.n_edges), own, np.empty(net.n_edges))
     bank.apply_pmfs(np.full((1, net.n_edges), 1.0 / net.n_edges), np.ones(1, dtype=bool), bank.histogram())
+    # a two-UAV bank: the row-parallel reweighting kernels when this process runs more than one thread
+    two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
+    two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
