@@ -362,20 +362,19 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
             counts = counts[order[keep[order]]]
         moved = int(counts.sum())
         if moved:
-            post = np.empty(N)
-            for k in range(N):
-                e = edge[i, k]
-                post[k] = w[i, k] * fused[e] / (own[e] if own[e] > 0 else 1.0)
+            post = np.empty(N)  # each particle's weight after eq. 28, in one pass with the two below
             first = np.full(E, -1, dtype=np.int64)
-            for k in range(N):  # never empty an edge the fused pmf keeps: its first particle stays
-                e = edge[i, k]
-                if first[e] < 0:
-                    first[e] = k
-                    post[k] = np.inf
             n_free = 0
             for k in range(N):
-                if post[k] < np.inf:
-                    n_free += 1
+                e = edge[i, k]
+                if first[e] < 0:  # never empty an edge the fused pmf keeps: its first particle stays
+                    first[e] = k
+                    post[k] = np.inf
+                else:
+                    pk = w[i, k] * fused[e] / (own[e] if own[e] > 0 else 1.0)
+                    post[k] = pk
+                    if pk < np.inf:
+                        n_free += 1
             moved = min(moved, n_free)
         if moved:
             thr = _kth_smallest(post, moved - 1)
