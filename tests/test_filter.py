@@ -257,6 +257,45 @@ def test_apply_pmfs_equals_apply_pmf_row_by_row(lab_net):
     np.testing.assert_allclose(out[[0, 2]], fused[[0, 2]], atol=1e-12)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("joint", [False, True])
+def test_bank_fuse_inboxes_equals_fuse_inboxes_then_apply_pmfs(lab_net, joint, threads):
+    """The Hellinger rules' one-pass comms tick (each receiver folds its inbox, then eq. 28 with relocation)
+    gives the same particles, draws and histograms, bit for bit, as fuse_inboxes then apply_pmfs, serial or
+    in parallel threads; with read-only messages as the engine passes them."""
+    import numba
+
+    from cosim.belief.fusion import fuse_inboxes
+
+    def banks():
+        b = make_bank(lab_net, U=4, N=1500, seed=11)
+        b.edge[0] = np.where(b.edge[0] < 30, b.edge[0], 0)  # receivers that lack particles where others have mass
+        b.edge[3] = np.where(b.edge[3] > 20, b.edge[3], 79)
+        b.w[:] = 1.0 / 1500
+        return b
+
+    a, b = banks(), banks()
+    payload = make_bank(lab_net, U=4, N=300, seed=12).histogram().astype(np.float32)
+    payload.flags.writeable = False
+    delivered = np.array([[0, 1, 0, 1], [1, 0, 0, 1], [0, 0, 0, 0], [1, 1, 0, 0]], dtype=bool)  # 2 hears nothing
+    pa, pb = a.histogram(), b.histogram()
+    fused, got = fuse_inboxes(pa, payload, delivered, joint=joint)
+    moved = a.apply_pmfs(fused, got, pa)
+    assert got.tolist() == [True, True, False, True] and moved[0] > 0 and moved[3] > 0
+    numba.set_num_threads(threads)
+    try:
+        got_b = b.fuse_inboxes(pb, payload, delivered, joint=joint)
+    finally:
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    np.testing.assert_array_equal(got_b, got)
+    for x, y in ((a.edge, b.edge), (a.s, b.s), (a.v, b.v), (a.w, b.w), (pa, pb)):
+        np.testing.assert_array_equal(x, y)
+    assert [g.random() for g in a.rngs] == [g.random() for g in b.rngs]  # the same draws
+    np.testing.assert_array_equal(pb, b.histogram())
+    with pytest.raises(ValueError, match="pmf"):
+        b.fuse_inboxes(pb.astype(np.float32), payload, delivered)
+
+
 def test_kth_smallest_equals_numpy_partition():
     """The relocation's threshold (the heap for small k, np.partition otherwise) is np.partition's value,
     with ties, infinities (the protected first particle of each edge) and every k."""

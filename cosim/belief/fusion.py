@@ -100,31 +100,56 @@ def _fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _joint_row(i, pmfs, sqrt_payload, delivered, out, acc):  # pragma: no cover
+    """Receiver i's joint barycentre (:func:`fuse_all` of its own pmf and every message it got) into
+    ``out[i]``, with ``acc (E,)`` as scratch; True if it got any (else ``out[i]`` is its own pmf)."""
+    U, E = pmfs.shape
+    got = False
+    for e in range(E):
+        out[i, e] = pmfs[i, e]
+        acc[e] = math.sqrt(pmfs[i, e])
+    for j in range(U):
+        if not delivered[j, i]:
+            continue
+        got = True
+        for e in range(E):
+            acc[e] += sqrt_payload[j, e]
+    if got:
+        total = 0.0
+        for e in range(E):
+            out[i, e] = acc[e] * acc[e]
+            total += out[i, e]
+        for e in range(E):
+            out[i, e] = out[i, e] / total if total > 0 else 0.0
+    return got
+
+
+@numba.njit(cache=True)
 def _fuse_inboxes(pmfs, sqrt_payload, delivered, joint, out):  # pragma: no cover
     U, E = pmfs.shape
     got = np.zeros(U, dtype=np.bool_)
     acc = np.empty(E)
     for i in range(U):
-        if not joint:
+        if joint:
+            got[i] = _joint_row(i, pmfs, sqrt_payload, delivered, out, acc)
+        else:
             got[i] = _fold_row(i, pmfs, sqrt_payload, delivered, out)
-            continue
-        for e in range(E):
-            out[i, e] = pmfs[i, e]
-            acc[e] = math.sqrt(pmfs[i, e])
-        for j in range(U):
-            if not delivered[j, i]:
-                continue
-            got[i] = True
-            for e in range(E):
-                acc[e] += sqrt_payload[j, e]
-        if got[i]:
-            total = 0.0
-            for e in range(E):
-                out[i, e] = acc[e] * acc[e]
-                total += out[i, e]
-            for e in range(E):
-                out[i, e] = out[i, e] / total if total > 0 else 0.0
     return got
+
+
+@numba.njit(cache=True)
+def _sqrt_senders(payload, delivered, out):  # pragma: no cover
+    """``out[j] = √payload[j]`` (float64) for every sender j (a row of ``delivered`` with a delivery), zeros
+    for the rest: once per sender and tick, as :func:`fuse_inboxes` does with numpy."""
+    U, E = payload.shape
+    for j in range(U):
+        sent = False
+        for i in range(U):
+            if delivered[j, i]:
+                sent = True
+                break
+        for e in range(E):
+            out[j, e] = math.sqrt(np.float64(payload[j, e])) if sent else 0.0
 
 
 def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,

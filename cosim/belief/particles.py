@@ -38,6 +38,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from cosim.belief.fusion import _fold_row, _joint_row, _sqrt_senders
 from cosim.world.buildings import sight_clear
 from cosim.world.network import RoadNetwork
 
@@ -458,6 +459,49 @@ def _scale_rows_par(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
             ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
 
 
+@numba.njit(cache=True)
+def _fuse_row(gen, i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved, ok,
+              length, vmax):  # pragma: no cover
+    """Receiver i's whole comms tick: its fused pmf (the sequential fold, or the joint barycentre, into
+    ``fused[i]``), then eq. 28 with the relocation (:func:`_relocate_row`, drawing from ``gen``) and the
+    scaling (:func:`_scale_to_pmf`, the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows
+    may run in any order: the same arithmetic as :func:`cosim.belief.fusion.fuse_inboxes` then
+    :meth:`ParticleBank.apply_pmfs`. True if i got a message."""
+    if joint:
+        got = _joint_row(i, pmf, sqrt_payload, delivered, fused, acc)
+    else:
+        got = _fold_row(i, pmf, sqrt_payload, delivered, fused)
+    if got:
+        moved[i] = _relocate_row(gen, i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length, vmax)
+        ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
+    return got
+
+
+@numba.njit(cache=True)
+def _fuse_rows(gens, joint, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved, ok,
+               got, length, vmax):  # pragma: no cover
+    """:func:`_fuse_row` for every receiver, row after row, after the senders' square roots."""
+    _sqrt_senders(payload, delivered, sqrt_payload)
+    acc = np.empty(pmf.shape[1])
+    for i in range(edge.shape[0]):
+        got[i] = _fuse_row(gens[i], i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims,
+                           new_e, moved, ok, length, vmax)
+
+
+@numba.njit(cache=True, parallel=True)
+def _fuse_rows_par(gens, joint, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved,
+                   ok, got, length, vmax):  # pragma: no cover
+    """:func:`_fuse_rows` with receivers in parallel threads: row i reads the shared square roots and its own
+    row, writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
+    count."""
+    _sqrt_senders(payload, delivered, sqrt_payload)
+    for q in numba.prange(edge.shape[0]):
+        i = np.int64(q)
+        acc = np.empty(pmf.shape[1])
+        got[i] = _fuse_row(gens[i], i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims,
+                           new_e, moved, ok, length, vmax)
+
+
 def _row_generators(rng, U: int) -> list[np.random.Generator]:
     """The rows' generators: ``rng`` itself if it is a sequence of U generators, else ``rng.spawn(U)``."""
     if isinstance(rng, np.random.Generator):
@@ -609,6 +653,7 @@ class ParticleBank:
         self.collapses = np.zeros(self.U, dtype=np.int64)
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         self._victims = self._new_e = None  # scratch of apply_pmfs, allocated on first use
+        self._fuse_scratch = None  # scratch of fuse_inboxes (the senders' square roots, the fused pmfs)
         self.set_sight(None)
         self.uniform_prior()
 
@@ -843,6 +888,39 @@ class ParticleBank:
         return moved
 
 
+    def fuse_inboxes(self, pmf: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
+                     joint: bool = False) -> np.ndarray:
+        """A comms tick of the Hellinger rules in one compiled pass: every receiver's fused pmf
+        (:func:`cosim.belief.fusion.fuse_inboxes`: the sequential fold of eq. 27, or with ``joint`` the
+        barycentre of its own pmf and all its messages), then eq. 28 (:meth:`apply_pmfs`) for each receiver
+        that got a message. ``pmf (U, E)`` holds the rows' histograms and receives the new ones; ``payload
+        (U, E)`` the senders' pmfs, ``delivered[j, i]`` whether i got j's message. Draw for draw and bit for
+        bit the two calls in turn (each receiver's row is independent, so the rows run in parallel threads
+        when :func:`parallel_rows`); returns bool (U,): which receivers got anything."""
+        U, E = self.U, self.net.n_edges
+        if pmf.shape != (U, E) or pmf.dtype != np.float64 or not pmf.flags.c_contiguous:
+            raise ValueError(f"pmf: need a C-contiguous float64 ({U}, {E}) array (the rows' histograms)")
+        scratch = self._fuse_scratch
+        if scratch is None:
+            scratch = self._fuse_scratch = (np.empty((U, E)), np.empty((U, E)))
+        if self._victims is None:
+            self._victims = np.empty((U, self.N), dtype=np.int64)
+            self._new_e = np.empty((U, self.N), dtype=self.edge.dtype)
+        payload = np.ascontiguousarray(payload, dtype=np.float32).reshape(U, E)
+        delivered = np.ascontiguousarray(delivered, dtype=np.bool_).reshape(U, U)
+        moved = np.zeros(U, dtype=np.int64)
+        ok = np.ones(U, dtype=np.bool_)
+        got = np.zeros(U, dtype=np.bool_)
+        (_fuse_rows_par if parallel_rows(U) else _fuse_rows)(
+            self._gens, bool(joint), self.edge, self.s, self.v, self.w, pmf, payload, scratch[0], delivered,
+            scratch[1], self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
+        for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
+            self.collapses[i] += 1
+            self.uniform_prior(int(i))
+            pmf[i] = self.histogram_one(int(i))
+        return got
+
+
 def compile_kernels(net: RoadNetwork) -> None:
     """Compile (or load from numba's cache) the filter kernels on a two-particle bank over ``net``;
     draws nothing from any generator the caller owns."""
@@ -866,3 +944,13 @@ def compile_kernels(net: RoadNetwork) -> None:
     # a two-UAV bank: the row-parallel reweighting kernels when this process runs more than one thread
     two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
     two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
+    # the Hellinger rules' comms tick, on both kernels, with read-only messages as the engine passes them
+    payload = two.histogram().astype(np.float32)
+    payload.flags.writeable = False
+    delivered = ~np.eye(2, dtype=bool)
+    delivered.flags.writeable = False
+    for kernel in (_fuse_rows, _fuse_rows_par):
+        pmf = two.histogram()
+        kernel(two._gens, False, two.edge, two.s, two.v, two.w, pmf, payload, np.empty(pmf.shape), delivered,
+               np.empty(pmf.shape), np.empty((2, 2), dtype=np.int64), np.empty((2, 2), dtype=two.edge.dtype),
+               np.zeros(2, dtype=np.int64), np.ones(2, dtype=bool), np.zeros(2, dtype=bool), net.length, two.vmax)

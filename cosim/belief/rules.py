@@ -136,9 +136,12 @@ class Hellinger(FusionRule):
     joint = False
 
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
-        fused, got = fuse_inboxes(pmf, msgs.pmf, msgs.delivered, joint=self.joint)
-        bank.apply_pmfs(fused, got, pmf)  # eq. 28 for every receiver; pmf rows become the new histograms
-        return got
+        if self.joint and bank.U >= SHARED_SUMS_MIN_UAVS:  # large teams: one shared sum per inbox
+            fused, got = fuse_inboxes(pmf, msgs.pmf, msgs.delivered, joint=True)
+            bank.apply_pmfs(fused, got, pmf)  # eq. 28 for every receiver; pmf rows become the new histograms
+            return got
+        # the same two steps in one compiled pass, each receiver's row on its own (in parallel threads)
+        return bank.fuse_inboxes(pmf, msgs.pmf, msgs.delivered, joint=self.joint)
 
 
 class HellingerJoint(Hellinger):
