@@ -70,3 +70,31 @@ def test_footprints_contain_equals_in_footprint():
         want = in_footprint(np.repeat(p[None], 50, axis=0), xyz[:, :2], yaw, xyz[:, 2], (64.0, 50.0))
         np.testing.assert_array_equal(got, want)
     assert footprints_contain(*xyz[3, :2], xyz, yaw, along, across)[3]  # the point below a UAV
+
+
+def test_look_and_detect_equal_the_numpy_steps():
+    """The run loop's compiled camera step (footprints and containment in one pass; the detections and their
+    likelihood factors in another) gives the numpy functions' values exactly and draws the same numbers."""
+    from cosim.agents.camera import footprints_contain
+
+    rng = np.random.default_rng(8)
+    for U in (1, 4, 9):
+        xyz = np.column_stack([rng.uniform(-60, 60, (U, 2)), rng.uniform(10, 80, U)])
+        yaw = rng.uniform(-math.pi, math.pi, U)
+        a, b = Cameras(0.05, 0.2, (64.0, 50.0), np.random.default_rng(U)), Cameras(0.05, 0.2, (64.0, 50.0),
+                                                                                    np.random.default_rng(U))
+        for k in range(30):
+            x, y = rng.uniform(-60, 60, 2)
+            along, across, inside = a.look(x, y, xyz, yaw)
+            ha, hc = footprint_half_sizes(xyz[:, 2], (64.0, 50.0))
+            np.testing.assert_array_equal(along, ha)
+            np.testing.assert_array_equal(across, hc)
+            np.testing.assert_array_equal(inside, footprints_contain(x, y, xyz, yaw, ha, hc))
+            inside |= rng.random(U) < 0.3  # detections of both kinds
+            z, lk_in, lk_out = a.detect(inside)
+            z_ref = b.observe(inside)
+            np.testing.assert_array_equal(z, z_ref)
+            assert z.dtype == z_ref.dtype
+            for got, want in zip((lk_in, lk_out), b.factors(z_ref)):
+                np.testing.assert_array_equal(got, want)
+        assert a.rng.random() == b.rng.random()  # the same draws in all

@@ -107,14 +107,46 @@ def footprints_contain(x: float, y: float, xyz: np.ndarray, yaw: np.ndarray, alo
                     np.ascontiguousarray(yaw, dtype=np.float64), _per_uav(along, U), _per_uav(across, U))
 
 
+@numba.njit(cache=True)
+def _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside):  # pragma: no cover
+    """:func:`footprint_half_sizes` at each camera's height and :func:`footprints_contain` for (x, y), in one
+    pass (the same products and comparisons)."""
+    for i in range(xyz.shape[0]):
+        h = xyz[i, 2]
+        a = h * tan_along
+        c = h * tan_across
+        along[i] = a
+        across[i] = c
+        dx = x - xyz[i, 0]
+        dy = y - xyz[i, 1]
+        cy = math.cos(yaw[i])
+        sy = math.sin(yaw[i])
+        inside[i] = abs(dx * cy + dy * sy) <= a and abs(-dx * sy + dy * cy) <= c
+
+
+@numba.njit(cache=True)
+def _detect(gens, inside, alpha, beta, z, lk_in, lk_out):  # pragma: no cover
+    """:meth:`Cameras.observe` then :meth:`Cameras.factors`: one ``random()`` per camera from ``gens[0]``, in
+    camera order (the draws of ``rng.random(U)``)."""
+    gen = gens[0]
+    for i in range(inside.shape[0]):
+        p1 = 1.0 - beta if inside[i] else alpha
+        hit = gen.random() < p1
+        z[i] = 1 if hit else 0
+        lk_in[i] = 1.0 - beta if hit else beta
+        lk_out[i] = alpha if hit else 1.0 - alpha
+
+
 def _per_uav(x, U: int) -> np.ndarray:
     a = np.ascontiguousarray(x, dtype=np.float64)
     return a if a.shape == (U,) else np.full(U, float(a))
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the footprint kernel."""
+    """Compile (or load from numba's cache) the camera kernels."""
     footprints_contain(0.0, 0.0, np.zeros((1, 3)), np.zeros(1), 1.0, 1.0)
+    cams = Cameras(0.1, 0.1, (60.0, 50.0), np.random.default_rng(0))
+    cams.detect(cams.look(0.0, 0.0, np.zeros((1, 3)), np.zeros(1))[2])
 
 
 class Cameras:
@@ -125,6 +157,30 @@ class Cameras:
         self.beta = float(beta)
         self.fov_deg = (float(fov_deg[0]), float(fov_deg[1]))
         self.rng = rng
+        self._gens = None  # the generator as the kernels take it (a typed list), made on first use
+        # the factors of footprint_half_sizes: half size = height * tan(half field of view)
+        self._tan = (math.tan(math.radians(self.fov_deg[1]) / 2.0), math.tan(math.radians(self.fov_deg[0]) / 2.0))
+
+    def look(self, x: float, y: float, xyz: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The footprints at a frame and whether the ground point (x, y) is in each: ``(half_along, half_across,
+        inside)``, (U,) each, as :func:`footprint_half_sizes` at the cameras' heights ``xyz[:, 2]`` and
+        :func:`footprints_contain` give them, in one compiled pass."""
+        xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+        U = xyz.shape[0]
+        along, across, inside = np.empty(U), np.empty(U), np.empty(U, dtype=np.bool_)
+        _look(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._tan[0], self._tan[1], along,
+              across, inside)
+        return along, across, inside
+
+    def detect(self, target_inside: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`observe` then :meth:`factors` in one compiled pass, draw for draw: ``(z, lk_in, lk_out)``."""
+        if self._gens is None:
+            self._gens = numba.typed.List([self.rng])
+        inside = np.ascontiguousarray(target_inside, dtype=np.bool_)
+        U = inside.shape[0]
+        z, lk_in, lk_out = np.empty(U, dtype=np.int8), np.empty(U), np.empty(U)
+        _detect(self._gens, inside, self.alpha, self.beta, z, lk_in, lk_out)
+        return z, lk_in, lk_out
 
     def observe(self, target_inside: np.ndarray) -> np.ndarray:
         """Detections ``z (U,)`` in {0, 1} given whether the target is inside each footprint (eq. 30-33)."""

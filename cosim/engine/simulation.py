@@ -30,7 +30,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from cosim.agents.camera import Cameras, footprint_half_sizes, footprints_contain
+from cosim.agents.camera import Cameras
 from cosim.agents.radio import Radio, in_range
 from cosim.agents.uav import UAVTeam
 from cosim.belief.particles import ParticleBank
@@ -40,7 +40,7 @@ from cosim.common.threads import set_threads
 from cosim.config.scenario import Scenario, load_scenario
 from cosim.engine.observers import Observer
 from cosim.engine.seeds import make_streams
-from cosim.engine.state import Event, State, readonly
+from cosim.engine.state import Event, State, frozen, readonly
 from cosim.engine.summary import agent_counters, failed_summary, outcome, versions
 from cosim.planning import ParticleView, PlanView, TeamPlan, make_planner
 from cosim.world.cache import scenario_network
@@ -570,20 +570,22 @@ class Simulation:
         t0 = time.perf_counter() if self._timers else 0.0
         sc, team, cams, t = self.scenario, self.team, self.cameras, self.tick * self.dt
         xyz = team.xyz
-        along, across = footprint_half_sizes(xyz[:, 2], cams.fov_deg)
-        inside = footprints_contain(self.pose.x, self.pose.y, xyz, team.yaw, along, across)
+        along, across, inside = cams.look(self.pose.x, self.pose.y, xyz, team.yaw)
         if self.hidden_edges is not None:  # camera occlusion: a target in a tunnel or behind a building is unseen
             self._occlude(inside, xyz, along, across)
-        z = cams.observe(inside) if sc.camera.enabled else np.zeros(self.U, dtype=np.int8)
-        lk = cams.factors(z)
+        if sc.camera.enabled:
+            z, *lk = cams.detect(inside)
+        else:
+            z = np.zeros(self.U, dtype=np.int8)
+            lk = cams.factors(z)
         frame_dt = self.cam_period * self.dt
+        xy = xyz[:, :2].copy()
         if self.bank is not None:
-            self.pmf = self.bank.frame(frame_dt, lk if sc.camera.enabled else None, xyz[:, :2], team.yaw, along,
-                                       across, xyz[:, 2])
+            self.pmf = self.bank.frame(frame_dt, lk if sc.camera.enabled else None, xy, team.yaw, along, across,
+                                       xyz[:, 2])
         self.in_footprint = inside
-        self.frame = CameraFrame(t, readonly(z), readonly(xyz[:, :2].copy()), readonly(team.yaw.copy()),
-                                 readonly(along), readonly(across), readonly(lk[0]), readonly(lk[1]),
-                                 readonly(xyz[:, 2].copy()))
+        self.frame = CameraFrame(t, frozen(z), frozen(xy), frozen(team.yaw.copy()), frozen(along), frozen(across),
+                                 frozen(lk[0]), frozen(lk[1]), frozen(xyz[:, 2].copy()))
         if self.rule.uses_frames:
             self.frames.append(self.frame)
         if self.pmf is not None and self.localized is None and self.pmf[:, self.pose.edge].max() >= 0.5:

@@ -20,6 +20,12 @@ def readonly(a: np.ndarray) -> np.ndarray:
     return v
 
 
+def frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` itself, made read-only: for an array the caller has just made and hands out (no view needed)."""
+    a.flags.writeable = False
+    return a
+
+
 @dataclass(frozen=True)
 class Event:
     """Something that happened: ``kind`` is "detection" (a true positive), "false_positive" or "acquisition"."""
