@@ -881,10 +881,11 @@ class ParticleBank:
                                                     self._victims, self._new_e, moved, self.net.length, self.vmax)
         ok = np.ones(U, dtype=np.bool_)
         (_scale_rows_par if par else _scale_rows)(self.edge, self.w, fused, pmf, rows, moved, ok)
-        for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
-            self.collapses[i] += 1
-            self.uniform_prior(int(i))
-            pmf[i] = self.histogram_one(int(i))
+        if not ok.all():
+            for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
+                self.collapses[i] += 1
+                self.uniform_prior(int(i))
+                pmf[i] = self.histogram_one(int(i))
         return moved
 
 
@@ -906,18 +907,22 @@ class ParticleBank:
         if self._victims is None:
             self._victims = np.empty((U, self.N), dtype=np.int64)
             self._new_e = np.empty((U, self.N), dtype=self.edge.dtype)
-        payload = np.ascontiguousarray(payload, dtype=np.float32).reshape(U, E)
-        delivered = np.ascontiguousarray(delivered, dtype=np.bool_).reshape(U, U)
+        payload = np.ascontiguousarray(payload, dtype=np.float32)
+        delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
+        if payload.shape != (U, E) or delivered.shape != (U, U):
+            raise ValueError(f"payload: need ({U}, {E}), got {payload.shape}; delivered: need ({U}, {U}), "
+                             f"got {delivered.shape}")
         moved = np.zeros(U, dtype=np.int64)
         ok = np.ones(U, dtype=np.bool_)
         got = np.zeros(U, dtype=np.bool_)
         (_fuse_rows_par if parallel_rows(U) else _fuse_rows)(
             self._gens, bool(joint), self.edge, self.s, self.v, self.w, pmf, payload, scratch[0], delivered,
             scratch[1], self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
-        for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
-            self.collapses[i] += 1
-            self.uniform_prior(int(i))
-            pmf[i] = self.histogram_one(int(i))
+        if not ok.all():
+            for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
+                self.collapses[i] += 1
+                self.uniform_prior(int(i))
+                pmf[i] = self.histogram_one(int(i))
         return got
 
 

@@ -652,8 +652,7 @@ class Simulation:
                     self.plan_inbox[int(i)][int(j)] = plans[int(j)]
             if not delivered.any() and rule.needs_delivery:
                 return
-            msgs = Messages(self.tick * self.dt, readonly(delivered), readonly(payload), readonly(team.xyz.copy()),
-                            frames)
+            msgs = Messages(self.tick * self.dt, frozen(delivered), frozen(payload), frozen(team.xyz.copy()), frames)
             self.messages = msgs
             fused = np.asarray(rule.fuse(self.bank, self.pmf, msgs))
         except Exception as exc:
