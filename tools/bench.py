@@ -27,8 +27,9 @@ los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one 
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
                           occlusion, obstacle radio, both (same seeds)
 threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, same}}}  A4D100P3 and A6D100P5 on one and
-                          on two threads (COSIM_THREADS), interleaved rounds on the same seeds; ratio = median of
-                          the rounds' rtf_2 / rtf_1; same = the trials' simulated times and captures agree
+                          on two threads (COSIM_THREADS): 6 rounds, each seed's trial on one and on two threads
+                          back to back; ratio = median of the rounds' rtf_2 / rtf_1; same = every trial's summary
+                          (timing aside) agrees
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -463,23 +464,37 @@ def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
 
 # ============================================================ 7. sweep
 def bench_threads(T: float, seeds, rounds: int) -> dict:
-    """rtf on one thread and on two (``COSIM_THREADS``), interleaved by round, for A4D100P3 and A6D100P5."""
+    """rtf on one thread and on two (``COSIM_THREADS``) for A4D100P3 and A6D100P5: in each round every seed's
+    trial runs on one thread and on two, back to back (which goes first alternates by round), so a slow spell
+    of this shared machine hits both alike; a round's ratio is its loop time on one thread over that on two."""
+    from cosim import run_trial
+
     old = os.environ.get("COSIM_THREADS")
     out = {}
     try:
         for cfg in ("A4D100P3", "A6D100P5"):
             sc = scenario(TRIAL_NET, cfg, T)
-            runner().run(scenario(TRIAL_NET, cfg, 5.0), seed=99)  # warm
+            for n in ("1", "2"):  # warm both kernel sets
+                os.environ["COSIM_THREADS"] = n
+                runner().run(scenario(TRIAL_NET, cfg, 5.0), seed=99)
             r1, r2, same = [], [], True
             for k in range(rounds):
                 log(f"threads {cfg} on {TRIAL_NET}, round {k + 1}/{rounds} ...")
-                runs = {}
-                for n in ("1", "2"):
-                    os.environ["COSIM_THREADS"] = n
-                    runs[n] = run_trials(sc, seeds)
-                r1.append(runs["1"]["rtf"])
-                r2.append(runs["2"]["rtf"])
-                same &= (runs["1"]["sim_s"], runs["1"]["captured"]) == (runs["2"]["sim_s"], runs["2"]["captured"])
+                wall = {"1": 0.0, "2": 0.0}
+                sim = 0.0
+                for s in seeds:
+                    got = {}
+                    for n in (("1", "2") if k % 2 == 0 else ("2", "1")):
+                        os.environ["COSIM_THREADS"] = n
+                        summ = run_trial(sc, s, 1000 + s, runner=runner())
+                        if summ["status"] == "failed":
+                            raise RuntimeError(f"trial failed: {summ.get('error')}")
+                        wall[n] += summ["timing"]["loop_wall_time_s"]
+                        got[n] = {key: v for key, v in summ.items() if key != "timing"}
+                    same &= got["1"] == got["2"]
+                    sim += got["1"]["sim_time_s"]
+                r1.append(sim / wall["1"])
+                r2.append(sim / wall["2"])
             ratios = [b / a for a, b in zip(r1, r2)]
             out[cfg] = {"rtf_1": statistics.median(r1), "rtf_2": statistics.median(r2),
                         "ratio": statistics.median(ratios), "ratios": ratios, "same": same}
@@ -806,7 +821,7 @@ def main(argv=None) -> int:
 
     if "threads" in only:
         net = get_net(TRIAL_NET)
-        res["threads"] = {TRIAL_NET: None if net is None else bench_threads(T, seeds, rounds=1 if q else 4)}
+        res["threads"] = {TRIAL_NET: None if net is None else bench_threads(T, seeds, rounds=1 if q else 6)}
 
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
