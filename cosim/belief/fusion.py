@@ -170,13 +170,13 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
     if not delivered.flags.writeable:  # a read-only view (Messages) would compile a second kernel signature
         delivered = delivered.copy()
-    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS, parallel_rows
+    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS
 
     U = pmfs.shape[0]
     if joint and U >= SHARED_SUMS_MIN_UAVS:  # large teams: shared sums (small ones: the plain loop is faster)
         return _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out)
-    if not joint and parallel_rows(U):
-        return out, _fold_sequential(pmfs, sqrt_payload, delivered, out)
+    # (the engine's Hellinger rules run this and eq. 28 in one pass, rows in parallel threads:
+    # ParticleBank.fuse_inboxes)
     got = _fuse_inboxes(pmfs, sqrt_payload, delivered, bool(joint), out)
     return out, got
 
@@ -205,17 +205,6 @@ def _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out):
         tot = a.sum(axis=1, keepdims=True)
         out[m] = np.divide(a, tot, out=np.zeros_like(a), where=tot > 0)
     return out, got
-
-
-@numba.njit(cache=True, parallel=True)
-def _fold_sequential(pmfs, sqrt_payload, delivered, out):  # pragma: no cover
-    """The sequential rule with receivers in parallel threads: :func:`_fold_row` per receiver (each writes
-    only its own row), so the result is bit for bit :func:`_fuse_inboxes`'s for any thread count."""
-    U = pmfs.shape[0]
-    got = np.zeros(U, dtype=np.bool_)
-    for i in numba.prange(U):
-        got[i] = _fold_row(i, pmfs, sqrt_payload, delivered, out)
-    return got
 
 
 def compile_kernels() -> None:

@@ -421,85 +421,53 @@ def _relocate_row(gen, i, edge, s, v, w, pmf, fused, victims, new_e, length, vma
     return m
 
 
-@numba.njit(cache=True)
-def _relocations(gens, edge, s, v, w, pmf, fused, rows, victims, new_e, moved, length, vmax):  # pragma: no cover
-    """:func:`_relocate_row` for every row with ``rows[i]`` (row i draws from ``gens[i]``); fills ``moved``."""
-    for i in range(edge.shape[0]):
-        moved[i] = _relocate_row(gens[i], i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length,
-                                 vmax) if rows[i] else 0
-
-
-@numba.njit(cache=True, parallel=True)
-def _relocations_par(gens, edge, s, v, w, pmf, fused, rows, victims, new_e, moved, length,
-                     vmax):  # pragma: no cover
-    """:func:`_relocations` with rows in parallel threads: a row reads and writes only its own slices and
-    draws only from its own generator, so the result is the same for any thread count."""
-    for q in numba.prange(edge.shape[0]):
-        i = np.int64(q)
-        moved[i] = _relocate_row(gens[i], i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length,
-                                 vmax) if rows[i] else 0
+#: what :func:`_fuse_row` does before eq. 28: the sequential fold, the joint barycentre, or nothing (the fused
+#: pmfs are given, :meth:`ParticleBank.apply_pmfs`)
+FOLD, JOINT, GIVEN = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _scale_rows(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
-    """:func:`_scale_to_pmf` for every row with ``rows[i]``, writing its histogram into ``pmf[i]``
-    (which holds the row's histogram before, unless particles of the row moved)."""
-    empty = np.zeros(0)
-    for i in range(edge.shape[0]):
-        if rows[i]:
-            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else empty)
-
-
-@numba.njit(cache=True, parallel=True)
-def _scale_rows_par(edge, w, fused, pmf, rows, moved, ok):  # pragma: no cover
-    """:func:`_scale_rows` with rows in parallel threads (each touches only its own row; no draws): the same
-    result for any thread count."""
-    for i in numba.prange(edge.shape[0]):
-        if rows[i]:
-            ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
-
-
-@numba.njit(cache=True)
-def _fuse_row(gen, i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved, ok,
+def _fuse_row(gen, i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved, ok, got,
               length, vmax):  # pragma: no cover
-    """Receiver i's whole comms tick: its fused pmf (the sequential fold, or the joint barycentre, into
-    ``fused[i]``), then eq. 28 with the relocation (:func:`_relocate_row`, drawing from ``gen``) and the
-    scaling (:func:`_scale_to_pmf`, the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows
-    may run in any order: the same arithmetic as :func:`cosim.belief.fusion.fuse_inboxes` then
-    :meth:`ParticleBank.apply_pmfs`. True if i got a message."""
-    if joint:
-        got = _joint_row(i, pmf, sqrt_payload, delivered, fused, acc)
-    else:
-        got = _fold_row(i, pmf, sqrt_payload, delivered, fused)
-    if got:
+    """Row i's part of a comms tick: its fused pmf (mode FOLD: the sequential fold, JOINT: the joint
+    barycentre, into ``fused[i]``; GIVEN: ``fused[i]`` as it is, for the rows with ``got[i]``), then eq. 28
+    with the relocation (:func:`_relocate_row`, drawing from ``gen``) and the scaling (:func:`_scale_to_pmf`,
+    the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows may run in any order."""
+    if mode == FOLD:
+        got[i] = _fold_row(i, pmf, sqrt_payload, delivered, fused)
+    elif mode == JOINT:
+        got[i] = _joint_row(i, pmf, sqrt_payload, delivered, fused, acc)
+    moved[i] = 0
+    if got[i]:
         moved[i] = _relocate_row(gen, i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length, vmax)
         ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
-    return got
 
 
 @numba.njit(cache=True)
-def _fuse_rows(gens, joint, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved, ok,
+def _fuse_rows(gens, mode, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved, ok,
                got, length, vmax):  # pragma: no cover
-    """:func:`_fuse_row` for every receiver, row after row, after the senders' square roots."""
-    _sqrt_senders(payload, delivered, sqrt_payload)
+    """:func:`_fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT)."""
+    if mode != GIVEN:
+        _sqrt_senders(payload, delivered, sqrt_payload)
     acc = np.empty(pmf.shape[1])
     for i in range(edge.shape[0]):
-        got[i] = _fuse_row(gens[i], i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims,
-                           new_e, moved, ok, length, vmax)
+        _fuse_row(gens[i], i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved,
+                  ok, got, length, vmax)
 
 
 @numba.njit(cache=True, parallel=True)
-def _fuse_rows_par(gens, joint, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved,
+def _fuse_rows_par(gens, mode, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved,
                    ok, got, length, vmax):  # pragma: no cover
-    """:func:`_fuse_rows` with receivers in parallel threads: row i reads the shared square roots and its own
-    row, writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
+    """:func:`_fuse_rows` with rows in parallel threads: row i reads the shared square roots and its own row,
+    writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
     count."""
-    _sqrt_senders(payload, delivered, sqrt_payload)
+    if mode != GIVEN:
+        _sqrt_senders(payload, delivered, sqrt_payload)
     for q in numba.prange(edge.shape[0]):
         i = np.int64(q)
         acc = np.empty(pmf.shape[1])
-        got[i] = _fuse_row(gens[i], i, joint, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims,
-                           new_e, moved, ok, length, vmax)
+        _fuse_row(gens[i], i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved,
+                  ok, got, length, vmax)
 
 
 def _row_generators(rng, U: int) -> list[np.random.Generator]:
@@ -652,8 +620,8 @@ class ParticleBank:
         self.resamples = np.zeros(self.U, dtype=np.int64)
         self.collapses = np.zeros(self.U, dtype=np.int64)
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
-        self._victims = self._new_e = None  # scratch of apply_pmfs, allocated on first use
-        self._fuse_scratch = None  # scratch of fuse_inboxes (the senders' square roots, the fused pmfs)
+        self._victims = self._new_e = None  # scratch of the kernels after fusion, allocated on first use
+        self._fuse_scratch = None  # (the senders' square roots, the fused pmfs)
         self.set_sight(None)
         self.uniform_prior()
 
@@ -866,28 +834,14 @@ class ParticleBank:
         return moved
 
     def apply_pmfs(self, fused: np.ndarray, rows: np.ndarray, pmf: np.ndarray) -> np.ndarray:
-        """:meth:`apply_pmf` for every UAV i with ``rows[i]``, in UAV order (the same draws), in two
-        compiled calls; ``pmf (U, E)`` holds the UAVs' current histograms and receives the new ones.
-        Returns the number of particles relocated per UAV."""
-        U, N = self.U, self.N
+        """:meth:`apply_pmf` for every UAV i with ``rows[i]``, in one compiled call (the same draws: each row
+        draws only from its own generator); ``pmf (U, E)`` holds the UAVs' current histograms and receives the
+        new ones. Returns the number of particles relocated per UAV."""
         fused = np.ascontiguousarray(fused, dtype=np.float64)
-        rows = np.ascontiguousarray(rows, dtype=np.bool_)
-        if self._victims is None:
-            self._victims = np.empty((U, N), dtype=np.int64)
-            self._new_e = np.empty((U, N), dtype=self.edge.dtype)
-        moved = np.zeros(U, dtype=np.int64)
-        par = parallel_rows(U)
-        (_relocations_par if par else _relocations)(self._gens, self.edge, self.s, self.v, self.w, pmf, fused, rows,
-                                                    self._victims, self._new_e, moved, self.net.length, self.vmax)
-        ok = np.ones(U, dtype=np.bool_)
-        (_scale_rows_par if par else _scale_rows)(self.edge, self.w, fused, pmf, rows, moved, ok)
-        if not ok.all():
-            for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
-                self.collapses[i] += 1
-                self.uniform_prior(int(i))
-                pmf[i] = self.histogram_one(int(i))
-        return moved
-
+        if not fused.flags.writeable:  # one kernel signature whatever the caller passed
+            fused = fused.copy()
+        got = np.array(rows, dtype=np.bool_).reshape(self.U)
+        return self._post_fusion(GIVEN, pmf, _NO_PAYLOAD, _NO_DELIVERY, fused, got)
 
     def fuse_inboxes(self, pmf: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
                      joint: bool = False) -> np.ndarray:
@@ -899,31 +853,51 @@ class ParticleBank:
         bit the two calls in turn (each receiver's row is independent, so the rows run in parallel threads
         when :func:`parallel_rows`); returns bool (U,): which receivers got anything."""
         U, E = self.U, self.net.n_edges
-        if pmf.shape != (U, E) or pmf.dtype != np.float64 or not pmf.flags.c_contiguous:
-            raise ValueError(f"pmf: need a C-contiguous float64 ({U}, {E}) array (the rows' histograms)")
-        scratch = self._fuse_scratch
-        if scratch is None:
-            scratch = self._fuse_scratch = (np.empty((U, E)), np.empty((U, E)))
-        if self._victims is None:
-            self._victims = np.empty((U, self.N), dtype=np.int64)
-            self._new_e = np.empty((U, self.N), dtype=self.edge.dtype)
-        payload = np.ascontiguousarray(payload, dtype=np.float32)
-        delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
+        payload = _read_only(np.ascontiguousarray(payload, dtype=np.float32))
+        delivered = _read_only(np.ascontiguousarray(delivered, dtype=np.bool_))
         if payload.shape != (U, E) or delivered.shape != (U, U):
             raise ValueError(f"payload: need ({U}, {E}), got {payload.shape}; delivered: need ({U}, {U}), "
                              f"got {delivered.shape}")
+        got = np.zeros(U, dtype=np.bool_)
+        self._post_fusion(JOINT if joint else FOLD, pmf, payload, delivered, None, got)
+        return got
+
+    def _post_fusion(self, mode, pmf, payload, delivered, fused, got) -> np.ndarray:
+        U, E = self.U, self.net.n_edges
+        if pmf.shape != (U, E) or pmf.dtype != np.float64 or not pmf.flags.c_contiguous or not pmf.flags.writeable:
+            raise ValueError(f"pmf: need a writeable C-contiguous float64 ({U}, {E}) array (the rows' histograms)")
+        if self._fuse_scratch is None:
+            self._fuse_scratch = (np.empty((U, E)), np.empty((U, E)))
+            self._victims = np.empty((U, self.N), dtype=np.int64)
+            self._new_e = np.empty((U, self.N), dtype=self.edge.dtype)
+        sqrt_payload, out = self._fuse_scratch
+        if fused is None:
+            fused = out
+        elif fused.shape != (U, E):
+            raise ValueError(f"fused: need ({U}, {E}), got {fused.shape}")
         moved = np.zeros(U, dtype=np.int64)
         ok = np.ones(U, dtype=np.bool_)
-        got = np.zeros(U, dtype=np.bool_)
         (_fuse_rows_par if parallel_rows(U) else _fuse_rows)(
-            self._gens, bool(joint), self.edge, self.s, self.v, self.w, pmf, payload, scratch[0], delivered,
-            scratch[1], self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
+            self._gens, mode, self.edge, self.s, self.v, self.w, pmf, payload, sqrt_payload, delivered, fused,
+            self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
         if not ok.all():
             for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
                 self.collapses[i] += 1
                 self.uniform_prior(int(i))
                 pmf[i] = self.histogram_one(int(i))
-        return got
+        return moved
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    if not a.flags.writeable:
+        return a
+    v = a.view()
+    v.flags.writeable = False  # the engine's messages are read-only: one kernel signature for every caller
+    return v
+
+
+_NO_PAYLOAD = _read_only(np.zeros((0, 0), dtype=np.float32))  # what the kernels' GIVEN mode gets for messages
+_NO_DELIVERY = _read_only(np.zeros((0, 0), dtype=np.bool_))
 
 
 def compile_kernels(net: RoadNetwork) -> None:
@@ -949,13 +923,5 @@ def compile_kernels(net: RoadNetwork) -> None:
     # a two-UAV bank: the row-parallel reweighting kernels when this process runs more than one thread
     two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
     two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
-    # the Hellinger rules' comms tick, on both kernels, with read-only messages as the engine passes them
-    payload = two.histogram().astype(np.float32)
-    payload.flags.writeable = False
-    delivered = ~np.eye(2, dtype=bool)
-    delivered.flags.writeable = False
-    for kernel in (_fuse_rows, _fuse_rows_par):
-        pmf = two.histogram()
-        kernel(two._gens, False, two.edge, two.s, two.v, two.w, pmf, payload, np.empty(pmf.shape), delivered,
-               np.empty(pmf.shape), np.empty((2, 2), dtype=np.int64), np.empty((2, 2), dtype=two.edge.dtype),
-               np.zeros(2, dtype=np.int64), np.ones(2, dtype=bool), np.zeros(2, dtype=bool), net.length, two.vmax)
+    # the Hellinger rules' comms tick, with read-only messages as the engine passes them
+    two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))
