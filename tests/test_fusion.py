@@ -230,3 +230,35 @@ def test_a_trial_is_the_same_on_one_thread_and_on_two(monkeypatch):
             out.append({k: v for k, v in s.items() if k != "timing"})
         assert out[0] == out[1]
         assert sum(a["fusions"] for a in out[0]["agents"]) > 50  # fusion (the parallel part) did run
+
+
+def test_disk_radio_delivers_the_pairs_in_range_and_counts_every_byte():
+    """The disk radio without loss (one compiled pass): the pairs within the radius (in_range), each sender's
+    pmf as float32, and per receiver in range one message of 32 header bytes plus 8 per non-zero bin, or the
+    counts and payload a rule declares; nothing is counted when no pair is in range."""
+    from cosim.agents.radio import HEADER_BYTES, Radio, in_range
+
+    rng = np.random.default_rng(4)
+    for U in (1, 2, 5, 9):
+        xyz = np.column_stack([rng.uniform(0, 400, (U, 2)), np.full(U, 40.0)])
+        pmfs = rng.random((U, 30)) * (rng.random((U, 30)) < 0.5)
+        radio = Radio(U, 150.0, 0.0, np.random.default_rng(0))
+        delivered, payload = radio.deliver(xyz, pmfs)
+        reach = in_range(xyz[:, :2], 150.0)
+        np.testing.assert_array_equal(delivered, reach)
+        np.testing.assert_array_equal(payload, pmfs.astype(np.float32))
+        fan = reach.sum(axis=1)
+        np.testing.assert_array_equal(radio.messages_sent, fan)
+        np.testing.assert_array_equal(radio.bytes_sent, fan * (HEADER_BYTES + 8 * np.count_nonzero(pmfs, axis=1)))
+        np.testing.assert_array_equal(radio.received, reach.sum(axis=0))
+        assert not radio.messages_lost.any()
+        counts, nbytes = np.arange(U) + 1, np.full(U, 100)
+        radio.deliver(xyz, pmfs, counts, nbytes)
+        np.testing.assert_array_equal(radio.messages_sent, fan * (1 + counts))
+        np.testing.assert_array_equal(radio.bytes_sent, fan * (2 * HEADER_BYTES + 8 * np.count_nonzero(pmfs, axis=1)
+                                                               + 100))
+    far = Radio(3, 10.0, 0.0, np.random.default_rng(0))
+    d, _ = far.deliver(np.array([[0.0, 0, 40], [100, 0, 40], [0, 100, 40]]), np.ones((3, 4)))
+    assert not d.any() and not far.bytes_sent.any() and not far.messages_sent.any()
+    off = Radio(2, 0.0, 0.0, np.random.default_rng(0))
+    assert not off.deliver(np.zeros((2, 3)), np.ones((2, 4)))[0].any()  # radius 0: no radio, even at one point

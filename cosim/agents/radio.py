@@ -97,6 +97,29 @@ def _account(reach, delivered, pmfs, counts, payload_bytes, header, sent, nbytes
 
 
 @numba.njit(cache=True)
+def _deliver_disk(xy, r, pmfs, counts, payload_bytes, header, sent, nbytes, received, lost, delivered,
+                  payload):  # pragma: no cover
+    """:meth:`Radio.deliver` of the disk model without message loss, in one pass: the pairs within ``r``
+    (:func:`in_range`'s test), the float32 payload, and the accounting of :func:`_account` when any pair is
+    in range."""
+    U, E = pmfs.shape
+    anyone = False
+    if r > 0:
+        for i in range(U):
+            for j in range(i + 1, U):
+                if math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]) <= r:
+                    delivered[i, j] = True
+                    delivered[j, i] = True
+                    anyone = True
+    for j in range(U):
+        for e in range(E):
+            payload[j, e] = np.float32(pmfs[j, e])
+    if anyone:
+        _account(delivered, delivered, pmfs, counts, payload_bytes, header, sent, nbytes, received, lost)
+    return anyone
+
+
+@numba.njit(cache=True)
 def _received_power(xyz, tx, ref, n, wall_db, metre_db, h, x0, y0, inv_cell):  # pragma: no cover
     """dBm received for every pair (symmetric): log-distance path loss plus the buildings' term."""
     U = xyz.shape[0]
@@ -140,6 +163,7 @@ class Radio:
         self.received = np.zeros(self.U, dtype=np.int64)
         self.messages_lost = np.zeros(self.U, dtype=np.int64)  #: per sender: deliveries lost (obstacles, loss)
         self.margin: np.ndarray | None = None
+        self._defaults: dict[int, np.ndarray] = {}  # per-sender default arrays of deliver (read by the kernels)
 
     def reach(self, xyz: np.ndarray) -> np.ndarray:
         """Who can hear whom now: the disk, and with the obstacle model the received power (bool (U, U))."""
@@ -169,6 +193,15 @@ class Radio:
         ``counts[j]`` messages (default 1) and ``HEADER_BYTES + payload_bytes[j]`` bytes (default: 8 per
         non-zero pmf bin), whatever the fusion rule puts in them.
         """
+        if self.model == "disk" and self.loss_prob <= 0:  # the common case in one compiled pass
+            pmfs = np.ascontiguousarray(pmfs, dtype=np.float64)
+            delivered = np.zeros((self.U, self.U), dtype=np.bool_)
+            payload = np.empty(pmfs.shape, dtype=np.float32)
+            _deliver_disk(np.ascontiguousarray(xyz[:, :2], dtype=np.float64), self.radius_m, pmfs,
+                          self._per_sender(1 if counts is None else counts),
+                          self._per_sender(-1 if payload_bytes is None else payload_bytes), HEADER_BYTES,
+                          self.messages_sent, self.bytes_sent, self.received, self.messages_lost, delivered, payload)
+            return delivered, payload
         disk = in_range(xyz[:, :2], self.radius_m)
         reach = disk & (self.reach(xyz) if self.model == "obstacle" and disk.any() else True)
         payload = pmfs.astype(np.float32)
@@ -186,6 +219,11 @@ class Radio:
         return delivered, payload
 
     def _per_sender(self, x) -> np.ndarray:
+        if isinstance(x, int):  # the defaults: one message each, or 8 bytes per non-zero bin (-1)
+            out = self._defaults.get(x)
+            if out is None:
+                out = self._defaults[x] = np.full(self.U, x, dtype=np.int64)
+            return out
         out = np.empty(self.U, dtype=np.int64)  # a fresh C array: one kernel signature whatever the caller passed
         out[:] = x
         return out
@@ -206,3 +244,4 @@ def compile_kernels() -> None:
     """Compile (or load from numba's cache) the radio's kernels on a two-UAV tick."""
     radio = Radio(2, 10.0, 0.0, np.random.default_rng(0))
     radio.deliver(np.zeros((2, 3)), np.full((2, 2), 0.5))
+    Radio(2, 10.0, 0.1, np.random.default_rng(0)).deliver(np.zeros((2, 3)), np.full((2, 2), 0.5))
