@@ -30,6 +30,8 @@ threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, same}}}  
                           on two threads (COSIM_THREADS): 6 rounds, each seed's trial on one and on two threads
                           back to back; ratio = median of the rounds' rtf_2 / rtf_1; same = every trial's summary
                           (timing aside) agrees
+steal                     {s, share}  CPU time the hypervisor took during the run (/proc/stat), and its share
+                          of CPUs x wall time: a figure measured while it is high is a figure of a busy host
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -581,6 +583,17 @@ def bench_rss(net_name: str, cfg: str, max_time_s: float) -> float:
 
 
 # ============================================================ main
+def steal_s() -> float | None:
+    """CPU time the hypervisor took from this machine's CPUs since boot (``steal`` in /proc/stat), s; None
+    where there is no such counter."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def machine() -> dict:
     info = {"python": platform.python_version(), "numpy": np.__version__, "platform": platform.platform()}
     try:
@@ -701,6 +714,7 @@ def main(argv=None) -> int:
     T = 30.0 if q else 120.0  # sim.max_time_s of whole trials
     seeds = list(range(2 if q else 5))
     t_all = time.perf_counter()
+    steal0 = steal_s()
 
     if only & {"filter_step_us", "reference_filter_step_us"}:
         res["filter_step_us"], res["reference_filter_step_us"] = {}, {}
@@ -825,7 +839,14 @@ def main(argv=None) -> int:
 
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
-    log(f"total bench time {time.perf_counter() - t_all:.0f} s")
+    wall = time.perf_counter() - t_all
+    steal1 = steal_s()
+    if steal0 is not None and steal1 is not None:  # a shared host: how much of the CPUs it took meanwhile
+        ncpu = os.cpu_count() or 1
+        out["steal"] = {"s": steal1 - steal0, "share": (steal1 - steal0) / max(wall * ncpu, 1e-9)}
+        log(f"CPU time stolen by the hypervisor during the run: {steal1 - steal0:.1f} s "
+            f"({100 * out['steal']['share']:.1f} % of {ncpu} CPUs x {wall:.0f} s)")
+    log(f"total bench time {wall:.0f} s")
     if args.json:
         from cosim.common.atomic import write_text
 

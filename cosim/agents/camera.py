@@ -86,15 +86,21 @@ def in_footprint(points: np.ndarray, xy: np.ndarray, yaw: np.ndarray, altitude_m
 
 
 @numba.njit(cache=True)
+def _in_rect(x, y, cx, cy, yaw, along, across):  # pragma: no cover
+    """Whether (x, y) lies in the footprint centred at (cx, cy) with heading ``yaw`` and these half sizes."""
+    dx = x - cx
+    dy = y - cy
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    return abs(dx * c + dy * s) <= along and abs(-dx * s + dy * c) <= across
+
+
+@numba.njit(cache=True)
 def _contain(x, y, xyz, yaw, along, across):  # pragma: no cover
     U = xyz.shape[0]
     out = np.empty(U, dtype=np.bool_)
     for i in range(U):
-        dx = x - xyz[i, 0]
-        dy = y - xyz[i, 1]
-        c = math.cos(yaw[i])
-        s = math.sin(yaw[i])
-        out[i] = abs(dx * c + dy * s) <= along[i] and abs(-dx * s + dy * c) <= across[i]
+        out[i] = _in_rect(x, y, xyz[i, 0], xyz[i, 1], yaw[i], along[i], across[i])
     return out
 
 
@@ -112,16 +118,9 @@ def _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside):  # prag
     """:func:`footprint_half_sizes` at each camera's height and :func:`footprints_contain` for (x, y), in one
     pass (the same products and comparisons)."""
     for i in range(xyz.shape[0]):
-        h = xyz[i, 2]
-        a = h * tan_along
-        c = h * tan_across
-        along[i] = a
-        across[i] = c
-        dx = x - xyz[i, 0]
-        dy = y - xyz[i, 1]
-        cy = math.cos(yaw[i])
-        sy = math.sin(yaw[i])
-        inside[i] = abs(dx * cy + dy * sy) <= a and abs(-dx * sy + dy * cy) <= c
+        along[i] = xyz[i, 2] * tan_along
+        across[i] = xyz[i, 2] * tan_across
+        inside[i] = _in_rect(x, y, xyz[i, 0], xyz[i, 1], yaw[i], along[i], across[i])
 
 
 @numba.njit(cache=True)
@@ -143,8 +142,7 @@ def _per_uav(x, U: int) -> np.ndarray:
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the camera kernels."""
-    footprints_contain(0.0, 0.0, np.zeros((1, 3)), np.zeros(1), 1.0, 1.0)
+    """Compile (or load from numba's cache) the run loop's camera kernels."""
     cams = Cameras(0.1, 0.1, (60.0, 50.0), np.random.default_rng(0))
     cams.detect(cams.look(0.0, 0.0, np.zeros((1, 3)), np.zeros(1))[2])
 
