@@ -29,9 +29,8 @@ rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenario
 threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, same}}}  A4D100P3 and A6D100P5 on one and
                           on two threads (COSIM_THREADS): 6 rounds, each seed's trial on one and on two threads
                           back to back; ratio = median of the rounds' rtf_2 / rtf_1; same = every trial's summary
-                          (timing aside) agrees
-steal                     {s, share}  CPU time the hypervisor took during the run (/proc/stat), and its share
-                          of CPUs x wall time: a figure measured while it is high is a figure of a busy host
+                          (timing aside) agrees; kernel_ratio = the camera-frame kernel alone, 1 vs 2 threads, in
+                          the same rounds (what the machine gives two threads then: the ceiling of ratio)
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -479,9 +478,12 @@ def bench_threads(T: float, seeds, rounds: int) -> dict:
             for n in ("1", "2"):  # warm both kernel sets
                 os.environ["COSIM_THREADS"] = n
                 runner().run(scenario(TRIAL_NET, cfg, 5.0), seed=99)
-            r1, r2, same = [], [], True
+            frame_kernel = _frame_kernel_timer(cfg, T)
+            r1, r2, same, kr = [], [], True, []
             for k in range(rounds):
                 log(f"threads {cfg} on {TRIAL_NET}, round {k + 1}/{rounds} ...")
+                kt = {n: frame_kernel(n) for n in ((1, 2) if k % 2 == 0 else (2, 1))}
+                kr.append(kt[1] / kt[2])
                 wall = {"1": 0.0, "2": 0.0}
                 sim = 0.0
                 for s in seeds:
@@ -499,13 +501,52 @@ def bench_threads(T: float, seeds, rounds: int) -> dict:
                 r2.append(sim / wall["2"])
             ratios = [b / a for a, b in zip(r1, r2)]
             out[cfg] = {"rtf_1": statistics.median(r1), "rtf_2": statistics.median(r2),
-                        "ratio": statistics.median(ratios), "ratios": ratios, "same": same}
+                        "ratio": statistics.median(ratios), "ratios": ratios, "same": same,
+                        "kernel_ratio": statistics.median(kr), "kernel_ratios": kr}
     finally:
         if old is None:
             os.environ.pop("COSIM_THREADS", None)
         else:
             os.environ["COSIM_THREADS"] = old
     return out
+
+
+def _frame_kernel_timer(cfg: str, T: float):
+    """A function n -> us per call of the camera-frame kernel alone on n threads, on the filters of a
+    ``cfg`` trial at its last frame (10 s in, or its capture): what this machine gives two threads at that
+    moment, without SUMO, Python or the other stages."""
+    import numba
+
+    from cosim.belief import particles
+    from cosim.engine import Observer
+
+    class Grab(Observer):  # the filters and the UAVs' poses at the trial's last camera frame
+        def on_camera(self, sim, frame):
+            self.bank, self.xy, self.yaw = sim.bank, np.ascontiguousarray(frame.xy), frame.yaw.copy()
+            self.saved = [np.copy(a) for a in (sim.bank.edge, sim.bank.s, sim.bank.v, sim.bank.w)]
+
+    grab = Grab()
+    runner().run(scenario(TRIAL_NET, cfg, 10.0), seed=3, agent_seed=1003, observers=[grab])
+    bank, saved, U = grab.bank, grab.saved, grab.bank.U
+    args = bank._frame_args(np.empty((U, bank.net.n_edges)), 0.25, True, grab.xy, grab.yaw, np.full(U, 18.6),
+                            np.full(U, 25.0), np.full(U, 0.05), np.full(U, 0.99), None)
+
+    def timer(n: int) -> float:
+        old = numba.get_num_threads()
+        numba.set_num_threads(n)
+        try:
+            kernel = particles._frame_par if n > 1 else particles._frame
+            kernel(*args)
+            t0 = time.perf_counter()
+            for _ in range(100):
+                kernel(*args)
+            return 1e6 * (time.perf_counter() - t0) / 100
+        finally:
+            numba.set_num_threads(old)
+            for a, b in zip((bank.edge, bank.s, bank.v, bank.w), saved):  # the same particles every time
+                a[:] = b
+
+    return timer
 
 
 def bench_sweep(sc, trials: int, workers: int = 2) -> dict:
@@ -583,17 +624,6 @@ def bench_rss(net_name: str, cfg: str, max_time_s: float) -> float:
 
 
 # ============================================================ main
-def steal_s() -> float | None:
-    """CPU time the hypervisor took from this machine's CPUs since boot (``steal`` in /proc/stat), s; None
-    where there is no such counter."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
-
-
 def machine() -> dict:
     info = {"python": platform.python_version(), "numpy": np.__version__, "platform": platform.platform()}
     try:
@@ -714,7 +744,6 @@ def main(argv=None) -> int:
     T = 30.0 if q else 120.0  # sim.max_time_s of whole trials
     seeds = list(range(2 if q else 5))
     t_all = time.perf_counter()
-    steal0 = steal_s()
 
     if only & {"filter_step_us", "reference_filter_step_us"}:
         res["filter_step_us"], res["reference_filter_step_us"] = {}, {}
@@ -840,12 +869,6 @@ def main(argv=None) -> int:
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     wall = time.perf_counter() - t_all
-    steal1 = steal_s()
-    if steal0 is not None and steal1 is not None:  # a shared host: how much of the CPUs it took meanwhile
-        ncpu = os.cpu_count() or 1
-        out["steal"] = {"s": steal1 - steal0, "share": (steal1 - steal0) / max(wall * ncpu, 1e-9)}
-        log(f"CPU time stolen by the hypervisor during the run: {steal1 - steal0:.1f} s "
-            f"({100 * out['steal']['share']:.1f} % of {ncpu} CPUs x {wall:.0f} s)")
     log(f"total bench time {wall:.0f} s")
     if args.json:
         from cosim.common.atomic import write_text
@@ -927,7 +950,8 @@ def report(out: dict, extra: dict) -> None:
         for cfg, row in (d or {}).items():
             rows.append(("threads", f"{net} {cfg}", f"{fmt(row['rtf_1'], 'x')} -> {fmt(row['rtf_2'], 'x')}",
                          f"2 vs 1 thread {fmt(row['ratio'])}x (rounds {', '.join(fmt(x) for x in row['ratios'])}; "
-                         f"target >= 1.5: {'met' if row['ratio'] >= 1.5 else 'NOT met'}); same trials: {row['same']}"))
+                         f"target >= 1.5: {'met' if row['ratio'] >= 1.5 else 'NOT met'}); same trials: {row['same']}; "
+                         f"frame kernel alone {fmt(row['kernel_ratio'])}x"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:
