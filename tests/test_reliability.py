@@ -68,7 +68,9 @@ def test_repeated_sigint_during_trials_never_crashes(tmp_path):
             timer = threading.Timer(0.3 + 0.037 * k, os.kill, (os.getpid(), signal.SIGINT))
             timer.start()
             try:
-                s = run_trial(sc, 50 + k, rrd=str(tmp_path / f"r{k}.rrd"), runner=runner)
+                # a Ctrl-C that did not land ends the trial as "timeout" after 60 s instead of running 10 simulated
+                # hours (seen once, on a machine at half speed: the CI run hung for many minutes)
+                s = run_trial(sc, 50 + k, rrd=str(tmp_path / f"r{k}.rrd"), runner=runner, trial_timeout_s=60.0)
             finally:
                 timer.cancel()
             statuses.append(s["status"])
