@@ -403,7 +403,7 @@ def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
 
     sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``Simulation._camera_frame``
     (cosim.belief.particles, cosim.agents.camera); fusion = ``Simulation._comms`` (cosim.agents.radio, the
-    fusion rule, ParticleBank.apply_pmfs); planning = ``Simulation._plan`` (cosim.planning and the kappa
+    fusion rule, ParticleBank.fuse_inboxes or apply_pmfs); planning = ``Simulation._plan`` (cosim.planning and the kappa
     mask, RoadNetwork.edges_near); other = the rest of ``Simulation._advance`` (UAV kinematics in
     cosim.agents.uav, the loop itself). These stages do not nest, so the shares add up to 1.
     """
