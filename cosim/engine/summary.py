@@ -3,6 +3,7 @@ README's "Summary JSON"), and its one-paragraph form for the terminal."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,12 @@ from cosim import __version__
 
 
 def versions() -> dict[str, str]:
+    """The versions of cosim, SUMO, numpy and rerun-sdk in this process (a fresh dict each call)."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:  # importlib.metadata reads the installed packages' files: 0.5 ms a call
     from importlib.metadata import PackageNotFoundError, version
 
     from cosim.world.traffic import sumo_version
