@@ -880,12 +880,17 @@ class ParticleBank:
         (_fuse_rows_par if parallel_rows(U) else _fuse_rows)(
             self._gens, mode, self.edge, self.s, self.v, self.w, pmf, payload, sqrt_payload, delivered, fused,
             self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
+        self.restart_collapsed(pmf, ok)
+        return moved
+
+    def restart_collapsed(self, pmf: np.ndarray, ok: np.ndarray) -> None:
+        """Restart the rows with nothing left after eq. 28's scaling (``ok`` False) from the uniform prior,
+        counting each in ``collapses``; ``pmf`` gets their new histograms."""
         if not ok.all():
-            for i in np.flatnonzero(~ok):  # nothing left after scaling: start afresh
+            for i in np.flatnonzero(~ok):
                 self.collapses[i] += 1
                 self.uniform_prior(int(i))
                 pmf[i] = self.histogram_one(int(i))
-        return moved
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:

@@ -17,6 +17,11 @@ Between two events (camera, comms, an observer's period, the periodic check) not
 target's pose, so SUMO runs the stretch in one call and the UAVs in one kernel call per plan request;
 every tick is still integrated and planned at the tick it is due, so stepping tick by tick gives the
 same trial as :meth:`Simulation.run`.
+
+On two threads, steps 3 and 4's kernels may run on the belief worker (:mod:`cosim.belief.worker`) while
+the loop goes on to the next interval's flight and SUMO step; the loop waits for it (``_sync``) before
+anything reads a belief (a plan, the end of a step, the end of the trial), and does the radio's accounting
+and the messages then, so the order of every draw and every counter is the one above.
 """
 
 from __future__ import annotations
@@ -34,7 +39,9 @@ from cosim.agents.camera import Cameras
 from cosim.agents.radio import Radio, in_range
 from cosim.agents.uav import UAVTeam
 from cosim.belief.particles import ParticleBank
-from cosim.belief.rules import CameraFrame, FusionContext, FusionRule, Messages, make_fusion_rule
+from cosim.belief.rules import (SHARED_SUMS_MIN_UAVS, CameraFrame, FusionContext, FusionRule, Hellinger,
+                                HellingerJoint, Messages, make_fusion_rule)
+from cosim.belief.worker import BeliefWorker, use_worker
 from cosim.common.errors import UserError
 from cosim.common.threads import set_threads
 from cosim.config.scenario import Scenario, load_scenario
@@ -116,9 +123,10 @@ def compile_kernels(net: RoadNetwork) -> None:
     """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
     pays it as start-up, not loop time. Draws nothing from any trial's generators."""
     from cosim.agents import camera, radio, uav
-    from cosim.belief import fusion, particles
+    from cosim.belief import fusion, particles, worker
 
     particles.compile_kernels(net)
+    worker.compile_kernels(net)
     uav.compile_kernels()
     camera.compile_kernels()
     radio.compile_kernels()
@@ -353,6 +361,8 @@ class Simulation:
         self._timers = [o for o in self.observers if o.timing]
         self._plan_s = 0.0  # planning wall time so far (timed runs only)
         self._deadline = None if self.trial_timeout_s is None else self._t_start + self.trial_timeout_s
+        self._worker = self._belief_worker()
+        self._posted_frame = self._posted_comms = None  # what the worker's jobs leave to do once they are done
         for o in self.observers:
             o.on_start(self)
         self._first = self.team.step(0.0)  # the first legs
@@ -362,6 +372,44 @@ class Simulation:
                 self._plan(int(i))
             self._timers = timers
             self._first = ()
+
+    def _belief_worker(self) -> BeliefWorker | None:
+        """The belief worker (:mod:`cosim.belief.worker`): the filters' camera frames and the comms ticks of the
+        Hellinger rules on a second thread alongside the loop, when this trial has two threads and a team the
+        worker serves (:func:`~cosim.belief.worker.use_worker`), the worker can take the whole comms tick (the
+        Hellinger rules by sequential fold or, below eight UAVs, the joint barycentre; the disk radio without
+        loss; no plans in the messages), and nothing looks at a belief between events (no observer, stage
+        timer or external decider). Otherwise the kernels run on the loop's thread, their rows split over the
+        threads. The result is the same either way, bit for bit."""
+        if self.bank is None or self.external or self.observers or not use_worker(self.U):
+            return None
+        rule = type(self.rule)
+        if (rule not in (Hellinger, HellingerJoint) or self.coordinate or (rule.joint and self.U >= SHARED_SUMS_MIN_UAVS)
+                or self.radio.model != "disk" or self.radio.loss_prob > 0):
+            return None  # (a spinning worker beside a comms tick split over the threads slows both)
+        return BeliefWorker(self.bank, self.cam_period * self.dt, self.scenario.camera.enabled, rule.joint)
+
+    def _sync(self) -> None:
+        """Wait for the belief worker's jobs and do what they left: the frame's pmfs and the localisation
+        check, then the comms tick's radio accounting, messages and fusion counts, as the loop does them
+        without the worker."""
+        w = self._worker
+        if w is None or self._posted_frame is None:
+            return
+        w.wait()
+        t, edge = self._posted_frame
+        self._posted_frame = None
+        self.pmf = w.hist_pre.copy()
+        self._localize(t, edge)
+        if self._posted_comms is not None:
+            args, self._posted_comms = self._posted_comms, None
+            self._comms_tick(*args)
+
+    def _close_worker(self) -> None:
+        w = getattr(self, "_worker", None)
+        if w is not None:
+            self._worker = None
+            w.close()
 
     def _load_buildings(self, sc: Scenario, net: RoadNetwork) -> None:
         """The buildings (``network.buildings``, else the file beside the net) for occlusion and the obstacle
@@ -497,6 +545,7 @@ class Simulation:
             if tick % CHECK_TICKS == 0 and self._deadline is not None and time.perf_counter() > self._deadline:
                 self._finish("timeout")
                 return
+        self._sync()  # the beliefs are current whenever the loop hands back
 
     def _stage(self, name: str, t0: float) -> float:
         now = time.perf_counter()
@@ -540,6 +589,7 @@ class Simulation:
         return TeamPlan(j, self.tick * self.dt, edges, float(team.s[j]) if team.edge[j] >= 0 else 0.0)
 
     def _plan(self, i: int) -> None:
+        self._sync()
         t0 = time.perf_counter() if self._timers else 0.0
         team = self.team
         try:
@@ -580,16 +630,19 @@ class Simulation:
             lk = cams.factors(z)
         frame_dt = self.cam_period * self.dt
         xy = xyz[:, :2].copy()
-        if self.bank is not None:
+        if self._worker is not None:  # the frame runs alongside the loop; self.pmf is current after _sync
+            self._sync()
+            self._worker.post_frame(lk if sc.camera.enabled else None, xy, team.yaw, along, across, xyz[:, 2])
+            self._posted_frame = (t, int(self.pose.edge))
+        elif self.bank is not None:
             self.pmf = self.bank.frame(frame_dt, lk if sc.camera.enabled else None, xy, team.yaw, along, across,
                                        xyz[:, 2])
+            self._localize(t, int(self.pose.edge))
         self.in_footprint = inside
         self.frame = CameraFrame(t, frozen(z), frozen(xy), frozen(team.yaw.copy()), frozen(along), frozen(across),
                                  frozen(lk[0]), frozen(lk[1]), frozen(xyz[:, 2].copy()))
         if self.rule.uses_frames:
             self.frames.append(self.frame)
-        if self.pmf is not None and self.localized is None and self.pmf[:, self.pose.edge].max() >= 0.5:
-            self.localized = t
         hit = False
         if z.any():
             self.detections += z
@@ -607,6 +660,11 @@ class Simulation:
         for o in self.observers:
             o.on_camera(self, self.frame)
         return hit
+
+    def _localize(self, t: float, edge: int) -> None:
+        """The first frame at which some UAV's pmf puts half its mass on the target's edge (``localized``)."""
+        if self.pmf is not None and self.localized is None and self.pmf[:, edge].max() >= 0.5:
+            self.localized = t
 
     def _occlude(self, inside: np.ndarray, xyz: np.ndarray, along: np.ndarray, across: np.ndarray) -> None:
         """Camera occlusion at a frame: the target counts as inside a footprint only if that camera sees it;
@@ -632,8 +690,21 @@ class Simulation:
         frames, self.frames = tuple(self.frames), []  # the camera frames of this comms period
         if self.bank is None:
             return
+        xyz = self.team.xyz.copy()
+        if self._posted_frame is not None:  # fused by the worker after its frame
+            delivered = self.radio.reach(xyz)  # the disk without loss: who hears whom depends on positions only
+            if delivered.any():
+                self._worker.post_fuse(delivered)
+            self._posted_comms = (self.tick * self.dt, xyz, frames, delivered)
+            return
+        self._sync()
+        self._comms_tick(self.tick * self.dt, xyz, frames, None)
+
+    def _comms_tick(self, t: float, xyz: np.ndarray, frames: tuple, posted: np.ndarray | None) -> None:
+        """The comms tick at time ``t`` (the team at ``xyz``); ``posted``: the belief worker fused it with
+        these deliveries, and its results replace the rule's call."""
         t0 = time.perf_counter() if self._timers else 0.0
-        team, rule = self.team, self.rule
+        rule = self.rule
         try:
             counts, nbytes = rule.outgoing(self.pmf, frames)
             plans = None
@@ -642,9 +713,9 @@ class Simulation:
                 if nbytes is None:
                     nbytes = 8 * np.count_nonzero(self.pmf > 0, axis=1)
                 nbytes = np.asarray(nbytes) + np.array([4 * len(q.edges) + 8 for q in plans])
-            delivered, payload = self.radio.deliver(team.xyz, self.pmf, counts, nbytes)
+            delivered, payload = self.radio.deliver(xyz, self.pmf, counts, nbytes)
             if self.radio.model == "obstacle":  # link up-time: pairs within the radius whose link holds
-                disk = np.triu(in_range(team.xy, self.comm_radius), 1)
+                disk = np.triu(in_range(xyz[:, :2], self.comm_radius), 1)
                 self.canyon["pairs_in_range"] += int(disk.sum())
                 self.canyon["pairs_linked"] += int((disk & (self.radio.margin >= 0)).sum())
             if plans is not None:
@@ -652,11 +723,14 @@ class Simulation:
                     self.plan_inbox[int(i)][int(j)] = plans[int(j)]
             if not delivered.any() and rule.needs_delivery:
                 return
-            msgs = Messages(self.tick * self.dt, frozen(delivered), frozen(payload), frozen(team.xyz.copy()), frames)
+            msgs = Messages(t, frozen(delivered), frozen(payload), frozen(xyz), frames)
             self.messages = msgs
-            fused = np.asarray(rule.fuse(self.bank, self.pmf, msgs))
+            if posted is None:
+                fused = np.asarray(rule.fuse(self.bank, self.pmf, msgs))
+            else:
+                fused = self._worker_fusion(delivered, posted)
         except Exception as exc:
-            raise ComponentError(f"fusion rule {self.scenario.comms.fusion!r} at t = {self.tick * self.dt:.2f} s: "
+            raise ComponentError(f"fusion rule {self.scenario.comms.fusion!r} at t = {t:.2f} s: "
                                  f"{type(exc).__name__}: {exc}") from exc
         # a bool per receiver: it fused every message it got; an integer: the rule counted its own fusions
         self.fusions += delivered.sum(axis=0) * fused if fused.dtype == bool else fused.astype(np.int64)
@@ -665,8 +739,22 @@ class Simulation:
         for o in self.observers:
             o.on_comms(self, msgs, fused)
 
+    def _worker_fusion(self, delivered: np.ndarray, posted: np.ndarray) -> np.ndarray:
+        """The belief worker's fusion of a comms tick: the pmfs after it, collapsed rows restarted (as
+        :meth:`ParticleBank.fuse_inboxes` does), and which receivers got anything."""
+        if not np.array_equal(delivered, posted):
+            raise RuntimeError("the radio delivered other messages than the belief worker fused")
+        w = self._worker
+        self.pmf = w.hist.copy()
+        self.bank.restart_collapsed(self.pmf, w.ok)
+        return w.got.copy()
+
     # ---------------------------------------------------------------- the end
     def _finish(self, status: str) -> None:
+        try:
+            self._sync()
+        finally:
+            self._close_worker()
         self._status = status
         self._summary = None
         summary = self.summary()
@@ -674,6 +762,8 @@ class Simulation:
             o.on_end(self, summary)
 
     def _fail(self, exc: BaseException) -> None:
+        self._posted_frame = self._posted_comms = None
+        self._close_worker()
         self._status = "failed"
         self._error = f"{type(exc).__name__}: {exc}"
         for o in self.observers:
