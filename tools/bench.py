@@ -26,11 +26,12 @@ los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one 
                           UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
                           occlusion, obstacle radio, both (same seeds)
-threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, same}}}  A4D100P3 and A6D100P5 on one and
-                          on two threads (COSIM_THREADS): 6 rounds, each seed's trial on one and on two threads
-                          back to back; ratio = median of the rounds' rtf_2 / rtf_1; same = every trial's summary
-                          (timing aside) agrees; kernel_ratio = the camera-frame kernel alone, 1 vs 2 threads, in
-                          the same rounds (what the machine gives two threads then: the ceiling of ratio)
+threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, rtf_rows, rows_ratio, same}}}  A4D100P3 and
+                          A6D100P5 on one and on two threads (COSIM_THREADS): 6 rounds, each seed's trial on one
+                          thread, on two (the belief worker) and on two with COSIM_WORKER=0 (the kernels' rows
+                          split over the threads) back to back; ratio = median of the rounds' rtf_2 / rtf_1,
+                          rows_ratio the same for the split rows; same = every trial's summary (timing aside)
+                          agrees; kernel_ratio = the camera-frame kernel alone, 1 vs 2 threads, in the same rounds
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -479,31 +480,36 @@ def bench_threads(T: float, seeds, rounds: int) -> dict:
                 os.environ["COSIM_THREADS"] = n
                 runner().run(scenario(TRIAL_NET, cfg, 5.0), seed=99)
             frame_kernel = _frame_kernel_timer(cfg, T)
-            r1, r2, same, kr = [], [], True, []
+            r1, r2, rr, same, kr = [], [], [], True, []
             for k in range(rounds):
                 log(f"threads {cfg} on {TRIAL_NET}, round {k + 1}/{rounds} ...")
                 kt = {n: frame_kernel(n) for n in ((1, 2) if k % 2 == 0 else (2, 1))}
                 kr.append(kt[1] / kt[2])
-                wall = {"1": 0.0, "2": 0.0}
+                wall = {"1": 0.0, "2": 0.0, "rows": 0.0}
                 sim = 0.0
                 for s in seeds:
                     got = {}
-                    for n in (("1", "2") if k % 2 == 0 else ("2", "1")):
-                        os.environ["COSIM_THREADS"] = n
+                    for n in (("1", "2", "rows") if k % 2 == 0 else ("rows", "2", "1")):
+                        os.environ["COSIM_THREADS"] = "1" if n == "1" else "2"
+                        os.environ["COSIM_WORKER"] = "0" if n == "rows" else "1"
                         summ = run_trial(sc, s, 1000 + s, runner=runner())
                         if summ["status"] == "failed":
                             raise RuntimeError(f"trial failed: {summ.get('error')}")
                         wall[n] += summ["timing"]["loop_wall_time_s"]
                         got[n] = {key: v for key, v in summ.items() if key != "timing"}
-                    same &= got["1"] == got["2"]
+                    same &= got["1"] == got["2"] == got["rows"]
                     sim += got["1"]["sim_time_s"]
                 r1.append(sim / wall["1"])
                 r2.append(sim / wall["2"])
+                rr.append(sim / wall["rows"])
             ratios = [b / a for a, b in zip(r1, r2)]
+            rows = [b / a for a, b in zip(r1, rr)]
             out[cfg] = {"rtf_1": statistics.median(r1), "rtf_2": statistics.median(r2),
                         "ratio": statistics.median(ratios), "ratios": ratios, "same": same,
+                        "rtf_rows": statistics.median(rr), "rows_ratio": statistics.median(rows), "rows_ratios": rows,
                         "kernel_ratio": statistics.median(kr), "kernel_ratios": kr}
     finally:
+        os.environ.pop("COSIM_WORKER", None)
         if old is None:
             os.environ.pop("COSIM_THREADS", None)
         else:
@@ -951,6 +957,7 @@ def report(out: dict, extra: dict) -> None:
             rows.append(("threads", f"{net} {cfg}", f"{fmt(row['rtf_1'], 'x')} -> {fmt(row['rtf_2'], 'x')}",
                          f"2 vs 1 thread {fmt(row['ratio'])}x (rounds {', '.join(fmt(x) for x in row['ratios'])}; "
                          f"target >= 1.5: {'met' if row['ratio'] >= 1.5 else 'NOT met'}); same trials: {row['same']}; "
+                         f"rows split instead of the worker {fmt(row['rows_ratio'])}x; "
                          f"frame kernel alone {fmt(row['kernel_ratio'])}x"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()

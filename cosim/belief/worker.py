@@ -20,6 +20,7 @@ and the next post wakes it.
 from __future__ import annotations
 
 import math
+import os
 import platform
 import threading
 import time
@@ -270,9 +271,10 @@ def idle_polls() -> int:
 
 
 def use_worker(U: int) -> bool:
-    """Whether a trial of ``U`` UAVs runs its filters on a :class:`BeliefWorker`: a team of at most
-    :data:`WORKER_MAX_UAVS`, and more than one thread (``COSIM_THREADS``)."""
-    return 1 <= U <= WORKER_MAX_UAVS and numba.get_num_threads() > 1
+    """Whether a trial of ``U`` UAVs may run its filters on a :class:`BeliefWorker`: a team of at most
+    :data:`WORKER_MAX_UAVS`, more than one thread (``COSIM_THREADS``), and not ``COSIM_WORKER=0`` (which
+    keeps the row-parallel kernels, for comparison; the results are the same)."""
+    return 1 <= U <= WORKER_MAX_UAVS and numba.get_num_threads() > 1 and os.environ.get("COSIM_WORKER", "1") != "0"
 
 
 @numba.njit(nogil=True, cache=True)
@@ -407,11 +409,14 @@ class BeliefWorker:
         self.delivered[:] = delivered
         self._post(FUSE)
 
-    def wait(self) -> None:
-        """Return once every posted job is done; a failure in the worker is raised here."""
+    def wait(self, jobs: int | None = None) -> None:
+        """Return once every posted job is done (or the first ``jobs`` of those pending: 1, the frame, leaves
+        its fusion running); a failure in the worker is raised here."""
         if not self.pending:
             return
         ctrl, seq = self._ctrl, int(self._ctrl[POSTED])
+        if jobs is not None and jobs < self.pending:
+            seq -= self.pending - jobs
         while True:
             try:
                 if _help(ctrl, seq, 4096, *self._args) >= seq:  # (running rows of its own meanwhile)
@@ -428,7 +433,7 @@ class BeliefWorker:
                 raise RuntimeError("the belief worker was closed with jobs pending")
             if state == PARKED:  # (woken by the post; this wait lets it take the GIL to go back to work)
                 self._server.wake.set()
-        self.pending = 0
+        self.pending = int(ctrl[POSTED]) - seq
 
     def close(self) -> None:
         """Release the thread once the posted jobs are done; the bank is not touched after this returns."""

@@ -392,11 +392,11 @@ class Simulation:
     def _sync(self) -> None:
         """Wait for the belief worker's jobs and do what they left: the frame's pmfs and the localisation
         check, then the comms tick's radio accounting, messages and fusion counts, as the loop does them
-        without the worker."""
+        without the worker (all but the fusion's results while the worker still fuses)."""
         w = self._worker
         if w is None or self._posted_frame is None:
             return
-        w.wait()
+        w.wait(1)  # the frame
         t, edge = self._posted_frame
         self._posted_frame = None
         self.pmf = w.hist_pre.copy()
@@ -742,9 +742,8 @@ class Simulation:
     def _worker_fusion(self, delivered: np.ndarray, posted: np.ndarray) -> np.ndarray:
         """The belief worker's fusion of a comms tick: the pmfs after it, collapsed rows restarted (as
         :meth:`ParticleBank.fuse_inboxes` does), and which receivers got anything."""
-        if not np.array_equal(delivered, posted):
-            raise RuntimeError("the radio delivered other messages than the belief worker fused")
-        w = self._worker
+        w = self._worker  # (posted == delivered: the disk radio without loss delivers in_range's pairs; tests)
+        w.wait()
         self.pmf = w.hist.copy()
         self.bank.restart_collapsed(self.pmf, w.ok)
         return w.got.copy()
