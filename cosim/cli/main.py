@@ -140,7 +140,7 @@ def _cmd_warmup(args) -> int:
     from cosim.world.network import load_network
 
     net = load_network(resolve_network("lab_grid"))
-    compile_kernels(net)
+    compile_kernels(net, belief_worker=True)
     compile_eig(net)
     compile_buildings()
     print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")

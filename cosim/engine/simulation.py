@@ -119,14 +119,18 @@ def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | Non
                             f"y {y0:.0f}..{y1:.0f} m)", file=source, key="agents.start")
 
 
-def compile_kernels(net: RoadNetwork) -> None:
+def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None:
     """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
-    pays it as start-up, not loop time. Draws nothing from any trial's generators."""
+    pays it as start-up, not loop time. The belief worker's (8-9 s cold) with ``belief_worker``, or if None
+    when this process runs more than one thread. Draws nothing from any trial's generators."""
+    import numba
+
     from cosim.agents import camera, radio, uav
     from cosim.belief import fusion, particles, worker
 
     particles.compile_kernels(net)
-    worker.compile_kernels(net)
+    if belief_worker or (belief_worker is None and numba.get_num_threads() > 1):
+        worker.compile_kernels(net)
     uav.compile_kernels()
     camera.compile_kernels()
     radio.compile_kernels()
