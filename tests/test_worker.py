@@ -116,3 +116,29 @@ def test_stepping_with_the_belief_worker_shows_the_beliefs_of_one_thread(monkeyp
     for (p1, w1), (p2, w2) in zip(seen["1"][0], seen["2"][0]):
         np.testing.assert_array_equal(p1, p2)
         np.testing.assert_array_equal(w1, w2)
+
+
+def test_ctrl_c_during_a_trial_on_the_worker_ends_it_as_interrupted(monkeypatch):
+    """Ctrl-C lands while the worker runs a frame or the loop waits for it: the trial ends as "interrupted"
+    at its next event, its summary complete, the worker's thread released, and the next trial runs."""
+    import os
+    import signal
+
+    monkeypatch.setenv("COSIM_THREADS", "2")
+    sc = cosim.load_scenario(None, ["sim.max_time_s=36000", "camera.enabled=false", "comms.radius_frac=1.0",
+                                    "agents.count=3"])  # never captured
+    with cosim.Runner() as runner:
+        for k in range(5):
+            with cosim.Simulation(sc, 60 + k, runner=runner, trial_timeout_s=60.0) as sim:
+                sim.reset()
+                assert sim._worker is not None
+                timer = threading.Timer(0.2 + 0.031 * k, os.kill, (os.getpid(), signal.SIGINT))
+                timer.start()
+                try:
+                    s = sim.run()
+                finally:
+                    timer.cancel()
+            assert s["status"] == "interrupted" and 0 < s["sim_time_s"] < 36000, s["status"]
+            assert released()
+        assert strip(cosim.run_trial(cosim.load_scenario(None, ["agents.count=3", "sim.max_time_s=5"]), 1,
+                                     runner=runner))["status"] in ("captured", "censored")
