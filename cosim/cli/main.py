@@ -132,7 +132,7 @@ def _cmd_warmup(args) -> int:
     import time
 
     t0 = time.perf_counter()
-    print("cosim warmup: compiling kernels (first run only, ~30 s) ...", file=sys.stderr, flush=True)
+    print("cosim warmup: compiling kernels (first run only, ~40 s) ...", file=sys.stderr, flush=True)
     from cosim.engine.simulation import compile_kernels
     from cosim.planning.eig import compile_kernels as compile_eig
     from cosim.world.buildings import compile_kernels as compile_buildings

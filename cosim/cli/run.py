@@ -27,7 +27,7 @@ class SlowStartNotice(Observer):
 
     @staticmethod
     def _say() -> None:
-        print("cosim: compiling kernels, first run only, ~30 s (cosim warmup does it ahead; later runs load them "
+        print("cosim: compiling kernels, first run only, ~40 s (cosim warmup does it ahead; later runs load them "
               "from numba's cache)", file=sys.stderr, flush=True)
 
     def on_start(self, sim) -> None:
