@@ -358,8 +358,14 @@ def runner():
 
 
 def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
-    """Run ``sc`` for each seed (one Runner); rtf = total simulated / total loop wall time."""
+    """Run ``sc`` for each seed (one Runner); rtf = total simulated / total loop wall time. Starts with a full
+    garbage collection: a one-seed row once took 85-115x instead of 150-180x when the collector's full pass
+    over this process's heap (2.3e5 objects after the rtf section, ~90 ms) fell inside it."""
+    import gc
+
     from cosim import run_trial
+
+    gc.collect()
 
     sim = wall = 0.0
     caps = 0
