@@ -54,15 +54,20 @@ WORKER_MAX_UAVS = 32
 _X86 = platform.machine().lower() in ("x86_64", "amd64", "i686", "x86")
 
 
+def _item_ptr(context, builder, signature, args):
+    """The address of ``arr[idx]``, the first two arguments of an intrinsic below."""
+    aty = signature.args[0]
+    ary = context.make_array(aty)(context, builder, args[0])
+    return cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
+
+
 @intrinsic
 def _load(typingctx, arr, idx):
     """``arr[idx]`` as a sequentially consistent atomic load (int64 array)."""
     sig = types.int64(arr, types.intp)
 
     def codegen(context, builder, signature, args):
-        aty = signature.args[0]
-        ary = context.make_array(aty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
+        ptr = _item_ptr(context, builder, signature, args)
         return builder.load_atomic(ptr, "seq_cst", 8)
 
     return sig, codegen
@@ -74,9 +79,7 @@ def _store(typingctx, arr, idx, val):
     sig = types.void(arr, types.intp, types.int64)
 
     def codegen(context, builder, signature, args):
-        aty = signature.args[0]
-        ary = context.make_array(aty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
+        ptr = _item_ptr(context, builder, signature, args)
         builder.store_atomic(args[2], ptr, "seq_cst", 8)
         return context.get_dummy_value()
 
@@ -89,9 +92,7 @@ def _cas(typingctx, arr, idx, expected, new):
     sig = types.boolean(arr, types.intp, types.int64, types.int64)
 
     def codegen(context, builder, signature, args):
-        aty = signature.args[0]
-        ary = context.make_array(aty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
+        ptr = _item_ptr(context, builder, signature, args)
         res = builder.cmpxchg(ptr, args[2], args[3], "seq_cst", "seq_cst")
         return builder.extract_value(res, 1)
 
@@ -104,9 +105,7 @@ def _fetch_add(typingctx, arr, idx, val):
     sig = types.int64(arr, types.intp, types.int64)
 
     def codegen(context, builder, signature, args):
-        aty = signature.args[0]
-        ary = context.make_array(aty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
+        ptr = _item_ptr(context, builder, signature, args)
         return builder.atomic_rmw("add", ptr, args[2], "seq_cst")
 
     return sig, codegen
