@@ -726,6 +726,8 @@ class Simulation:
                 for j, i in zip(*np.nonzero(delivered)):
                     self.plan_inbox[int(i)][int(j)] = plans[int(j)]
             if not delivered.any() and rule.needs_delivery:
+                if posted is not None and posted.any():
+                    self._worker_fusion(delivered, posted)  # (raises: the worker fused messages never sent)
                 return
             msgs = Messages(t, frozen(delivered), frozen(payload), frozen(xyz), frames)
             self.messages = msgs
@@ -746,8 +748,10 @@ class Simulation:
     def _worker_fusion(self, delivered: np.ndarray, posted: np.ndarray) -> np.ndarray:
         """The belief worker's fusion of a comms tick: the pmfs after it, collapsed rows restarted (as
         :meth:`ParticleBank.fuse_inboxes` does), and which receivers got anything."""
-        w = self._worker  # (posted == delivered: the disk radio without loss delivers in_range's pairs; tests)
+        w = self._worker
         w.wait()
+        if not np.array_equal(delivered, posted):  # (the disk radio without loss delivers in_range's pairs)
+            raise RuntimeError("the radio delivered other messages than the belief worker fused")
         self.pmf = w.hist.copy()
         self.bank.restart_collapsed(self.pmf, w.ok)
         return w.got.copy()
