@@ -74,19 +74,6 @@ def _load(typingctx, arr, idx):
 
 
 @intrinsic
-def _store(typingctx, arr, idx, val):
-    """``arr[idx] = val`` as a sequentially consistent atomic store (int64 array)."""
-    sig = types.void(arr, types.intp, types.int64)
-
-    def codegen(context, builder, signature, args):
-        ptr = _item_ptr(context, builder, signature, args)
-        builder.store_atomic(args[2], ptr, "seq_cst", 8)
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@intrinsic
 def _cas(typingctx, arr, idx, expected, new):
     """Compare-and-swap ``arr[idx]`` (int64 array): True if it held ``expected`` and now holds ``new``."""
     sig = types.boolean(arr, types.intp, types.int64, types.int64)
@@ -99,16 +86,25 @@ def _cas(typingctx, arr, idx, expected, new):
     return sig, codegen
 
 
-@intrinsic
-def _fetch_add(typingctx, arr, idx, val):
-    """Atomically add ``val`` to ``arr[idx]`` (int64 array); returns the old value."""
-    sig = types.int64(arr, types.intp, types.int64)
+def _rmw(op: str, doc: str):
+    """An intrinsic ``(arr, idx, val) -> old arr[idx]`` doing LLVM's sequentially consistent ``atomicrmw op``
+    on an int64 array's element."""
 
-    def codegen(context, builder, signature, args):
-        ptr = _item_ptr(context, builder, signature, args)
-        return builder.atomic_rmw("add", ptr, args[2], "seq_cst")
+    @intrinsic
+    def rmw(typingctx, arr, idx, val):
+        sig = types.int64(arr, types.intp, types.int64)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            return builder.atomic_rmw(op, _item_ptr(context, builder, signature, args), args[2], "seq_cst")
+
+        return sig, codegen
+
+    rmw.__doc__ = doc
+    return rmw
+
+
+_store = _rmw("xchg", "``arr[idx] = val`` atomically, sequentially consistent (the old value is returned).")
+_fetch_add = _rmw("add", "Atomically add ``val`` to ``arr[idx]``; returns the old value.")
 
 
 @intrinsic
