@@ -187,3 +187,14 @@ def test_monaco_imports_with_its_buildings_and_runs_in_the_canyon(monaco, tmp_pa
     assert "/scalars/visible_road" in out.stdout  # the visible road under each footprint, a time series
     assert any("/world/comms" in ln and "LineStrips3D:colors" in ln and "strips" in ln for ln in out.stdout.splitlines())
     json.dumps(s, allow_nan=False)
+
+
+def test_the_obstacle_radio_with_no_pair_within_its_radius_runs(tmp_path):
+    """A comms tick at which no two UAVs are within the radius (the radio measures no margin then) is not an
+    error: it counts no pair for the link up-time (this failed the trial at its first comms tick before)."""
+    far = [(5000.0, 5000.0, 5010.0, 5010.0, 10.0)]
+    s = cosim.run_trial(_lab(tmp_path, far, extra=["comms.model=obstacle", "comms.radius_m=5.0"]), 2)
+    assert s["status"] in ("captured", "censored"), s["error"]
+    assert s["sim_time_s"] > 0.25 and s["canyon"]["link_uptime"] in (None, 1.0)
+    wide = cosim.run_trial(_lab(tmp_path, far, extra=["comms.model=obstacle", "comms.radius_frac=1.0"]), 2)
+    assert wide["canyon"]["link_uptime"] == 1.0 and all(a["messages_sent"] > 0 for a in wide["agents"])

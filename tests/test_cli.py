@@ -198,7 +198,7 @@ import numba
 from cosim.belief import particles
 from cosim.planning import eig
 from cosim.world import buildings
-ks = [particles._frame, eig._search, eig._lookahead, buildings.sight_clear]
+ks = [particles.frame, eig.search, eig.lookahead_positions, buildings.sight_clear]
 assert not any(k.signatures for k in ks)
 from cosim.cli.main import main
 assert main(["warmup"]) == 0

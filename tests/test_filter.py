@@ -299,7 +299,7 @@ def test_bank_fuse_inboxes_equals_fuse_inboxes_then_apply_pmfs(lab_net, joint, t
 def test_kth_smallest_equals_numpy_partition():
     """The relocation's threshold (the heap for small k, np.partition otherwise) is np.partition's value,
     with ties, infinities (the protected first particle of each edge) and every k."""
-    from cosim.belief.particles import _kth_smallest
+    from cosim.belief.particles import kth_smallest
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 7, 300, 4000):
@@ -307,4 +307,4 @@ def test_kth_smallest_equals_numpy_partition():
         x[rng.random(n) < 0.3] = np.inf
         for k in sorted({0, 1, n // 3, n - 1, min(63, n - 1), min(64, n - 1)}):
             if k < n:
-                assert _kth_smallest(x, k) == np.partition(x, k)[k], (n, k)
+                assert kth_smallest(x, k) == np.partition(x, k)[k], (n, k)

@@ -178,7 +178,7 @@ def test_grouped_joint_and_geometric_pools_equal_the_per_receiver_sums():
     from cosim.belief.fusion import _fuse_inboxes, fuse_inboxes
     from cosim.belief.rules import geometric_pool
 
-    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS
+    from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS
 
     rng = np.random.default_rng(8)
     U, E = SHARED_SUMS_MIN_UAVS + 1, 40  # a team large enough for the grouped sums

@@ -178,7 +178,7 @@ def counts():
     return {f"{m.__name__}.{k}": len(v.signatures) for m in (filter, fusion, sensing, uav)
             for k, v in vars(m).items() if isinstance(v, numba.core.registry.CPUDispatcher)}
 filter.compile_kernels(load_network(resolve_network("lab_grid")))
-uav.compile_kernels(); sensing.compile_kernels(); fusion.compile_kernels()
+uav.compile_kernels(load_network(resolve_network("lab_grid"))); sensing.compile_kernels(); fusion.compile_kernels()
 before = counts()
 with TrialRunner() as r:
     r.run(load_scenario(None, ["sim.max_time_s=60"]), seed=3, observers=[RecorderObserver(%r)])
@@ -189,5 +189,5 @@ print(json.dumps([before, counts()]))
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     before, after = json.loads(res.stdout.strip().splitlines()[-1])
-    assert before["cosim.belief.particles._frame"] == 1 and before["cosim.belief.fusion._fuse_inboxes"] == 1
+    assert before["cosim.belief.particles.frame"] == 1 and before["cosim.belief.fusion._fuse_inboxes"] == 1
     assert after == before, {k: (before.get(k), v) for k, v in after.items() if before.get(k) != v}

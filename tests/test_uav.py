@@ -50,13 +50,11 @@ def test_flies_along_edges_at_speed_and_asks_for_plans(lab_net):
 def test_climbs_to_avoidance_altitude_when_close(lab_net):
     team = UAVTeam(lab_net, 2, speed_mps=10.0, altitude_m=20.0, collision_radius_m=5.0, avoidance_step_m=3.0,
                    climb_rate_mps=3.0, start_xy=np.array([[0.0, 0.0], [3.0, 0.0]]))
-    from cosim.agents.uav import _fly
+    from cosim.agents.uav import fly
 
-    parked = np.array([-1, -1])  # both waiting at their positions (step 0): only the altitude loop acts
+    assert (team.edge == -1).all()  # both waiting at their positions (step 0): only the altitude loop acts
     for _ in range(200):
-        _fly(parked, team.s, team.carry, team.node, team.xyz, team.yaw, team.distance_m, team.avoiding,
-             0.0, 0.05, lab_net.length, *lab_net.lut, lab_net.node_xy, team.r_c, team.cruise, team.avoid_alt,
-             team.climb, 1.0)
+        fly(team.arrays, 0.0, 0.05, lab_net.arrays, team.r_c, team.cruise, team.climb, 1.0)
     assert team.avoiding.all()
     assert team.xyz[0, 2] == pytest.approx(23.0, abs=0.05)
     assert team.xyz[1, 2] == pytest.approx(26.0, abs=0.05)

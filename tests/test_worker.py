@@ -11,7 +11,7 @@ import pytest
 import cosim
 from cosim.belief.particles import ParticleBank
 from cosim.belief import worker
-from cosim.belief.worker import BeliefWorker, use_worker
+from cosim.belief.worker import BeliefWorker
 
 
 def strip(s: dict) -> dict:
@@ -70,19 +70,21 @@ def test_worker_frames_and_fusion_equal_the_banks_own_calls(lab_net, joint):
 
 
 # (count, overrides, worker on two threads): Hellinger fused on the worker, at full and partial range, the
-# joint rule, a comms rate below the camera's; without it: another rule, plans in the messages, radio loss
+# joint rule, a comms rate below the camera's, plans in the messages, radio loss (drawn when the tick is
+# posted); without it (no kernel: the rows split): another rule
 CASES = [(3, ["comms.fusion=hellinger", "comms.radius_frac=1.0"], True),
          (4, ["comms.fusion=hellinger", "comms.radius_frac=0.2"], True),
          (4, ["comms.fusion=hellinger_joint", "comms.radius_frac=1.0", "comms.rate_hz=1.0"], True),
          (3, ["comms.fusion=geometric", "comms.radius_frac=1.0"], False),
-         (3, ["planner.coordinate=true", "comms.radius_frac=1.0"], False),
-         (3, ["comms.loss_prob=0.2", "comms.radius_frac=1.0"], False)]
+         (3, ["planner.coordinate=true", "planner.kind=eig", "comms.radius_frac=1.0"], True),
+         (3, ["comms.loss_prob=0.2", "comms.radius_frac=1.0"], True)]
 
 
 def test_trials_with_the_belief_worker_are_the_trials_on_one_thread(monkeypatch):
-    """Whole trials on two threads and on one: the same summaries, with the worker (the Hellinger rules on the
-    disk radio) and without it (the kernels' rows split over the threads); each trial releases the worker's
-    thread."""
+    """Whole trials on two threads and on one: the same summaries, with the worker (the Hellinger rules, on
+    any radio) and without it (the kernels' rows split over the threads); each trial releases the worker's
+    thread. COSIM_WORKER=1 keeps the worker whatever else runs on the machine."""
+    monkeypatch.setenv("COSIM_WORKER", "1")
     for count, over, fused_there in CASES:
         sc = cosim.load_scenario(None, [f"agents.count={count}", "sim.max_time_s=25", *over])
         out = []
@@ -90,8 +92,8 @@ def test_trials_with_the_belief_worker_are_the_trials_on_one_thread(monkeypatch)
             monkeypatch.setenv("COSIM_THREADS", n)
             with cosim.Simulation(sc, 3) as sim:
                 sim.reset()
-                assert (sim._worker is not None) == (n == "2" and fused_there)
-                assert use_worker(count) == (n == "2")
+                assert sim.parts.backend.on_worker == (n == "2" and fused_there)
+                assert sim.parts.backend.mode == ("serial" if n == "1" else "worker" if fused_there else "rows")
                 out.append(strip(sim.run()))
             assert released()
         assert out[0] == out[1], over
@@ -102,6 +104,7 @@ def test_stepping_with_the_belief_worker_shows_the_beliefs_of_one_thread(monkeyp
     """Stepped tick by tick, the pmfs and particles read between steps are those of a one-thread trial at
     the same tick: the loop waits for the worker before it hands back."""
     sc = cosim.load_scenario(None, ["agents.count=3", "comms.radius_frac=1.0", "sim.max_time_s=12"])
+    monkeypatch.setenv("COSIM_WORKER", "1")
     seen = {}
     for n in ("1", "2"):
         monkeypatch.setenv("COSIM_THREADS", n)
@@ -125,13 +128,14 @@ def test_ctrl_c_during_a_trial_on_the_worker_ends_it_as_interrupted(monkeypatch)
     import signal
 
     monkeypatch.setenv("COSIM_THREADS", "2")
+    monkeypatch.setenv("COSIM_WORKER", "1")
     sc = cosim.load_scenario(None, ["sim.max_time_s=36000", "camera.enabled=false", "comms.radius_frac=1.0",
                                     "agents.count=3"])  # never captured
     with cosim.Runner() as runner:
         for k in range(5):
             with cosim.Simulation(sc, 60 + k, runner=runner, trial_timeout_s=60.0) as sim:
                 sim.reset()
-                assert sim._worker is not None
+                assert sim.parts.backend.on_worker
                 timer = threading.Timer(0.2 + 0.031 * k, os.kill, (os.getpid(), signal.SIGINT))
                 timer.start()
                 try:

@@ -7,36 +7,39 @@ default ``fov_deg = [64, 50]`` it is 25.0 m across by 18.7 m along, a little und
 the city scenarios' 40 m, 50.0 x 37.3 m. The footprint size decides every result.
 
 Detector (eq. 30-33): α is the false-positive rate, β the false-negative rate:
-``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``.
-
-This module is the only place the camera likelihood is written (:func:`likelihood_factors`; the
-filters and :meth:`Cameras.likelihood` use it) and the only place α and β have defaults
-(:data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`: the paper's lab camera, §5.3).
+``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``. The detector is the
+binary sensor of :mod:`cosim.agents.sensor`, the one place its likelihood, information and C_opt are
+written and α and β have defaults (re-exported here as :data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-#: false-positive rate P(z=1 | target outside the footprint) of the paper's lab camera (§5.3)
-DEFAULT_ALPHA = 0.0247
-#: false-negative rate P(z=0 | target inside the footprint) of the paper's lab camera (§5.3)
-DEFAULT_BETA = 0.2304
+from cosim.agents.sensor import DEFAULT_ALPHA, DEFAULT_BETA, BinarySensor, detect_nb, factors_nb, likelihood_factors
+from cosim.common.arrays import frozen as _frozen
+
+__all__ = ["DEFAULT_ALPHA", "DEFAULT_BETA", "Cameras", "CameraFrame", "likelihood_factors", "footprint_half_sizes",
+           "footprint_corners", "in_footprint", "footprints_contain", "compile_kernels"]
 
 
-def likelihood_factors(z: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """The camera likelihood p(z | x) of eq. 30-33 as two factors per UAV: ``(lk_in, lk_out)``.
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera frame of the whole team: detections and footprints (read-only arrays)."""
 
-    ``lk_in[i]`` = p(z_i | target inside UAV i's footprint): 1 − β for z = 1, β for z = 0;
-    ``lk_out[i]`` = p(z_i | target outside): α for z = 1, 1 − α for z = 0. float64 ``(U,)`` each.
-    """
-    z1 = np.asarray(z) == 1
-    lk_in = np.where(z1, 1.0 - beta, beta).astype(np.float64)
-    lk_out = np.where(z1, alpha, 1.0 - alpha).astype(np.float64)
-    return lk_in, lk_out
+    t: float  #: simulated time, s
+    z: np.ndarray  #: int8 (U,) detections
+    xy: np.ndarray  #: (U, 2) footprint centres, network metres
+    yaw: np.ndarray  #: (U,) footprint orientation (heading), rad
+    half_along: np.ndarray  #: (U,) half size along the heading, m
+    half_across: np.ndarray  #: (U,) half size across the heading, m
+    lk_in: np.ndarray  #: (U,) p(z | target inside the footprint) (:func:`likelihood_factors`)
+    lk_out: np.ndarray  #: (U,) p(z | target outside)
+    alt: np.ndarray | None = None  #: (U,) camera heights, m (for camera occlusion)
 
 
 def footprint_half_sizes(altitude_m: np.ndarray | float, fov_deg: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -129,11 +132,9 @@ def _detect(gens, inside, alpha, beta, z, lk_in, lk_out):  # pragma: no cover
     camera order (the draws of ``rng.random(U)``)."""
     gen = gens[0]
     for i in range(inside.shape[0]):
-        p1 = 1.0 - beta if inside[i] else alpha
-        hit = gen.random() < p1
+        hit = detect_nb(gen, inside[i], alpha, beta)
         z[i] = 1 if hit else 0
-        lk_in[i] = 1.0 - beta if hit else beta
-        lk_out[i] = alpha if hit else 1.0 - alpha
+        lk_in[i], lk_out[i] = factors_nb(hit, alpha, beta)
 
 
 def _per_uav(x, U: int) -> np.ndarray:
@@ -151,8 +152,9 @@ class Cameras:
     """The team's cameras: one Bernoulli draw per UAV per frame from the trial's camera generator."""
 
     def __init__(self, alpha: float, beta: float, fov_deg: tuple[float, float], rng: np.random.Generator):
-        self.alpha = float(alpha)
-        self.beta = float(beta)
+        self.sensor = BinarySensor(float(alpha), float(beta))
+        self.alpha = self.sensor.alpha
+        self.beta = self.sensor.beta
         self.fov_deg = (float(fov_deg[0]), float(fov_deg[1]))
         self.rng = rng
         self._gens = None  # the generator as the kernels take it (a typed list), made on first use
@@ -170,6 +172,23 @@ class Cameras:
               across, inside)
         return along, across, inside
 
+    def take(self, t: float, x: float, y: float, edge: int, xyz: np.ndarray, yaw: np.ndarray, *, enabled: bool = True,
+             occlusion=None) -> tuple[CameraFrame, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+        """The team's camera frame at time ``t``, the target at (x, y) on ``edge`` and the UAVs at ``xyz`` with
+        headings ``yaw``: ``(frame, inside, seen)``. ``inside`` (U,): the target in each footprint (and, with
+        ``occlusion``, :class:`cosim.agents.occlusion.Occlusion`, seen by its camera); ``seen``: the visible and
+        total road under each footprint (occlusion; else None). Disabled cameras read z = 0 without drawing."""
+        along, across, inside = self.look(x, y, xyz, yaw)
+        seen = None if occlusion is None else occlusion.apply(x, y, edge, inside, xyz, yaw, along, across)
+        if enabled:
+            z, lk_in, lk_out = self.detect(inside)
+        else:
+            z = np.zeros(len(xyz), dtype=np.int8)
+            lk_in, lk_out = self.factors(z)
+        fr = CameraFrame(t, _frozen(z), _frozen(xyz[:, :2].copy()), _frozen(yaw.copy()), _frozen(along),
+                         _frozen(across), _frozen(lk_in), _frozen(lk_out), _frozen(xyz[:, 2].copy()))
+        return fr, inside, seen
+
     def detect(self, target_inside: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`observe` then :meth:`factors` in one compiled pass, draw for draw: ``(z, lk_in, lk_out)``."""
         if self._gens is None:
@@ -182,12 +201,12 @@ class Cameras:
 
     def observe(self, target_inside: np.ndarray) -> np.ndarray:
         """Detections ``z (U,)`` in {0, 1} given whether the target is inside each footprint (eq. 30-33)."""
-        p1 = np.where(target_inside, 1.0 - self.beta, self.alpha)
+        p1 = self.sensor.p_detect(target_inside)
         return (self.rng.random(target_inside.shape[0]) < p1).astype(np.int8)
 
     def factors(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`likelihood_factors` of this camera for detections ``z (U,)``."""
-        return likelihood_factors(z, self.alpha, self.beta)
+        return self.sensor.factors(z)
 
     def likelihood(self, z: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """``p(z | particle)`` for particles ``inside (U, N)`` the footprints, given detections ``z (U,)``."""

@@ -191,7 +191,8 @@ class Radio:
         float32 is what the messages carry (each sender's pmf rounded to float32; a message holds its
         sender's non-zero bins). Updates the accounting: per receiver in range, sender j is charged
         ``counts[j]`` messages (default 1) and ``HEADER_BYTES + payload_bytes[j]`` bytes (default: 8 per
-        non-zero pmf bin), whatever the fusion rule puts in them.
+        non-zero pmf bin), whatever the fusion rule puts in them. The same as :meth:`links_now` then
+        :meth:`account`.
         """
         if self.model == "disk" and self.loss_prob <= 0:  # the common case in one compiled pass
             pmfs = np.ascontiguousarray(pmfs, dtype=np.float64)
@@ -202,21 +203,32 @@ class Radio:
                           self._per_sender(-1 if payload_bytes is None else payload_bytes), HEADER_BYTES,
                           self.messages_sent, self.bytes_sent, self.received, self.messages_lost, delivered, payload)
             return delivered, payload
+        reach, delivered = self.links_now(xyz)
+        return delivered, self.account(reach, delivered, pmfs, counts, payload_bytes)
+
+    def links_now(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Who tries to reach whom at this tick and who gets through: ``(attempted, delivered)``, bool (U, U).
+        Attempted: every pair within the radius; delivered: those the obstacle model lets through and the
+        loss draw keeps (the loss draws come from the radio's own generator, here)."""
         disk = in_range(xyz[:, :2], self.radius_m)
-        reach = disk & (self.reach(xyz) if self.model == "obstacle" and disk.any() else True)
-        payload = pmfs.astype(np.float32)
         if not disk.any():
-            return reach, payload
-        delivered = reach
+            return disk, disk
+        delivered = disk & self.reach(xyz) if self.model == "obstacle" else disk
         if self.loss_prob > 0:
-            delivered = reach & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
-        if self.model == "obstacle":  # attempted: every receiver within the radius; lost: behind buildings too
-            reach = disk
-        _account(np.ascontiguousarray(reach), np.ascontiguousarray(delivered), np.ascontiguousarray(pmfs),
-                 self._per_sender(1 if counts is None else counts),
-                 self._per_sender(-1 if payload_bytes is None else payload_bytes),  # -1: 8 per non-zero bin
-                 HEADER_BYTES, self.messages_sent, self.bytes_sent, self.received, self.messages_lost)
-        return delivered, payload
+            delivered = delivered & ~(self.rng.random((self.U, self.U)) < self.loss_prob)
+        return disk, delivered
+
+    def account(self, attempted: np.ndarray, delivered: np.ndarray, pmfs: np.ndarray, counts: np.ndarray | None = None,
+                payload_bytes: np.ndarray | None = None) -> np.ndarray:
+        """Charge a tick's messages (see :meth:`deliver`) for the pairs :meth:`links_now` gave; returns the
+        float32 payload."""
+        payload = pmfs.astype(np.float32)
+        if attempted.any():
+            _account(np.ascontiguousarray(attempted), np.ascontiguousarray(delivered), np.ascontiguousarray(pmfs),
+                     self._per_sender(1 if counts is None else counts),
+                     self._per_sender(-1 if payload_bytes is None else payload_bytes),  # -1: 8 per non-zero bin
+                     HEADER_BYTES, self.messages_sent, self.bytes_sent, self.received, self.messages_lost)
+        return payload
 
     def _per_sender(self, x) -> np.ndarray:
         if isinstance(x, int):  # the defaults: one message each, or 8 bytes per non-zero bin (-1)

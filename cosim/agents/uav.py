@@ -23,15 +23,17 @@ import math
 import numba
 import numpy as np
 
-from cosim.world.network import RoadNetwork
+from cosim.world.network import RoadNetwork, lut_point
 
 ALTITUDE_TAU_S = 1.0
 
 
 @numba.njit(cache=True)
-def _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr, lut_inv_step, lut_last,
-         lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb, tau):  # pragma: no cover
-    """One tick of every UAV's flight, in place; returns which UAVs need a plan (see UAVTeam.step)."""
+def fly(T, step, dt, net, r_c, cruise, climb, tau):  # pragma: no cover
+    """One tick of every UAV's flight, in place; returns which UAVs need a plan (see UAVTeam.step). ``T`` is the
+    team's state (:attr:`UAVTeam.arrays`: edge, s, carry, node, xyz, yaw, distance_m, avoiding, avoid_alt)."""
+    edge, s, carry, node, xyz, yaw, distance_m, avoiding, avoid_alt = T
+    length, node_xy = net.length, net.node_xy
     U = edge.shape[0]
     need = np.zeros(U, dtype=np.bool_)
     for i in range(U):
@@ -46,14 +48,7 @@ def _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length,
                 ss = length[e]
                 need[i] = True
             s[i] = ss
-            f = ss * lut_inv_step[e]
-            j = int(f)
-            if j > lut_last[e]:
-                j = lut_last[e]
-            t = min(max(f - j, 0.0), 1.0)
-            q = lut_ptr[e] + j
-            x = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
-            y = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
+            x, y = lut_point(net, e, ss)
         else:  # flying straight to its start junction, or waiting there for a first plan
             tx = node_xy[node[i], 0]
             ty = node_xy[node[i], 1]
@@ -152,6 +147,9 @@ class UAVTeam:
         self.paths: list[list[int]] = [[] for _ in range(self.U)]
         self.distance_m = np.zeros(self.U)
         self.avoiding = np.zeros(self.U, dtype=bool)
+        #: the team's state as the flight kernel takes it (the same arrays)
+        self.arrays = (self.edge, self.s, self.carry, self.node, self.xyz, self.yaw, self.distance_m, self.avoiding,
+                       self.avoid_alt)
 
     @property
     def xy(self) -> np.ndarray:
@@ -181,21 +179,16 @@ class UAVTeam:
 
     def step(self, dt: float) -> np.ndarray:
         """Fly ``dt`` seconds; returns the UAVs that reached the end of an edge and need a plan."""
-        net = self.net
-        need = _fly(self.edge, self.s, self.carry, self.node, self.xyz, self.yaw, self.distance_m, self.avoiding,
-                    self.speed * dt, float(dt), net.length, *net.lut, net.node_xy, self.r_c, self.cruise,
-                    self.avoid_alt, self.climb,
-                    ALTITUDE_TAU_S)
+        need = fly(self.arrays, self.speed * dt, float(dt), self.net.arrays, self.r_c, self.cruise, self.climb,
+                   ALTITUDE_TAU_S)
         return np.nonzero(need)[0]
 
     def advance(self, n_ticks: int, dt: float) -> tuple[int, np.ndarray]:
         """Fly up to ``n_ticks`` ticks of ``dt`` seconds, stopping after the first tick at which a UAV
         reached the end of an edge; returns (ticks flown, the UAVs that need a plan). The same as
         calling :meth:`step` tick by tick, in one compiled call."""
-        net = self.net
-        k, need = _fly_until(int(n_ticks), self.edge, self.s, self.carry, self.node, self.xyz, self.yaw,
-                             self.distance_m, self.avoiding, self.speed * dt, float(dt), net.length, *net.lut,
-                             net.node_xy, self.r_c, self.cruise, self.avoid_alt, self.climb, ALTITUDE_TAU_S)
+        k, need = fly_until(int(n_ticks), self.arrays, self.speed * dt, float(dt), self.net.arrays, self.r_c,
+                            self.cruise, self.climb, ALTITUDE_TAU_S)
         return int(k), np.nonzero(need)[0]
 
     def planned_edges(self, i: int) -> list[int]:
@@ -205,27 +198,19 @@ class UAVTeam:
 
 
 @numba.njit(cache=True)
-def _fly_until(n_ticks, edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr,
-               lut_inv_step, lut_last, lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb,
-               tau):  # pragma: no cover
-    """Up to ``n_ticks`` ticks of :func:`_fly`, stopping after the first tick at which a UAV needs a
+def fly_until(n_ticks, T, step, dt, net, r_c, cruise, climb, tau):  # pragma: no cover
+    """Up to ``n_ticks`` ticks of :func:`fly`, stopping after the first tick at which a UAV needs a
     plan; returns (ticks flown, which UAVs need a plan)."""
-    need = np.zeros(edge.shape[0], dtype=np.bool_)
+    need = np.zeros(T[0].shape[0], dtype=np.bool_)
     for k in range(n_ticks):
-        need = _fly(edge, s, carry, node, xyz, yaw, distance_m, avoiding, step, dt, length, lut_ptr, lut_inv_step,
-                    lut_last, lut_x, lut_y, node_xy, r_c, cruise, avoid_alt, climb, tau)
+        need = fly(T, step, dt, net, r_c, cruise, climb, tau)
         if need.any():
             return k + 1, need
     return n_ticks, need
 
 
-def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the flight kernel on tiny inputs."""
-    z = np.zeros(1)
-    _fly(np.full(1, -1, dtype=np.int64), z.copy(), z.copy(), np.zeros(1, dtype=np.int64), np.zeros((1, 3)), z.copy(),
-         z.copy(), np.zeros(1, dtype=bool), 0.0, 0.0, np.ones(1), np.array([0, 2], dtype=np.int64), np.ones(1),
-         np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros((1, 2)), 0.0, 0.0, np.zeros(1), 1.0, 1.0)
-    _fly_until(1, np.full(1, -1, dtype=np.int64), z.copy(), z.copy(), np.zeros(1, dtype=np.int64), np.zeros((1, 3)),
-               z.copy(), z.copy(), np.zeros(1, dtype=bool), 0.0, 0.0, np.ones(1), np.array([0, 2], dtype=np.int64),
-               np.ones(1), np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros(2), np.zeros((1, 2)), 0.0, 0.0,
-               np.zeros(1), 1.0, 1.0)
+def compile_kernels(net: RoadNetwork) -> None:
+    """Compile (or load from numba's cache) the flight kernels on a one-UAV team over ``net``."""
+    team = UAVTeam(net, 1, speed_mps=1.0, altitude_m=10.0, collision_radius_m=0.0)
+    team.step(0.0)
+    team.advance(1, 0.0)

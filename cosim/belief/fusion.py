@@ -48,8 +48,13 @@ def fuse(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return l / total
 
 
+#: teams at least this large share one sum per inbox in ``hellinger_joint`` and ``geometric`` (smaller ones:
+#: the plain per-receiver loops are faster; the two differ by rounding, so the threshold is part of a result)
+SHARED_SUMS_MIN_UAVS = 8
+
+
 @numba.njit(cache=True)
-def _fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
+def fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
     """Receiver i's sequential fold: eq. 27 with each message it got, in sender-id order, into ``out[i]``;
     True if it got any.
 
@@ -100,7 +105,7 @@ def _fold_row(i, pmfs, sqrt_payload, delivered, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _joint_row(i, pmfs, sqrt_payload, delivered, out, acc):  # pragma: no cover
+def joint_row(i, pmfs, sqrt_payload, delivered, out, acc):  # pragma: no cover
     """Receiver i's joint barycentre (:func:`fuse_all` of its own pmf and every message it got) into
     ``out[i]``, with ``acc (E,)`` as scratch; True if it got any (else ``out[i]`` is its own pmf)."""
     U, E = pmfs.shape
@@ -131,14 +136,14 @@ def _fuse_inboxes(pmfs, sqrt_payload, delivered, joint, out):  # pragma: no cove
     acc = np.empty(E)
     for i in range(U):
         if joint:
-            got[i] = _joint_row(i, pmfs, sqrt_payload, delivered, out, acc)
+            got[i] = joint_row(i, pmfs, sqrt_payload, delivered, out, acc)
         else:
-            got[i] = _fold_row(i, pmfs, sqrt_payload, delivered, out)
+            got[i] = fold_row(i, pmfs, sqrt_payload, delivered, out)
     return got
 
 
 @numba.njit(cache=True)
-def _sqrt_senders(payload, delivered, out):  # pragma: no cover
+def sqrt_senders(payload, delivered, out):  # pragma: no cover
     """``out[j] = √payload[j]`` (float64) for every sender j (a row of ``delivered`` with a delivery), zeros
     for the rest: once per sender and tick, as :func:`fuse_inboxes` does with numpy."""
     U, E = payload.shape
@@ -170,8 +175,6 @@ def fuse_inboxes(pmfs: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
     delivered = np.ascontiguousarray(delivered, dtype=np.bool_)
     if not delivered.flags.writeable:  # a read-only view (Messages) would compile a second kernel signature
         delivered = delivered.copy()
-    from cosim.belief.particles import SHARED_SUMS_MIN_UAVS
-
     U = pmfs.shape[0]
     if joint and U >= SHARED_SUMS_MIN_UAVS:  # large teams: shared sums (small ones: the plain loop is faster)
         return _fuse_joint_grouped(pmfs, sqrt_payload, delivered, out)

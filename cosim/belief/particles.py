@@ -11,7 +11,7 @@ chooses at junctions; the speed follows a random walk ``v += N(0, σ² dt)`` ref
 ``refresh_prob`` per frame (a mixture motion model). Without it, many frames of z = 0 plus resampling
 can leave no particle where the target really is, and the filter would never find it again.
 
-Correction (eq. 3): ``w ← w p(z | x)`` with the camera likelihood of :mod:`cosim.agents.camera`, then
+Correction (eq. 3): ``w ← w p(z | x)`` with the camera likelihood of :mod:`cosim.agents.sensor`, then
 normalised. If every weight collapses to zero (e.g. α = 0 and a detection with no particle in the
 footprint), the filter re-seeds that UAV uniformly over the network with uniform weights and counts
 the event in ``collapses`` (documented recovery, never a division by zero); the next frame corrects it.
@@ -28,6 +28,12 @@ methods on the same bit generator, number for number), so seeding stays numpy's 
 is drawn only for the particles that actually reach a junction in the frame. Each UAV's filter has its
 own generator, so the rows of a frame run in parallel threads with a result independent of the thread
 count (``COSIM_THREADS``).
+
+The kernels take the bank as one struct (:class:`FilterArrays`: the particle arrays, the counters, the
+motion model's constants and the camera occlusion), the network as another
+(:class:`~cosim.world.network.NetArrays`) and a frame's footprints and likelihood factors as a third
+(:class:`Look`); the row kernels (:func:`frame_row`, :func:`fuse_row`, :func:`predict_row`) are public
+for the belief worker (:mod:`cosim.belief.worker`) and the ``eig`` planner's look-ahead.
 """
 
 from __future__ import annotations
@@ -38,9 +44,10 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from cosim.belief.fusion import _fold_row, _joint_row, _sqrt_senders
+from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fold_row, joint_row, sqrt_senders  # noqa: F401
+from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.buildings import sight_clear
-from cosim.world.network import RoadNetwork
+from cosim.world.network import RoadNetwork, lut_point
 
 _EMPTY = np.zeros(0)
 
@@ -51,9 +58,77 @@ def _per_uav(x, U: int) -> np.ndarray:
     return a if a.shape == (U,) else np.full(U, float(a))
 
 
+# ------------------------------------------------------------------------------------ the structs
+#: the fields of :class:`FilterArrays`, in order
+FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
+                 "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden")
 
+
+class FilterArraysType(KernelStruct):
+    pass
+
+
+class FilterArrays(Proxy):
+    """A :class:`ParticleBank` as the kernels take it: the particles ``edge`` int32 (U, N), ``s``, ``v``, ``w``
+    float64 (U, N); the counters ``resamples``, ``collapses`` int64 (U,); the motion model's ``vmax``,
+    ``refresh_p``, the resampling ``threshold``; the prior over the search area (``prior_cum``, ``prior_len``);
+    camera occlusion (``sight_on``, the height grid ``sight_h``, ``sight_x0``, ``sight_y0``, ``sight_inv``,
+    tunnel edges ``hidden``)."""
+
+
+declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
+
+#: the fields of :class:`Look`, in order: per UAV (or per item), float64
+LOOK_FIELDS = ("xy", "yaw", "half_along", "half_across", "lk_in", "lk_out", "cz")
+
+
+class LookType(KernelStruct):
+    pass
+
+
+class Look(Proxy):
+    """One camera frame's footprints and likelihood factors, per UAV: centre ``xy`` (U, 2), ``yaw``, half sizes
+    ``half_along``, ``half_across``, ``lk_in`` / ``lk_out`` (:func:`cosim.agents.sensor.likelihood_factors`) and
+    the camera heights ``cz`` (for occlusion). A bank owns one and fills it per frame."""
+
+
+declare(LookType, Look, LOOK_FIELDS)
+
+#: the fields of :class:`FuseScratch`, in order
+FUSE_FIELDS = ("sqrt_payload", "fused", "victims", "new_e", "moved", "ok", "got")
+
+
+class FuseScratchType(KernelStruct):
+    pass
+
+
+class FuseScratch(Proxy):
+    """A comms tick's working arrays: the senders' square-root pmfs and the fused pmfs (U, E), the relocation's
+    victims and their new edges (U, N), and per receiver the particles moved, whether the row kept weight and
+    whether it got anything (U,)."""
+
+
+declare(FuseScratchType, FuseScratch, FUSE_FIELDS)
+
+
+@numba.njit(cache=True)
+def make_filter_arrays(fields):  # pragma: no cover
+    return FilterArrays(*fields)
+
+
+@numba.njit(cache=True)
+def make_look(fields):  # pragma: no cover
+    return Look(*fields)
+
+
+@numba.njit(cache=True)
+def make_fuse_scratch(fields):  # pragma: no cover
+    return FuseScratch(*fields)
+
+
+# ------------------------------------------------------------------------------------ the kernels
 @numba.njit(cache=True, inline="always")
-def _uniform_point(gen, cum_len, length):  # pragma: no cover
+def uniform_point(gen, cum_len, length):  # pragma: no cover
     """One point uniform over the network's length: (edge, s). One ``random()`` draw."""
     g = gen.random() * cum_len[-1]
     e = np.searchsorted(cum_len, g, side="right")
@@ -64,26 +139,27 @@ def _uniform_point(gen, cum_len, length):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _prior_row(gen, i, edge, s, v, w, vmax, cum_len, length):  # pragma: no cover
+def prior_row(gen, i, F):  # pragma: no cover
     """Row i to the uniform prior: ``random(N)`` positions, then ``random(N)`` speeds, weights 1/N."""
+    edge, s, v, w = F.edge, F.s, F.v, F.w
     N = edge.shape[1]
     for k in range(N):
-        e, ss = _uniform_point(gen, cum_len, length)
+        e, ss = uniform_point(gen, F.prior_cum, F.prior_len)
         edge[i, k] = e
         s[i, k] = ss
     for k in range(N):
-        v[i, k] = gen.random() * vmax
+        v[i, k] = gen.random() * F.vmax
     for k in range(N):
         w[i, k] = 1.0 / N
 
 
 @numba.njit(cache=True)
-def _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
-                 deg):  # pragma: no cover
-    """Road-graph motion of row i in place (see :meth:`ParticleBank.predict` for the draws).
+def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net):  # pragma: no cover
+    """Road-graph motion of row i of ``edge, s, v`` in place (see :meth:`ParticleBank.predict` for the draws).
 
     ``who`` is scratch of N int64: first the particles past their edge's end, then the ones that re-appear.
     """
+    length, succ_ptr, succ, deg = net.length, net.succ_ptr, net.succ, net.deg
     N = edge.shape[1]
     m = 0
     noise = sigma_sqrt_dt > 0.0
@@ -126,7 +202,7 @@ def _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, le
             who[m] = k
             m += 1
         for r in range(m):
-            e, ss = _uniform_point(gen, cum_len, length)
+            e, ss = uniform_point(gen, net.cum_len, length)
             edge[i, who[r]] = e
             s[i, who[r]] = ss
         for r in range(m):
@@ -134,16 +210,16 @@ def _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, le
 
 
 @numba.njit(cache=True)
-def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw,
-                 sin_yaw, half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden,
-                 cz):  # pragma: no cover
+def observe_row(i, F, near, net, cx, cy, cos_yaw, sin_yaw, half_along, half_across, lk_in, lk_out,
+                cz):  # pragma: no cover
     """Multiply row i's weights by the camera likelihood in place; returns their new sum.
 
     Only particles on edges whose lookup-table box comes within the footprint's circumradius of its
     centre are located (``near``, scratch of E booleans); the others are outside for certain. With
-    ``sight_on`` (camera occlusion) a particle in the footprint counts as inside only when its edge is not
-    in a tunnel (``hidden``) and the ray to the camera at height ``cz`` clears the buildings (``sh``...).
+    camera occlusion (``F.sight_on``) a particle in the footprint counts as inside only when its edge is not
+    in a tunnel (``F.hidden``) and the ray to the camera at height ``cz`` clears the buildings.
     """
+    edge, s, w, bbox = F.edge, F.s, F.w, net.bbox
     N = edge.shape[1]
     r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
     for e in range(bbox.shape[0]):
@@ -155,27 +231,15 @@ def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut
         e = edge[i, k]
         inside = False
         if near[e]:
-            f = s[i, k] * lut_inv_step[e]
-            j = int(f)
-            if j > lut_last[e]:
-                j = lut_last[e]
-            if j < 0:
-                j = 0
-            t = f - j
-            if t < 0.0:
-                t = 0.0
-            elif t > 1.0:
-                t = 1.0
-            q = lut_ptr[e] + j
-            x = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
-            y = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
+            x, y = lut_point(net, e, s[i, k])
             dx = x - cx
             dy = y - cy
             a = dx * cos_yaw + dy * sin_yaw
             b = -dx * sin_yaw + dy * cos_yaw
             inside = abs(a) <= half_along and abs(b) <= half_across
-            if inside and sight_on:
-                inside = not hidden[e] and sight_clear(x, y, cx, cy, cz, sh, sx0, sy0, sinv)
+            if inside and F.sight_on:
+                inside = not F.hidden[e] and sight_clear(x, y, cx, cy, cz, F.sight_h, F.sight_x0, F.sight_y0,
+                                                         F.sight_inv)
         ww = w[i, k] * (lk_in if inside else lk_out)
         w[i, k] = ww
         acc += ww
@@ -183,33 +247,18 @@ def _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut
 
 
 @numba.njit(cache=True)
-def _observe(edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
-             half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden, cz):  # pragma: no cover
-    """Multiply every row's weights by its camera likelihood in place; returns the new weight sums."""
-    U = edge.shape[0]
-    tot = np.zeros(U)
-    near = np.empty(bbox.shape[0], dtype=np.bool_)
-    for i in range(U):
-        tot[i] = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[i], cy[i],
-                              cos_yaw[i], sin_yaw[i], half_along[i], half_across[i], lk_in[i], lk_out[i], sight_on,
-                              sh, sx0, sy0, sinv, hidden, cz[i])
-    return tot
-
-
-@numba.njit(cache=True)
-def _observe_items(rows, edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx, cy, cos_yaw, sin_yaw,
-                   half_along, half_across, lk_in, lk_out, sight_on, sh, sx0, sy0, sinv, hidden,
-                   cz):  # pragma: no cover
-    """Item k: multiply row ``rows[k]``'s weights by one camera frame's likelihood (footprint k) and
-    normalise the row; returns which items left the row with weight (False: every weight vanished)."""
-    N = edge.shape[1]
-    near = np.empty(bbox.shape[0], dtype=np.bool_)
+def observe_items(rows, F, net, look, cos_yaw, sin_yaw):  # pragma: no cover
+    """Item k: multiply row ``rows[k]``'s weights by the likelihood of footprint k of ``look`` (with its
+    heading's ``cos_yaw[k]``, ``sin_yaw[k]``) and normalise the row; returns which items left the row with
+    weight (False: every weight vanished)."""
+    w = F.w
+    N = w.shape[1]
+    near = np.empty(net.bbox.shape[0], dtype=np.bool_)
     ok = np.ones(rows.shape[0], dtype=np.bool_)
     for k in range(rows.shape[0]):
         i = rows[k]
-        tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, cx[k], cy[k],
-                           cos_yaw[k], sin_yaw[k], half_along[k], half_across[k], lk_in[k], lk_out[k], sight_on, sh,
-                           sx0, sy0, sinv, hidden, cz[k])
+        tot = observe_row(i, F, near, net, look.xy[k, 0], look.xy[k, 1], cos_yaw[k], sin_yaw[k], look.half_along[k],
+                          look.half_across[k], look.lk_in[k], look.lk_out[k], look.cz[k])
         if tot > 0.0 and np.isfinite(tot):
             for q in range(N):
                 w[i, q] = w[i, q] / tot
@@ -219,9 +268,10 @@ def _observe_items(rows, edge, s, w, bbox, lut_ptr, lut_inv_step, lut_last, lut_
 
 
 @numba.njit(cache=True)
-def _systematic_row(i, u0, w, edge, s, v, idx, e2, s2, v2):  # pragma: no cover
+def systematic_row(i, u0, F, idx, e2, s2, v2):  # pragma: no cover
     """Systematic resampling of row i in place: particle k copies the first j whose cumulative weight
     reaches (u0 + k) / N (a merge walk, equal to searchsorted on the cumsum)."""
+    w, edge, s, v = F.w, F.edge, F.s, F.v
     N = w.shape[1]
     j = 0
     c = w[i, 0]
@@ -243,19 +293,19 @@ def _systematic_row(i, u0, w, edge, s, v, idx, e2, s2, v2):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _systematic(rows, u0, w, edge, s, v):  # pragma: no cover
+def systematic(rows, u0, F):  # pragma: no cover
     """Systematic resampling of the given rows in place (weights reset to 1/N)."""
-    N = w.shape[1]
+    N = F.w.shape[1]
     idx = np.empty(N, dtype=np.int64)
-    e2 = np.empty(N, dtype=edge.dtype)
+    e2 = np.empty(N, dtype=F.edge.dtype)
     s2 = np.empty(N)
     v2 = np.empty(N)
     for r in range(rows.shape[0]):
-        _systematic_row(rows[r], u0[r], w, edge, s, v, idx, e2, s2, v2)
+        systematic_row(rows[r], u0[r], F, idx, e2, s2, v2)
 
 
 @numba.njit(cache=True)
-def _scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
+def scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
     """Scale row i's weights so each edge's particles sum to ``fused[e]`` (edges with no particle get
     nothing), renormalise, and write the row's edge histogram into ``hist``. False if nothing is left.
 
@@ -289,7 +339,7 @@ def _scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _kth_smallest(x, k):  # pragma: no cover
+def kth_smallest(x, k):  # pragma: no cover
     """The k-th smallest value of ``x`` (0-based; ``np.partition(x, k)[k]``). For small k one pass with a
     bounded max-heap of the k + 1 smallest values seen (most values are rejected by one comparison), else
     ``np.partition``."""
@@ -326,12 +376,12 @@ def _kth_smallest(x, k):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
+def relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which edges.
 
     Fills ``victims[:moved]`` and ``new_e[:moved]`` and returns ``moved``. Victims are the particles
     with the lowest weight after eq. 28, ties to the lower index, in index order; the first particle
-    of each occupied edge is never one of them. Draws nothing: :func:`_relocate_row` moves them.
+    of each occupied edge is never one of them. Draws nothing: :func:`relocate_row` moves them.
     """
     N = edge.shape[1]
     E = fused.shape[0]
@@ -378,7 +428,7 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
                         n_free += 1
             moved = min(moved, n_free)
         if moved:
-            thr = _kth_smallest(post, moved - 1)
+            thr = kth_smallest(post, moved - 1)
             n_below = 0
             for k in range(N):
                 if post[k] < thr:
@@ -400,74 +450,68 @@ def _relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
     return moved
 
 
-#: teams at least this large share one sum per inbox in ``hellinger_joint`` and ``geometric`` (smaller ones:
-#: the plain per-receiver loops are faster; the two differ by rounding, so the threshold is part of a result)
-SHARED_SUMS_MIN_UAVS = 8
-
-
 @numba.njit(cache=True)
-def _relocate_row(gen, i, edge, s, v, w, pmf, fused, victims, new_e, length, vmax):  # pragma: no cover
-    """:func:`_relocation` for row i, then the moves themselves: each victim goes to its new edge with weight
+def relocate_row(gen, i, F, own, fused, victims, new_e, length):  # pragma: no cover
+    """:func:`relocation` for row i, then the moves themselves: each victim goes to its new edge with weight
     1, then ``random()`` per victim for its place along the edge, then ``random()`` per victim for its speed
     (the draws of ``gen.random(m) * length``, ``gen.random(m) * vmax``). Returns the number moved."""
-    m = _relocation(i, edge, w, pmf, fused, victims, new_e)
+    edge, s, v, w = F.edge, F.s, F.v, F.w
+    m = relocation(i, edge, w, own, fused, victims, new_e)
     for r in range(m):
         edge[i, victims[r]] = new_e[r]
         w[i, victims[r]] = 1.0
     for r in range(m):
         s[i, victims[r]] = gen.random() * length[new_e[r]]
     for r in range(m):
-        v[i, victims[r]] = gen.random() * vmax
+        v[i, victims[r]] = gen.random() * F.vmax
     return m
 
 
-#: what :func:`_fuse_row` does before eq. 28: the sequential fold, the joint barycentre, or nothing (the fused
+#: what :func:`fuse_row` does before eq. 28: the sequential fold, the joint barycentre, or nothing (the fused
 #: pmfs are given, :meth:`ParticleBank.apply_pmfs`)
 FOLD, JOINT, GIVEN = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _fuse_row(gen, i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved, ok, got,
-              length, vmax):  # pragma: no cover
+def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
     """Row i's part of a comms tick: its fused pmf (mode FOLD: the sequential fold, JOINT: the joint
-    barycentre, into ``fused[i]``; GIVEN: ``fused[i]`` as it is, for the rows with ``got[i]``), then eq. 28
-    with the relocation (:func:`_relocate_row`, drawing from ``gen``) and the scaling (:func:`_scale_to_pmf`,
-    the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows may run in any order."""
+    barycentre, into ``X.fused[i]``; GIVEN: ``X.fused[i]`` as it is, for the rows with ``X.got[i]``), then
+    eq. 28 with the relocation (:func:`relocate_row`, drawing from ``gen``) and the scaling
+    (:func:`scale_to_pmf`, the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows may run
+    in any order; ``acc`` is scratch of E floats."""
+    fused, got, moved, ok = X.fused, X.got, X.moved, X.ok
     if mode == FOLD:
-        got[i] = _fold_row(i, pmf, sqrt_payload, delivered, fused)
+        got[i] = fold_row(i, pmf, X.sqrt_payload, delivered, fused)
     elif mode == JOINT:
-        got[i] = _joint_row(i, pmf, sqrt_payload, delivered, fused, acc)
+        got[i] = joint_row(i, pmf, X.sqrt_payload, delivered, fused, acc)
     moved[i] = 0
+    ok[i] = True
     if got[i]:
-        moved[i] = _relocate_row(gen, i, edge, s, v, w, pmf[i], fused[i], victims[i], new_e[i], length, vmax)
-        ok[i] = _scale_to_pmf(i, edge, w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
+        moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i], net.length)
+        ok[i] = scale_to_pmf(i, F.edge, F.w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
 
 
 @numba.njit(cache=True)
-def _fuse_rows(gens, mode, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved, ok,
-               got, length, vmax):  # pragma: no cover
-    """:func:`_fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT)."""
+def fuse_rows(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no cover
+    """:func:`fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT)."""
     if mode != GIVEN:
-        _sqrt_senders(payload, delivered, sqrt_payload)
+        sqrt_senders(payload, delivered, X.sqrt_payload)
     acc = np.empty(pmf.shape[1])
-    for i in range(edge.shape[0]):
-        _fuse_row(gens[i], i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved,
-                  ok, got, length, vmax)
+    for i in range(F.edge.shape[0]):
+        fuse_row(gens[i], i, mode, F, net, pmf, delivered, X, acc)
 
 
 @numba.njit(cache=True, parallel=True)
-def _fuse_rows_par(gens, mode, edge, s, v, w, pmf, payload, sqrt_payload, delivered, fused, victims, new_e, moved,
-                   ok, got, length, vmax):  # pragma: no cover
-    """:func:`_fuse_rows` with rows in parallel threads: row i reads the shared square roots and its own row,
+def fuse_rows_par(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no cover
+    """:func:`fuse_rows` with rows in parallel threads: row i reads the shared square roots and its own row,
     writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
     count."""
     if mode != GIVEN:
-        _sqrt_senders(payload, delivered, sqrt_payload)
-    for q in numba.prange(edge.shape[0]):
+        sqrt_senders(payload, delivered, X.sqrt_payload)
+    for q in numba.prange(F.edge.shape[0]):
         i = np.int64(q)
         acc = np.empty(pmf.shape[1])
-        _fuse_row(gens[i], i, mode, edge, s, v, w, pmf, sqrt_payload, delivered, fused, acc, victims, new_e, moved,
-                  ok, got, length, vmax)
+        fuse_row(gens[i], i, mode, F, net, pmf, delivered, X, acc)
 
 
 def _row_generators(rng, U: int) -> list[np.random.Generator]:
@@ -492,7 +536,7 @@ def parallel_rows(U: int) -> bool:
 
 
 @numba.njit(cache=True)
-def _sum_sq(w):  # pragma: no cover
+def sum_sq(w):  # pragma: no cover
     out = np.zeros(w.shape[0])
     for i in range(w.shape[0]):
         acc = 0.0
@@ -503,29 +547,24 @@ def _sum_sq(w):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _predict(gens, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ,
-             deg):  # pragma: no cover
-    for i in range(edge.shape[0]):
-        _predict_row(gens[i], i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr,
-                     succ, deg)
+def predict(gens, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
+    for i in range(F.edge.shape[0]):
+        predict_row(gens[i], i, F.edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
 
 
 @numba.njit(cache=True)
-def _frame_row(gen, i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
-               length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy,
-               yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
-               cz):  # pragma: no cover
+def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma: no cover
     """One camera frame of row i, drawing only from ``gen`` (the row's generator) and touching only row
     i's slices: predict, correct, resample when due, histogram (see :meth:`ParticleBank.frame`)."""
+    edge, w = F.edge, F.w
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
-    _predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, length, cum_len, succ_ptr, succ, deg)
+    predict_row(gen, i, edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
     done = False
     if observe:
-        near = np.empty(bbox.shape[0], dtype=np.bool_)
-        tot = _observe_row(i, edge, s, w, near, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy[i, 0],
-                           xy[i, 1], math.cos(yaw[i]), math.sin(yaw[i]), half_along[i], half_across[i], lk_in[i],
-                           lk_out[i], sight_on, sh, sx0, sy0, sinv, hidden, cz[i])
+        near = np.empty(net.bbox.shape[0], dtype=np.bool_)
+        tot = observe_row(i, F, near, net, look.xy[i, 0], look.xy[i, 1], math.cos(look.yaw[i]), math.sin(look.yaw[i]),
+                          look.half_along[i], look.half_across[i], look.lk_in[i], look.lk_out[i], look.cz[i])
         if tot > 0.0 and np.isfinite(tot):
             for e in range(hist.shape[1]):
                 hist[i, e] = 0.0
@@ -536,14 +575,13 @@ def _frame_row(gen, i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigm
                 sq += ww * ww
                 hist[i, edge[i, k]] += ww
             done = True
-            if 1.0 / sq < threshold * N:
-                _systematic_row(i, gen.random(), w, edge, s, v, who, np.empty(N, dtype=edge.dtype), np.empty(N),
-                                np.empty(N))
-                resamples[i] += 1
+            if 1.0 / sq < F.threshold * N:
+                systematic_row(i, gen.random(), F, who, np.empty(N, dtype=edge.dtype), np.empty(N), np.empty(N))
+                F.resamples[i] += 1
                 done = False
         else:  # every weight vanished: start afresh, uniform (the likelihood was of the old positions)
-            _prior_row(gen, i, edge, s, v, w, vmax, prior_cum, prior_len)
-            collapses[i] += 1
+            prior_row(gen, i, F)
+            F.collapses[i] += 1
     if not done:
         for e in range(hist.shape[1]):
             hist[i, e] = 0.0
@@ -552,31 +590,19 @@ def _frame_row(gen, i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigm
 
 
 @numba.njit(cache=True)
-def _frame(gens, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold, length,
-           cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy, yaw,
-           half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
-           cz):  # pragma: no cover
-    """One camera frame of every filter, row after row (:func:`_frame_row` with row i's generator)."""
-    for i in range(edge.shape[0]):
-        _frame_row(gens[i], i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p,
-                   threshold, length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last,
-                   lut_x, lut_y, xy, yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh,
-                   sx0, sy0, sinv, hidden, cz)
+def frame(gens, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma: no cover
+    """One camera frame of every filter, row after row (:func:`frame_row` with row i's generator)."""
+    for i in range(F.edge.shape[0]):
+        frame_row(gens[i], i, F, hist, net, look, dt, sigma_sqrt_dt, observe)
 
 
 @numba.njit(cache=True, parallel=True)
-def _frame_par(gens, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p, threshold,
-               length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, xy,
-               yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh, sx0, sy0, sinv, hidden,
-               cz):  # pragma: no cover
-    """:func:`_frame` with rows in parallel threads: row i draws only from its own generator and writes only
+def frame_par(gens, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma: no cover
+    """:func:`frame` with rows in parallel threads: row i draws only from its own generator and writes only
     its own slices, so the result is the same for any thread count and any order of the rows."""
-    for q in numba.prange(edge.shape[0]):
+    for q in numba.prange(F.edge.shape[0]):
         i = np.int64(q)
-        _frame_row(gens[i], i, edge, s, v, w, hist, resamples, collapses, dt, vmax, sigma_sqrt_dt, refresh_p,
-                   threshold, length, cum_len, succ_ptr, succ, deg, observe, bbox, lut_ptr, lut_inv_step, lut_last,
-                   lut_x, lut_y, xy, yaw, half_along, half_across, lk_in, lk_out, prior_cum, prior_len, sight_on, sh,
-                   sx0, sy0, sinv, hidden, cz)
+        frame_row(gens[i], i, F, hist, net, look, dt, sigma_sqrt_dt, observe)
 
 
 class ParticleBank:
@@ -605,41 +631,76 @@ class ParticleBank:
         self.refresh_prob = float(refresh_prob)
         self.resample_threshold = float(resample_threshold)
         self.rngs = _row_generators(rng, self.U)
-        self._gens = numba.typed.List(self.rngs)  # what the kernels take (cheaper to pass than a Generator)
-        self._cum_len = np.cumsum(net.length)
+        self.gens = numba.typed.List(self.rngs)  # what the kernels take (cheaper to pass than a Generator)
         # the prior (and a collapsed filter's restart) covers the search area; refresh the whole network
         self._prior_len = np.ascontiguousarray(net.area_length, dtype=np.float64)
         self._prior_cum = np.cumsum(self._prior_len)
-        self._succ_ptr = net.succ_ptr
-        self._succ = net.succ
-        self._deg = net.out_degree
-        self.edge = np.empty((self.U, self.N), dtype=np.int32)
-        self.s = np.empty((self.U, self.N))
-        self.v = np.empty((self.U, self.N))
-        self.w = np.full((self.U, self.N), 1.0 / self.N)
-        self.resamples = np.zeros(self.U, dtype=np.int64)
-        self.collapses = np.zeros(self.U, dtype=np.int64)
+        self._state = {"edge": np.empty((self.U, self.N), dtype=np.int32), "s": np.empty((self.U, self.N)),
+                       "v": np.empty((self.U, self.N)), "w": np.full((self.U, self.N), 1.0 / self.N),
+                       "resamples": np.zeros(self.U, dtype=np.int64), "collapses": np.zeros(self.U, dtype=np.int64)}
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
-        self._victims = self._new_e = None  # scratch of the kernels after fusion, allocated on first use
-        self._fuse_scratch = None  # (the senders' square roots, the fused pmfs)
+        #: run the rows of the comms ticks' kernels (and of :meth:`frame` by default) in parallel threads: None
+        #: for :func:`parallel_rows`; the belief backend sets it (the result is the same either way)
+        self.parallel: bool | None = None
+        #: this frame's footprints and likelihood factors (:meth:`frame` fills them; the belief worker too)
+        self.look_arrays = tuple(np.zeros((self.U, 2)) if f == "xy" else np.zeros(self.U) for f in LOOK_FIELDS)
+        self.look = make_look(self.look_arrays)
+        self._items = None  # (capacity, arrays, Look) of observe_items, made on first use
+        self._scratch = None  # the FuseScratch of the comms ticks, made on first use
         self.set_sight(None)
         self.uniform_prior()
+
+    # the particle arrays and counters: fixed arrays (the kernels' struct holds them); assigning writes in place
+    def _get(name):  # noqa: N805 - a property factory in the class body
+        def get(self) -> np.ndarray:
+            return self._state[name]
+
+        def put(self, value) -> None:
+            self._state[name][...] = value
+
+        return property(get, put, doc=f"``{name}`` of every UAV's filter (assigning to it writes in place)")
+
+    edge, s, v, w = _get("edge"), _get("s"), _get("v"), _get("w")
+    resamples, collapses = _get("resamples"), _get("collapses")
+    del _get
 
     def set_sight(self, grid=None, hidden: np.ndarray | None = None, default_z_m: float = 0.0) -> None:
         """Camera occlusion (``camera.occlusion``): ``grid`` a :class:`cosim.world.buildings.HeightGrid`,
         ``hidden`` bool (E,) edges in tunnels; a particle in a footprint then counts as inside only if the
         camera sees it. ``default_z_m``: the camera height of frames that carry none. None: no occlusion."""
         if grid is None:
-            self._sight = (False, np.zeros((1, 1), dtype=np.float32), 0.0, 0.0, 1.0, np.zeros(self.net.n_edges, bool))
+            sight = (False, np.zeros((1, 1), dtype=np.float32), 0.0, 0.0, 1.0, np.zeros(self.net.n_edges, bool))
         else:
             hid = np.zeros(self.net.n_edges, bool) if hidden is None else np.ascontiguousarray(hidden, dtype=np.bool_)
-            self._sight = (True, *grid.args(), hid)
+            sight = (True, *grid.args(), hid)
         self.sight_default_z = float(default_z_m)
+        #: the bank as the kernels take it (:class:`FilterArrays`)
+        self.arrays = make_filter_arrays((self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
+                                          self.refresh_prob, self.resample_threshold, self._prior_cum,
+                                          self._prior_len, *sight))
+
+    def _parallel(self) -> bool:
+        return parallel_rows(self.U) if self.parallel is None else bool(self.parallel)
 
     def _cz(self, z, n: int) -> np.ndarray:
         if z is None:
             return np.full(n, self.sight_default_z)
         return _per_uav(z, n) if np.ndim(z) == 0 else np.ascontiguousarray(z, dtype=np.float64).reshape(n)
+
+    def fill_look(self, likelihood, uav_xy, yaw, half_along, half_across, uav_z) -> None:
+        """Write a frame's footprints and likelihood factors into :attr:`look` (``likelihood`` None: the cameras
+        are off and only ``uav_z`` matters)."""
+        xy, yaw_, ha, hc, lk_in, lk_out, cz = self.look_arrays
+        U = self.U
+        if likelihood is None:
+            for a in (xy, yaw_, ha, hc, lk_in, lk_out):
+                a[...] = 0.0
+        else:
+            xy[:] = np.asarray(uav_xy, dtype=np.float64).reshape(U, 2)
+            yaw_[:] = yaw
+            ha[:], hc[:] = half_along, half_across
+            lk_in[:], lk_out[:] = likelihood
+        cz[:] = self._cz(uav_z, U)
 
     # ---------------------------------------------------------------- prior
     def _uniform_positions(self, gen: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -674,8 +735,7 @@ class ParticleBank:
         the draw that passes the row's end is the last), ``random()`` for each one's position, then
         ``random()`` for each one's speed.
         """
-        _predict(self._gens, self.edge, self.s, self.v, self._who, float(dt), self.vmax, self._sigma_sqrt(dt),
-                 self.refresh_prob, self.net.length, self._cum_len, self._succ_ptr, self._succ, self._deg)
+        predict(self.gens, self.arrays, self._who, float(dt), self._sigma_sqrt(dt), self.net.arrays)
 
     def _sigma_sqrt(self, dt: float) -> float:
         return self.sigma * math.sqrt(dt) if self.sigma > 0 else 0.0
@@ -683,38 +743,25 @@ class ParticleBank:
     # ---------------------------------------------------------------- frame
     def frame(self, dt: float, likelihood: tuple[np.ndarray, np.ndarray] | None = None,
               uav_xy: np.ndarray | None = None, yaw: np.ndarray | None = None, half_along=None,
-              half_across=None, uav_z=None) -> np.ndarray:
+              half_across=None, uav_z=None, parallel: bool | None = None) -> np.ndarray:
         """One camera frame of every filter in one compiled pass; returns the edge pmfs ``(U, E)``.
 
         ``likelihood`` is ``(lk_in, lk_out)`` per UAV, the camera model's p(z | inside / outside the
-        footprint) for this frame's detections (:func:`cosim.agents.camera.likelihood_factors`).
+        footprint) for this frame's detections (:func:`cosim.agents.sensor.likelihood_factors`).
         Row after row: :meth:`predict` (``dt``), then, when ``likelihood`` is given, the camera correction of
         :meth:`observe` (with its collapse recovery) and systematic resampling when due (one
         ``random()`` for the row), then the row's edge histogram (eq. 6). For one UAV it equals
         ``predict``, ``observe``, ``resample_if_needed`` and ``histogram`` called in turn, draw for
-        draw; with several UAVs, too, since each row draws only from its own generator. With more than one
-        thread (:func:`parallel_rows`) the rows run in parallel; the result is the same.
+        draw; with several UAVs, too, since each row draws only from its own generator. With ``parallel``
+        (default: :attr:`parallel`) the rows run in parallel threads; the result is the same.
         Without ``likelihood`` (camera off) the filters only predict.
         """
-        U = self.U
-        hist = np.empty((U, self.net.n_edges))
-        if likelihood is None:
-            zero = np.zeros(U)
-            xy, yaw, ha, hc, lk_in, lk_out = np.zeros((U, 2)), zero, zero, zero, zero, zero
-        else:
-            xy = np.ascontiguousarray(uav_xy, dtype=np.float64).reshape(U, 2)
-            yaw = np.ascontiguousarray(yaw, dtype=np.float64)
-            ha, hc = _per_uav(half_along, U), _per_uav(half_across, U)
-            lk_in, lk_out = (_per_uav(x, U) for x in likelihood)
-        (_frame_par if parallel_rows(U) else _frame)(*self._frame_args(hist, dt, likelihood is not None, xy, yaw, ha,
-                                                                         hc, lk_in, lk_out, uav_z))
+        hist = np.empty((self.U, self.net.n_edges))
+        self.fill_look(likelihood, uav_xy, yaw, half_along, half_across, uav_z)
+        par = self._parallel() if parallel is None else parallel
+        (frame_par if par else frame)(self.gens, self.arrays, hist, self.net.arrays, self.look, float(dt),
+                                      self._sigma_sqrt(dt), likelihood is not None)
         return hist
-
-    def _frame_args(self, hist, dt, observe, xy, yaw, ha, hc, lk_in, lk_out, uav_z) -> tuple:
-        return (self._gens, self.edge, self.s, self.v, self.w, hist, self.resamples, self.collapses, float(dt),
-                self.vmax, self._sigma_sqrt(dt), self.refresh_prob, self.resample_threshold, self.net.length,
-                self._cum_len, self._succ_ptr, self._succ, self._deg, observe, self.net.lut_bbox, *self.net.lut, xy,
-                yaw, ha, hc, lk_in, lk_out, self._prior_cum, self._prior_len, *self._sight, self._cz(uav_z, self.U))
 
     # --------------------------------------------------------------- update
     def positions(self) -> np.ndarray:
@@ -727,18 +774,14 @@ class ParticleBank:
 
         Equivalent to ``update(Cameras.likelihood(z, in_footprint(positions(), ...)))`` without the
         ``(U, N)`` temporaries: a particle inside UAV i's footprint is weighted by ``lk_in[i]``, one
-        outside by ``lk_out[i]`` (``likelihood`` = :func:`cosim.agents.camera.likelihood_factors`);
-        then weights are renormalised.
+        outside by ``lk_out[i]`` (``likelihood`` = :func:`cosim.agents.sensor.likelihood_factors`);
+        then weights are renormalised (a row whose weights all vanish restarts from the prior, counted in
+        ``collapses``).
         """
-        lk_in, lk_out = (_per_uav(x, self.U) for x in likelihood)
-        net = self.net
-        tot = _observe(self.edge, self.s, self.w, net.lut_bbox, *net.lut,
-                       np.ascontiguousarray(uav_xy[:, 0], dtype=np.float64),
-                       np.ascontiguousarray(uav_xy[:, 1], dtype=np.float64), np.cos(yaw), np.sin(yaw),
-                       np.broadcast_to(np.asarray(half_along, dtype=np.float64), (self.U,)).copy(),
-                       np.broadcast_to(np.asarray(half_across, dtype=np.float64), (self.U,)).copy(), lk_in, lk_out,
-                       *self._sight, self._cz(uav_z, self.U))
-        self._normalise(tot)
+        U = self.U
+        self.observe_items(np.arange(U), likelihood, np.asarray(uav_xy, dtype=np.float64).reshape(U, 2), yaw,
+                           np.broadcast_to(np.asarray(half_along, dtype=np.float64), (U,)),
+                           np.broadcast_to(np.asarray(half_across, dtype=np.float64), (U,)), uav_z)
 
     def observe_items(self, rows, likelihood: tuple[np.ndarray, np.ndarray], xy: np.ndarray, yaw: np.ndarray,
                       half_along: np.ndarray, half_across: np.ndarray, z=None) -> np.ndarray:
@@ -751,17 +794,20 @@ class ParticleBank:
         Returns the rows touched, sorted.
         """
         rows = np.ascontiguousarray(rows, dtype=np.int64)
-        if rows.size == 0:
+        K = rows.size
+        if K == 0:
             return rows
-        lk_in, lk_out = (np.ascontiguousarray(x, dtype=np.float64) for x in likelihood)
-        xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
-        yaw = np.ascontiguousarray(yaw, dtype=np.float64)
-        net = self.net
-        ok = _observe_items(rows, self.edge, self.s, self.w, net.lut_bbox, *net.lut, np.ascontiguousarray(xy[:, 0]),
-                            np.ascontiguousarray(xy[:, 1]), np.cos(yaw), np.sin(yaw),
-                            np.ascontiguousarray(half_along, dtype=np.float64),
-                            np.ascontiguousarray(half_across, dtype=np.float64), lk_in, lk_out, *self._sight,
-                            self._cz(z, len(rows)))
+        if self._items is None or self._items[0] < K:  # per-item buffers, grown as needed
+            cap = max(K, 2 * self.U)
+            arrays = tuple(np.zeros((cap, 2)) if f == "xy" else np.zeros(cap) for f in LOOK_FIELDS)
+            self._items = (cap, arrays, make_look(arrays))
+        _, (bxy, byaw, bha, bhc, bin_, bout, bcz), look = self._items
+        yaw = np.asarray(yaw, dtype=np.float64)
+        bxy[:K] = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        bha[:K], bhc[:K] = half_along, half_across
+        bin_[:K], bout[:K] = likelihood
+        bcz[:K] = self._cz(z, K)
+        ok = observe_items(rows, self.arrays, self.net.arrays, look, np.cos(yaw), np.sin(yaw))
         for i in np.unique(rows[~ok]):
             self.collapses[i] += 1
             self.uniform_prior(int(i))
@@ -770,10 +816,7 @@ class ParticleBank:
     def update(self, likelihood: np.ndarray) -> None:
         """Bayes correction (eq. 3) with ``likelihood (U, N)``; recovers from weight collapse."""
         self.w *= likelihood
-        self._normalise(self.w.sum(axis=1))
-
-    def _normalise(self, tot: np.ndarray) -> None:
-        """Divide each UAV's weights by their sum ``tot``; a UAV whose weights all vanished restarts."""
+        tot = self.w.sum(axis=1)
         bad = ~(tot > 0) | ~np.isfinite(tot)
         if bad.any():
             for i in np.nonzero(bad)[0]:
@@ -784,7 +827,7 @@ class ParticleBank:
 
     def n_eff(self) -> np.ndarray:
         """1 / Σ w² per UAV (summed in particle order, as :meth:`frame` does)."""
-        return 1.0 / _sum_sq(self.w)
+        return 1.0 / sum_sq(self.w)
 
     def resample_if_needed(self) -> np.ndarray:
         """Systematic resampling of the UAVs whose N_eff < threshold · N; returns which resampled."""
@@ -793,7 +836,7 @@ class ParticleBank:
         if rows.size == 0:
             return need
         u0 = np.array([self.rngs[i].random() for i in rows])
-        _systematic(rows.astype(np.int64), u0, self.w, self.edge, self.s, self.v)
+        systematic(rows.astype(np.int64), u0, self.arrays)
         self.w[rows] = 1.0 / self.N
         self.resamples[rows] += 1
         return need
@@ -809,6 +852,23 @@ class ParticleBank:
         return np.bincount(self.edge[i], weights=self.w[i], minlength=self.net.n_edges)
 
     # --------------------------------------------------------------- fusion
+    @property
+    def scratch(self) -> "FuseScratch":
+        """The comms ticks' working arrays (:class:`FuseScratch`; the belief worker shares them)."""
+        if self._scratch is None:
+            U, E, N = self.U, self.net.n_edges, self.N
+            self._scratch_arrays = (np.empty((U, E)), np.empty((U, E)), np.empty((U, N), dtype=np.int64),
+                                    np.empty((U, N), dtype=self.edge.dtype), np.zeros(U, dtype=np.int64),
+                                    np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_))
+            self._scratch = make_fuse_scratch(self._scratch_arrays)
+        return self._scratch
+
+    @property
+    def scratch_arrays(self) -> tuple:
+        """The numpy arrays of :attr:`scratch`, in :data:`FUSE_FIELDS` order."""
+        self.scratch  # noqa: B018 - made on first use
+        return self._scratch_arrays
+
     def apply_pmf(self, i: int, fused: np.ndarray, own: np.ndarray | None = None,
                   out: np.ndarray | None = None) -> int:
         """Reweight UAV ``i``'s particles so its edge histogram equals ``fused`` (eq. 28).
@@ -823,11 +883,11 @@ class ParticleBank:
         own = np.ascontiguousarray(self.histogram_one(i) if own is None else own, dtype=np.float64)
         fused = np.ascontiguousarray(fused, dtype=np.float64)
         hist = np.empty(self.net.n_edges) if out is None else out
-        moved = _relocate_row(self.rngs[i], int(i), self.edge, self.s, self.v, self.w, own, fused, self._who,
-                              np.empty(self.N, dtype=self.edge.dtype), self.net.length, self.vmax)
+        moved = relocate_row(self.rngs[i], int(i), self.arrays, own, fused, self._who,
+                             np.empty(self.N, dtype=self.edge.dtype), self.net.length)
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
         # (the histogram passed in is the row's when no particle moved)
-        if not _scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
+        if not scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
             self.collapses[i] += 1
             self.uniform_prior(i)
             hist[:] = self.histogram_one(i)
@@ -837,11 +897,9 @@ class ParticleBank:
         """:meth:`apply_pmf` for every UAV i with ``rows[i]``, in one compiled call (the same draws: each row
         draws only from its own generator); ``pmf (U, E)`` holds the UAVs' current histograms and receives the
         new ones. Returns the number of particles relocated per UAV."""
-        fused = np.ascontiguousarray(fused, dtype=np.float64)
-        if not fused.flags.writeable:  # one kernel signature whatever the caller passed
-            fused = fused.copy()
-        got = np.array(rows, dtype=np.bool_).reshape(self.U)
-        return self._post_fusion(GIVEN, pmf, _NO_PAYLOAD, _NO_DELIVERY, fused, got)
+        self.scratch_arrays[1][:] = fused  # X.fused: the targets
+        self.scratch_arrays[6][:] = np.asarray(rows, dtype=np.bool_).reshape(self.U)  # X.got: who takes them
+        return self._post_fusion(GIVEN, pmf, _NO_PAYLOAD, _NO_DELIVERY)[0]
 
     def fuse_inboxes(self, pmf: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
                      joint: bool = False) -> np.ndarray:
@@ -858,30 +916,18 @@ class ParticleBank:
         if payload.shape != (U, E) or delivered.shape != (U, U):
             raise ValueError(f"payload: need ({U}, {E}), got {payload.shape}; delivered: need ({U}, {U}), "
                              f"got {delivered.shape}")
-        got = np.zeros(U, dtype=np.bool_)
-        self._post_fusion(JOINT if joint else FOLD, pmf, payload, delivered, None, got)
-        return got
+        return self._post_fusion(JOINT if joint else FOLD, pmf, payload, delivered)[1]
 
-    def _post_fusion(self, mode, pmf, payload, delivered, fused, got) -> np.ndarray:
+    def _post_fusion(self, mode, pmf, payload, delivered) -> tuple[np.ndarray, np.ndarray]:
         U, E = self.U, self.net.n_edges
         if pmf.shape != (U, E) or pmf.dtype != np.float64 or not pmf.flags.c_contiguous or not pmf.flags.writeable:
             raise ValueError(f"pmf: need a writeable C-contiguous float64 ({U}, {E}) array (the rows' histograms)")
-        if self._fuse_scratch is None:
-            self._fuse_scratch = (np.empty((U, E)), np.empty((U, E)))
-            self._victims = np.empty((U, self.N), dtype=np.int64)
-            self._new_e = np.empty((U, self.N), dtype=self.edge.dtype)
-        sqrt_payload, out = self._fuse_scratch
-        if fused is None:
-            fused = out
-        elif fused.shape != (U, E):
-            raise ValueError(f"fused: need ({U}, {E}), got {fused.shape}")
-        moved = np.zeros(U, dtype=np.int64)
-        ok = np.ones(U, dtype=np.bool_)
-        (_fuse_rows_par if parallel_rows(U) else _fuse_rows)(
-            self._gens, mode, self.edge, self.s, self.v, self.w, pmf, payload, sqrt_payload, delivered, fused,
-            self._victims, self._new_e, moved, ok, got, self.net.length, self.vmax)
+        X = self.scratch
+        (fuse_rows_par if self._parallel() else fuse_rows)(self.gens, mode, self.arrays, self.net.arrays, pmf,
+                                                            payload, delivered, X)
+        _, _, _, _, moved, ok, got = self._scratch_arrays
         self.restart_collapsed(pmf, ok)
-        return moved
+        return moved.copy(), got.copy()
 
     def restart_collapsed(self, pmf: np.ndarray, ok: np.ndarray) -> None:
         """Restart the rows with nothing left after eq. 28's scaling (``ok`` False) from the uniform prior,
@@ -911,11 +957,9 @@ def compile_kernels(net: RoadNetwork) -> None:
     bank = ParticleBank(net, 1, 2, max_speed_mps=1.0, refresh_prob=0.5, rng=np.random.default_rng(0))
     one = np.ones(1)
     lk = (np.full(1, 0.9), np.full(1, 0.1))
-    bank.frame(0.1, lk, np.zeros((1, 2)), np.zeros(1), one, one)
-    bank.frame(0.1)
-    for kernel in (_frame, _frame_par):  # both, whatever the thread count now
-        kernel(*bank._frame_args(np.empty((1, net.n_edges)), 0.1, True, np.zeros((1, 2)), np.zeros(1), one, one,
-                                 *lk, None))
+    for par in (False, True):  # both, whatever the thread count now
+        bank.frame(0.1, lk, np.zeros((1, 2)), np.zeros(1), one, one, parallel=par)
+        bank.frame(0.1, parallel=par)
     bank.predict(0.1)
     bank.observe(lk, np.zeros((1, 2)), np.zeros(1), one, one)
     bank.observe_items(np.zeros(1, dtype=np.int64), lk, np.zeros((1, 2)), np.zeros(1), one, one)

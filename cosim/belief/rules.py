@@ -38,24 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from cosim.belief.fusion import fuse_inboxes
-from cosim.belief.particles import SHARED_SUMS_MIN_UAVS, ParticleBank
+from cosim.agents.camera import CameraFrame
+from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fuse_inboxes
+from cosim.belief.particles import FOLD, JOINT, ParticleBank
 from cosim.common.registry import Registry
-
-
-@dataclass(frozen=True)
-class CameraFrame:
-    """One camera frame of the whole team: detections and footprints (read-only arrays)."""
-
-    t: float  #: simulated time, s
-    z: np.ndarray  #: int8 (U,) detections
-    xy: np.ndarray  #: (U, 2) footprint centres, network metres
-    yaw: np.ndarray  #: (U,) footprint orientation (heading), rad
-    half_along: np.ndarray  #: (U,) half size along the heading, m
-    half_across: np.ndarray  #: (U,) half size across the heading, m
-    lk_in: np.ndarray  #: (U,) p(z | target inside the footprint) (:func:`cosim.agents.camera.likelihood_factors`)
-    lk_out: np.ndarray  #: (U,) p(z | target outside)
-    alt: np.ndarray | None = None  #: (U,) camera heights, m (for camera occlusion)
 
 
 @dataclass(frozen=True)
@@ -116,6 +102,15 @@ class FusionRule:
         """Called once per trial, after the filters are built and before the first comms tick."""
         self.ctx = ctx
 
+    def kernel(self, n_uavs: int) -> int | None:
+        """The compiled comms tick this rule's :meth:`fuse` equals for a team of ``n_uavs``, if any:
+        :data:`~cosim.belief.particles.FOLD` (``bank.fuse_inboxes(pmf, msgs.pmf, msgs.delivered)``) or
+        :data:`~cosim.belief.particles.JOINT` (the same with ``joint=True``), with the default
+        :meth:`outgoing`. The belief worker may then run the tick on its thread instead of calling
+        :meth:`fuse`. None (the default): :meth:`fuse` always runs. A subclass that overrides :meth:`fuse` must
+        override this too."""
+        return None
+
     def outgoing(self, pmf: np.ndarray, frames: tuple) -> tuple[np.ndarray | None, np.ndarray | None]:
         """What each UAV sends at this comms tick, for the radio's accounting: ``(messages, payload bytes)``
         per delivery, arrays (U,); ``(None, None)``: one message with the pmf's non-zero bins (8 bytes each)."""
@@ -134,6 +129,11 @@ class Hellinger(FusionRule):
     """Eq. 13 / 27 folded per message in sender-id order, then eq. 28 (the paper's rule)."""
 
     joint = False
+
+    def kernel(self, n_uavs: int) -> int | None:
+        if self.joint:  # large teams share one sum per inbox, in Python (see fuse)
+            return JOINT if n_uavs < SHARED_SUMS_MIN_UAVS else None
+        return FOLD
 
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
         if self.joint and bank.U >= SHARED_SUMS_MIN_UAVS:  # large teams: one shared sum per inbox
@@ -220,7 +220,7 @@ class Geometric(FusionRule):
         return got
 
 
-def _frame_items(_unused, keys) -> tuple:
+def _frame_items(keys) -> tuple:
     """Arrays for :meth:`ParticleBank.observe_items` from ``[(frame, uav), ...]``."""
     f = [fr for fr, _ in keys]
     j = np.array([u for _, u in keys], dtype=np.int64)
@@ -237,7 +237,7 @@ def apply_frames(bank: ParticleBank, rows, items) -> np.ndarray:
     they apply the same likelihood (eq. 3 with eq. 30–33) in the same way. Returns the rows touched."""
     if not len(items):
         return np.zeros(0, dtype=np.int64)
-    lk, xy, yaw, ha, hc, alt = _frame_items(None, items)
+    lk, xy, yaw, ha, hc, alt = _frame_items(items)
     return bank.observe_items(np.asarray(rows, dtype=np.int64), lk, xy, yaw, ha, hc, alt)
 
 

@@ -4,8 +4,8 @@ A small team's trial gains little from splitting its UAV rows over two threads: 
 and the engine's serial rest between them (SUMO, flight, the camera model, the radio, the loop) takes about
 as long as the kernels. :class:`BeliefWorker` overlaps the two instead. The engine posts a camera frame
 (and, at a comms tick, the Hellinger fusion that follows it) and goes on with the next interval's flight
-and SUMO step, while a second thread runs the frame's rows (:func:`~cosim.belief.particles._frame_row`), then
-the fusion's (:func:`~cosim.belief.particles._fuse_row`). When the engine must wait (:meth:`BeliefWorker.wait`,
+and SUMO step, while a second thread runs the frame's rows (:func:`~cosim.belief.particles.frame_row`), then
+the fusion's (:func:`~cosim.belief.particles.fuse_row`). When the engine must wait (:meth:`BeliefWorker.wait`,
 before anything reads a belief: a plan, the end of a step), it claims rows too, from the other end. Every
 row draws only from its UAV's generator and writes only its own slices, so the result is the one thread
 gives, bit for bit.
@@ -20,7 +20,6 @@ and the next post wakes it.
 from __future__ import annotations
 
 import math
-import os
 import platform
 import threading
 import time
@@ -32,7 +31,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from cosim.belief.particles import FOLD, JOINT, ParticleBank, _frame_row, _fuse_row
+from cosim.belief.particles import FOLD, JOINT, ParticleBank, frame_row, fuse_row
 
 # ctrl slots (int64): jobs posted and done so far, the worker's state, a stop request, the kinds of the
 # two job slots (a job's kind is in slot seq % 2: at most two jobs are outstanding), the open phase and its
@@ -143,30 +142,27 @@ def _wait(ctrl, seq, polls):  # pragma: no cover
 
 
 @numba.njit(nogil=True, cache=True)
-def _row(phase, i, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok, got):  # pragma: no cover
-    """Row ``i``'s part of a job: its camera frame (even ``phase``: :func:`_frame_row`, then the pmf as the
-    radio carries it, float32, and its square root for the fold), or its comms tick (odd: :func:`_fuse_row`)."""
+def _row(phase, i, gens, job):  # pragma: no cover
+    """Row ``i``'s part of a job: its camera frame (even ``phase``: :func:`frame_row`, then the pmf as the
+    radio carries it, float32, and its square root for the fold), or its comms tick (odd: :func:`fuse_row`).
+    ``job`` is :attr:`BeliefWorker.job`."""
+    F, net, look, hist, hist_pre, payload, X, delivered, mode, dt, ssd, observe = job
     gen = gens[i]
     if phase & 1 == 0:
-        _frame_row(gen, i, *fargs)
+        frame_row(gen, i, F, hist, net, look, dt, ssd, observe)
+        sqrt_payload = X.sqrt_payload
         for e in range(hist.shape[1]):
             hist_pre[i, e] = hist[i, e]
             q = np.float32(hist[i, e])
             payload[i, e] = q
-            sqrt_payload[i, e] = math.sqrt(np.float64(q))  # (as _sqrt_senders: only senders' rows are read)
+            sqrt_payload[i, e] = math.sqrt(np.float64(q))  # (as sqrt_senders: only senders' rows are read)
     else:
-        mode, edge, s, v, w, delivered, fused, victims, new_e, length, vmax = rargs
-        moved[i] = 0
-        ok[i] = True
-        got[i] = False
         acc = np.empty(hist.shape[1])
-        _fuse_row(gen, i, mode, edge, s, v, w, hist, sqrt_payload, delivered, fused, acc, victims, new_e, moved, ok,
-                  got, length, vmax)
+        fuse_row(gen, i, mode, F, net, hist, delivered, X, acc)
 
 
 @numba.njit(nogil=True, cache=True)
-def _claim(ctrl, front, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok,
-           got):  # pragma: no cover
+def _claim(ctrl, front, gens, job):  # pragma: no cover
     """Claim a row of the open phase and run it: the worker takes rows from the front, the waiting loop from
     the back (so each row mostly stays in one core's cache); False when none is left to claim."""
     c = _load(ctrl, CLAIM)
@@ -181,19 +177,18 @@ def _claim(ctrl, front, gens, hist, hist_pre, payload, sqrt_payload, fargs, rarg
         if not _cas(ctrl, CLAIM, c, c - 1):
             return True
         i = hi - 1
-    _row(phase, i, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok, got)
+    _row(phase, i, gens, job)
     _fetch_add(ctrl, FINISHED, 1)
     return True
 
 
 @numba.njit(nogil=True, cache=True)
-def _serve(ctrl, spin_limit, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok,
-           got):  # pragma: no cover
+def _serve(ctrl, spin_limit, gens, job):  # pragma: no cover
     """The worker's loop: run the posted jobs in order, each a phase of rows claimed one at a time (the
     waiting loop claims rows too, :func:`_help`); 0 when asked to stop, 1 when it parks (idle)."""
     done = _load(ctrl, DONE)
     idle = 0
-    U = hist.shape[0]
+    U = job[3].shape[0]
     while True:
         if _load(ctrl, POSTED) == done:
             if _load(ctrl, STOP) != 0:
@@ -212,7 +207,7 @@ def _serve(ctrl, spin_limit, gens, hist, hist_pre, payload, sqrt_payload, fargs,
         phase = 2 * seq + (0 if ctrl[KIND0 + (seq & 1)] == FRAME else 1)
         _store(ctrl, FINISHED, 0)
         _store(ctrl, CLAIM, (phase << (2 * ROW_BITS)) | U)  # open the phase's rows: 0 .. U - 1 to claim
-        while _claim(ctrl, True, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok, got):
+        while _claim(ctrl, True, gens, job):
             pass
         while _load(ctrl, FINISHED) < U:  # rows the other thread claimed
             if _load(ctrl, STOP) != 0:  # (it failed in one: the job will never be done)
@@ -223,8 +218,7 @@ def _serve(ctrl, spin_limit, gens, hist, hist_pre, payload, sqrt_payload, fargs,
 
 
 @numba.njit(nogil=True, cache=True)
-def _help(ctrl, seq, polls, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok,
-          got):  # pragma: no cover
+def _help(ctrl, seq, polls, gens, job):  # pragma: no cover
     """The waiting side: claim and run rows until job ``seq`` is done (or the worker stops, or ``polls``
     polls found nothing to do); returns jobs done."""
     n = 0
@@ -232,7 +226,7 @@ def _help(ctrl, seq, polls, gens, hist, hist_pre, payload, sqrt_payload, fargs, 
         done = _load(ctrl, DONE)
         if done >= seq or _load(ctrl, STATE) >= STOPPED:
             return done
-        if not _claim(ctrl, False, gens, hist, hist_pre, payload, sqrt_payload, fargs, rargs, moved, ok, got):
+        if not _claim(ctrl, False, gens, job):
             _relax()
             n += 1
     return _load(ctrl, DONE)
@@ -263,13 +257,6 @@ def idle_polls() -> int:
         dt = max(time.perf_counter() - t0, 1e-6)
         _IDLE_POLLS = int(min(max(n * IDLE_S / dt, 1_000), 10_000_000))
     return _IDLE_POLLS
-
-
-def use_worker(U: int) -> bool:
-    """Whether a trial of ``U`` UAVs may run its filters on a :class:`BeliefWorker`: a team of at most
-    :data:`WORKER_MAX_UAVS`, more than one thread (``COSIM_THREADS``), and not ``COSIM_WORKER=0`` (which
-    keeps the row-parallel kernels, for comparison; the results are the same)."""
-    return 1 <= U <= WORKER_MAX_UAVS and numba.get_num_threads() > 1 and os.environ.get("COSIM_WORKER", "1") != "0"
 
 
 @numba.njit(nogil=True, cache=True)
@@ -347,26 +334,22 @@ class BeliefWorker:
     """
 
     def __init__(self, bank: ParticleBank, frame_dt: float, observe: bool, joint: bool = False):
-        U, E, N = bank.U, bank.net.n_edges, bank.N
+        U, E = bank.U, bank.net.n_edges
         self.bank = bank
         self.hist = np.zeros((U, E))
         self.hist_pre = np.zeros((U, E))
-        self._xy, self._yaw = np.zeros((U, 2)), np.zeros(U)
-        self._ha, self._hc = np.zeros(U), np.zeros(U)
-        self._lk_in, self._lk_out, self._cz = np.ones(U), np.ones(U), np.zeros(U)
         self.delivered = np.zeros((U, U), dtype=np.bool_)
         payload = np.zeros((U, E), dtype=np.float32)
-        self.moved = np.zeros(U, dtype=np.int64)
-        self.ok = np.ones(U, dtype=np.bool_)
-        self.got = np.zeros(U, dtype=np.bool_)
-        # _frame_row's arguments after (gen, i); _fuse_row's own; the generators passed apart from the tuples
-        # (a typed List inside a tuple costs numba's dispatch 0.2 ms a call, alone 1 us)
-        fargs = bank._frame_args(self.hist, frame_dt, bool(observe), self._xy, self._yaw, self._ha, self._hc,
-                                 self._lk_in, self._lk_out, self._cz)[1:]
-        rargs = (JOINT if joint else FOLD, bank.edge, bank.s, bank.v, bank.w, self.delivered, np.zeros((U, E)),
-                 np.zeros((U, N), dtype=np.int64), np.zeros((U, N), dtype=bank.edge.dtype), bank.net.length, bank.vmax)
-        self._args = (bank._gens, self.hist, self.hist_pre, payload, np.zeros((U, E)), fargs, rargs, self.moved,
-                      self.ok, self.got)
+        X = bank.scratch
+        _, _, _, _, self.moved, self.ok, self.got = bank.scratch_arrays
+        #: what the rows of a job read and write (:func:`_row`): the bank, the network, the frame's footprints
+        #: (the bank's, filled by post_frame), the pmfs before and after fusion, the payload, the fusion's
+        #: scratch, who got whose message, the fusion's mode, the frame's length and speed noise, whether the
+        #: cameras correct (the generators are passed apart: a typed List inside a tuple costs numba's
+        #: dispatch 0.2 ms a call, alone 1 us)
+        self.job = (bank.arrays, bank.net.arrays, bank.look, self.hist, self.hist_pre, payload, X, self.delivered,
+                    JOINT if joint else FOLD, float(frame_dt), bank._sigma_sqrt(frame_dt), bool(observe))
+        self._args = (bank.gens, self.job)
         self._ctrl = np.zeros(8, dtype=np.int64)
         self._ctrl[STATE] = PARKED
         self._errors: list[BaseException] = []
@@ -387,13 +370,7 @@ class BeliefWorker:
         as the worker was built with ``observe``)."""
         if self.pending:
             raise RuntimeError("BeliefWorker.post_frame: wait for the last frame first")
-        U = self.bank.U
-        self._xy[:] = np.asarray(xy, dtype=np.float64).reshape(U, 2)
-        self._yaw[:] = yaw
-        self._ha[:], self._hc[:] = half_along, half_across
-        if likelihood is not None:
-            self._lk_in[:], self._lk_out[:] = likelihood
-        self._cz[:] = self.bank._cz(uav_z, U)
+        self.bank.fill_look(likelihood, xy, yaw, half_along, half_across, uav_z)
         self._post(FRAME)
 
     def post_fuse(self, delivered: np.ndarray) -> None:

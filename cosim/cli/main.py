@@ -133,7 +133,7 @@ def _cmd_warmup(args) -> int:
 
     t0 = time.perf_counter()
     print("cosim warmup: compiling kernels (first run only, ~40 s) ...", file=sys.stderr, flush=True)
-    from cosim.engine.simulation import compile_kernels
+    from cosim.engine.build import compile_kernels
     from cosim.planning.eig import compile_kernels as compile_eig
     from cosim.world.buildings import compile_kernels as compile_buildings
     from cosim.world.cache import resolve_network
@@ -142,7 +142,7 @@ def _cmd_warmup(args) -> int:
     net = load_network(resolve_network("lab_grid"))
     compile_kernels(net, belief_worker=True)
     compile_eig(net)
-    compile_buildings()
+    compile_buildings(net)
     print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")
     return 0
 

@@ -30,3 +30,7 @@ class UserError(Exception):
             where.append(self.key)
         prefix = ": ".join(where)
         return f"{prefix}: {self.message}" if prefix else self.message
+
+
+class ComponentError(RuntimeError):
+    """A planner or fusion rule raised: the trial fails, naming the component, the UAV and the time."""

@@ -1,4 +1,5 @@
-"""What a running trial shows: read-only views of its state, valid until the next step."""
+"""What a running trial shows: read-only views of its state, valid until the next step, for users, observers
+and planners (:func:`plan_view`: what one UAV knows when it plans)."""
 
 from __future__ import annotations
 
@@ -7,23 +8,16 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from cosim.common.arrays import frozen, readonly  # noqa: F401 - re-exported
+
+from cosim.agents.camera import footprint_corners
+from cosim.planning.base import ParticleView, PlanView, TeamPlan
+
 if TYPE_CHECKING:  # pragma: no cover
     from cosim.belief.rules import CameraFrame, Messages
     from cosim.engine.simulation import Simulation
+    from cosim.world.buildings import Buildings
     from cosim.world.traffic import TargetPose
-
-
-def readonly(a: np.ndarray) -> np.ndarray:
-    """A read-only view of ``a`` (``writeable=False``; the data is shared, not copied)."""
-    v = np.asarray(a).view()
-    v.flags.writeable = False
-    return v
-
-
-def frozen(a: np.ndarray) -> np.ndarray:
-    """``a`` itself, made read-only: for an array the caller has just made and hands out (no view needed)."""
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True)
@@ -60,7 +54,11 @@ class State:
 
     @property
     def tick(self) -> int:
-        return getattr(self._sim, "tick", 0)
+        return self._sim.tick
+
+    @property
+    def n_uavs(self) -> int:
+        return self._sim.U
 
     @property
     def t(self) -> float:
@@ -79,32 +77,63 @@ class State:
     @property
     def uav_xyz(self) -> np.ndarray:
         """(U, 3) positions, network metres (z: altitude)."""
-        return readonly(self._sim.team.xyz)
+        return readonly(self._sim.parts.team.xyz)
 
     @property
     def uav_yaw(self) -> np.ndarray:
         """(U,) headings, rad."""
-        return readonly(self._sim.team.yaw)
+        return readonly(self._sim.parts.team.yaw)
+
+    @property
+    def footprints(self) -> np.ndarray:
+        """(U, 4, 2) the corners of each UAV's camera footprint now (at its altitude and heading), m."""
+        p = self._sim.parts
+        xyz = p.team.xyz
+        return footprint_corners(xyz[:, :2], p.team.yaw, xyz[:, 2], p.cameras.fov_deg)
 
     @property
     def paths(self) -> list[np.ndarray]:
         """Each UAV's current edge and the rest of its plan."""
-        team = self._sim.team
+        team = self._sim.parts.team
         return [readonly(np.asarray(team.planned_edges(i), dtype=np.int64)) for i in range(team.U)]
+
+    @property
+    def links(self) -> list[tuple[int, int]]:
+        """The UAV pairs (i < j) whose radios reach each other now (within the radius; with the obstacle radio,
+        also through the buildings)."""
+        p = self._sim.parts
+        return p.radio.links(p.team.xyz)
+
+    @property
+    def link_margin_db(self) -> np.ndarray | None:
+        """(U, U) received power above the radio's threshold at the last comms tick, dB (the obstacle radio;
+        else None)."""
+        m = self._sim.parts.radio.margin
+        return None if m is None else readonly(m)
 
     @property
     def pmf(self) -> np.ndarray | None:
         """(U, E) each UAV's edge pmf (eq. 6), or None when no filter runs."""
-        p = self._sim.pmf
+        p = self._sim.parts.backend.pmf
         return None if p is None else readonly(p)
 
     @property
     def particles(self) -> Particles | None:
         """Every UAV's particle arrays, or None when no filter runs."""
-        b = self._sim.bank
+        b = self._sim.parts.backend.bank
         if b is None:
             return None
         return Particles(readonly(b.edge), readonly(b.s), readonly(b.v), readonly(b.w))
+
+    @property
+    def buildings(self) -> "Buildings | None":
+        """The city's buildings, when the trial uses them (camera occlusion or the obstacle radio)."""
+        return self._sim.parts.buildings
+
+    @property
+    def visible_road(self) -> np.ndarray | None:
+        """(U,) road under each footprint the camera saw at the last frame, m (camera occlusion; else None)."""
+        return None if self._sim.parts.occlusion is None else readonly(self._sim.record.visible_now)
 
     @property
     def in_footprint(self) -> np.ndarray:
@@ -124,4 +153,44 @@ class State:
     @property
     def events(self) -> tuple[Event, ...]:
         """Detections, false positives and the acquisition so far, in order."""
-        return tuple(self._sim.events)
+        return tuple(self._sim.record.events)
+
+
+def known_to(sim: "Simulation", i: int) -> np.ndarray:
+    """bool (U,): the team mates UAV ``i`` knows of now: within the comm radius, or within r_c (seen)."""
+    team = sim.parts.team
+    xy = team.xy
+    d = np.hypot(xy[:, 0] - xy[i, 0], xy[:, 1] - xy[i, 1])
+    known = d <= max(sim.parts.comm_radius, team.r_c)
+    known[i] = False
+    return known
+
+
+def team_plan(sim: "Simulation", j: int) -> TeamPlan:
+    """UAV ``j``'s plan as its message carries it now."""
+    team = sim.parts.team
+    edges = readonly(np.asarray(team.planned_edges(j), dtype=np.int64))
+    return TeamPlan(j, sim.tick * sim.dt, edges, float(team.s[j]) if team.edge[j] >= 0 else 0.0)
+
+
+def plan_view(sim: "Simulation", i: int) -> PlanView:
+    """What UAV ``i`` knows now (read-only views; κ, team mates' paths and particles on first access)."""
+    p = sim.parts
+    team, bank, net = p.team, p.backend.bank, sim.net
+    known = known_to(sim, i)
+
+    def kappa() -> np.ndarray:  # edges within r_c of the team mates it knows of (eq. 38)
+        if not known.any() or team.r_c <= 0:
+            return readonly(np.zeros(net.n_edges, dtype=bool))
+        return readonly(net.edges_near(team.xy[known], team.r_c))
+
+    particles = (lambda: None) if bank is None else (lambda: ParticleView(
+        readonly(bank.edge[i]), readonly(bank.s[i]), readonly(bank.v[i]), readonly(bank.w[i])))
+    pmf = p.backend.pmf
+    return PlanView(uav=i, t=sim.tick * sim.dt, node=int(team.node[i]), net=net, c_opt=p.c_opt,
+                    pmf=None if pmf is None else readonly(pmf[i]), xyz=readonly(team.xyz[i]), yaw=float(team.yaw[i]),
+                    team_xyz=readonly(team.xyz), known=readonly(known), kappa=kappa,
+                    team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
+                                        for j in np.flatnonzero(known)},
+                    particles=particles, team_plans=lambda: sim.inboxes.received(i),
+                    next_frame_s=(-sim.tick % sim.cam_period) * sim.dt)

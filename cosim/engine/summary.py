@@ -52,18 +52,6 @@ def failed_summary(sc, seed: int, agent_seed: int, error: str, wall_time_s: floa
             "timing": {"wall_time_s": wall_time_s, "startup_s": None, "real_time_factor": None}, "agents": []}
 
 
-def agent_counters(sim) -> list[dict[str, Any]]:
-    """Per-UAV counters of a simulation: distance flown, radio traffic, fusions, detections, filter events."""
-    team, radio, bank = sim.team, sim.radio, sim.bank
-    return [{"id": i, "distance_m": float(team.distance_m[i]), "messages_sent": int(radio.messages_sent[i]),
-             "bytes_sent": int(radio.bytes_sent[i]), "messages_lost": int(radio.messages_lost[i]),
-             "fusions": int(sim.fusions[i]),
-             "detections": int(sim.detections[i]), "false_positives": int(sim.false_positives[i]),
-             "resamples": int(bank.resamples[i]) if bank is not None else 0,
-             "filter_collapses": int(bank.collapses[i]) if bank is not None else 0}
-            for i in range(sim.U)]
-
-
 def format_result(s: dict[str, Any]) -> str:
     """One paragraph for the terminal: the outcome, the seeds, the times and the speed."""
     tm = s.get("timing") or {}

@@ -150,7 +150,7 @@ class CosimParallelEnv(ParallelEnv):
     def _in_range(self) -> np.ndarray:
         from cosim.agents.radio import in_range
 
-        return in_range(self.sim.state.uav_xyz[:, :2], self.sim.comm_radius)
+        return in_range(self.sim.state.uav_xyz[:, :2], self.sim.parts.comm_radius)
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         sim = self.sim

@@ -42,10 +42,13 @@ import math
 import numba
 import numpy as np
 
+from typing import NamedTuple
+
 from cosim.agents.camera import footprint_half_sizes
-from cosim.belief.particles import _predict_row
+from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb
+from cosim.belief.particles import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView
-from cosim.world.network import RoadNetwork
+from cosim.world.network import RoadNetwork, lut_point, lut_segment
 
 SCORES = ("eig", "detect")
 #: the eig planner's own settings (``planner.*`` keys; the scenario's defaults)
@@ -58,6 +61,29 @@ TIE_RTOL = 1e-12
 _compiled = False
 
 
+class SweepCamera(NamedTuple):
+    """The camera as the sweeps see it, fixed per planner: frame period (s), flight speed (m/s), footprint half
+    sizes (m), the sensor's rates and the target's top speed (m/s)."""
+
+    frame_dt: float
+    speed: float
+    along: float
+    across: float
+    alpha: float
+    beta: float
+    vmax: float
+
+
+class Frames(NamedTuple):
+    """A plan's look-ahead in the kernels: sample positions ``px, py (M, K)`` at the K frame times, and the
+    time from now to the first frame (s)."""
+
+    px: np.ndarray
+    py: np.ndarray
+    n_frames: int
+    first_off: float
+
+
 # ------------------------------------------------------------------------------- look-ahead sample
 def systematic_sample(w: np.ndarray, m: int, u0: float) -> np.ndarray:
     """Indices of ``m`` draws from weights ``w`` by systematic resampling with offset ``u0`` in [0, 1)."""
@@ -68,46 +94,32 @@ def systematic_sample(w: np.ndarray, m: int, u0: float) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _lookahead(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax, sigma, length, cum_len, succ_ptr, succ,
-               deg, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, px, py):  # pragma: no cover
+def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax, sigma, net, px,
+                        py):  # pragma: no cover
     """Propagate the sample (row 0 of ``edge, s, v``) to each frame time; positions into ``px, py (M, K)``."""
     M = edge.shape[1]
     for k in range(n_frames):
         dt = first_dt if k == 0 else frame_dt
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
-            _predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, length, cum_len, succ_ptr, succ, deg)
-        # the lookup table's point (RoadNetwork.positions), written out as uav._fly and particles._observe_row
-        # write it: a call per point cost 10x (measured: ~50 ns against ~4 ns; docs/benchmarks.md)
+            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, net)
         for m in range(M):
-            e = edge[0, m]
-            f = s[0, m] * lut_inv_step[e]
-            j = int(f)
-            if j > lut_last[e]:
-                j = lut_last[e]
-            t = min(max(f - j, 0.0), 1.0)
-            q = lut_ptr[e] + j
-            px[m, k] = lut_x[q] + t * (lut_x[q + 1] - lut_x[q])
-            py[m, k] = lut_y[q] + t * (lut_y[q + 1] - lut_y[q])
+            px[m, k], py[m, k] = lut_point(net, edge[0, m], s[0, m])
 
 
 # ------------------------------------------------------------------------------------ frame sweep
-@numba.njit(cache=True, inline="always")
-def _h(p):  # pragma: no cover
-    if p <= 0.0 or p >= 1.0:
-        return 0.0
-    return -(p * math.log(p) + (1.0 - p) * math.log1p(-p))
-
-
 @numba.njit(cache=True)
-def _sweep_edge(e, elen, d0, w, W, pnd, score, mode, px, py, n_frames, first_off, frame_dt, speed, along, across, alpha,
-                beta, vmax, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, bbox, s0, cand):  # pragma: no cover
+def sweep_edge(e, d0, s0, w, W, pnd, score, mode, fr, cam, net, cand):  # pragma: no cover
     """The frames taken while flying edge ``e`` from ``s0`` metres along it, the path having flown ``d0``
     metres before (frame k at path distance ``speed (first_off + k frame_dt)``). Updates ``w`` in place (the
     z = 0 correction) and returns (W, pnd, score, frames): with ``mode`` 0 the eig terms are added, 1 the
-    detect terms, 2 nothing (a team mate's looks). ``cand`` is scratch of M int64."""
+    detect terms, 2 nothing (a team mate's looks). ``fr`` are the look-ahead's :class:`Frames`, ``cam`` the
+    :class:`SweepCamera`; ``cand`` is scratch of M int64."""
+    px, py, n_frames, first_off = fr
+    frame_dt, speed, along, across, alpha, beta, vmax = cam
+    bbox = net.bbox
     M = w.shape[0]
-    L = elen - s0
+    L = net.length[e] - s0
     if L <= 0.0:
         return W, pnd, score, 0
     # frames on this stretch: d0 <= speed (first_off + k dt) < d0 + L
@@ -132,16 +144,12 @@ def _sweep_edge(e, elen, d0, w, W, pnd, score, mode, px, py, n_frames, first_off
             cand[nc] = m
             nc += 1
     ratio = beta / (1.0 - alpha)
-    hb = _h(beta)
-    ha = _h(alpha)
+    hb = entropy_nb(beta)
+    ha = entropy_nb(alpha)
+    lut_x, lut_y = net.lut_x, net.lut_y
     for k in range(k0, k1 + 1):
         s = s0 + speed * (first_off + k * frame_dt) - d0
-        f = s * lut_inv_step[e]
-        j = int(f)
-        if j > lut_last[e]:
-            j = lut_last[e]
-        t = min(max(f - j, 0.0), 1.0)
-        q = lut_ptr[e] + j
+        q, t = lut_segment(net, e, s)
         dx = lut_x[q + 1] - lut_x[q]
         dy = lut_y[q + 1] - lut_y[q]
         x = lut_x[q] + t * dx
@@ -164,12 +172,11 @@ def _sweep_edge(e, elen, d0, w, W, pnd, score, mode, px, py, n_frames, first_off
             continue
         C = min(acc / W, 1.0)
         if mode == 0:
-            p1 = C * (1.0 - beta) + (1.0 - C) * alpha
-            score += pnd * (_h(p1) - (C * hb + (1.0 - C) * ha))
+            score += pnd * mi_nb(C, alpha, beta, ha, hb)
         elif mode == 1:
             score += pnd * C * (1.0 - beta)
         if mode != 2:
-            pnd *= C * beta + (1.0 - C) * (1.0 - alpha)
+            pnd *= miss_nb(C, alpha, beta)
         for j in range(nc):
             m = cand[j]
             ux = px[m, k] - x
@@ -181,18 +188,16 @@ def _sweep_edge(e, elen, d0, w, W, pnd, score, mode, px, py, n_frames, first_off
 
 
 @numba.njit(cache=True)
-def _sweep_chain(edges, s0, w, W, px, py, n_frames, first_off, frame_dt, speed, along, across, alpha, beta, vmax,
-                 lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, bbox, length, cand):  # pragma: no cover
+def sweep_chain(edges, s0, w, W, fr, cam, net, cand):  # pragma: no cover
     """A team mate's looks: its frames along ``edges`` (the first from ``s0``), applied to ``w`` as z = 0."""
     d = 0.0
+    speed, frame_dt = cam[1], cam[0]
     for i in range(edges.shape[0]):
         e = edges[i]
         start = s0 if i == 0 else 0.0
-        W, _, _, _ = _sweep_edge(e, length[e], d, w, W, 1.0, 0.0, 2, px, py, n_frames, first_off, frame_dt, speed, along,
-                                 across, alpha, beta, vmax, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, bbox,
-                                 start, cand)
-        d += length[e] - start
-        if d >= speed * (first_off + n_frames * frame_dt):
+        W, _, _, _ = sweep_edge(e, d, start, w, W, 1.0, 0.0, 2, fr, cam, net, cand)
+        d += net.length[e] - start
+        if d >= speed * (fr[3] + fr[2] * frame_dt):
             break
     return W
 
@@ -207,11 +212,12 @@ def _level(n, max_edges, M):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _search(start, node_out_ptr, node_out, to_node, length, kappa, max_edges, max_dist, beam, w0, W0, px, py,
-            n_frames, first_off, frame_dt, speed, along, across, alpha, beta, vmax, mode, lut_ptr, lut_inv_step,
-            lut_last, lut_x, lut_y, bbox, out_path, out_len, out_score, out_nk):  # pragma: no cover
+def search(start, net, kappa, max_edges, max_dist, beam, w0, W0, fr, cam, mode, out):  # pragma: no cover
     """Level-by-level expansion of the candidate paths (module docstring, 5); the terminal paths go to
-    ``out_*`` (their count is returned). ``beam``: the most partial paths kept per level."""
+    ``out`` = (paths, lengths, scores, κ counts) (their count is returned). ``beam``: the most partial paths
+    kept per level."""
+    node_out_ptr, node_out, to_node, length = net.node_out_ptr, net.node_out, net.to_node, net.length
+    out_path, out_len, out_score, out_nk = out
     M = w0.shape[0]
     deg_max = 1
     for v in range(node_out_ptr.shape[0] - 1):
@@ -246,10 +252,8 @@ def _search(start, node_out_ptr, node_out, to_node, length, kappa, max_edges, ma
                 extended = True
                 r = n_next
                 n_w[r, :] = c_w[b, :]
-                W, pnd, score, _ = _sweep_edge(e, length[e], c_dist[b], n_w[r], c_W[b], c_pnd[b], c_score[b], mode, px, py,
-                                               n_frames, first_off, frame_dt, speed, along, across, alpha,
-                                               beta, vmax, lut_ptr, lut_inv_step, lut_last, lut_x, lut_y, bbox, 0.0,
-                                               cand)
+                W, pnd, score, _ = sweep_edge(e, c_dist[b], 0.0, n_w[r], c_W[b], c_pnd[b], c_score[b], mode, fr, cam,
+                                              net, cand)
                 for i in range(depth):
                     n_path[r, i] = c_path[b, i]
                 n_path[r, depth] = e
@@ -337,10 +341,9 @@ class EIGPlanner(Planner):
         self.alpha, self.beta = float(ctx.alpha), float(ctx.beta)
         self.vmax = float(sc.target.max_speed_mps)
         self.sigma = float(sc.filter.speed_noise_mps)
+        self.camera = SweepCamera(self.frame_dt, self.speed, self.along, self.across, self.alpha, self.beta, self.vmax)
         net = self.net
-        self._cum_len = np.cumsum(net.length)
         self._who = np.empty(self.samples, dtype=np.int64)
-        self._deg = net.out_degree
         self._max_dist = self.speed * (self.horizon_s + self.frame_dt)
         # how far from the UAV's junction a particle can be and still enter one of its footprints in the horizon
         self._reach = self._max_dist + math.hypot(self.along, self.across) + self.vmax * self.horizon_s + 1.0
@@ -387,16 +390,15 @@ class EIGPlanner(Planner):
         first_off = float(view.next_frame_s)
         px = np.empty((M, K))
         py = np.empty((M, K))
-        _lookahead(rng, edge, s, v, self._who, K, first_off, self.frame_dt, self.vmax, self.sigma, net.length,
-                   self._cum_len, net.succ_ptr, net.succ, self._deg, *net.lut, px, py)
+        lookahead_positions(rng, edge, s, v, self._who, K, first_off, self.frame_dt, self.vmax, self.sigma,
+                            net.arrays, px, py)
         if self.coordinate:
             cand = np.empty(M, dtype=np.int64)
+            fr = Frames(px, py, K, first_off)
             for j, plan in sorted(view.team_plans.items()):
                 edges, s0 = plan.now(view.t, self.speed, net)
                 if len(edges):
-                    W = _sweep_chain(edges, s0, w, W, px, py, K, first_off, self.frame_dt, self.speed, self.along,
-                                     self.across, self.alpha, self.beta, self.vmax, *net.lut, net.lut_bbox,
-                                     net.length, cand)
+                    W = sweep_chain(edges, s0, w, W, fr, self.camera, net.arrays, cand)
         return Lookahead(px, py, w, W, first_off, self.frame_dt, K)
 
     def candidates(self, node: int, la: Lookahead, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -404,11 +406,9 @@ class EIGPlanner(Planner):
         """Every terminal candidate from ``node``: (paths (n, P) padded with -1, lengths, scores, κ counts)."""
         net = self.net
         out_path, out_len, out_score, out_nk = self._out
-        n = _search(int(node), net.node_out_ptr, net.node_out, net.to_node, net.length,
-                    np.ascontiguousarray(kappa, dtype=np.bool_), self.horizon_edges, self._max_dist, self.beam, la.w,
-                    la.W, la.px, la.py, la.n_frames, la.first_off, la.frame_dt, self.speed, self.along, self.across,
-                    self.alpha, self.beta, self.vmax, self.mode, *net.lut, net.lut_bbox, out_path, out_len,
-                    out_score, out_nk)
+        n = search(int(node), net.arrays, np.ascontiguousarray(kappa, dtype=np.bool_), self.horizon_edges,
+                   self._max_dist, self.beam, la.w, la.W, Frames(la.px, la.py, la.n_frames, la.first_off), self.camera,
+                   self.mode, self._out)
         paths = out_path[:n].copy()
         for r in range(n):
             paths[r, out_len[r]:] = -1
@@ -447,13 +447,12 @@ def compile_kernels(net: RoadNetwork) -> None:
     z = np.zeros((1, M))
     px = np.zeros((M, 1))
     py = np.zeros((M, 1))
-    lut, bbox, length = net.lut, net.lut_bbox, net.length
-    _lookahead(rng, edge, z.copy(), z.copy(), np.empty(M, dtype=np.int64), 1, 0.1, 0.25, 1.0, 1.0, length,
-               np.cumsum(length), net.succ_ptr, net.succ, net.out_degree, *lut, px, py)
+    arrays = net.arrays
+    lookahead_positions(rng, edge, z.copy(), z.copy(), np.empty(M, dtype=np.int64), 1, 0.1, 0.25, 1.0, 1.0, arrays,
+                        px, py)
     w = np.full(M, 0.5)
     out = (np.empty((64, 1), dtype=np.int64), np.empty(64, dtype=np.int64), np.empty(64), np.empty(64, dtype=np.int64))
-    _search(int(net.from_node[0]), net.node_out_ptr, net.node_out, net.to_node, length,
-            np.zeros(net.n_edges, dtype=np.bool_), 1, 1.0, 1, w, 1.0, px, py, 1, 0.0, 0.25, 10.0, 1.0, 1.0, 0.01, 0.05,
-            1.0, 0, *lut, bbox, *out)
-    _sweep_chain(np.zeros(1, dtype=np.int64), 0.0, w.copy(), 1.0, px, py, 1, 0.0, 0.25, 10.0, 1.0, 1.0, 0.01, 0.05,
-                 1.0, *lut, bbox, length, np.empty(M, dtype=np.int64))
+    cam = SweepCamera(0.25, 10.0, 1.0, 1.0, 0.01, 0.05, 1.0)
+    fr = Frames(px, py, 1, 0.0)
+    search(int(net.from_node[0]), arrays, np.zeros(net.n_edges, dtype=np.bool_), 1, 1.0, 1, w, 1.0, fr, cam, 0, out)
+    sweep_chain(np.zeros(1, dtype=np.int64), 0.0, w.copy(), 1.0, fr, cam, arrays, np.empty(M, dtype=np.int64))

@@ -18,8 +18,10 @@ together cover C_opt.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
+from cosim.agents.sensor import binary_mi, c_opt  # noqa: F401 - eq. 35-36 and the sensor's MI, re-exported
 from cosim.planning.base import Planner, PlannerContext, PlanView
 from cosim.world.network import RoadNetwork
 
@@ -27,78 +29,6 @@ from cosim.world.network import RoadNetwork
 TIE_RTOL = 1e-12
 
 EDGE_TARGETS = ("edge", "path")
-
-
-# ------------------------------------------------------------------------------------ eq. 35–36
-def _check_rates(alpha: float, beta: float) -> None:
-    for name, x in (("alpha", alpha), ("beta", beta)):
-        if not (0.0 <= x < 1.0) or not math.isfinite(x):
-            raise ValueError(f"{name}={x!r} must lie in [0, 1)")
-    if alpha + beta >= 1.0:
-        raise ValueError(f"alpha + beta = {alpha + beta!r} must be < 1 (the sensor must be informative)")
-
-
-def _xlogx(x: float) -> float:
-    return 0.0 if x == 0.0 else x * math.log(x)
-
-
-def c_opt(alpha: float, beta: float) -> float:
-    """Footprint probability mass that maximises the sensor's mutual information (eq. 35–36).
-
-    .. math::
-        C_{opt} = \\frac{1 - \\alpha(\\gamma + 1)}{(1 - \\alpha - \\beta)(\\gamma + 1)}, \\quad
-        \\gamma = \\left[\\frac{\\alpha^\\alpha (1-\\alpha)^{1-\\alpha}}
-                               {\\beta^\\beta (1-\\beta)^{1-\\beta}}\\right]^{1/(1-\\alpha-\\beta)}
-
-    Parameters
-    ----------
-    alpha : float
-        False-positive rate, P(z=1 | target outside the footprint) (eq. 30).
-    beta : float
-        False-negative rate, P(z=0 | target inside the footprint) (eq. 31).
-
-    Returns
-    -------
-    float
-        C_opt in (0, 1); 0.5 for a symmetric sensor (α = β), ≈ 0.481 for (0.01, 0.05).
-
-    Raises
-    ------
-    ValueError
-        If α or β is outside [0, 1) or α + β ≥ 1.
-    """
-    _check_rates(alpha, beta)
-    log_gamma = ((_xlogx(alpha) + _xlogx(1.0 - alpha)) - (_xlogx(beta) + _xlogx(1.0 - beta))) / (1.0 - alpha - beta)
-    g1 = math.exp(log_gamma) + 1.0
-    return (1.0 - alpha * g1) / ((1.0 - alpha - beta) * g1)
-
-
-def _h(p: np.ndarray) -> np.ndarray:
-    """Binary entropy in nats (0 at p ∈ {0, 1})."""
-    p = np.asarray(p, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = -(p * np.log(p) + (1.0 - p) * np.log1p(-p))
-    return np.where((p <= 0.0) | (p >= 1.0), 0.0, out)
-
-
-def binary_mi(c: float | np.ndarray, alpha: float, beta: float) -> float | np.ndarray:
-    """Mutual information (nats) between "target in footprint" x ~ Bernoulli(c) and the reading z.
-
-    I(x; z) = H(z) − H(z | x), with P(z=1) = c(1−β) + (1−c)α and
-    H(z | x) = c·H_b(β) + (1−c)·H_b(α) (eq. 30–33). Eq. 35 is the maximiser of this over c.
-
-    Parameters
-    ----------
-    c : float or array
-        Probability mass inside the footprint, C(S) of eq. 34.
-    alpha, beta : float
-        False-positive and false-negative rates.
-    """
-    _check_rates(alpha, beta)
-    c = np.asarray(c, dtype=float)
-    p1 = c * (1.0 - beta) + (1.0 - c) * alpha
-    out = _h(p1) - (c * _h(beta) + (1.0 - c) * _h(alpha))
-    return float(out) if out.ndim == 0 else out
 
 
 # ------------------------------------------------------------------------------------ eq. 37–38
@@ -251,7 +181,7 @@ class MIPlanner(Planner):
         self.horizon = int(ctx.horizon_edges)
         self.edge_target = ctx.edge_target
         self.collision_cost = float(ctx.collision_cost)
-        self.c_opt = c_opt(ctx.alpha, ctx.beta)
+        self.c_opt = ctx.c_opt
         self.target = self.c_opt if self.edge_target == "edge" else self.c_opt / self.horizon
 
     def costs(self, pmf: np.ndarray, kappa_mask: np.ndarray) -> np.ndarray:

@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 
-from cosim.agents.camera import footprint_corners
 from cosim.belief.fusion import disagreement, entropy
 from cosim.engine.observers import Observer
 from cosim.viz.recorder import Recorder, subsample_indices
@@ -43,12 +42,12 @@ class RecorderObserver(Observer):
         self._partners: dict[int, tuple[int, ...]] = {}
         self._idx = subsample_indices(sc.filter.particles, sc.viz.particle_subsample)
         self.recorder = Recorder(sim.net, n_uavs=sc.agents.count, rrd_path=self.rrd, spawn=self.spawn,
-                                 connect=self.connect, canyon=getattr(sim, "hidden_edges", None) is not None,
+                                 connect=self.connect, canyon=sim.state.visible_road is not None,
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
-        if getattr(sim, "buildings", None) is not None:
-            self.recorder.log_buildings(sim.buildings)
+        if sim.state.buildings is not None:
+            self.recorder.log_buildings(sim.state.buildings)
 
     def on_plan(self, sim, uav: int) -> None:
         self.recorder.log_paths(sim.state.t, uav, sim.state.paths[uav].tolist())
@@ -72,28 +71,25 @@ class RecorderObserver(Observer):
         st, rec, per = sim.state, self.recorder, self._periods
         tick, t = st.tick, st.t
         if tick % per["tick"] == 0:
-            xyz = st.uav_xyz
-            corners = footprint_corners(xyz[:, :2], st.uav_yaw, xyz[:, 2], sim.cameras.fov_deg)
-            radio = sim.radio
-            links = radio.links(xyz)
-            margin = None if radio.model != "obstacle" or radio.margin is None else [radio.margin[i, j] for i, j in links]
+            links, m = st.links, st.link_margin_db
             rec.log_tick(t, target_xy=np.array([st.target.x, st.target.y]), target_heading=st.target.heading,
-                         uav_xyz=xyz.copy(), footprints=corners, links=links, link_margin_db=margin)
+                         uav_xyz=st.uav_xyz.copy(), footprints=st.footprints, links=links,
+                         link_margin_db=None if m is None else [m[i, j] for i, j in links])
         parts = st.particles
         if parts is not None and tick % per["particles"] == 0:
             # only the logged subsample is located (the recorder would pick the same particles)
             idx = self._idx
             pos = sim.net.positions(parts.edge[:, idx], parts.s[:, idx])
-            for u in range(sim.U):
+            for u in range(st.n_uavs):
                 rec.log_particles(t, u, pos[u], parts.w[u, idx])
         pmf = st.pmf
         if pmf is not None and tick % per["pmf"] == 0:
-            for u in range(sim.U):
+            for u in range(st.n_uavs):
                 rec.log_pmf(t, u, pmf[u])
             rec.log_scalars(t, entropy=entropy(pmf), true_edge_mass=pmf[:, st.target_edge].copy(),
                             disagreement=disagreement(pmf))
-            if getattr(sim, "hidden_edges", None) is not None:
-                rec.log_visible_road(t, sim.visible_now)
+            if st.visible_road is not None:
+                rec.log_visible_road(t, st.visible_road)
 
     def on_end(self, sim, summary: dict[str, Any]) -> None:
         if self.recorder is None:

@@ -204,10 +204,13 @@ def visible_mask(px, py, cam_x, cam_y, cam_z, h, x0, y0, inv_cell):  # pragma: n
 
 
 @numba.njit(cache=True)
-def visible_road(cx, cy, cz, cos_yaw, sin_yaw, half_along, half_across, hidden, bbox, lut_ptr, lut_last, lut_inv_step,
-                 lut_x, lut_y, h, x0, y0, inv_cell):  # pragma: no cover
+def visible_road(cx, cy, cz, cos_yaw, sin_yaw, half_along, half_across, hidden, net, h, x0, y0,
+                 inv_cell):  # pragma: no cover
     """(visible, total) metres of road in one footprint: the lookup table's samples inside it, each worth
-    its sample spacing, and those of them a camera at (cx, cy, cz) sees (not in a tunnel, ray clear)."""
+    its sample spacing, and those of them a camera at (cx, cy, cz) sees (not in a tunnel, ray clear);
+    ``net`` is the :class:`~cosim.world.network.NetArrays`."""
+    bbox, lut_ptr, lut_last, lut_inv_step, lut_x, lut_y = net.bbox, net.lut_ptr, net.lut_last, net.lut_inv_step, \
+        net.lut_x, net.lut_y
     r = math.sqrt(half_along * half_along + half_across * half_across) + 1e-9
     vis = 0.0
     tot = 0.0
@@ -227,10 +230,11 @@ def visible_road(cx, cy, cz, cos_yaw, sin_yaw, half_along, half_across, hidden, 
     return vis, tot
 
 
-def compile_kernels() -> None:
+def compile_kernels(net) -> None:
+    """Compile (or load from numba's cache) the line-of-sight kernels (``net``: a RoadNetwork, for
+    :func:`visible_road`)."""
     h = np.zeros((2, 2), dtype=np.float32)
     sight_clear(0.0, 0.0, 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
     crossing(0.0, 0.0, 10.0, 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
     visible_mask(np.zeros(1), np.zeros(1), 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
-    visible_road(0.0, 0.0, 10.0, 1.0, 0.0, 1.0, 1.0, np.zeros(1, np.bool_), np.zeros((1, 4)), np.zeros(2, np.int64),
-                 np.zeros(1, np.int64), np.ones(1), np.zeros(2), np.zeros(2), h, 0.0, 0.0, 1.0)
+    visible_road(0.0, 0.0, 10.0, 1.0, 0.0, 1.0, 1.0, np.zeros(net.n_edges, np.bool_), net.arrays, h, 0.0, 0.0, 1.0)

@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from cosim.common.errors import UserError
+from cosim.common.structs import KernelStruct, Proxy, declare
 
 VCLASS = "passenger"
 LUT_STEP_M = 0.5  # resolution of the s -> (x, y) lookup table
@@ -130,6 +131,15 @@ class RoadNetwork:
         np.maximum.at(out[:, 2], seg, lut.x)
         np.maximum.at(out[:, 3], seg, lut.y)
         return out
+
+    @cached_property
+    def arrays(self) -> "NetArrays":
+        """The network as the compiled kernels take it (:class:`NetArrays`), built on first use."""
+        lut = self.lut
+        return make_net_arrays((np.ascontiguousarray(self.length, dtype=np.float64), np.cumsum(self.length),
+                                self.succ_ptr, self.succ, self.out_degree, self.lut_bbox, lut.ptr, lut.inv_step,
+                                lut.last, lut.x, lut.y, np.ascontiguousarray(self.node_xy, dtype=np.float64),
+                                self.node_out_ptr, self.node_out, self.to_node))
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -510,3 +520,55 @@ def _edges_near(xy, r, a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, ma
                     dy = a[s, 1] + t * ab[s, 1] - py
                     if dx * dx + dy * dy < r2:
                         mask[seg_edge[s]] = True
+
+
+# ------------------------------------------------------------------------------ for the kernels
+#: the fields of :class:`NetArrays`, in order (the maker's tuple)
+NET_FIELDS = ("length", "cum_len", "succ_ptr", "succ", "deg", "bbox", "lut_ptr", "lut_inv_step", "lut_last", "lut_x",
+              "lut_y", "node_xy", "node_out_ptr", "node_out", "to_node")
+
+
+class NetArraysType(KernelStruct):
+    pass
+
+
+class NetArrays(Proxy):
+    """The road network as one kernel argument (:attr:`RoadNetwork.arrays`): ``length`` float64[E], ``cum_len``
+    (its cumulative sum), the successors' CSR ``succ_ptr`` int64[E+1] / ``succ`` int32 with ``deg`` int64[E],
+    the lookup table of :attr:`RoadNetwork.lut` (``lut_ptr``, ``lut_inv_step``, ``lut_last``, ``lut_x``,
+    ``lut_y``) and its boxes ``bbox`` (E, 4), the junctions ``node_xy`` (V, 2) with their out-edges'
+    CSR ``node_out_ptr`` / ``node_out``, and ``to_node`` int32[E]. Read with :func:`lut_point` and
+    :func:`lut_segment` in kernels."""
+
+
+declare(NetArraysType, NetArrays, NET_FIELDS)
+
+
+@numba.njit(cache=True)
+def make_net_arrays(fields):  # pragma: no cover
+    """A :class:`NetArrays` from the tuple of its fields (in :data:`NET_FIELDS` order)."""
+    return NetArrays(*fields)
+
+
+@numba.njit(cache=True, inline="always")
+def lut_segment(net, e, s):  # pragma: no cover
+    """Where ``s`` metres along edge ``e`` falls in the lookup table: ``(q, t)``, the sample before it
+    (``net.lut_x[q]``) and the fraction towards the next one, both clamped to the edge. The one
+    interpolation of :meth:`RoadNetwork.positions` in the kernels."""
+    f = s * net.lut_inv_step[e]
+    j = int(f)
+    if j > net.lut_last[e]:
+        j = net.lut_last[e]
+    if j < 0:
+        j = 0
+    t = min(max(f - j, 0.0), 1.0)
+    return net.lut_ptr[e] + j, t
+
+
+@numba.njit(cache=True, inline="always")
+def lut_point(net, e, s):  # pragma: no cover
+    """The ground point ``(x, y)`` of ``s`` metres along edge ``e`` (:meth:`RoadNetwork.positions`)."""
+    q, t = lut_segment(net, e, s)
+    x = net.lut_x[q] + t * (net.lut_x[q + 1] - net.lut_x[q])
+    y = net.lut_y[q] + t * (net.lut_y[q + 1] - net.lut_y[q])
+    return x, y

@@ -1,0 +1,150 @@
+"""The builder: a scenario turned into the components of one trial (:class:`TrialParts`), and the kernels' warm-up.
+
+:func:`build` makes them in a fixed order from the trial's seeds (:mod:`cosim.engine.seeds`): SUMO and the
+target, the UAV team, the cameras, the planners, the buildings when the scenario needs them, the filters,
+the radio and the fusion rule, and the belief backend that runs the filters and the rule
+(:mod:`cosim.belief.backend`). The engine's loop (:class:`cosim.engine.simulation.Simulation`) only drives them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.agents.camera import Cameras
+from cosim.agents.occlusion import Occlusion
+from cosim.agents.radio import Radio
+from cosim.agents.uav import UAVTeam
+from cosim.belief.backend import BeliefBackend, threads_now
+from cosim.belief.particles import ParticleBank
+from cosim.belief.rules import FusionContext, FusionRule, make_fusion_rule
+from cosim.common.errors import UserError
+from cosim.common.threads import CoreMonitor, set_threads
+from cosim.config.scenario import Scenario
+from cosim.engine.seeds import Streams, make_streams
+from cosim.planning import Planner, make_planner
+from cosim.world.buildings import Buildings, HeightGrid, buildings_and_grid, buildings_path
+from cosim.world.network import RoadNetwork
+from cosim.world.traffic import TargetPose, Traffic
+
+
+@dataclass
+class TrialParts:
+    """The components of one trial (read them; the engine's loop drives them)."""
+
+    traffic: Traffic  #: SUMO and the target
+    pose: TargetPose  #: the target's pose at the start
+    streams: Streams  #: the trial's random generators
+    team: UAVTeam  #: the UAVs' flight
+    cameras: Cameras  #: footprints and detections
+    planners: list[Planner]  #: one per UAV
+    c_opt: float  #: eq. 35-36 for the cameras' α, β
+    comm_radius: float  #: r_d, m
+    radio: Radio
+    rule: FusionRule
+    backend: BeliefBackend  #: the filters, their pmfs and the fusion rule's comms ticks
+    buildings: Buildings | None = None  #: with camera occlusion or the obstacle radio
+    height_grid: HeightGrid | None = None
+    occlusion: Occlusion | None = None  #: with ``camera.occlusion``
+
+
+def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | None = None) -> None:
+    """A listed start position must lie over the map: within its bounding box grown by 10 % of its size."""
+    x0, y0, x1, y1 = net.bbox
+    m = 0.1 * net.size_m
+    for i, (x, y) in enumerate(start):
+        if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m):
+            raise UserError(f"position {i} ({x:g}, {y:g}) is off the network (its map spans x {x0:.0f}..{x1:.0f} m, "
+                            f"y {y0:.0f}..{y1:.0f} m)", file=source, key="agents.start")
+
+
+def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None:
+    """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
+    pays it as start-up, not loop time. The belief worker's (8-9 s cold) with ``belief_worker``, or if None
+    when this process runs more than one thread. Draws nothing from any trial's generators."""
+    from cosim.agents import camera, radio, uav
+    from cosim.belief import fusion, particles, worker
+
+    particles.compile_kernels(net)
+    if belief_worker or (belief_worker is None and threads_now() > 1):
+        worker.compile_kernels(net)
+    uav.compile_kernels(net)
+    camera.compile_kernels()
+    radio.compile_kernels()
+    fusion.compile_kernels()
+
+
+def load_buildings(sc: Scenario, net: RoadNetwork) -> tuple[Buildings, HeightGrid]:
+    """The buildings (``network.buildings``, else the file beside the net) for occlusion and the obstacle
+    radio; a network without them is a user error naming the key that needs them."""
+    key = "camera.occlusion" if sc.camera.occlusion else "comms.model"
+    if sc.network.buildings:
+        p = Path(sc.network.buildings)
+        if not p.is_absolute() and sc.base_dir:
+            p = Path(sc.base_dir) / p
+    else:
+        p = buildings_path(net.path)
+    if not p.is_file():
+        how = ("name a buildings file with network.buildings" if sc.network.name is None else
+               "import it again with cosim import-osm (buildings are extracted unless --no-buildings), "
+               "or name a buildings file with network.buildings")
+        raise UserError(f"{key} needs buildings, and network {sc.network.name or sc.network.file!r} has none "
+                        f"({p} does not exist): {how}", file=sc.source, key=key)
+    from cosim.world import buildings as _b
+
+    _b.compile_kernels(net)
+    return buildings_and_grid(p, sc.network.building_height_m, net.bbox)
+
+
+def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_seed: int, *,
+          cores: CoreMonitor | None = None, timed: bool = False) -> TrialParts:
+    """The components of the trial of ``sc`` on ``net`` with these seeds (SUMO started or reloaded on
+    ``traffic``); ``cores`` measures the free cores the belief backend may use; ``timed``: a stage timer watches
+    (the belief kernels then stay on the loop's thread)."""
+    threads = set_threads()  # COSIM_THREADS, else every core (results do not depend on it)
+    compile_kernels(net)
+    U = sc.agents.count
+    st = make_streams(seed, agent_seed, U)
+    pose = traffic.start(seed=st.sumo_seed, rng=st.target, max_speed_mps=sc.target.max_speed_mps,
+                         background_vehicles=sc.traffic.background_vehicles, max_time_s=sc.sim.max_time_s)
+    a = sc.agents
+    start = None
+    if a.start is not None:
+        start = np.asarray(a.start, dtype=float)
+        check_start_positions(net, start, sc.source)
+    team = UAVTeam(net, U, speed_mps=a.speed_mps, altitude_m=a.altitude_m, collision_radius_m=a.collision_radius_m,
+                   avoidance_step_m=a.avoidance_step_m, climb_rate_mps=a.climb_rate_mps, start_xy=start)
+    cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera)
+    comm_radius = sc.comm_radius(net.area_size_m)  # comms.radius_frac: of the search area's size
+    p = sc.planner
+    planners = [make_planner(p.kind, net, alpha=sc.camera.alpha, beta=sc.camera.beta, rng=st.planners[i],
+                             horizon_edges=p.horizon_edges, edge_target=p.edge_target, collision_cost=p.collision_cost,
+                             uav=i, n_uavs=U, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius,
+                             scenario=sc, base_dir=sc.base_dir) for i in range(U)]
+    buildings = grid = occlusion = None
+    if sc.camera.occlusion or sc.comms.model == "obstacle":
+        buildings, grid = load_buildings(sc, net)
+        if sc.camera.occlusion:
+            occlusion = Occlusion(net, grid, buildings.hidden_edges(net))
+    bank = None  # the filters (and so fusion) run only when some UAV's planner uses its belief
+    if any(pl.uses_belief for pl in planners):
+        f = sc.filter
+        bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
+                            speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
+                            resample_threshold=f.resample_threshold, rng=st.filters)
+    m = sc.comms
+    radio = Radio(U, comm_radius, m.loss_prob, st.radio, model=m.model, grid=grid,
+                  params={k: getattr(m, k) for k in ("tx_power_dbm", "ref_loss_db", "path_loss_exponent",
+                                                      "wall_loss_db", "metre_loss_db", "rx_threshold_dbm")})
+    rule = make_fusion_rule(m.fusion, sc, base_dir=sc.base_dir, file=sc.source)
+    frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
+    if bank is not None:
+        rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=bank, frame_period_s=frame_dt, scenario=sc))
+    backend = BeliefBackend(bank, rule, radio, frame_dt=frame_dt, observe=sc.camera.enabled, threads=threads,
+                            free_cores=cores.free_cores() if cores is not None else float("inf"), timed=timed,
+                            rule_name=m.fusion)
+    return TrialParts(traffic=traffic, pose=pose, streams=st, team=team, cameras=cameras, planners=planners,
+                      c_opt=planners[0].ctx.c_opt, comm_radius=comm_radius, radio=radio, rule=rule, backend=backend,
+                      buildings=buildings, height_grid=grid, occlusion=occlusion)
