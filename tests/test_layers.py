@@ -90,7 +90,7 @@ def test_no_layer_imports_a_higher_one_and_rerun_sql_libsumo_stay_in_place():
     ("world/network.py", "from cosim.engine import Simulation\n", "a higher layer"),
     ("belief/rules.py", "def f():\n    from ..planning import base\n", "a higher layer"),
     ("engine/simulation.py", "import rerun as rr\n", "only viz"),
-    ("report/stats.py", "import sqlite3\n", "only study/store.py"),
+    ("report/estimators.py", "import sqlite3\n", "only study/store.py"),
     ("agents/uav.py", "from cosim import engine\n", "a higher layer"),
     ("study/sweep.py", "n = store.conn.execute('SELECT 1')\n", "SQL belongs"),
     ("engine/simulation.py", "from cosim.world.traffic import Traffic\nimport numpy\n", None),

@@ -1,4 +1,4 @@
-"""cosim.stats: estimators against hand calculations and scipy, and the report on synthetic stores."""
+"""cosim.report: estimators against hand calculations and scipy, and the report on synthetic stores."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
-from cosim.report import stats
+from cosim import report
+from cosim.report.figures import team_panels
 from cosim.cli.main import main as cli_main
 from cosim.study.store import ResultsStore
 
@@ -40,22 +41,22 @@ def make_store(path, samples: dict[str, np.ndarray], *, max_time_s=900.0, params
 # ---------------------------------------------------------------------- estimators
 def test_kaplan_meier_by_hand():
     # times 1, 2+, 3, 3, 5+ (+ = censored): S(1) = 4/5, S(3) = 4/5 * (1 - 2/3) = 4/15
-    t, s = stats.kaplan_meier([1, 2, 3, 3, 5], [True, False, True, True, False])
+    t, s = report.kaplan_meier([1, 2, 3, 3, 5], [True, False, True, True, False])
     assert t.tolist() == [0, 1, 3]
     assert np.allclose(s, [1, 0.8, 0.8 / 3])
-    assert stats.km_quantile(t, s, 0.5) == 3
+    assert report.km_quantile(t, s, 0.5) == 3
     # no censoring: KM is one minus the empirical CDF
     x = np.array([4.0, 1.0, 2.0, 2.0])
-    t, s = stats.kaplan_meier(x, np.ones(4, bool))
+    t, s = report.kaplan_meier(x, np.ones(4, bool))
     assert np.allclose(s, [1, 0.75, 0.25, 0.0])
-    t, s = stats.kaplan_meier([7.0, 8.0], [False, False])  # nothing observed
-    assert s.tolist() == [1.0] and math.isnan(stats.km_quantile(t, s))
+    t, s = report.kaplan_meier([7.0, 8.0], [False, False])  # nothing observed
+    assert s.tolist() == [1.0] and math.isnan(report.km_quantile(t, s))
 
 
 def test_holm_by_hand():
-    adj = stats.holm(np.array([0.01, 0.04, 0.03, 0.005]))
+    adj = report.holm(np.array([0.01, 0.04, 0.03, 0.005]))
     assert np.allclose(adj, [0.03, 0.06, 0.06, 0.02])
-    assert np.allclose(stats.holm(np.array([0.5, np.nan])), [1.0, 1.0])
+    assert np.allclose(report.holm(np.array([0.5, np.nan])), [1.0, 1.0])
 
 
 @pytest.mark.parametrize("n1,n2", [(3, 5), (9, 12), (40, 40), (120, 300)])
@@ -66,7 +67,7 @@ def test_rank_sum_matches_scipy(n1, n2):
     a[:1] = b[:2] = 900.0  # censored ties
     for x, y in ((a, b), (b, a)):
         want = mannwhitneyu(x, y, alternative="greater").pvalue
-        got = stats.mwu_greater(stats._Sample(x), stats._Sample(y))
+        got = report.mwu_greater(report.RankSample(x), report.RankSample(y))
         assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
 
 
@@ -78,8 +79,8 @@ def test_ks_bootstrap_is_calibrated_and_rejects_another_model():
     for s in range(40):
         x = np.random.default_rng(s).exponential(120.0, 200)
         cap = x < T
-        e = stats.ks_exponential(np.minimum(x, T), cap, T, rng=np.random.default_rng(100 + s), B=99)
-        g = stats.ks_geometric(np.minimum(x, T), cap, T, 0.25, rng=np.random.default_rng(200 + s), B=99)
+        e = report.ks_exponential(np.minimum(x, T), cap, T, rng=np.random.default_rng(100 + s), B=99)
+        g = report.ks_geometric(np.minimum(x, T), cap, T, 0.25, rng=np.random.default_rng(200 + s), B=99)
         rates.append(e["rate"])
         low_e += e["p"] < 0.05
         low_g += g["p"] < 0.05
@@ -87,8 +88,8 @@ def test_ks_bootstrap_is_calibrated_and_rejects_another_model():
     assert low_e <= 7 and low_g <= 7  # 5 % of 40 is 2; binomial tail well below 7
     # a narrow uniform is far from any exponential / geometric
     u = np.random.default_rng(9).uniform(100, 120, 200)
-    assert stats.ks_exponential(u, np.ones(200, bool), T, rng=np.random.default_rng(3))["p"] < 0.05
-    assert stats.ks_geometric(u, np.ones(200, bool), T, 0.25, rng=np.random.default_rng(4))["p"] < 0.05
+    assert report.ks_exponential(u, np.ones(200, bool), T, rng=np.random.default_rng(3))["p"] < 0.05
+    assert report.ks_geometric(u, np.ones(200, bool), T, 0.25, rng=np.random.default_rng(4))["p"] < 0.05
 
 
 # ---------------------------------------------------------------------- report
@@ -100,7 +101,7 @@ def test_report_marks_exactly_the_faster_pairs(tmp_path):
     db = make_store(tmp_path / "s.db", {"Fast": fast, "SlowA": slow, "SlowB": slow.copy()}, failed={"SlowB": 2})
     out = tmp_path / "rep"
     assert cli_main(["report", str(db), "--out", str(out)]) == 0
-    res = stats.report(db, out)
+    res = report.report(db, out)
     names = res["names"]
     assert names == ["Fast", "SlowA", "SlowB"]
     expected = {("SlowA", "Fast"), ("SlowB", "Fast")}
@@ -136,13 +137,13 @@ def test_report_fig7_layout_and_censored_quantiles(tmp_path):
             for p in (1, 3):
                 samples[f"A{a}D{round(100 * d)}P{p}"] = rng.exponential(400 / (a * p * (1 + d)), 30)
         samples[f"A{a}Rand"] = np.full(30, 120.0)  # all censored
-    params = {n: stats._from_name(n) for n in samples}
+    params = {n: report.config_from_name(n) for n in samples}
     params = {n: {"agents": v["agents"], "planner": v["planner"], "horizon_edges": v.get("horizon_edges"),
                   "comm_radius_frac": v.get("comm_radius_frac")} for n, v in params.items()}
     db = make_store(tmp_path / "p.db", samples, max_time_s=120.0, params=params)
-    res = stats.report(db, tmp_path / "rep")
-    data = stats.load(db)
-    assert [g for g, _ in stats._groups(data)] == ["2 agents", "4 agents"]
+    res = report.report(db, tmp_path / "rep")
+    data = report.load(db)
+    assert [g for g, _ in team_panels(data)] == ["2 agents", "4 agents"]
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "| A2Rand | 30 | 0 % |" in md and ">= 120.0" in md
     i, j = res["names"].index("A2Rand"), res["names"].index("A4Rand")
@@ -166,12 +167,12 @@ def test_report_on_100k_rows_is_fast(tmp_path):
             ["A2Rand", "A4Rand", "A6Rand"]
     per = 100_000 // len(names) + 1
     samples = {n: np.round(rng.exponential(50 + 10 * i, per), 2) for i, n in enumerate(names)}
-    params = {n: stats._from_name(n) for n in names}
+    params = {n: report.config_from_name(n) for n in names}
     db = make_store(tmp_path / "big.db", samples, params=params)
     with ResultsStore(db, create=False) as st:
         assert st.count() >= 100_000
     t0 = time.perf_counter()
-    stats.report(db, tmp_path / "rep")
+    report.report(db, tmp_path / "rep")
     elapsed = time.perf_counter() - t0
     assert elapsed < 60, f"report on 100k rows took {elapsed:.1f} s"
 
@@ -215,9 +216,9 @@ def test_compare_matches_scipy_and_brute_force_on_fixed_data(tmp_path):
     from scipy.stats import wilcoxon
 
     db, a, b = _paired_data(tmp_path)
-    data = {c.name: c for c in stats.load(db)}
-    assert stats.is_paired(list(data.values()))
-    r = stats.compare(data["A"], data["B"], B=500)
+    data = {c.name: c for c in report.load(db)}
+    assert report.is_paired(list(data.values()))
+    r = report.compare(data["A"], data["B"], B=500)
     assert r["n"] == 38 and r["dropped"] == 2  # trial 5 failed in both, 9 timed out in B: two pairs dropped
     assert r["p_a_faster"] == pytest.approx(wilcoxon(b, a, alternative="greater").pvalue, rel=1e-12)
     assert r["p_two_sided"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
@@ -234,14 +235,14 @@ def test_report_uses_the_signed_rank_test_on_paired_stores_and_compare_prints(tm
     from scipy.stats import wilcoxon
 
     db, a, b = _paired_data(tmp_path)
-    res = stats.report(db, tmp_path / "rep", bootstrap=9)
+    res = report.report(db, tmp_path / "rep", bootstrap=9)
     assert res["paired"]
     i, j = res["names"].index("B"), res["names"].index("A")
     assert res["p"][i, j] == pytest.approx(wilcoxon(b, a, alternative="greater").pvalue, rel=1e-12)
     assert (tmp_path / "rep" / "ranksum_pairs.csv").exists()
     assert "signed-rank" in (tmp_path / "rep" / "report.md").read_text()
     # the rank-sum test stays available, and is what the report gives unpaired stores
-    np.testing.assert_allclose(res["p_ranksum"], stats.wilcoxon_matrix([c.times for c in stats.load(db)]))
+    np.testing.assert_allclose(res["p_ranksum"], report.wilcoxon_matrix([c.times for c in report.load(db)]))
     assert cli_main(["report", str(db), "--compare", "A", "B"]) == 0
     out = capsys.readouterr().out
     assert "38 paired trials (2 dropped" in out and "Hodges-Lehmann" in out and "signed-rank" in out

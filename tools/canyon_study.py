@@ -20,7 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim.report.stats import compare, load  # noqa: E402
+from cosim.report import compare, load  # noqa: E402
 from cosim.study.store import ResultsStore  # noqa: E402
 
 PAIRS = [("OnDiskHel", "OffDiskHel"), ("OffObsHel", "OffDiskHel"), ("OnObsHel", "OffDiskHel"),

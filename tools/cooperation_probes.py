@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import cosim  # noqa: E402
-from cosim.report.stats import hl_interval, hodges_lehmann  # noqa: E402
+from cosim.report import hl_interval, hodges_lehmann  # noqa: E402
 from cosim.study.sweep import agent_seed, load_sweep, world_seed  # noqa: E402
 
 SWEEP = ROOT / "sweeps" / "fusion_downtown.toml"

@@ -21,14 +21,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cosim.report import stats  # noqa: E402
+from cosim.report import compare, holm, load  # noqa: E402
 
 
 def family(data, pairs, title):
-    rows = [stats.compare(data[a], data[b], B=400) for a, b in pairs if a in data and b in data]
+    rows = [compare(data[a], data[b], B=400) for a, b in pairs if a in data and b in data]
     if not rows:
         return
-    adj = stats.holm(np.array([r["p_a_faster"] for r in rows]))
+    adj = holm(np.array([r["p_a_faster"] for r in rows]))
     sig = int((adj < 0.05).sum())
     raw = int((np.array([r["p_a_faster"] for r in rows]) < 0.05).sum())
     rel = np.array([r["shift_of_b_median"] for r in rows])
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("db")
     ap.add_argument("--report-dir")
     args = ap.parse_args(argv)
-    data = {c.name: c for c in stats.load(args.db)}
+    data = {c.name: c for c in load(args.db)}
     A, D, P = (2, 4, 6), (5, 20, 100), (1, 3, 5)
     family(data, [(f"A{a2}D{d}P{p}", f"A{a1}D{d}P{p}") for d in D for p in P for a1, a2 in ((2, 4), (4, 6))],
            "(1) more agents: A4 vs A2 and A6 vs A4, same comm range and horizon")

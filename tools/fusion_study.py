@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cosim.report import stats  # noqa: E402
+from cosim.report import compare, holm, load  # noqa: E402
 
 RULES = {"Hel": "hellinger", "HelJ": "hellinger_joint", "Geo": "geometric", "Meas": "measurements",
          "Cent": "centralized", "None": "none"}
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("db")
     args = ap.parse_args(argv)
-    data = {c.name: c for c in stats.load(args.db)}
+    data = {c.name: c for c in load(args.db)}
     ex = extras(args.db)
     print("| configuration | n | captured | median s | q25–q75 s | localized (≥ 0.5 on the true edge) | "
           "median first localisation s | messages / UAV | kB / UAV |")
@@ -73,19 +73,19 @@ def main(argv=None) -> int:
             c = data.get(f"{radius}P3{short}")
             if c is None or short == "None":
                 continue
-            rows.append((rule, stats.compare(c, none)))
+            rows.append((rule, compare(c, none)))
         for other in ("A4Rand",):
             if other in data:
-                rows.append(("random search", stats.compare(data[other], none)))
+                rows.append(("random search", compare(data[other], none)))
         fam = [i for i, (rule, _) in enumerate(rows) if rule not in ("centralized", "random search")]
-        adj = stats.holm(np.array([rows[i][1]["p_a_faster"] for i in fam]))
-        holm = {i: a for i, a in zip(fam, adj)}
+        adj = holm(np.array([rows[i][1]["p_a_faster"] for i in fam]))
+        p_holm = {i: a for i, a in zip(fam, adj)}
         print(f"\n{radius} (comm radius {radius[3:]} % of the map): each rule against `none`, paired trials")
         print("\n| rule | pairs | median s (none) | HL shift s [95 % CI] | shift / none's median | p (rule faster) | "
               "p Holm |")
         print("|---|---:|---:|---:|---:|---:|---:|")
         for i, (rule, r) in enumerate(rows):
-            h = f"{holm[i]:.3g}" if i in holm else "—"
+            h = f"{p_holm[i]:.3g}" if i in p_holm else "—"
             print(f"| {rule} | {r['n']} | {r['median_a_s']:.1f} ({r['median_b_s']:.1f}) | {r['hl_shift_s']:+.1f} "
                   f"[{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}] | {100 * r['shift_of_b_median']:+.0f} % | "
                   f"{r['p_a_faster']:.3g} | {h} |")

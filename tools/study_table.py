@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from cosim.report.stats import compare, load, pair_up
+from cosim.report import compare, load, pair_up
 
 
 def mean_diff(a, b, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:

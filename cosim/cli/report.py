@@ -1,4 +1,4 @@
-"""``cosim report DB --out DIR`` (the report of a sweep's results store, computed by :mod:`cosim.report.stats`)
+"""``cosim report DB --out DIR`` (the report of a sweep's results store, written by :func:`cosim.report.report`)
 and ``cosim report DB --compare A B`` (one paired comparison, printed)."""
 
 from __future__ import annotations
@@ -6,21 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from cosim.common.errors import UserError
-from cosim.report.stats import compare, is_paired, load, report
-
-
-def format_compare(r: dict) -> str:
-    """The paired comparison of :func:`cosim.report.stats.compare` as a few lines of text."""
-    pct = 100 * r["shift_of_b_median"]
-    faster = "faster" if r["hl_shift_s"] < 0 else "slower"
-    return "\n".join([
-        f"{r['a']} vs {r['b']}: {r['n']} paired trials ({r['dropped']} dropped: failed or timed out in one of them)",
-        f"  median {r['a']} {r['median_a_s']:.2f} s, {r['b']} {r['median_b_s']:.2f} s",
-        f"  Hodges-Lehmann shift {r['a']} - {r['b']}: {r['hl_shift_s']:+.2f} s, 95 % bootstrap interval "
-        f"[{r['hl_lo_s']:+.2f}, {r['hl_hi_s']:+.2f}] s ({pct:+.0f} % of {r['b']}'s median: {r['a']} {faster})",
-        f"  Wilcoxon signed-rank: p = {r['p_a_faster']:.3g} (H1: {r['a']} faster), p = {r['p_two_sided']:.3g} "
-        "(two-sided)",
-    ])
+from cosim.report import compare, format_compare, is_paired, load, report
 
 
 def main_report(args) -> int:

@@ -1,0 +1,187 @@
+"""The report's figures (matplotlib, Agg): Fig. 7-style box plots, Kaplan-Meier curves and the Fig. 8-style
+test matrix. Censored trials count as ``max_time_s`` in the boxes (the figures say so).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from cosim.report.estimators import kaplan_meier
+from cosim.report.loading import ConfigData
+
+def _comm_label(c: ConfigData) -> str:
+    if c.comm is None:
+        return "?"
+    return f"{100 * c.comm:g} %" if c.comm_unit == "frac" else f"{c.comm:g} m"
+
+
+def team_panels(data: list[ConfigData]) -> list[tuple[str, list[ConfigData]]]:
+    """The figures' panels: ``(title, configurations)`` per team size, or one panel when a size is unknown."""
+    if all(c.agents is not None for c in data):
+        sizes = sorted({c.agents for c in data})
+        return [(f"{a} agents", [c for c in data if c.agents == a]) for a in sizes]
+    return [("all configurations", data)]
+
+
+def _save(fig, out: Path, stem: str) -> list[Path]:
+    from cosim.common.atomic import temp_path
+
+    paths = []
+    for ext in ("png", "svg"):
+        p = out / f"{stem}.{ext}"
+        with temp_path(p) as tmp:
+            fig.savefig(tmp, format=ext, dpi=120, bbox_inches="tight", pad_inches=0.1)  # captions never clipped
+        paths.append(p)
+    return paths
+
+
+def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
+    """Fig. 7-style box plots: a panel per team size, x = planning horizon (R = random), colour = comm."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    groups = team_panels(data)
+    structured = all(c.agents is not None and (c.random or c.horizon is not None) for c in data)
+    comms = sorted({c.comm for c in data if not c.random and c.comm is not None})
+    palette = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive"]
+    colour = {v: palette[i % len(palette)] for i, v in enumerate(comms)}
+    fig, axes = plt.subplots(1, len(groups), figsize=(max(5.0, 4.2 * len(groups)), 4.4), sharey=True,
+                             squeeze=False)
+    T = max((c.max_time_s for c in data if math.isfinite(c.max_time_s)), default=math.nan)
+    for ax, (title, cs) in zip(axes[0], groups):
+        pos, boxes, cols, ticks, labels = [], [], [], [], []
+        x = 0.0
+        if structured:
+            horizons = sorted({c.horizon for c in cs if not c.random})
+            clusters = [(str(h), [c for c in cs if not c.random and c.horizon == h]) for h in horizons]
+            rand = [c for c in cs if c.random]
+            if rand:
+                clusters.append(("R", rand))
+            for label, members in clusters:
+                members = sorted(members, key=lambda c: (c.comm is None, c.comm or 0))
+                w = 0.8 / max(1, len(members))
+                for i, c in enumerate(members):
+                    pos.append(x + (i - (len(members) - 1) / 2) * w)
+                    boxes.append(c)
+                    cols.append("gold" if c.random else colour.get(c.comm, "tab:gray"))
+                ticks.append(x)
+                labels.append(label)
+                x += 1.0
+            width = 0.8 / max(1, max((len(m) for _, m in clusters), default=1)) * 0.9
+        else:
+            for c in cs:
+                pos.append(x)
+                boxes.append(c)
+                cols.append("tab:blue")
+                ticks.append(x)
+                labels.append(c.name)
+                x += 1.0
+            width = 0.6
+        keep = [i for i, c in enumerate(boxes) if c.times.size]
+        if keep:
+            bp = ax.boxplot([boxes[i].times for i in keep], positions=[pos[i] for i in keep], widths=width,
+                            whis=(0, 100), patch_artist=True, manage_ticks=False,
+                            medianprops={"color": "black"})
+            for patch, i in zip(bp["boxes"], keep):
+                patch.set_facecolor(cols[i])
+                patch.set_alpha(0.8)
+            for i in keep:
+                c = boxes[i]
+                ax.annotate(f"{100 * c.captured.mean():.0f}%", (pos[i], 1.0), xycoords=("data", "axes fraction"),
+                            ha="center", va="bottom", fontsize=6, rotation=90 if len(keep) > 8 else 0)
+        if math.isfinite(T) and any((~c.captured).any() for c in cs):  # the limit, where censored trials sit
+            ax.axhline(T, color="0.4", lw=0.8, ls="--")
+        ax.set_xticks(ticks)
+        ax.set_xticklabels(labels, rotation=0 if structured else 90)
+        ax.set_title(title, pad=24)
+        ax.set_xlabel("planning horizon P (edges); R = random search" if structured else "configuration")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("time to acquisition (s)")
+    handles = [Patch(facecolor=colour[v], label=f"comm {_comm_label(next(c for c in data if c.comm == v))}")
+               for v in comms] if structured else []
+    if structured and any(c.random for c in data):
+        handles.append(Patch(facecolor="gold", label="random search"))
+    if handles:
+        fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, bbox_to_anchor=(1.0, 1.0),
+                   ncol=len(handles))
+    note = ("boxes: 0.25/0.5/0.75 quantiles, whiskers: range; "
+            f"censored trials counted at max_time_s = {T:g} s (dashed line); % above a box = capture rate"
+            f" ({sum(int((~c.captured).sum()) for c in data)} censored)")
+    fig.text(0.01, 0.01, note, fontsize=7, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.04, 1, 0.94))
+    try:
+        return _save(fig, out, "fig7_boxes")
+    finally:
+        plt.close(fig)
+
+
+def plot_km(data: list[ConfigData], out: Path) -> list[Path]:
+    """Kaplan-Meier curves of P(not yet acquired at t), a panel per team size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = team_panels(data)
+    fig, axes = plt.subplots(1, len(groups), figsize=(max(5.0, 4.2 * len(groups)), 4.0), sharey=True,
+                             squeeze=False)
+    for ax, (title, cs) in zip(axes[0], groups):
+        cmap = plt.get_cmap("viridis", max(2, len(cs)))
+        for i, c in enumerate(cs):
+            t, s = kaplan_meier(c.km_times, c.km_events)
+            end = max(float(c.km_times.max()) if c.km_times.size else 0.0, float(t[-1]))
+            # random search: black dashed and a little heavier (a pale viridis yellow vanished on white)
+            ls, colour, lw = ("--", "black", 1.4) if c.random else ("-", cmap(i), 1.0)
+            ax.step(np.append(t, end), np.append(s, s[-1]), where="post", lw=lw, ls=ls, color=colour,
+                    label=c.name)
+        ax.set_title(title)
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+        # curves fall from 1 towards 0: the upper right is where they are not, once they have started
+        ax.legend(fontsize=6, ncol=2 if len(cs) > 6 else 1, frameon=True, framealpha=0.85, loc="upper right")
+    axes[0][0].set_ylabel("P(target not yet acquired)")
+    fig.text(0.01, 0.01, "Kaplan-Meier estimate; trials not captured by max_time_s (or timed out) are "
+                         "right-censored; dashed = random search", fontsize=7, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    try:
+        return _save(fig, out, "km")
+    finally:
+        plt.close(fig)
+
+
+def plot_matrix(names: list[str], reject: np.ndarray, out: Path, stem: str, title: str) -> list[Path]:
+    """Fig. 8-style matrix: open circle where H1 (row slower than column) is accepted, a dot elsewhere."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(names)
+    size = max(4.0, 0.26 * n + 1.8)
+    fig, ax = plt.subplots(figsize=(size, size))
+    ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    off = ii != jj
+    yes = off & reject
+    no = off & ~reject
+    ax.scatter(jj[yes], ii[yes], s=40, facecolors="none", edgecolors="black", linewidths=0.9, marker="o")
+    ax.scatter(jj[no], ii[no], s=3, color="black", marker="o")
+    ax.set_xlim(-0.5, n - 0.5)
+    ax.set_ylim(n - 0.5, -0.5)
+    ax.set_xticks(range(n))
+    ax.set_yticks(range(n))
+    ax.set_xticklabels(names, rotation=90, fontsize=7)
+    ax.set_yticklabels(names, fontsize=7)
+    ax.xaxis.tick_top()
+    ax.set_aspect("equal")
+    fig.text(0.01, 0.005, title, fontsize=7, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    try:
+        return _save(fig, out, stem)
+    finally:
+        plt.close(fig)

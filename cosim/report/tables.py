@@ -1,0 +1,118 @@
+"""Tables: markdown and plain-text tables, the report's CSV files, and the cells the study tables share.
+
+Every table that ``cosim report`` writes and that the study tools in ``tools/`` print is formatted here,
+so a column looks the same wherever it appears: :func:`markdown` (a markdown table), :class:`TextTable`
+(fixed-width columns, printed row by row), :func:`write_csv` (atomically), and the cells
+:func:`fmt`, :func:`interval` and :func:`quartile_range`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from cosim.common.atomic import write_text
+
+
+def fmt(v: Any, nd: int = 1) -> str:
+    """``v`` with ``nd`` decimals; empty for None and non-finite floats."""
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else f"{v:.{nd}f}"
+    return str(v)
+
+
+def interval(v: float, lo: float, hi: float, nd: int = 1) -> str:
+    """An estimate with its interval, signed: ``+1.2 [-0.4, +2.9]``."""
+    return f"{v:+.{nd}f} [{lo:+.{nd}f}, {hi:+.{nd}f}]"
+
+
+def quartile_range(times: np.ndarray, nd: int = 1) -> tuple[str, str]:
+    """``(median, "q25–q75")`` of a sample, as cells."""
+    q = np.quantile(times, [0.25, 0.5, 0.75])
+    return f"{q[1]:.{nd}f}", f"{q[0]:.{nd}f}–{q[2]:.{nd}f}"
+
+
+def markdown(header: Sequence[str], rows: Iterable[Sequence[Any]], *, right: Iterable[int] = ()) -> str:
+    """A markdown table: ``header``, then ``rows`` (cells converted with ``str``); the columns whose
+    indices are in ``right`` are right-aligned."""
+    right = set(right)
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join("---:" if i in right else "---" for i in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class TextTable:
+    """Fixed-width plain-text columns, for tables printed a row at a time while a long study runs.
+
+    ``columns``: ``(title, width, format spec)``; the first column is left-aligned, the others right.
+    """
+
+    columns: tuple[tuple[str, int, str], ...]
+
+    def header(self) -> str:
+        """The titles, aligned as the rows are."""
+        return " ".join(f"{t:{'<' if i == 0 else '>'}{w}}" for i, (t, w, _) in enumerate(self.columns))
+
+    def row(self, *values: Any) -> str:
+        """One row: each value formatted with its column's spec and width."""
+        return " ".join(f"{v:{'<' if i == 0 else '>'}{w}{spec}}"
+                        for i, (v, (_, w, spec)) in enumerate(zip(values, self.columns)))
+
+
+def write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
+    """Write a CSV file atomically."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    write_text(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------- the report's and the CLI's tables
+def summary_table(summary: list[dict[str, Any]]) -> str:
+    """report.md's per-configuration table (the rows of :func:`cosim.report.estimators.summary_rows`); a
+    quantile that lies on censored trials is marked ``>=``."""
+
+    def q(v: float, T: float) -> str:
+        if not math.isfinite(v):
+            return ""
+        return (">= " if math.isfinite(T) and v >= T - 1e-9 else "") + f"{v:.1f}"
+
+    header = ["config", "n", "capture rate", "mean (captured)", "q25", "median", "q75", "KM median", "failed",
+              "timeout"]
+    return markdown(header, ([r["config"], r["n"], f"{fmt(100 * r['capture_rate'], 0)} %", fmt(r["mean_captured_s"]),
+                              q(r["q25_s"], r["max_time_s"]), q(r["median_s"], r["max_time_s"]),
+                              q(r["q75_s"], r["max_time_s"]), fmt(r["km_median_s"]), r["failed"], r["timeout"]]
+                             for r in summary), right=range(1, len(header)))
+
+
+def ks_table(ks: list[dict[str, Any]]) -> str:
+    """report.md's goodness-of-fit table (the rows of ``ks.csv``)."""
+    header = ["config", "exp rate (1/s)", "D", "p", "geom p/look", "D", "p"]
+    return markdown(header, ([r["config"], fmt(r["exp_rate_per_s"], 4), fmt(r["exp_D"], 3), fmt(r["exp_p"], 3),
+                              fmt(r["geom_p_per_look"], 5), fmt(r["geom_D"], 3), fmt(r["geom_p"], 3)] for r in ks),
+                    right=range(1, len(header)))
+
+
+def format_compare(r: dict[str, Any]) -> str:
+    """The paired comparison of :func:`cosim.report.estimators.compare` as a few lines of text."""
+    pct = 100 * r["shift_of_b_median"]
+    faster = "faster" if r["hl_shift_s"] < 0 else "slower"
+    return "\n".join([
+        f"{r['a']} vs {r['b']}: {r['n']} paired trials ({r['dropped']} dropped: failed or timed out in one of them)",
+        f"  median {r['a']} {r['median_a_s']:.2f} s, {r['b']} {r['median_b_s']:.2f} s",
+        f"  Hodges-Lehmann shift {r['a']} - {r['b']}: {r['hl_shift_s']:+.2f} s, 95 % bootstrap interval "
+        f"[{r['hl_lo_s']:+.2f}, {r['hl_hi_s']:+.2f}] s ({pct:+.0f} % of {r['b']}'s median: {r['a']} {faster})",
+        f"  Wilcoxon signed-rank: p = {r['p_a_faster']:.3g} (H1: {r['a']} faster), p = {r['p_two_sided']:.3g} "
+        "(two-sided)",
+    ])
