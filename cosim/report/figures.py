@@ -26,7 +26,18 @@ def team_panels(data: list[ConfigData]) -> list[tuple[str, list[ConfigData]]]:
     return [("all configurations", data)]
 
 
-def _save(fig, out: Path, stem: str) -> list[Path]:
+def new_figure(figsize: tuple[float, float]):
+    """A matplotlib Figure on the Agg canvas, outside pyplot (nothing to close, no global figure list)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig, out: Path, stem: str) -> list[Path]:
+    """Write ``fig`` as ``out/stem.png`` and ``.svg``, atomically."""
     from cosim.common.atomic import temp_path
 
     paths = []
@@ -39,11 +50,12 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
 
 
 def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
-    """Fig. 7-style box plots: a panel per team size, x = planning horizon (R = random), colour = comm."""
-    import matplotlib
+    """Fig. 7-style box plots into ``out/fig7_boxes.png`` and ``.svg``."""
+    return save_figure(boxes_figure(data), out, "fig7_boxes")
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def boxes_figure(data: list[ConfigData]):
+    """Fig. 7-style box plots: a panel per team size, x = planning horizon (R = random), colour = comm."""
     from matplotlib.patches import Patch
 
     groups = team_panels(data)
@@ -51,8 +63,8 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
     comms = sorted({c.comm for c in data if not c.random and c.comm is not None})
     palette = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive"]
     colour = {v: palette[i % len(palette)] for i, v in enumerate(comms)}
-    fig, axes = plt.subplots(1, len(groups), figsize=(max(5.0, 4.2 * len(groups)), 4.4), sharey=True,
-                             squeeze=False)
+    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.4))
+    axes = fig.subplots(1, len(groups), sharey=True, squeeze=False)
     T = max((c.max_time_s for c in data if math.isfinite(c.max_time_s)), default=math.nan)
     for ax, (title, cs) in zip(axes[0], groups):
         pos, boxes, cols, ticks, labels = [], [], [], [], []
@@ -115,24 +127,23 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
             f" ({sum(int((~c.captured).sum()) for c in data)} censored)")
     fig.text(0.01, 0.01, note, fontsize=7, ha="left", va="bottom")
     fig.tight_layout(rect=(0, 0.04, 1, 0.94))
-    try:
-        return _save(fig, out, "fig7_boxes")
-    finally:
-        plt.close(fig)
+    return fig
 
 
 def plot_km(data: list[ConfigData], out: Path) -> list[Path]:
+    """Kaplan-Meier curves into ``out/km.png`` and ``.svg``."""
+    return save_figure(km_figure(data), out, "km")
+
+
+def km_figure(data: list[ConfigData]):
     """Kaplan-Meier curves of P(not yet acquired at t), a panel per team size."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     groups = team_panels(data)
-    fig, axes = plt.subplots(1, len(groups), figsize=(max(5.0, 4.2 * len(groups)), 4.0), sharey=True,
-                             squeeze=False)
+    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.0))
+    axes = fig.subplots(1, len(groups), sharey=True, squeeze=False)
     for ax, (title, cs) in zip(axes[0], groups):
-        cmap = plt.get_cmap("viridis", max(2, len(cs)))
+        cmap = matplotlib.colormaps["viridis"].resampled(max(2, len(cs)))
         for i, c in enumerate(cs):
             t, s = kaplan_meier(c.km_times, c.km_events)
             end = max(float(c.km_times.max()) if c.km_times.size else 0.0, float(t[-1]))
@@ -149,22 +160,20 @@ def plot_km(data: list[ConfigData], out: Path) -> list[Path]:
     fig.text(0.01, 0.01, "Kaplan-Meier estimate; trials not captured by max_time_s (or timed out) are "
                          "right-censored; dashed = random search", fontsize=7, ha="left", va="bottom")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
-    try:
-        return _save(fig, out, "km")
-    finally:
-        plt.close(fig)
+    return fig
 
 
 def plot_matrix(names: list[str], reject: np.ndarray, out: Path, stem: str, title: str) -> list[Path]:
+    """A Fig. 8-style matrix into ``out/stem.png`` and ``.svg``."""
+    return save_figure(matrix_figure(names, reject, title), out, stem)
+
+
+def matrix_figure(names: list[str], reject: np.ndarray, title: str):
     """Fig. 8-style matrix: open circle where H1 (row slower than column) is accepted, a dot elsewhere."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     n = len(names)
     size = max(4.0, 0.26 * n + 1.8)
-    fig, ax = plt.subplots(figsize=(size, size))
+    fig = new_figure((size, size))
+    ax = fig.subplots()
     ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     off = ii != jj
     yes = off & reject
@@ -181,7 +190,4 @@ def plot_matrix(names: list[str], reject: np.ndarray, out: Path, stem: str, titl
     ax.set_aspect("equal")
     fig.text(0.01, 0.005, title, fontsize=7, ha="left", va="bottom")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    try:
-        return _save(fig, out, stem)
-    finally:
-        plt.close(fig)
+    return fig
