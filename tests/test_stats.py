@@ -6,6 +6,7 @@ import csv
 import math
 import time
 
+import matplotlib.colors
 import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
@@ -249,3 +250,28 @@ def test_report_uses_the_signed_rank_test_on_paired_stores_and_compare_prints(tm
     assert cli_main(["report", str(db), "--compare", "A", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
     assert cli_main(["report", str(db)]) == 2  # neither --out nor --compare
+
+
+# ---------------------------------------------------------------------- the planner kind
+def test_an_eig_configuration_is_a_planner_configuration_not_random_search(tmp_path):
+    """Random search is planner kind random or random_goal; eig (and mi) plan on a belief. The Fig. 7 boxes
+    put eig in a planner cluster of its own (labelled by kind and horizon, coloured by comm range), the
+    random searchers in R (gold); the Kaplan-Meier curves draw only the random searchers dashed."""
+    from cosim.report.figures import boxes_figure, km_figure
+
+    rng = np.random.default_rng(2)
+    samples = {n: rng.exponential(100.0, 12) for n in ("A4D100P3", "A4D100Eig", "A4Rand", "A4RandGoal")}
+    common = {"agents": 4, "comm_radius_frac": 1.0}
+    params = {"A4D100P3": {**common, "planner": "mi", "horizon_edges": 3},
+              "A4D100Eig": {**common, "planner": "eig", "horizon_edges": 3},
+              "A4Rand": {"agents": 4, "planner": "random"}, "A4RandGoal": {"agents": 4, "planner": "random_goal"}}
+    data = report.load(make_store(tmp_path / "k.db", samples, params=params))
+    assert {c.name: c.random for c in data} == {"A4D100P3": False, "A4D100Eig": False, "A4Rand": True,
+                                                 "A4RandGoal": True}
+    ax = boxes_figure(data).axes[0]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["3", "eig 3", "R"]
+    colours = [tuple(np.round(p.get_facecolor()[:3], 3)) for p in ax.patches]  # the boxes, in drawing order
+    gold = tuple(np.round(matplotlib.colors.to_rgb("gold"), 3))
+    assert colours[0] == colours[1] != gold and colours[2] == colours[3] == gold
+    dashed = {ln.get_label(): ln.get_linestyle() == "--" for ln in km_figure(data).axes[0].get_lines()}
+    assert dashed == {"A4D100P3": False, "A4D100Eig": False, "A4Rand": True, "A4RandGoal": True}

@@ -9,7 +9,7 @@ trials at the limit) with a paired bootstrap 95 % interval. The tables of docs/r
 
     python tools/study_table.py out/canyon_monaco.db --pairs OnDiskHel:OffDiskHel OnObsMeas:OnObsHel
 
-Rows without a reference (the reference itself, A4Rand unless named with --vs) show no comparison.
+Rows without a reference (the reference itself, random search unless named with --vs) show no comparison.
 ``--pairs A:B ...`` prints instead, per pair, the share of identical pairs and the mean paired difference
 with its bootstrap interval (the means tables of the canyon section).
 """
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     for name in names:
         c = data[name]
         q = np.quantile(c.times, [0.25, 0.5, 0.75])
-        ref = refs.get(name, None if name == args.ref or c.planner == "random" else args.ref)
+        ref = refs.get(name, None if name == args.ref or c.random else args.ref)
         cells = [name, str(int(c.captured.sum())), f"{q[1]:.1f}", f"{q[0]:.1f}–{q[2]:.1f}", "", "", ""]
         if ref is not None:
             r = compare(c, data[ref])

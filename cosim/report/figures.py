@@ -18,6 +18,10 @@ def _comm_label(c: ConfigData) -> str:
     return f"{100 * c.comm:g} %" if c.comm_unit == "frac" else f"{c.comm:g} m"
 
 
+def _kind(c: ConfigData) -> str:
+    return c.planner or "mi"
+
+
 def team_panels(data: list[ConfigData]) -> list[tuple[str, list[ConfigData]]]:
     """The figures' panels: ``(title, configurations)`` per team size, or one panel when a size is unknown."""
     if all(c.agents is not None for c in data):
@@ -70,8 +74,10 @@ def boxes_figure(data: list[ConfigData]):
         pos, boxes, cols, ticks, labels = [], [], [], [], []
         x = 0.0
         if structured:
-            horizons = sorted({c.horizon for c in cs if not c.random})
-            clusters = [(str(h), [c for c in cs if not c.random and c.horizon == h]) for h in horizons]
+            # a cluster per informed planner kind and horizon: the paper's planner ("mi") first, labelled by P only
+            kinds = sorted({(_kind(c) != "mi", _kind(c), c.horizon) for c in cs if not c.random})
+            clusters = [(str(h) if k == "mi" else f"{k} {h}",
+                         [c for c in cs if not c.random and _kind(c) == k and c.horizon == h]) for _, k, h in kinds]
             rand = [c for c in cs if c.random]
             if rand:
                 clusters.append(("R", rand))

@@ -22,6 +22,9 @@ import numpy as np
 
 from cosim.study.store import read_outcomes
 
+#: the planner kinds that are random search (cosim.planning.baselines); every other kind plans on a belief
+RANDOM_SEARCH = ("random", "random_goal")
+
 
 @dataclass
 class ConfigData:
@@ -48,8 +51,9 @@ class ConfigData:
 
     @property
     def random(self) -> bool:
-        """True for a random-search configuration."""
-        return bool(self.planner) and self.planner != "mi"
+        """True for a random-search configuration: planner kind ``random`` or ``random_goal``
+        (:data:`RANDOM_SEARCH`); ``eig``, ``mi`` and plug-in planners are not."""
+        return self.planner in RANDOM_SEARCH
 
 
 _NAME_PATTERNS = [(re.compile(r"^A(\d+)D(\d+)P(\d+)$"), "grid"), (re.compile(r"^A(\d+)Rand$"), "rand")]
