@@ -176,6 +176,24 @@ def test_show_command_builds_the_same_scenario(tmp_path):
         run_argv(sw, "A9Rand", 0)
 
 
+def test_store_select_filters_by_config_and_status_and_orders(tmp_path):
+    """The read API the tools use instead of SQL: chosen columns, one configuration, some statuses, sorted."""
+    spec = [("A", 0, "captured", 30.0), ("A", 1, "censored", 120.0), ("A", 2, "captured", 12.5),
+            ("A", 3, "failed", 4.0), ("B", 0, "captured", 7.0)]
+    with ResultsStore(tmp_path / "s.db") as st:
+        st.put_many([{"config": c, "trial": k, "status": s, "sim_time_s": t} for c, k, s, t in spec])
+        assert st.select(["trial"], config="A", order_by="sim_time_s") == [(3,), (2,), (0,), (1,)]
+        assert sorted(st.select(["config", "trial", "sim_time_s"], statuses=("captured", "censored"))) == \
+            [("A", 0, 30.0), ("A", 1, 120.0), ("A", 2, 12.5), ("B", 0, 7.0)]
+        assert st.select(["trial"], config="A", statuses=["failed"]) == [(3,)]
+        assert st.select(["trial"], config="C") == []
+        for bad in ({"columns": ["trial; DROP TABLE trials"]}, {"columns": []},
+                    {"columns": ["trial"], "order_by": "sim_time_s DESC"}):
+            with pytest.raises(ValueError):
+                st.select(**bad)
+        assert st.count() == 5
+
+
 # ====================================================================== execution
 @pytest.fixture(scope="module")
 def local_db(tmp_path_factory):

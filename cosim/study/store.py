@@ -1,8 +1,9 @@
 """The results store: every trial of a sweep as a row in SQLite (the only module of cosim that speaks SQL).
 
 Tables ``meta`` (the sweep's identity), ``configs`` (one row per configuration) and ``trials`` (one row per
-trial: seeds, status, times, the summary JSON); see docs/sweeps.md. Also the loaders the report uses
-(:func:`read_outcomes`) and the export to CSV or Parquet.
+trial: seeds, status, times, the summary JSON); see docs/sweeps.md. Reading: :meth:`ResultsStore.select`
+(chosen columns of the trials, filtered by configuration and status), :meth:`ResultsStore.iter_rows` (all of
+them, in batches), :func:`read_outcomes` (what the report loads, as arrays); and the export to CSV or Parquet.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -137,8 +138,37 @@ class ResultsStore:
     def outcome_rows(self) -> list[tuple]:
         """(config, status, captured, acquisition_time_s, max_time_s, sim_time_s, trial, master_seed) of
         every row."""
-        return self.conn.execute("SELECT config, status, captured, acquisition_time_s, max_time_s, sim_time_s, "
-                                 "trial, master_seed FROM trials").fetchall()
+        return self.select(["config", "status", "captured", "acquisition_time_s", "max_time_s", "sim_time_s",
+                            "trial", "master_seed"])
+
+    def select(self, columns: list[str], *, config: str | None = None, statuses: Iterable[str] | None = None,
+               order_by: str | None = None) -> list[tuple]:
+        """Rows of the trials table, one tuple of ``columns`` each (names from :data:`COLUMN_NAMES`).
+
+        Parameters
+        ----------
+        columns : the columns, in this order.
+        config : only this configuration's rows.
+        statuses : only rows with one of these statuses (e.g. ``("captured", "censored")``).
+        order_by : a column to sort by (ascending); default: the order rows were stored in.
+        """
+        unknown = [c for c in [*columns, *([order_by] if order_by else [])] if c not in COLUMN_NAMES]
+        if unknown or not columns:
+            raise ValueError(f"not columns of the trials table: {unknown or columns}")
+        where, args = [], []
+        if config is not None:
+            where.append("config=?")
+            args.append(config)
+        if statuses is not None:
+            statuses = list(statuses)
+            where.append(f"status IN ({', '.join('?' * len(statuses))})")
+            args += statuses
+        sql = f"SELECT {', '.join(columns)} FROM trials"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        if order_by:
+            sql += f" ORDER BY {order_by}"
+        return self.conn.execute(sql, args).fetchall()
 
     def iter_rows(self, columns: list[str] | None = None, batch: int = 5000) -> Iterator[list[tuple]]:
         cols = columns or COLUMN_NAMES
