@@ -12,21 +12,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from cosim.report import compare, load  # noqa: E402
-from cosim.study.store import ResultsStore  # noqa: E402
+from cosim.report import compare, load
+from cosim.report.tables import interval, markdown
+from cosim.study.store import ResultsStore
 
 PAIRS = [("OnDiskHel", "OffDiskHel"), ("OffObsHel", "OffDiskHel"), ("OnObsHel", "OffDiskHel"),
          ("OnObsHelH25", "OnObsHel"), ("OnDiskMeas", "OffDiskMeas"), ("OffObsMeas", "OffDiskMeas"),
          ("OnObsMeas", "OffDiskMeas"), ("OffDiskMeas", "OffDiskHel"), ("OnDiskMeas", "OnDiskHel"),
          ("OnObsMeas", "OnObsHel")]
+
+
+def _mean(values: list[float], spec: str) -> str:
+    return f"{np.mean(values):{spec}}" if values else "—"
 
 
 def main(argv=None) -> int:
@@ -37,28 +37,29 @@ def main(argv=None) -> int:
     with ResultsStore(a.db, create=False) as store:
         for batch in store.iter_rows(["config", "summary_json"]):
             for c, js in batch:
-                per.setdefault(c, []).append(json.loads(js) if isinstance(js, str) else js)
+                if js:  # a trial that raised (status failed) has no summary
+                    per.setdefault(c, []).append(json.loads(js))
     data = {c.name: c for c in load(a.db)}
-    print("| config | trials | captured | median s | visible share | link up-time | messages lost / UAV / min |")
-    print("|---|---|---|---|---|---|---|")
+    rows = []
     for name, c in data.items():
-        rows = per[name]
-        cap = sum(r["status"] == "captured" for r in rows)
-        vis = [r["canyon"]["visible_share"] for r in rows if r.get("canyon") and r["canyon"]["visible_share"] is not None]
-        up = [r["canyon"]["link_uptime"] for r in rows if r.get("canyon") and r["canyon"]["link_uptime"] is not None]
+        runs = per.get(name, [])
+        cap = sum(r["status"] == "captured" for r in runs)
+        vis = [r["canyon"]["visible_share"] for r in runs if r.get("canyon") and r["canyon"]["visible_share"] is not None]
+        up = [r["canyon"]["link_uptime"] for r in runs if r.get("canyon") and r["canyon"]["link_uptime"] is not None]
         lost = [sum(ag["messages_lost"] for ag in r["agents"]) / len(r["agents"]) / max(r["sim_time_s"], 1e-9) * 60
-                for r in rows if r["agents"]]
-        fmt = lambda v, f: f.format(np.mean(v)) if v else "—"  # noqa: E731
-        print(f"| {name} | {len(rows)} | {cap} | {np.median(c.times):.1f} | {fmt(vis, '{:.3f}')} | "
-              f"{fmt(up, '{:.3f}')} | {fmt(lost, '{:.1f}')} |")
+                for r in runs if r["agents"]]
+        rows.append([name, len(runs), cap, f"{np.median(c.times):.1f}", _mean(vis, ".3f"), _mean(up, ".3f"),
+                     _mean(lost, ".1f")])
+    print(markdown(["config", "trials", "captured", "median s", "visible share", "link up-time",
+                    "messages lost / UAV / min"], rows))
     print()
-    print("| comparison | HL shift s [95 %] | % of B's median | p (A faster) | p two-sided |")
-    print("|---|---|---|---|---|")
+    rows = []
     for x, y in PAIRS:
         if x in data and y in data:
             r = compare(data[x], data[y])
-            print(f"| {x} − {y} | {r['hl_shift_s']:+.1f} [{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}] | "
-                  f"{100 * r['shift_of_b_median']:+.0f} % | {r['p_a_faster']:.3g} | {r['p_two_sided']:.3g} |")
+            rows.append([f"{x} − {y}", interval(r["hl_shift_s"], r["hl_lo_s"], r["hl_hi_s"]),
+                         f"{100 * r['shift_of_b_median']:+.0f} %", f"{r['p_a_faster']:.3g}", f"{r['p_two_sided']:.3g}"])
+    print(markdown(["comparison", "HL shift s [95 %]", "% of B's median", "p (A faster)", "p two-sided"], rows))
     return 0
 
 

@@ -14,19 +14,17 @@ trials they watch.
 from __future__ import annotations
 
 import argparse
-import sqlite3
-import sys
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import wilcoxon
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import cosim
+from cosim.report import hl_interval, hodges_lehmann
+from cosim.study.store import ResultsStore
+from cosim.study.sweep import agent_seed, load_sweep, world_seed
 
-import cosim  # noqa: E402
-from cosim.report import hl_interval, hodges_lehmann  # noqa: E402
-from cosim.study.sweep import agent_seed, load_sweep, world_seed  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SWEEP = ROOT / "sweeps" / "fusion_downtown.toml"
 
@@ -124,8 +122,8 @@ def main(argv=None) -> int:
                 ap.error("tails needs the fusion_downtown results store")
             sw = load_sweep(SWEEP)
             cfg = "A4D100P3Hel"
-            rows = sqlite3.connect(a.db).execute("SELECT trial FROM trials WHERE config=? ORDER BY sim_time_s",
-                                                 (cfg,)).fetchall()
+            with ResultsStore(a.db, create=False) as store:
+                rows = store.select(["trial"], config=cfg, order_by="sim_time_s")
             groups = {"slowest five": [k for (k,) in rows[-5:]],
                       "five around the median": [k for (k,) in rows[len(rows) // 2 - 2:len(rows) // 2 + 3]]}
             sc = sw.scenario(cfg)

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from cosim.report import compare, holm, load  # noqa: E402
+from cosim.report import ALPHA, compare, holm, load
+from cosim.report.tables import interval, markdown
 
 
 def family(data, pairs, title):
@@ -29,16 +27,15 @@ def family(data, pairs, title):
     if not rows:
         return
     adj = holm(np.array([r["p_a_faster"] for r in rows]))
-    sig = int((adj < 0.05).sum())
-    raw = int((np.array([r["p_a_faster"] for r in rows]) < 0.05).sum())
+    sig = int((adj < ALPHA).sum())
+    raw = int((np.array([r["p_a_faster"] for r in rows]) < ALPHA).sum())
     rel = np.array([r["shift_of_b_median"] for r in rows])
     print(f"\n**{title}**: {sig} of {len(rows)} significant after Holm ({raw} uncorrected); median shift "
           f"{100 * np.median(rel):+.0f} % of the slower one's median (range {100 * rel.min():+.0f} to {100 * rel.max():+.0f} %)\n")
-    print("| A (faster?) | B | median A / B s | HL shift A − B s [95 % CI] | p (A faster) | Holm |")
-    print("|---|---|---:|---:|---:|---:|")
-    for r, h in zip(rows, adj):
-        print(f"| {r['a']} | {r['b']} | {r['median_a_s']:.1f} / {r['median_b_s']:.1f} | {r['hl_shift_s']:+.1f} "
-              f"[{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}] | {r['p_a_faster']:.3g} | {h:.3g} |")
+    print(markdown(["A (faster?)", "B", "median A / B s", "HL shift A − B s [95 % CI]", "p (A faster)", "Holm"],
+                   ([r["a"], r["b"], f"{r['median_a_s']:.1f} / {r['median_b_s']:.1f}",
+                     interval(r["hl_shift_s"], r["hl_lo_s"], r["hl_hi_s"]), f"{r['p_a_faster']:.3g}", f"{h:.3g}"]
+                    for r, h in zip(rows, adj)), right=range(2, 6)))
 
 
 def main(argv=None) -> int:

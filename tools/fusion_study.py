@@ -1,6 +1,6 @@
 """Tables of a fusion-rule study (sweeps/fusion_*.toml) for docs/results.md.
 
-    python tools/fusion_study.py out/fusion_downtown.db [--none-suffix None]
+    python tools/fusion_study.py out/fusion_downtown.db
 
 Per configuration: paired trials, capture rate, median and quartiles of the time to acquisition
 (censored at sim.max_time_s), the median first localisation, messages and bytes per UAV; then, per comm
@@ -13,26 +13,24 @@ from __future__ import annotations
 
 import argparse
 import json
-import sqlite3
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from cosim.report import compare, holm, load  # noqa: E402
+from cosim.report import compare, holm, load
+from cosim.report.tables import interval, markdown, quartile_range
+from cosim.study.store import ResultsStore
 
 RULES = {"Hel": "hellinger", "HelJ": "hellinger_joint", "Geo": "geometric", "Meas": "measurements",
          "Cent": "centralized", "None": "none"}
+NAN = float("nan")
 
 
 def extras(db: str) -> dict[str, dict[str, float]]:
     """Per configuration: median localized time, mean messages and bytes per UAV (from the summaries)."""
     out: dict[str, dict[str, list]] = {}
-    con = sqlite3.connect(db)
-    for cfg, loc, js in con.execute("SELECT config, localized_time_s, summary_json FROM trials "
-                                    "WHERE status IN ('captured', 'censored')"):
+    with ResultsStore(db, create=False) as store:
+        rows = store.select(["config", "localized_time_s", "summary_json"], statuses=("captured", "censored"))
+    for cfg, loc, js in rows:
         d = out.setdefault(cfg, {"loc": [], "msg": [], "bytes": [], "loc_n": 0, "n": 0})
         d["n"] += 1
         if loc is not None:
@@ -43,9 +41,9 @@ def extras(db: str) -> dict[str, dict[str, float]]:
             d["msg"].append(np.mean([a["messages_sent"] for a in ag]))
             d["bytes"].append(np.mean([a["bytes_sent"] for a in ag]))
     return {k: {"localized_frac": len(v["loc"]) / max(1, v["n"]),
-                "localized_median_s": float(np.median(v["loc"])) if v["loc"] else float("nan"),
-                "messages_per_uav": float(np.mean(v["msg"])) if v["msg"] else float("nan"),
-                "kbytes_per_uav": float(np.mean(v["bytes"])) / 1e3 if v["bytes"] else float("nan")}
+                "localized_median_s": float(np.median(v["loc"])) if v["loc"] else NAN,
+                "messages_per_uav": float(np.mean(v["msg"])) if v["msg"] else NAN,
+                "kbytes_per_uav": float(np.mean(v["bytes"])) / 1e3 if v["bytes"] else NAN}
             for k, v in out.items()}
 
 
@@ -55,15 +53,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     data = {c.name: c for c in load(args.db)}
     ex = extras(args.db)
-    print("| configuration | n | captured | median s | q25–q75 s | localized (≥ 0.5 on the true edge) | "
-          "median first localisation s | messages / UAV | kB / UAV |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
     for name, c in data.items():
-        q = np.quantile(c.times, [0.25, 0.5, 0.75])
         e = ex.get(name, {})
-        print(f"| {name} | {c.times.size} | {100 * c.captured.mean():.0f} % | {q[1]:.1f} | {q[0]:.1f}–{q[2]:.1f} | "
-              f"{100 * e.get('localized_frac', float('nan')):.0f} % | {e.get('localized_median_s', float('nan')):.1f} | "
-              f"{e.get('messages_per_uav', float('nan')):.0f} | {e.get('kbytes_per_uav', float('nan')):.0f} |")
+        rows.append([name, c.times.size, f"{100 * c.captured.mean():.0f} %", *quartile_range(c.times),
+                     f"{100 * e.get('localized_frac', NAN):.0f} %", f"{e.get('localized_median_s', NAN):.1f}",
+                     f"{e.get('messages_per_uav', NAN):.0f}", f"{e.get('kbytes_per_uav', NAN):.0f}"])
+    print(markdown(["configuration", "n", "captured", "median s", "q25–q75 s", "localized (≥ 0.5 on the true edge)",
+                    "median first localisation s", "messages / UAV", "kB / UAV"], rows, right=range(1, 9)))
     for radius in sorted({n.split("P")[0] for n in data if "None" in n}):
         none = data.get(f"{radius}P3None")
         if none is None:
@@ -80,15 +77,13 @@ def main(argv=None) -> int:
         fam = [i for i, (rule, _) in enumerate(rows) if rule not in ("centralized", "random search")]
         adj = holm(np.array([rows[i][1]["p_a_faster"] for i in fam]))
         p_holm = {i: a for i, a in zip(fam, adj)}
-        print(f"\n{radius} (comm radius {radius[3:]} % of the map): each rule against `none`, paired trials")
-        print("\n| rule | pairs | median s (none) | HL shift s [95 % CI] | shift / none's median | p (rule faster) | "
-              "p Holm |")
-        print("|---|---:|---:|---:|---:|---:|---:|")
-        for i, (rule, r) in enumerate(rows):
-            h = f"{p_holm[i]:.3g}" if i in p_holm else "—"
-            print(f"| {rule} | {r['n']} | {r['median_a_s']:.1f} ({r['median_b_s']:.1f}) | {r['hl_shift_s']:+.1f} "
-                  f"[{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}] | {100 * r['shift_of_b_median']:+.0f} % | "
-                  f"{r['p_a_faster']:.3g} | {h} |")
+        print(f"\n{radius} (comm radius {radius[3:]} % of the map): each rule against `none`, paired trials\n")
+        print(markdown(["rule", "pairs", "median s (none)", "HL shift s [95 % CI]", "shift / none's median",
+                        "p (rule faster)", "p Holm"],
+                       ([rule, r["n"], f"{r['median_a_s']:.1f} ({r['median_b_s']:.1f})",
+                         interval(r["hl_shift_s"], r["hl_lo_s"], r["hl_hi_s"]), f"{100 * r['shift_of_b_median']:+.0f} %",
+                         f"{r['p_a_faster']:.3g}", f"{p_holm[i]:.3g}" if i in p_holm else "—"]
+                        for i, (rule, r) in enumerate(rows)), right=range(1, 7)))
     return 0
 
 

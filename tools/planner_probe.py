@@ -1,6 +1,6 @@
 """How the planners fly: the measurements behind docs/method.md's "footprint sensitivity of P1 and P3".
 
-    python tools/planner_probe.py [--sweep sweeps/planner_footprint.toml] [--trials 40] [--until 900]
+    python tools/planner_probe.py [--sweep sweeps/planner_footprint.toml] [--trials 40] [--configs A B ...]
 
 For each configuration of the sweep file, the first ``--trials`` paired trials (the sweep's own seeds) are
 re-run with a tracing observer (nothing changes the trials it watches). Per configuration it prints:
@@ -18,16 +18,18 @@ re-run with a tracing observer (nothing changes the trials it watches). Per conf
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import cosim
+from cosim.report.tables import TextTable
+from cosim.study.sweep import agent_seed, load_sweep, world_seed
 
-import cosim  # noqa: E402
-from cosim.study.sweep import agent_seed, load_sweep, world_seed  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+TABLE = TextTable((("config", 10, ""), ("uturn", 6, ".3f"), ("revisit", 7, ".3f"), ("cover", 6, ".2f"),
+                   ("c_frame", 8, ".4f"), ("exposed", 7, ".4f"), ("missed", 6, ".3f"), ("first_look", 10, ".1f"),
+                   ("acq", 6, ".1f")))
 
 
 class Flight(cosim.Observer):
@@ -87,8 +89,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     sw = load_sweep(a.sweep)
     names = a.configs or [c.name for c in sw.configs]
-    print(f"{'config':10} {'uturn':>6} {'revisit':>7} {'cover':>6} {'c_frame':>8} {'exposed':>7} {'missed':>6} "
-          f"{'first_look':>10} {'acq':>6}")
+    print(TABLE.header())
     with cosim.Runner() as r:
         for cfg in names:
             sc = sw.scenario(cfg)
@@ -104,10 +105,9 @@ def main(argv=None) -> int:
                 c.extend(ob.c)
                 first.append(ob.first_look if ob.first_look is not None else np.inf)
                 acq.append(s["acquisition_time_s"] if s["acquisition_time_s"] is not None else np.inf)
-            print(f"{cfg:10} {tot['uturns'] / max(tot['plans'], 1):6.3f} {tot['revisits'] / max(tot['plans'], 1):7.3f} "
-                  f"{np.mean(cover):6.2f} {np.mean(c) if c else float('nan'):8.4f} "
-                  f"{tot['exposed'] / max(tot['frames'], 1):7.4f} {tot['missed'] / max(tot['exposed'], 1):6.3f} "
-                  f"{np.median(first):10.1f} {np.median(acq):6.1f}", flush=True)
+            print(TABLE.row(cfg, tot["uturns"] / max(tot["plans"], 1), tot["revisits"] / max(tot["plans"], 1),
+                            np.mean(cover), np.mean(c) if c else float("nan"), tot["exposed"] / max(tot["frames"], 1),
+                            tot["missed"] / max(tot["exposed"], 1), np.median(first), np.median(acq)), flush=True)
     return 0
 
 

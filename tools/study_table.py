@@ -21,18 +21,8 @@ import sys
 
 import numpy as np
 
-from cosim.report import compare, load, pair_up
-
-
-def mean_diff(a, b, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    pr = pair_up(a, b)
-    d = pr.a - pr.b
-    if d.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    boot = np.array([d[rng.integers(0, d.size, d.size)].mean() for _ in range(B)])
-    lo, hi = np.quantile(boot, [0.025, 0.975])
-    return float(d.mean()), float(lo), float(hi)
+from cosim.report import compare, load, mean_difference, pair_up
+from cosim.report.tables import interval, markdown, quartile_range
 
 
 def main(argv=None) -> int:
@@ -46,17 +36,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     data = {c.name: c for c in load(args.db)}
     if args.pairs:
-        print("| comparison | identical pairs | mean A − B |")
-        print("|---|---|---|")
+        rows = []
         for spec in args.pairs:
             a, _, b = spec.partition(":")
             for name in (a, b):
                 if name not in data:
                     sys.exit(f"{args.db}: no configuration {name!r} (have: {', '.join(data)})")
             pr = pair_up(data[a], data[b])
-            m, lo, hi = mean_diff(data[a], data[b])
-            print(f"| {a} − {b} | {np.mean(pr.a == pr.b):.0%} | {m:+.1f} s [{lo:+.1f}, {hi:+.1f}] "
-                  f"({pr.a.mean():.0f} vs {pr.b.mean():.0f} s) |")
+            m, lo, hi = mean_difference(data[a], data[b])
+            rows.append([f"{a} − {b}", f"{np.mean(pr.a == pr.b):.0%}",
+                         f"{interval(m, lo, hi, unit='s')} ({pr.a.mean():.0f} vs {pr.b.mean():.0f} s)"])
+        print(markdown(["comparison", "identical pairs", "mean A − B"], rows))
         return 0
     if not args.ref:
         ap.error("--ref is required (or --pairs)")
@@ -67,22 +57,20 @@ def main(argv=None) -> int:
     for name in [args.ref, *refs.values(), *refs]:
         if name not in data:
             sys.exit(f"{args.db}: no configuration {name!r} (have: {', '.join(data)})")
-    names = args.only or list(data)
-    print(f"| {args.title} | captured | median s | q25–q75 s | vs reference (HL, 95 %) | p (faster) | mean A − B [95 %] |")
-    print("|---|---|---|---|---|---|---|")
-    for name in names:
+    rows = []
+    for name in args.only or list(data):
         c = data[name]
-        q = np.quantile(c.times, [0.25, 0.5, 0.75])
         ref = refs.get(name, None if name == args.ref or c.random else args.ref)
-        cells = [name, str(int(c.captured.sum())), f"{q[1]:.1f}", f"{q[0]:.1f}–{q[2]:.1f}", "", "", ""]
+        cells = [name, str(int(c.captured.sum())), *quartile_range(c.times), "", "", ""]
         if ref is not None:
             r = compare(c, data[ref])
-            m, lo, hi = mean_diff(c, data[ref])
             vs = "" if ref == args.ref else f" vs {ref}"
-            cells[4] = f"{r['hl_shift_s']:+.1f} [{r['hl_lo_s']:+.1f}, {r['hl_hi_s']:+.1f}]{vs}"
+            cells[4] = f"{interval(r['hl_shift_s'], r['hl_lo_s'], r['hl_hi_s'])}{vs}"
             cells[5] = f"{r['p_a_faster']:.2g}"
-            cells[6] = f"{m:+.1f} [{lo:+.1f}, {hi:+.1f}]"
-        print("| " + " | ".join(cells) + " |")
+            cells[6] = interval(*mean_difference(c, data[ref]))
+        rows.append(cells)
+    print(markdown([args.title, "captured", "median s", "q25–q75 s", "vs reference (HL, 95 %)", "p (faster)",
+                    "mean A − B [95 %]"], rows))
     return 0
 
 

@@ -22,13 +22,14 @@ The ``cosim report`` command is :mod:`cosim.cli.report`.
 """
 
 from cosim.report.build import report
-from cosim.report.estimators import (ALPHA, BOOTSTRAP, RankSample, compare, hl_interval, hodges_lehmann, holm,
-                                     kaplan_meier, km_quantile, ks_exponential, ks_geometric, mwu_greater,
-                                     signed_rank_matrix, signed_rank_p, summary_rows, wilcoxon_matrix)
+from cosim.report.estimators import (ALPHA, BOOTSTRAP, RankSample, bootstrap_interval, compare, hl_interval,
+                                     hodges_lehmann, holm, kaplan_meier, km_quantile, ks_exponential, ks_geometric,
+                                     mean_difference, mwu_greater, signed_rank_matrix, signed_rank_p, summary_rows,
+                                     wilcoxon_matrix)
 from cosim.report.loading import ConfigData, Pairs, config_from_name, is_paired, load, pair_up
 from cosim.report.tables import format_compare
 
-__all__ = ["ALPHA", "BOOTSTRAP", "ConfigData", "Pairs", "RankSample", "compare", "config_from_name",
-           "format_compare", "hl_interval", "hodges_lehmann", "holm", "is_paired", "kaplan_meier", "km_quantile",
-           "ks_exponential", "ks_geometric", "load", "mwu_greater", "pair_up", "report", "signed_rank_matrix",
-           "signed_rank_p", "summary_rows", "wilcoxon_matrix"]
+__all__ = ["ALPHA", "BOOTSTRAP", "ConfigData", "Pairs", "RankSample", "bootstrap_interval", "compare",
+           "config_from_name", "format_compare", "hl_interval", "hodges_lehmann", "holm", "is_paired", "kaplan_meier",
+           "km_quantile", "ks_exponential", "ks_geometric", "load", "mean_difference", "mwu_greater", "pair_up",
+           "report", "signed_rank_matrix", "signed_rank_p", "summary_rows", "wilcoxon_matrix"]

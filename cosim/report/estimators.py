@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -221,20 +221,37 @@ def hodges_lehmann(d: np.ndarray) -> float:
     return float(np.median((d[i] + d[j]) / 2.0))
 
 
-def hl_interval(d: np.ndarray, *, level: float = 0.95, B: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap interval of :func:`hodges_lehmann` (pairs resampled with replacement)."""
+def bootstrap_interval(d: np.ndarray, statistic: Callable[[np.ndarray], float], *, level: float = 0.95,
+                       B: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over the paired differences ``d`` (resampled with
+    replacement, ``B`` times, from a generator seeded with ``seed``); NaNs for an empty ``d``."""
     d = np.asarray(d, dtype=float)
     n = d.size
     if n == 0:
         return math.nan, math.nan
     rng = np.random.default_rng(seed)
-    i, j = np.triu_indices(n)
     est = np.empty(B)
     for b in range(B):
-        x = d[rng.integers(0, n, n)]
-        est[b] = np.median((x[i] + x[j]) / 2.0)
+        est[b] = statistic(d[rng.integers(0, n, n)])
     lo, hi = np.quantile(est, [(1 - level) / 2, 1 - (1 - level) / 2])
     return float(lo), float(hi)
+
+
+def hl_interval(d: np.ndarray, *, level: float = 0.95, B: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of :func:`hodges_lehmann` (pairs resampled with replacement)."""
+    i, j = np.triu_indices(np.asarray(d).size)
+    return bootstrap_interval(d, lambda x: np.median((x[i] + x[j]) / 2.0), level=level, B=B, seed=seed)
+
+
+def mean_difference(a: ConfigData, b: ConfigData, *, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """The mean paired difference of the times a − b (censored trials at the limit) and its percentile
+    bootstrap 95 % interval: ``(mean, lo, hi)``, NaNs when no trial pairs up."""
+    pr = pair_up(a, b)
+    d = pr.a - pr.b
+    if d.size == 0:
+        return math.nan, math.nan, math.nan
+    lo, hi = bootstrap_interval(d, np.mean, B=B, seed=seed)
+    return float(d.mean()), lo, hi
 
 
 def compare(a: ConfigData, b: ConfigData, *, B: int = 2000) -> dict[str, Any]:

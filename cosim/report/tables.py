@@ -29,9 +29,9 @@ def fmt(v: Any, nd: int = 1) -> str:
     return str(v)
 
 
-def interval(v: float, lo: float, hi: float, nd: int = 1) -> str:
-    """An estimate with its interval, signed: ``+1.2 [-0.4, +2.9]``."""
-    return f"{v:+.{nd}f} [{lo:+.{nd}f}, {hi:+.{nd}f}]"
+def interval(v: float, lo: float, hi: float, nd: int = 1, *, unit: str = "") -> str:
+    """An estimate with its interval, signed: ``+1.2 [-0.4, +2.9]`` (``+1.2 s [-0.4, +2.9]`` with ``unit="s"``)."""
+    return f"{v:+.{nd}f}{' ' + unit if unit else ''} [{lo:+.{nd}f}, {hi:+.{nd}f}]"
 
 
 def quartile_range(times: np.ndarray, nd: int = 1) -> tuple[str, str]:
