@@ -1,7 +1,9 @@
 """The package's layers: lower layers never import higher ones; rerun, SQL and libsumo stay in their place.
 
 Every module of ``cosim/`` is parsed (not imported) and every import it makes, at module level or
-inside a function, is checked against the layer order below (the README's Layout section).
+inside a function, is checked against the layer order below (the README's Layout section). The scripts in
+``tools/`` go through the library: no SQL and no ``sys.path`` edits (the package is installed). The report
+package, the results store and the study tools import no private name (``_x``) from another module.
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ from pathlib import Path
 
 import pytest
 
-PKG = Path(__file__).resolve().parents[1] / "cosim"
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "cosim"
+TOOLS = ROOT / "tools"
 
 #: lowest first; a module may import its own layer and the layers before it
 LAYERS = ("common", "world", "agents", "belief", "planning", "config", "osm", "engine", "env", "viz", "study",
@@ -97,6 +101,103 @@ def test_no_layer_imports_a_higher_one_and_rerun_sql_libsumo_stay_in_place():
 ])
 def test_the_check_catches_what_it_should(rel, source, expect):
     got = violations(source, rel)
+    if expect is None:
+        assert got == []
+    else:
+        assert got and all(expect in g for g in got), got
+
+
+# ---------------------------------------------------------------------- tools/ and private names
+#: tools allowed to edit sys.path, with how many places each may do it. tools/bench.py imports
+#: reference_filter.py from its own folder; its owner removes this entry when that import goes.
+SYS_PATH_EXCEPTIONS = {"tools/bench.py": 1}
+#: the modules held to "no private name imported from another module" (the package-wide rule comes later)
+NO_PRIVATE_IMPORTS = (sorted(f"cosim/report/{p.name}" for p in (PKG / "report").glob("*.py"))
+                      + ["cosim/study/store.py", "tools/canyon_study.py", "tools/cooperation_probes.py",
+                         "tools/fig7_claims.py", "tools/fusion_study.py", "tools/planner_probe.py",
+                         "tools/study_table.py"])
+
+
+def tool_violations(source: str, rel: str) -> list[str]:
+    """SQL (sqlite3, ``.execute``) and ``sys.path`` edits in the script ``rel`` (a path like tools/x.py)."""
+    found, sys_path = [], []
+    for node in ast.walk(ast.parse(source)):
+        names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+        if any(n.split(".")[0] == "sqlite3" for n in names):
+            found.append(f"{rel}:{node.lineno} imports sqlite3 (SQL belongs in cosim/study/store.py)")
+        if isinstance(node, ast.Attribute) and node.attr in ("execute", "executemany", "executescript"):
+            found.append(f"{rel}:{node.lineno} calls .{node.attr} (SQL belongs in cosim/study/store.py)")
+        if (isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name)
+                and node.value.id == "sys"):
+            sys_path.append(node.lineno)
+    if len(sys_path) > SYS_PATH_EXCEPTIONS.get(rel, 0):
+        found += [f"{rel}:{line} edits sys.path (the package is installed: import cosim)" for line in sys_path]
+    return found
+
+
+def private_imports(source: str, rel: str) -> list[str]:
+    """Names beginning with ``_`` that ``rel`` imports from another module (``from m import _x``, ``import m._x``)."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module != "__future__":
+            mods = (node.module or "").split(".")
+            found += [f"{rel}:{node.lineno} imports {a.name} from {'.' * node.level}{node.module or ''}"
+                      for a in node.names if a.name.startswith("_")]
+            if any(m.startswith("_") for m in mods):
+                found.append(f"{rel}:{node.lineno} imports from the private module {node.module}")
+        elif isinstance(node, ast.Import):
+            found += [f"{rel}:{node.lineno} imports the private module {a.name}" for a in node.names
+                      if any(m.startswith("_") for m in a.name.split("."))]
+    return found
+
+
+def test_tools_hold_no_sql_and_no_sys_path_edits():
+    found = []
+    for p in sorted(TOOLS.glob("*.py")):
+        rel = p.relative_to(ROOT).as_posix()
+        found += tool_violations(p.read_text(encoding="utf-8"), rel)
+    assert not found, "\n".join(found)
+    for rel, allowed in SYS_PATH_EXCEPTIONS.items():  # an exception that is no longer needed goes
+        lines = [ln for ln in (ROOT / rel).read_text(encoding="utf-8").splitlines() if "sys.path" in ln]
+        assert 0 < len(lines) <= allowed, f"{rel} no longer edits sys.path: remove it from SYS_PATH_EXCEPTIONS"
+
+
+def test_report_store_and_study_tools_import_no_private_names():
+    found = []
+    for rel in NO_PRIVATE_IMPORTS:
+        found += private_imports((ROOT / rel).read_text(encoding="utf-8"), rel)
+    assert not found, "\n".join(found)
+
+
+@pytest.mark.parametrize("rel, source, expect", [
+    ("tools/x.py", "import sqlite3\n", "imports sqlite3"),
+    ("tools/x.py", "from sqlite3 import connect\n", "imports sqlite3"),
+    ("tools/x.py", "rows = con.execute('SELECT 1')\n", "calls .execute"),
+    ("tools/x.py", "import sys\nsys.path.insert(0, '.')\n", "edits sys.path"),
+    ("tools/x.py", "import sys\nsys.path[:0] = ['.']\n", "edits sys.path"),
+    ("tools/bench.py", "import sys\nsys.path.insert(0, '.')\n", None),
+    ("tools/bench.py", "import sys\nsys.path.insert(0, '.')\nsys.path.append('..')\n", "edits sys.path"),
+    ("tools/x.py", "from cosim.study.store import ResultsStore\nimport cosim\n", None),
+])
+def test_the_tools_check_catches_what_it_should(rel, source, expect):
+    got = tool_violations(source, rel)
+    if expect is None:
+        assert got == []
+    else:
+        assert got and all(expect in g for g in got), got
+
+
+@pytest.mark.parametrize("source, expect", [
+    ("from cosim.report.estimators import _ks_exp\n", "imports _ks_exp"),
+    ("from .loading import load, _NAME_PATTERNS\n", "imports _NAME_PATTERNS"),
+    ("from cosim.belief import _kernels\n", "imports _kernels"),
+    ("import cosim.belief._kernels\n", "private module"),
+    ("from cosim.belief._kernels import step\n", "private module"),
+    ("from __future__ import annotations\nfrom cosim.report import load\n", None),
+])
+def test_the_private_import_check_catches_what_it_should(source, expect):
+    got = private_imports(source, "tools/x.py")
     if expect is None:
         assert got == []
     else:
