@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
@@ -82,3 +83,48 @@ def monaco(cosim_cache):
     if not any((d / "monaco.osm.xml.gz").is_file() for d in osm_search_path()):
         pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
     return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "monaco.toml")
+
+
+def layout_problems(fig, *, min_pt: float = 8.0, min_fill: tuple[float, float] = (0.75, 0.5)) -> list[str]:
+    """What a figure does wrong once saved as cosim saves figures (``bbox_inches="tight"``), measured with
+    matplotlib's renderer: visible text under ``min_pt`` points; an artist that its axes clip (its window
+    extent leaves the axes box); axes that together span less than ``min_fill`` (width, height) of the
+    saved canvas. Empty when the layout is right."""
+    import matplotlib.lines
+    import matplotlib.text
+    from matplotlib.transforms import Bbox
+
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    tight = fig.get_tightbbox(r)  # inches: the saved canvas
+    canvas = Bbox.from_extents(*(v * fig.dpi for v in tight.extents))
+    found = []
+    for t in fig.findobj(matplotlib.text.Text):
+        if t.get_visible() and t.get_text().strip() and t.get_fontsize() < min_pt - 1e-9:
+            found.append(f"text {t.get_text()[:40]!r} is {t.get_fontsize():g} pt")
+    for ax in fig.axes:
+        box = ax.bbox
+        for a in ax.get_children():
+            if not (a.get_visible() and a.get_clip_on() and a.get_clip_box() is not None) or \
+                    a in (ax.patch, *ax.spines.values()):
+                continue
+            if isinstance(a, matplotlib.text.Text) or not hasattr(a, "get_window_extent"):
+                continue
+            if isinstance(a, matplotlib.lines.Line2D) and len(a.get_xydata()) == 0:
+                continue  # an empty line (a box plot's fliers) has an extent around the origin
+            ext = a.get_window_extent(r)
+            if ext.width <= 0 and ext.height <= 0 or not all(map(math.isfinite, ext.extents)):
+                continue
+            if ext.x0 < box.x0 - 1 or ext.x1 > box.x1 + 1 or ext.y0 < box.y0 - 1 or ext.y1 > box.y1 + 1:
+                found.append(f"{type(a).__name__} {a.get_label()!r} is clipped by its axes")
+    union = Bbox.union([ax.bbox for ax in fig.axes])
+    w, h = union.width / canvas.width, union.height / canvas.height
+    if w < min_fill[0] or h < min_fill[1]:
+        found.append(f"the axes span {w:.0%} x {h:.0%} of the canvas (want >= {min_fill[0]:.0%} x {min_fill[1]:.0%})")
+    return found
+
+
+@pytest.fixture
+def figure_layout():
+    """:func:`layout_problems`, for the figure tests."""
+    return layout_problems

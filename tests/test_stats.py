@@ -256,7 +256,7 @@ def test_report_uses_the_signed_rank_test_on_paired_stores_and_compare_prints(tm
 def test_an_eig_configuration_is_a_planner_configuration_not_random_search(tmp_path):
     """Random search is planner kind random or random_goal; eig (and mi) plan on a belief. The Fig. 7 boxes
     put eig in a planner cluster of its own (labelled by kind and horizon, coloured by comm range), the
-    random searchers in R (gold); the Kaplan-Meier curves draw only the random searchers dashed."""
+    random searchers in R (gold, khaki); the Kaplan-Meier curves draw only the random searchers dashed."""
     from cosim.report.figures import boxes_figure, km_figure
 
     rng = np.random.default_rng(2)
@@ -271,7 +271,38 @@ def test_an_eig_configuration_is_a_planner_configuration_not_random_search(tmp_p
     ax = boxes_figure(data).axes[0]
     assert [t.get_text() for t in ax.get_xticklabels()] == ["3", "eig 3", "R"]
     colours = [tuple(np.round(p.get_facecolor()[:3], 3)) for p in ax.patches]  # the boxes, in drawing order
-    gold = tuple(np.round(matplotlib.colors.to_rgb("gold"), 3))
-    assert colours[0] == colours[1] != gold and colours[2] == colours[3] == gold
+    gold, khaki = (tuple(np.round(matplotlib.colors.to_rgb(c), 3)) for c in ("gold", "khaki"))
+    assert colours[0] == colours[1] not in (gold, khaki) and (colours[2], colours[3]) == (gold, khaki)
     dashed = {ln.get_label(): ln.get_linestyle() == "--" for ln in km_figure(data).axes[0].get_lines()}
     assert dashed == {"A4D100P3": False, "A4D100Eig": False, "A4Rand": True, "A4RandGoal": True}
+
+
+# ---------------------------------------------------------------------- figure layout
+def _layout_data(tmp_path, shape: str):
+    """Stores shaped like the studies: ``paper`` (3 team sizes x 9 + random), ``canyon`` (9 configurations
+    that differ in what the boxes' axes do not show), ``smoke`` (two configurations, all captured)."""
+    rng = np.random.default_rng(4)
+    if shape == "paper":
+        names = [f"A{a}D{d}P{p}" for a in (2, 4, 6) for d in (5, 20, 100) for p in (1, 3, 5)] + \
+                [f"A{a}Rand" for a in (2, 4, 6)]
+        params = {n: report.config_from_name(n) for n in names}
+    elif shape == "canyon":
+        names = [f"{o}{r}{f}" for o in ("On", "Off") for r in ("Disk", "Obs") for f in ("Hel", "Meas")] + ["OnObsHelH25"]
+        params = {n: {"agents": 4, "planner": "mi", "horizon_edges": 3, "comm_radius_m": 150.0} for n in names}
+    else:
+        names = ["A2P3", "A2Rand"]
+        params = {"A2P3": {"agents": 2, "planner": "mi", "horizon_edges": 3, "comm_radius_frac": 1.0},
+                  "A2Rand": {"agents": 2, "planner": "random"}}
+    samples = {n: np.minimum(rng.exponential(200.0, 30), 900.0 if shape == "paper" else 899.0) for n in names}
+    return report.load(make_store(tmp_path / f"{shape}.db", samples, params=params))
+
+
+@pytest.mark.parametrize("shape", ["paper", "canyon", "smoke"])
+def test_report_figures_fill_their_canvas_with_legible_text(tmp_path, shape, figure_layout):
+    from cosim.report.figures import boxes_figure, km_figure, matrix_figure
+
+    data = _layout_data(tmp_path, shape)
+    names = [c.name for c in data]
+    reject = report.wilcoxon_matrix([c.times for c in data]) < 0.05
+    for fig in (boxes_figure(data), km_figure(data), matrix_figure(names, reject, "title")):
+        assert figure_layout(fig) == [], fig.axes[0].get_title()

@@ -58,11 +58,10 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     ks = ks_rows(data, bootstrap)
     _write_rows(out / "ks.csv", ks)
     figs = plot_boxes(data, out) + plot_km(data, out)
-    figs += plot_matrix(names, rt.reject, out, "fig8_wilcoxon",
-                        f"o: H1 t_row > t_col accepted ({'paired signed-rank' if rt.paired else 'one-tailed rank-sum'}, "
-                        "5 %, uncorrected); . : not rejected")
+    test_name = "paired signed-rank test" if rt.paired else "one-tailed rank-sum test"
+    figs += plot_matrix(names, rt.reject, out, "fig8_wilcoxon", f"{test_name} at 5 %, uncorrected")
     figs += plot_matrix(names, rt.reject_holm, out, "fig8_wilcoxon_holm",
-                        f"as Fig. 8 with Holm's correction over {n * (n - 1)} ordered pairs")
+                        f"{test_name} at 5 %, Holm's correction over {n * (n - 1)} ordered pairs")
     with ResultsStore(db, create=False) as st:
         meta = st.meta()
     write_text(out / "report.md", _markdown(db, meta, data, summ, rt, ks, bootstrap))

@@ -12,6 +12,9 @@ import numpy as np
 from cosim.report.estimators import kaplan_meier
 from cosim.report.loading import ConfigData
 
+#: the boxes of the random searchers (cosim.report.loading.RANDOM_SEARCH)
+RANDOM_COLOURS = {"random": "gold", "random_goal": "khaki"}
+
 def _comm_label(c: ConfigData) -> str:
     if c.comm is None:
         return "?"
@@ -59,17 +62,26 @@ def plot_boxes(data: list[ConfigData], out: Path) -> list[Path]:
 
 
 def boxes_figure(data: list[ConfigData]):
-    """Fig. 7-style box plots: a panel per team size, x = planning horizon (R = random), colour = comm."""
+    """Fig. 7-style box plots: a panel per team size, x = planning horizon (R = random), colour = comm.
+
+    The grouped layout needs (team size, planner, horizon, comm range) to name each configuration; when
+    they do not (e.g. configurations that differ in their fusion rule or buildings), each box is labelled
+    with its configuration's name instead.
+    """
     from matplotlib.patches import Patch
 
     groups = team_panels(data)
-    structured = all(c.agents is not None and (c.random or c.horizon is not None) for c in data)
+    keys = [(c.agents, _kind(c), None if c.random else c.horizon, None if c.random else c.comm) for c in data]
+    structured = (all(c.agents is not None and (c.random or c.horizon is not None) for c in data)
+                  and len(set(keys)) == len(keys))
     comms = sorted({c.comm for c in data if not c.random and c.comm is not None})
     palette = ["tab:blue", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive"]
     colour = {v: palette[i % len(palette)] for i, v in enumerate(comms)}
-    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.4))
+    names_in = 0.0 if structured else max(len(c.name) for c in data) * 10 * 0.6 / 72  # upright names below
+    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.4 + names_in))
     axes = fig.subplots(1, len(groups), sharey=True, squeeze=False)
     T = max((c.max_time_s for c in data if math.isfinite(c.max_time_s)), default=math.nan)
+    dashed = False
     for ax, (title, cs) in zip(axes[0], groups):
         pos, boxes, cols, ticks, labels = [], [], [], [], []
         x = 0.0
@@ -87,7 +99,7 @@ def boxes_figure(data: list[ConfigData]):
                 for i, c in enumerate(members):
                     pos.append(x + (i - (len(members) - 1) / 2) * w)
                     boxes.append(c)
-                    cols.append("gold" if c.random else colour.get(c.comm, "tab:gray"))
+                    cols.append(RANDOM_COLOURS.get(c.planner) or colour.get(c.comm, "tab:gray"))
                 ticks.append(x)
                 labels.append(label)
                 x += 1.0
@@ -96,12 +108,15 @@ def boxes_figure(data: list[ConfigData]):
             for c in cs:
                 pos.append(x)
                 boxes.append(c)
-                cols.append("tab:blue")
+                cols.append(RANDOM_COLOURS.get(c.planner, "tab:blue"))
                 ticks.append(x)
                 labels.append(c.name)
                 x += 1.0
             width = 0.6
         keep = [i for i, c in enumerate(boxes) if c.times.size]
+        # capture rates above the boxes, upright while they fit beside each other (8 pt "100%" ~ 0.3 in)
+        ax_w_in = fig.get_figwidth() / len(groups) * 0.8
+        upright = ax_w_in / max(1, x) * min(1.0, width * 1.2) >= 0.34
         if keep:
             bp = ax.boxplot([boxes[i].times for i in keep], positions=[pos[i] for i in keep], widths=width,
                             whis=(0, 100), patch_artist=True, manage_ticks=False,
@@ -112,28 +127,49 @@ def boxes_figure(data: list[ConfigData]):
             for i in keep:
                 c = boxes[i]
                 ax.annotate(f"{100 * c.captured.mean():.0f}%", (pos[i], 1.0), xycoords=("data", "axes fraction"),
-                            ha="center", va="bottom", fontsize=6, rotation=90 if len(keep) > 8 else 0)
+                            xytext=(0, 2), textcoords="offset points", ha="center", va="bottom", fontsize=8,
+                            rotation=0 if upright else 90)
+        ax.set_xlim(-0.6, x - 0.4)
         if math.isfinite(T) and any((~c.captured).any() for c in cs):  # the limit, where censored trials sit
             ax.axhline(T, color="0.4", lw=0.8, ls="--")
+            dashed = True
         ax.set_xticks(ticks)
         ax.set_xticklabels(labels, rotation=0 if structured else 90)
-        ax.set_title(title, pad=24)
+        ax.set_title(title, pad=16 if upright else 30)
         ax.set_xlabel("planning horizon P (edges); R = random search" if structured else "configuration")
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("time to acquisition (s)")
     handles = [Patch(facecolor=colour[v], label=f"comm {_comm_label(next(c for c in data if c.comm == v))}")
                for v in comms] if structured else []
-    if structured and any(c.random for c in data):
-        handles.append(Patch(facecolor="gold", label="random search"))
-    if handles:
-        fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, bbox_to_anchor=(1.0, 1.0),
-                   ncol=len(handles))
-    note = ("boxes: 0.25/0.5/0.75 quantiles, whiskers: range; "
-            f"censored trials counted at max_time_s = {T:g} s (dashed line); % above a box = capture rate"
-            f" ({sum(int((~c.captured).sum()) for c in data)} censored)")
-    fig.text(0.01, 0.01, note, fontsize=7, ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.04, 1, 0.94))
+    kinds = {c.planner for c in data if c.random}
+    handles += [Patch(facecolor=RANDOM_COLOURS[k], label=label) for k, label in
+                (("random", "random search"), ("random_goal", "random goals")) if k in kinds]
+    n_censored = sum(int((~c.captured).sum()) for c in data)
+    note = ("boxes: 0.25/0.5/0.75 quantiles, whiskers: range; % above a box: capture rate; "
+            + (f"censored trials counted at max_time_s = {T:g} s (dashed line; {n_censored} censored)" if dashed
+               else "no trial censored"))
+    _finish(fig, axes[0][-1], handles, note)
     return fig
+
+
+def _finish(fig, last_ax, handles: list, caption: str) -> None:
+    """Lay out a figure: the legend ``handles`` above the panels, flush with the last panel's right edge (in
+    as many rows as the width needs), the caption below, wrapped to the figure's width, all at 8 pt."""
+    import textwrap
+
+    w_in, h_in = fig.get_figwidth(), fig.get_figheight()
+    lines = textwrap.wrap(caption, width=max(40, int(w_in * 72 / (8 * 0.52)))) if caption else []
+    bottom = (len(lines) * 8 * 1.3 + 4) / 72 / h_in
+    per_row = max(1, int(w_in / 1.45))  # a legend entry ("comm 100 %") is ~1.3 in at 8 pt
+    rows = -(-len(handles) // per_row) if handles else 0
+    top = 1.0 - (rows * 8 * 1.6 + (4 if rows else 0)) / 72 / h_in
+    if lines:
+        fig.text(0.01, 0.005, "\n".join(lines), fontsize=8, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, bottom, 1, top))
+    if handles:
+        right = last_ax.get_position().x1
+        fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False, bbox_to_anchor=(right, 1.0),
+                   ncol=min(len(handles), per_row), borderaxespad=0.2)
 
 
 def plot_km(data: list[ConfigData], out: Path) -> list[Path]:
@@ -146,7 +182,7 @@ def km_figure(data: list[ConfigData]):
     import matplotlib
 
     groups = team_panels(data)
-    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.0))
+    fig = new_figure((max(5.0, 4.2 * len(groups)), 4.4))
     axes = fig.subplots(1, len(groups), sharey=True, squeeze=False)
     for ax, (title, cs) in zip(axes[0], groups):
         cmap = matplotlib.colormaps["viridis"].resampled(max(2, len(cs)))
@@ -161,11 +197,11 @@ def km_figure(data: list[ConfigData]):
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
         # curves fall from 1 towards 0: the upper right is where they are not, once they have started
-        ax.legend(fontsize=6, ncol=2 if len(cs) > 6 else 1, frameon=True, framealpha=0.85, loc="upper right")
+        ax.legend(fontsize=8, ncol=2 if len(cs) > 6 else 1, frameon=True, framealpha=0.85, loc="upper right",
+                  handlelength=1.6, columnspacing=0.8, labelspacing=0.25)
     axes[0][0].set_ylabel("P(target not yet acquired)")
-    fig.text(0.01, 0.01, "Kaplan-Meier estimate; trials not captured by max_time_s (or timed out) are "
-                         "right-censored; dashed = random search", fontsize=7, ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    _finish(fig, axes[0][-1], [], "Kaplan-Meier estimate; trials not captured by max_time_s (or timed out) are "
+            "right-censored" + ("; dashed = random search" if any(c.random for c in data) else ""))
     return fig
 
 
@@ -175,10 +211,13 @@ def plot_matrix(names: list[str], reject: np.ndarray, out: Path, stem: str, titl
 
 
 def matrix_figure(names: list[str], reject: np.ndarray, title: str):
-    """Fig. 8-style matrix: open circle where H1 (row slower than column) is accepted, a dot elsewhere."""
+    """Fig. 8-style matrix: open circle where H1 (row slower than column) is accepted, a dot elsewhere.
+    The axes are titled and a legend under the matrix says what the symbols mean; ``title`` names the test."""
+    from matplotlib.lines import Line2D
+
     n = len(names)
-    size = max(4.0, 0.26 * n + 1.8)
-    fig = new_figure((size, size))
+    size = max(4.6, 0.26 * n + 2.4)
+    fig = new_figure((size, size + 0.5))
     ax = fig.subplots()
     ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     off = ii != jj
@@ -190,10 +229,17 @@ def matrix_figure(names: list[str], reject: np.ndarray, title: str):
     ax.set_ylim(n - 0.5, -0.5)
     ax.set_xticks(range(n))
     ax.set_yticks(range(n))
-    ax.set_xticklabels(names, rotation=90, fontsize=7)
-    ax.set_yticklabels(names, fontsize=7)
+    ax.set_xticklabels(names, rotation=90, fontsize=8)
+    ax.set_yticklabels(names, fontsize=8)
     ax.xaxis.tick_top()
+    ax.xaxis.set_label_position("top")
+    ax.set_xlabel("column j: the configuration compared with", fontsize=9)
+    ax.set_ylabel("row i: the configuration tested as slower (H1: t_i > t_j)", fontsize=9)
     ax.set_aspect("equal")
-    fig.text(0.01, 0.005, title, fontsize=7, ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    handles = [Line2D([], [], ls="", marker="o", ms=7, mfc="none", mec="black", label="H1 accepted: row i slower "
+                      "than column j"),
+               Line2D([], [], ls="", marker="o", ms=2, color="black", label="not rejected")]
+    fig.tight_layout(rect=(0, 0.09 * 5 / size, 1, 1))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.01), fontsize=8, frameon=False,
+              title=title, title_fontsize=8, alignment="left", ncol=1, borderaxespad=0.0)
     return fig
