@@ -11,6 +11,12 @@ The trace file (``cosim run --trace trial.npz``) is a compressed NumPy archive, 
     hit_true (D,)          the target was in that footprint (else a false positive)
     final_pmf (E,)         the team's mean edge pmf at the end (empty without filters)
     summary_json ()        the trial's summary (JSON text); net_path (): the network file it ran on
+    buildings_path ()      the buildings file the trial used (camera occlusion or the obstacle radio), or ""
+
+The figure draws the roads (grey, or by the final belief on a grey scale), the buildings when the trial used
+them, and the tracks in colour with a white outline, so that they stand out on any road. The belief's colour
+range is the 2-98 % quantiles of the edges that hold mass (log scale; lower and higher values take the end
+colours), not a fixed 1e-6 floor that left most colours unused. Everything drawn is named in the legend.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class TrajectoryTrace(Observer):
         self.hit_true: list[bool] = []
         self.final_pmf = np.zeros(0)
         self.net_path: str = ""
+        self.buildings_path: str = ""
         self.summary: dict[str, Any] | None = None
 
     @property
@@ -53,6 +60,8 @@ class TrajectoryTrace(Observer):
     def on_start(self, sim) -> None:
         st = sim.state
         self.net_path = str(sim.net.path)
+        b = sim.buildings  # loaded only for camera occlusion or the obstacle radio
+        self.buildings_path = str(b.path) if b is not None and b.path is not None else ""
         self.t.append(st.t)
         self.target.append((st.target.x, st.target.y))
         self.uavs.append(st.uav_xyz[:, :2].copy())
@@ -91,7 +100,7 @@ class TrajectoryTrace(Observer):
                     hits=np.asarray(self.hits, dtype=np.float64).reshape(-1, 7),
                     hit_true=np.asarray(self.hit_true, dtype=bool), final_pmf=np.asarray(self.final_pmf),
                     summary_json=np.asarray(json.dumps(self.summary or {}, allow_nan=False)),
-                    net_path=np.asarray(self.net_path))
+                    net_path=np.asarray(self.net_path), buildings_path=np.asarray(self.buildings_path))
         return path
 
     @classmethod
@@ -115,6 +124,7 @@ class TrajectoryTrace(Observer):
                 tr.final_pmf = z["final_pmf"]
                 tr.summary = json.loads(str(z["summary_json"]))
                 tr.net_path = str(z["net_path"])
+                tr.buildings_path = str(z["buildings_path"]) if "buildings_path" in z.files else ""
         except (OSError, ValueError, KeyError) as exc:
             raise UserError(f"not a cosim trace (cosim run --trace FILE.npz): {exc}", file=str(p), key="TRACE") from None
         return tr
@@ -124,85 +134,117 @@ def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: st
                       belief: bool = False, key: str = "--figure") -> Path:
     """Draw ``trace`` on ``net`` into ``out`` (.png, .svg or .pdf), atomically; returns the path. ``belief``
     colours the roads by the team's final mean edge pmf (when the trace has one)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from cosim.common.atomic import temp_path
+    from cosim.common.errors import UserError
 
     out = Path(out)
+    suffix = out.suffix.lower().lstrip(".")
+    if suffix not in ("png", "svg", "pdf"):
+        raise UserError("the figure must end in .png, .svg or .pdf", file=str(out), key=key)
+    fig = trajectory_figure(net, trace, title=title, belief=belief)
+    with temp_path(out, key=key) as tmp:
+        fig.savefig(tmp, format=suffix, dpi=150, bbox_inches="tight")
+    return out
+
+
+def belief_range(pmf: np.ndarray) -> tuple[float, float]:
+    """The colour range of a belief map: the 2 and 98 % quantiles of the edges with mass (log scale)."""
+    pos = np.asarray(pmf, dtype=float)
+    pos = pos[pos > 0]
+    lo, hi = (float(v) for v in np.quantile(pos, [0.02, 0.98]))
+    return lo, hi if hi > lo else lo * 10.0
+
+
+def trajectory_figure(net, trace: TrajectoryTrace, *, title: str | None = None, belief: bool = False):
+    """The trajectory figure of :func:`plot_trajectories`, as a matplotlib Figure."""
+    from matplotlib import patheffects
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.colors import LinearSegmentedColormap, LogNorm
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
+
+    from cosim.report.figures import new_figure
+
     x0, y0, x1, y1 = net.bbox
     w, h = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
-    fig, ax = plt.subplots(figsize=(min(12.0, 6.0 * w / h + 1.5) if w > h else 7.5, 7.5 * min(1.0, h / w) + 0.5))
+    fig = new_figure((min(12.0, 6.0 * w / h + 1.5) if w > h else 7.5, 7.5 * min(1.0, h / w) + 0.5))
+    ax = fig.subplots()
+    handles: list = []
+    if trace.buildings_path and Path(trace.buildings_path).is_file():
+        from cosim.world.buildings import load_buildings
+
+        b = load_buildings(trace.buildings_path)
+        ax.add_collection(PolyCollection([b.rings(i)[0] for i in range(b.n)], facecolors="#e6e0d4",
+                                         edgecolors="#cbbfae", linewidths=0.3, zorder=0))
+        handles.append(Patch(facecolor="#e6e0d4", edgecolor="#cbbfae", label="buildings"))
     pts, ptr = net.shape_xy, net.shape_ptr
     segs = [pts[ptr[e]:ptr[e + 1]] for e in range(net.n_edges)]
-    from matplotlib.collections import LineCollection
-
     pmf = np.asarray(trace.final_pmf)
     if belief and pmf.shape == (net.n_edges,) and pmf.sum() > 0:
-        from matplotlib.colors import LogNorm
-
-        vals = np.maximum(pmf, 1e-6)
-        lc = LineCollection(segs, array=vals, cmap="viridis", norm=LogNorm(vmin=1e-6, vmax=max(vals.max(), 1e-5)),
-                            linewidths=2.5, alpha=0.55, zorder=1)
+        lo, hi = belief_range(pmf)
+        greys = LinearSegmentedColormap.from_list("roads", ["#e0e0e0", "#202020"])  # colour is for the tracks
+        lc = LineCollection(segs, array=np.clip(pmf, lo, hi), cmap=greys, norm=LogNorm(vmin=lo, vmax=hi),
+                            linewidths=2.5, zorder=1)
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, orientation="horizontal", fraction=0.04, pad=0.13, shrink=0.6,
-                     label="final belief: the team's mean edge pmf (log scale)")
+        cb = fig.colorbar(lc, ax=ax, orientation="horizontal", fraction=0.04, pad=0.1, shrink=0.6, extend="both")
+        cb.set_label("final belief: the team's mean edge pmf (log scale, 2-98 % quantiles of the edges with mass)",
+                     fontsize=8)
+        cb.ax.tick_params(labelsize=8)
     else:
-        ax.add_collection(LineCollection(segs, colors="#b0b0b0", linewidths=1.0, zorder=1))
+        ax.add_collection(LineCollection(segs, colors="#b8b8b8", linewidths=1.2, zorder=1))
     if net.search_bbox is not None:
-        a, b, c, d = net.search_bbox
-        ax.add_patch(plt.Rectangle((a, b), c - a, d - b, fill=False, ls=":", lw=1.0, ec="#606060", zorder=1,
-                                   label="search area"))
+        a, b_, c, d = net.search_bbox
+        ax.add_patch(Rectangle((a, b_), c - a, d - b_, fill=False, ls=":", lw=1.0, ec="#606060", zorder=1,
+                               label="search area"))
+    outline = lambda lw: [patheffects.withStroke(linewidth=lw + 2.2, foreground="white")]  # noqa: E731
     tgt = np.asarray(trace.target)
-    ax.plot(tgt[:, 0], tgt[:, 1], color=_TARGET, lw=2.0, zorder=3, label="target")
-    ax.plot(*tgt[0], marker="s", color=_TARGET, ms=7, zorder=4)
+    ax.plot(tgt[:, 0], tgt[:, 1], color=_TARGET, lw=2.0, zorder=3, label="target", path_effects=outline(2.0))
+    ax.plot(*tgt[0], marker="s", color=_TARGET, mec="white", ms=7, zorder=4, ls="")
     uav = np.stack(trace.uavs)  # (frames, U, 2)
     for i in range(uav.shape[1]):
         col = _UAV_COLOURS[i % len(_UAV_COLOURS)]
-        ax.plot(uav[:, i, 0], uav[:, i, 1], color=col, lw=1.1, alpha=0.9, zorder=2, label=f"UAV {i}")
-        ax.plot(*uav[0, i], marker="o", color=col, ms=6, zorder=4)
+        ax.plot(uav[:, i, 0], uav[:, i, 1], color=col, lw=1.5, zorder=2, label=f"UAV {i}", path_effects=outline(1.5))
+        ax.plot(*uav[0, i], marker="o", color=col, mec="white", ms=6, zorder=4, ls="")
+    handles += [Line2D([], [], marker="s", color=_TARGET, ls="", ms=7, label="target's start"),
+                Line2D([], [], marker="o", color="0.4", ls="", ms=6, label="UAVs' starts")]
+    corners = []
     for hit, ok in zip(trace.hits, trace.hit_true):  # the footprints at detections
         _, i, x, y, yaw, ha, hc = hit
         c, s_ = np.cos(yaw), np.sin(yaw)
-        corners = np.array([[ha, hc], [-ha, hc], [-ha, -hc], [ha, -hc], [ha, hc]])
-        poly = np.c_[x + corners[:, 0] * c - corners[:, 1] * s_, y + corners[:, 0] * s_ + corners[:, 1] * c]
-        ax.plot(poly[:, 0], poly[:, 1], color=_UAV_COLOURS[int(i) % len(_UAV_COLOURS)], lw=0.6,
-                ls="-" if ok else "--", alpha=0.8, zorder=4)
+        rect = np.array([[ha, hc], [-ha, hc], [-ha, -hc], [ha, -hc], [ha, hc]])
+        poly = np.c_[x + rect[:, 0] * c - rect[:, 1] * s_, y + rect[:, 0] * s_ + rect[:, 1] * c]
+        corners.append(poly)
+        ax.plot(poly[:, 0], poly[:, 1], color=_UAV_COLOURS[int(i) % len(_UAV_COLOURS)], lw=0.8,
+                ls="-" if ok else "--", zorder=4)
+    if trace.hits:
+        handles.append(Line2D([], [], color="0.3", lw=0.8, label="footprint at a detection (dashed: false positive)"))
     if trace.false_hits:
         fp = np.array([(x, y) for _, x, y in trace.false_hits])
-        ax.scatter(fp[:, 0], fp[:, 1], marker="x", s=18, c="#303030", lw=0.8, zorder=5, label="false positive")
+        ax.scatter(fp[:, 0], fp[:, 1], marker="x", s=18, c="#303030", lw=0.8, zorder=5,
+                   label="false positive (at the UAV)")
     if trace.true_hits:
         tp = np.array([(x, y) for _, x, y in trace.true_hits])
         ax.scatter(tp[:, 0], tp[:, 1], marker="*", s=60, c="#ffd000", edgecolors="black", lw=0.6, zorder=6,
-                   label="detection (true)")
+                   label="detection (at the UAV)")
     s = trace.summary or {}
     if s.get("status") == "captured":
         ax.scatter(*tgt[-1], marker="*", s=320, c=_TARGET, edgecolors="black", lw=1.0, zorder=7,
-                   label=f"acquisition by UAV {s['captured_by']} at {s['acquisition_time_s']:.1f} s")
+                   label=f"acquisition by UAV {s['captured_by']} at {s['acquisition_time_s']:.1f} s (at the target)")
+    # the view holds the map and everything drawn on it (footprints reach past the roads)
+    xy = np.concatenate([np.array([[x0, y0], [x1, y1]]), tgt, uav.reshape(-1, 2), *corners])
+    (ex0, ey0), (ex1, ey1) = xy.min(axis=0), xy.max(axis=0)
+    pad = 0.03 * max(ex1 - ex0, ey1 - ey0, 1.0)
     ax.set_aspect("equal")
-    ax.set_xlim(x0 - 0.03 * w, x1 + 0.03 * w)
-    ax.set_ylim(y0 - 0.03 * h, y1 + 0.03 * h)
+    ax.set_xlim(ex0 - pad, ex1 + pad)
+    ax.set_ylim(ey0 - pad, ey1 + pad)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or f"{s.get('name', 'trial')}, seed {s.get('seed')}: {s.get('status')} at "
                           f"{s.get('sim_time_s', 0.0):.1f} s", fontsize=10)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-    fig.text(0.01, 0.01, "squares / circles: start positions; tracks sampled at every camera frame; rectangles: "
-                         "footprints at detections (dashed: false positives)", fontsize=7)
-    suffix = out.suffix.lower().lstrip(".")
-    if suffix not in ("png", "svg", "pdf"):
-        from cosim.common.errors import UserError
-
-        plt.close(fig)
-        raise UserError("the figure must end in .png, .svg or .pdf", file=str(out), key=key)
-    try:
-        with temp_path(out, key=key) as tmp:
-            fig.savefig(tmp, format=suffix, dpi=150, bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    return out
+    drawn, labels = ax.get_legend_handles_labels()
+    ax.legend(handles=drawn + handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
+              title="tracks: one point per camera frame", title_fontsize=8, alignment="left")
+    return fig
 
 
 def slowest_trajectories(db: str | Path, out_dir: str | Path, k: int) -> list[Path]:

@@ -1,0 +1,62 @@
+"""cosim.report.trajectory: a trial's trace and its figure (buildings, legends, belief range, layout)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import cosim
+from cosim.report.trajectory import TrajectoryTrace, belief_range, plot_trajectories, trajectory_figure
+from cosim.world.buildings import write_box_buildings
+
+
+def _legend_texts(fig) -> list[str]:
+    return [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+
+
+def test_a_trial_with_occlusion_draws_its_buildings_and_says_where_the_stars_sit(tmp_path, lab_net, figure_layout):
+    x0, y0, x1, y1 = lab_net.bbox
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    boxes = [(cx + dx, cy + dy, cx + dx + 12.0, cy + dy + 12.0, 15.0) for dx in (-80.0, 40.0) for dy in (-80.0, 40.0)]
+    bfile = write_box_buildings(tmp_path / "lab.buildings.npz", boxes)
+    sc = cosim.load_scenario(None, ["sim.max_time_s=40", f'network.buildings="{bfile}"', "camera.occlusion=true"])
+    trace = TrajectoryTrace()
+    s = cosim.run_trial(sc, 7, observers=[trace])
+    assert s["status"] == "captured" and trace.buildings_path == str(bfile)
+    back = TrajectoryTrace.load(trace.save(tmp_path / "t.npz"))
+    assert back.buildings_path == str(bfile)
+    fig = trajectory_figure(lab_net, back, belief=True)
+    ax = fig.axes[0]
+    polys = [c for c in ax.collections if type(c).__name__ == "PolyCollection"]
+    assert len(polys) == 1 and len(polys[0].get_paths()) == len(boxes)
+    texts = _legend_texts(fig)
+    assert "buildings" in texts and "detection (at the UAV)" in texts
+    assert any(t.startswith(f"acquisition by UAV {s['captured_by']}") and t.endswith("(at the target)") for t in texts)
+    roads = [c for c in ax.collections if c.get_array() is not None and type(c).__name__ == "LineCollection"][0]
+    lo, hi = belief_range(back.final_pmf)
+    pos = back.final_pmf[back.final_pmf > 0]
+    assert (roads.norm.vmin, roads.norm.vmax) == (lo, hi) and lo == np.quantile(pos, 0.02) and hi > lo > 1e-6
+    assert figure_layout(fig, min_fill=(0.55, 0.55)) == []
+    # without occlusion or the obstacle radio the trial loads no buildings, and the figure draws none
+    plain = TrajectoryTrace()
+    cosim.run_trial(cosim.load_scenario(None, ["sim.max_time_s=5", f'network.buildings="{bfile}"']), 7,
+                    observers=[plain])
+    assert plain.buildings_path == ""
+    assert "buildings" not in _legend_texts(trajectory_figure(lab_net, plain))
+
+
+def test_footprints_at_the_map_edge_are_not_clipped_and_the_figure_has_no_caption_band(tmp_path, lab_net,
+                                                                                       figure_layout):
+    """A detection at the network's corner: its footprint reaches past the roads; the view holds it."""
+    x0, y0, x1, y1 = lab_net.bbox
+    tr = TrajectoryTrace()
+    tr.t = [0.0, 0.25]
+    tr.target = [(x1, y1), (x1, y1)]
+    tr.uavs = [np.array([[x0, y0], [x1, y1]]), np.array([[x0, y0], [x1, y1]])]
+    tr.hits = [(1, 1, x1, y1, 0.3, 25.0, 18.0), (1, 0, x0, y0, 0.0, 25.0, 18.0)]
+    tr.hit_true = [True, False]
+    tr.summary = {"status": "captured", "captured_by": 1, "acquisition_time_s": 0.25, "sim_time_s": 0.25}
+    fig = trajectory_figure(lab_net, tr)
+    assert figure_layout(fig, min_fill=(0.55, 0.55)) == []
+    assert not [t for t in fig.texts if t.get_text()]  # what a caption said is in the legend
+    out = plot_trajectories(lab_net, tr, tmp_path / "corner.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
