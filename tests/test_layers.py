@@ -100,7 +100,11 @@ def test_no_layer_imports_a_higher_one_and_rerun_sql_libsumo_stay_in_place():
     ("engine/simulation.py", "from cosim.world.traffic import Traffic\nimport numpy\n", None),
 ])
 def test_the_check_catches_what_it_should(rel, source, expect):
-    got = violations(source, rel)
+    assert_catches(violations(source, rel), expect)
+
+
+def assert_catches(got: list[str], expect: str | None) -> None:
+    """A check found nothing (``expect`` None), or only findings that say ``expect``."""
     if expect is None:
         assert got == []
     else:
@@ -181,11 +185,7 @@ def test_report_store_and_study_tools_import_no_private_names():
     ("tools/x.py", "from cosim.study.store import ResultsStore\nimport cosim\n", None),
 ])
 def test_the_tools_check_catches_what_it_should(rel, source, expect):
-    got = tool_violations(source, rel)
-    if expect is None:
-        assert got == []
-    else:
-        assert got and all(expect in g for g in got), got
+    assert_catches(tool_violations(source, rel), expect)
 
 
 @pytest.mark.parametrize("source, expect", [
@@ -197,8 +197,4 @@ def test_the_tools_check_catches_what_it_should(rel, source, expect):
     ("from __future__ import annotations\nfrom cosim.report import load\n", None),
 ])
 def test_the_private_import_check_catches_what_it_should(source, expect):
-    got = private_imports(source, "tools/x.py")
-    if expect is None:
-        assert got == []
-    else:
-        assert got and all(expect in g for g in got), got
+    assert_catches(private_imports(source, "tools/x.py"), expect)
