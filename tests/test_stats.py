@@ -279,12 +279,12 @@ def test_an_eig_configuration_is_a_planner_configuration_not_random_search(tmp_p
 
 # ---------------------------------------------------------------------- figure layout
 def _layout_data(tmp_path, shape: str):
-    """Stores shaped like the studies: ``paper`` (3 team sizes x 9 + random), ``canyon`` (9 configurations
+    """Stores shaped like the studies: ``paper`` (2 team sizes x 9 + random), ``canyon`` (9 configurations
     that differ in what the boxes' axes do not show), ``smoke`` (two configurations, all captured)."""
     rng = np.random.default_rng(4)
     if shape == "paper":
-        names = [f"A{a}D{d}P{p}" for a in (2, 4, 6) for d in (5, 20, 100) for p in (1, 3, 5)] + \
-                [f"A{a}Rand" for a in (2, 4, 6)]
+        names = [f"A{a}D{d}P{p}" for a in (2, 4) for d in (5, 20, 100) for p in (1, 3, 5)] + \
+                [f"A{a}Rand" for a in (2, 4)]
         params = {n: report.config_from_name(n) for n in names}
     elif shape == "canyon":
         names = [f"{o}{r}{f}" for o in ("On", "Off") for r in ("Disk", "Obs") for f in ("Hel", "Meas")] + ["OnObsHelH25"]
