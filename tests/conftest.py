@@ -82,3 +82,38 @@ def monaco(cosim_cache):
     if not any((d / "monaco.osm.xml.gz").is_file() for d in osm_search_path()):
         pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
     return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "monaco.toml")
+
+
+@pytest.fixture(scope="session")
+def fork_net(tmp_path_factory):
+    """A hand-made net (netconvert) where the turn in -> fast1 lies on the only fast way east.
+
+    From ``in`` (A -> W, 500 m) a car may take ``fast1`` (30 m/s, on to ``fast2`` and E: 8 s), ``slow``
+    (straight to E, 200 m at 3 m/s: 67 s), ``out`` (the U-turn) or ``spur`` (1 km north); ``back``
+    (E -> W) and ``east``/``west`` (E <-> B, 700 m) close the loops. Every connection into ``spur`` is
+    closed to passenger cars (``disallow``): our network keeps ``spur`` (its lanes allow cars), but
+    SUMO's router can reach it from nowhere.
+    """
+    import subprocess
+
+    from cosim.world.cache import sumo_binary
+    from cosim.world.network import load_network
+
+    d = tmp_path_factory.mktemp("fork-net")
+    nodes = {"A": (-400, 0), "W": (100, 0), "F": (200, 60), "E": (300, 0), "B": (1000, 0), "D": (100, 1000)}
+    (d / "n.nod.xml").write_text("<nodes>\n" + "".join(
+        f'  <node id="{n}" x="{x}" y="{y}"/>\n' for n, (x, y) in nodes.items()) + "</nodes>\n")
+    edges = [("in", "A", "W", 13.9), ("out", "W", "A", 13.9), ("fast1", "W", "F", 30), ("fast2", "F", "E", 30),
+             ("slow", "W", "E", 3), ("back", "E", "W", 13.9), ("east", "E", "B", 13.9), ("west", "B", "E", 13.9),
+             ("spur", "W", "D", 13.9), ("spur_back", "D", "W", 13.9)]
+    (d / "n.edg.xml").write_text("<edges>\n" + "".join(
+        f'  <edge id="{e}" from="{a}" to="{b}" speed="{v}"/>\n' for e, a, b, v in edges) + "</edges>\n")
+    # explicit connections at W (netconvert then makes no others there); those into spur are closed to cars
+    closed = {"spur": ' disallow="passenger"'}
+    (d / "n.con.xml").write_text("<connections>\n" + "".join(
+        f'  <connection from="{f}" to="{t}" fromLane="0" toLane="0"{closed.get(t, "")}/>\n'
+        for f in ("in", "back", "spur_back") for t in ("out", "fast1", "slow", "spur")) + "</connections>\n")
+    out = d / "fork.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "-n", str(d / "n.nod.xml"), "-e", str(d / "n.edg.xml"),
+                    "-x", str(d / "n.con.xml"), "-o", str(out)], check=True, capture_output=True)
+    return load_network(out)

@@ -1,15 +1,50 @@
 """Traffic: SUMO (through libsumo) drives the target car, and optional background traffic.
 
-The target follows the paper's model (§5.1): at every junction it takes one of the allowed next
-edges uniformly at random, forever. SUMO has no such mode, so we choose the next edge ourselves with
-the trial's world generator as soon as the car enters an edge (SUMO then sees the turn coming and
-slows for it) and extend its route with ``vehicle.setRoute([current, next])``. Internal ``:junction``
-edges are skipped; while the car crosses a junction its *true edge* is the last normal edge.
+Target behaviours (``target.behaviour``)
+---------------------------------------
+``"random_turns"`` (the default) is the paper's model (§5.1): at every junction the target takes one
+of the allowed next edges uniformly at random, forever. SUMO has no such mode, so we choose the next
+edge ourselves with the trial's world generator as soon as the car enters an edge (SUMO then sees the
+turn coming and slows for it) and extend its route with ``vehicle.setRoute([current, next])``.
+Internal ``:junction`` edges are skipped; while the car crosses a junction its *true edge* is the last
+normal edge.
+
+``"trips"``: the target drives a chain of trips. Each destination edge ``d`` is drawn with the
+trial's world generator from
+
+    q(d | o) ∝ area_length[d] · [d ≠ o],
+
+uniform over road length inside the search area (:attr:`RoadNetwork.area_length`; the whole network
+without a search area), where ``o`` is the edge the trip starts on (the previous destination): one
+uniform number ``u`` per draw, ``d = searchsorted(cumsum(area_length), u · sum, "right")``, drawn again
+while ``d = o``. Uniform over length, not randomTrips' fringe weighting: it is the target's start
+prior already (the filters' prior), a filter can draw it with one ``searchsorted``, and the "fringe"
+of our nets is the import's cut through the city (the margin's border), not where trips begin or
+end. SUMO's router takes the car from ``o`` to ``d`` (:func:`simulation.findRoute` with the router
+type below, applied with ``vehicle.setRoute``); the car drives all of ``d`` and then follows the next
+trip, whose destination is drawn when the route ahead needs it (so the draws depend only on the world
+generator, not on how often the pose is read). A trip is done when the car leaves its destination
+edge (:attr:`Traffic.trips_done`). A destination the router cannot reach is skipped and counted
+(:attr:`Traffic.unreachable_destinations`) and another is drawn (a draw of ``o`` itself is drawn again,
+uncounted); after ``MAX_DRAWS`` draws in a row without a trip the car takes one uniformly random
+successor that SUMO drives onto (:attr:`Traffic.detours`) and draws from there, so a trip never hangs.
+
+Routing weights: SUMO's travel times on the free-flow speeds (edge length / speed limit, plus SUMO's
+junction costs) for a passenger car, the same for every trial of a network: the router vehicle type
+``ROUTER_TYPE`` is SUMO's default passenger type with speed factor 1 and no speed deviation. Not
+``vehicle.changeTarget``: that routes with the target's own capped maximum speed (with 8 m/s every
+street is equally fast, so it would drive shortest-distance routes), and the route tables of
+:mod:`cosim.world.routes` are per network, not per target speed. A router type with a speed
+deviation would draw its speed factor from SUMO's random stream on every ``findRoute`` and change the
+background traffic (measured: it does; with no deviation it does not). The weights do not follow the
+traffic (no ``device.rerouting``): traffic lights, background traffic (``traffic.background_vehicles``)
+and car following set the car's *speed* along its route, ``target.max_speed_mps`` caps it.
 
 libsumo runs one simulation per process and a second ``start()`` silently reloads the running one;
 :class:`Traffic` makes that explicit (a second live instance raises) and closes SUMO on exit. The
 first start of a process costs a few hundred milliseconds; :meth:`Traffic.reset` reloads SUMO with
-``simulation.load`` for the next trial, which is much cheaper (sweeps reuse it).
+``simulation.load`` for the next trial, which is much cheaper (sweeps reuse it). Route tables ask
+SUMO's router in a child process (:func:`router_routes`), so they never touch a running trial.
 
 Only this module imports libsumo.
 """
@@ -18,6 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import logging
 import math
 import os
@@ -40,6 +76,9 @@ TARGET_ID = "target"
 ROUTE_AHEAD = 2  # junction choices kept ahead of the car (at least)
 LOOKAHEAD_MARGIN_M = 5.0  # route kept beyond the farthest point the car can reach before the next pose read
 TARGET_TYPE = "target_t"
+ROUTER_TYPE = "router_t"  # SUMO's default passenger type, speed factor 1, no deviation: the routing weights
+TARGET_BEHAVIOURS = ("random_turns", "trips")
+MAX_DRAWS = 50  # destination draws in a row before a trip gives up and the car takes a random successor
 _VAR_ROAD, _VAR_POS, _VAR_ANGLE = tc.VAR_ROAD_ID, tc.VAR_POSITION, tc.VAR_ANGLE
 _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEPOSITION
 _VAR_ROUTE_INDEX = tc.VAR_ROUTE_INDEX
@@ -68,6 +107,78 @@ def sumo_version() -> str:
         return version("eclipse-sumo")
     except Exception:  # pragma: no cover - metadata missing
         return "unknown"
+
+
+def destination_weights(net: RoadNetwork) -> np.ndarray:
+    """float64[E]: the unnormalised weights of a trip's destination, ``area_length`` (see the module docstring).
+
+    Without two edges of positive length in the search area, every edge's length (a trip needs two).
+    """
+    w = net.area_length
+    return w if np.count_nonzero(w) >= 2 else net.length
+
+
+def draw_destination(cum: np.ndarray, rng: np.random.Generator) -> int:
+    """One draw of an edge with probability ∝ its weight, ``cum`` the cumulative weights: one uniform number."""
+    return min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(cum) - 1)
+
+
+def _add_router_type(ls) -> None:
+    """Define ``ROUTER_TYPE`` in the loaded simulation (types vanish on every load)."""
+    if ROUTER_TYPE not in ls.vehicletype.getIDList():
+        ls.vehicletype.copy("DEFAULT_VEHTYPE", ROUTER_TYPE)
+        ls.vehicletype.setSpeedFactor(ROUTER_TYPE, 1.0)
+        ls.vehicletype.setSpeedDeviation(ROUTER_TYPE, 0.0)
+
+
+def _find_route(ls, a: str, b: str) -> tuple[list[str], float] | None:
+    """SUMO's fastest route from edge ``a`` to edge ``b`` for ``ROUTER_TYPE``: (edge ids, travel time s), or
+    None when there is none (SUMO answers with an empty route; an unknown edge raises)."""
+    try:
+        stage = ls.simulation.findRoute(a, b, vType=ROUTER_TYPE)
+    except ls.TraCIException:
+        return None
+    if not stage.edges:
+        return None
+    return list(stage.edges), float(stage.travelTime)
+
+
+def router_routes(net_path: str | Path, pairs: list[tuple[str, str]],
+                  timeout_s: float = 900.0) -> list[tuple[list[str], float] | None]:
+    """SUMO's fastest routes for ``pairs`` of edge ids on the net file ``net_path``, computed in a child process.
+
+    Each answer is ``(edge ids from a to b, SUMO's travel time in seconds)`` or None (no route). The child
+    runs its own SUMO (libsumo allows one simulation per process, and a trial's may be running here) with
+    the routing weights of the ``trips`` target (``ROUTER_TYPE``; see the module docstring), so these are
+    the routes that target drives.
+    """
+    with tempfile.TemporaryDirectory(prefix="cosim-router-") as work:
+        job, out = Path(work) / "job.json", Path(work) / "routes.json"
+        job.write_text(json.dumps({"net": str(net_path), "pairs": [[a, b] for a, b in pairs]}), encoding="utf-8")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])  # the folder holding the cosim package
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        code = "from cosim.world.traffic import _router_child; _router_child()"
+        proc = subprocess.run([sys.executable, "-c", code, str(job), str(out)], capture_output=True, text=True,
+                              timeout=timeout_s, env=env, cwd=work)
+        if proc.returncode != 0 or not out.exists():
+            raise RuntimeError(f"SUMO's router (child process) failed for {net_path}: {proc.stderr.strip()[-600:]}")
+        answers = json.loads(out.read_text(encoding="utf-8"))
+    return [None if r is None else (r[0], float(r[1])) for r in answers]
+
+
+def _router_child() -> None:
+    """The child of :func:`router_routes`: ``argv[1]`` the job (net, pairs), ``argv[2]`` where the answers go."""
+    job = json.loads(Path(sys.argv[1]).read_text(encoding="utf-8"))
+    ls = _import_libsumo()
+    ls.start(["sumo", "-n", job["net"], "--no-step-log", "true", "--no-warnings", "true",
+              "--duration-log.disable", "true", "--begin", "0"])
+    try:
+        _add_router_type(ls)
+        answers = [_find_route(ls, a, b) for a, b in job["pairs"]]
+    finally:
+        ls.close()
+    Path(sys.argv[2]).write_text(json.dumps(answers), encoding="utf-8")
 
 
 @dataclass
@@ -116,6 +227,13 @@ class Traffic:
         self._since_upkeep = 0  # steps since the last route upkeep
         self._sumo_dt = float(dt)
         self.lookahead_s = 0.25  # longest stretch between pose reads that the route ahead must cover
+        self.behaviour = "random_turns"
+        self.trips_done = 0  # trips: destinations reached (the car left the destination edge)
+        self.unreachable_destinations = 0  # trips: destinations drawn that SUMO's router could not reach
+        self.detours = 0  # trips: random successors taken after MAX_DRAWS unreachable destinations in a row
+        self._dest_cum = np.zeros(0)
+        self._plan: list[tuple[int, int]] = []  # trips: (route index, edge) of the destinations not yet left
+        self._route_dirty = False  # trips: our route ahead is not SUMO's yet (after a reinsertion)
 
     # ------------------------------------------------------------ lifecycle
     def _args(self, seed: int, background: int, max_time_s: float) -> list[str]:
@@ -161,8 +279,16 @@ class Traffic:
             self._trips_dir = None
 
     def start(self, *, seed: int, rng: np.random.Generator, max_speed_mps: float,
-              background_vehicles: int = 0, max_time_s: float = 3600.0) -> TargetPose:
-        """Start (or, if this instance already runs, reload) SUMO and insert the target."""
+              background_vehicles: int = 0, max_time_s: float = 3600.0,
+              behaviour: str = "random_turns") -> TargetPose:
+        """Start (or, if this instance already runs, reload) SUMO and insert the target.
+
+        ``behaviour`` is ``"random_turns"`` or ``"trips"`` (see the module docstring); ``rng`` is the
+        trial's world generator, which draws the start, the turns or the destinations.
+        """
+        if behaviour not in TARGET_BEHAVIOURS:
+            raise ValueError(f"unknown target behaviour {behaviour!r} (known: {', '.join(TARGET_BEHAVIOURS)})")
+        self.behaviour = behaviour
         if Traffic._live is not None and Traffic._live is not self:
             raise RuntimeError("a SUMO simulation is already running in this process (libsumo allows one); "
                                "close it first or reuse it with Traffic.reset()")
@@ -204,6 +330,12 @@ class Traffic:
         self.turns = 0
         self.edge_sequence = []
         self._since_upkeep = 0
+        self.trips_done = self.unreachable_destinations = self.detours = 0
+        self._plan = []
+        self._route_dirty = False
+        if self.behaviour == "trips":
+            _add_router_type(ls)
+            self._dest_cum = np.cumsum(destination_weights(self.net))
         if TARGET_TYPE not in ls.vehicletype.getIDList():
             ls.vehicletype.copy("DEFAULT_VEHTYPE", TARGET_TYPE)
         ls.vehicletype.setMaxSpeed(TARGET_TYPE, self._max_speed)
@@ -249,6 +381,12 @@ class Traffic:
         self.reinsertions += 1
         e = self._last_edge if self._last_edge >= 0 else 0
         self._add_target(e, 0.5)
+        if self.behaviour == "trips":  # the same destinations, routed afresh from where the car is put back
+            pending, self._plan = [d for _, d in self._plan], []
+            for d in pending:
+                if not self._route_to(self._route, d):
+                    self.unreachable_destinations += 1
+            self._route_dirty = True
 
     def step(self) -> TargetPose:
         """Advance SUMO one ``dt`` and return the target's pose (reinserting a vanished target)."""
@@ -371,18 +509,91 @@ class Traffic:
             self.edge_sequence.extend(route[self._route_pos + 1:ri + 1])
         self._last_edge = e
         self._route_pos = ri
-        ahead = route[ri + 1:]
-        reach = self._max_speed * self.lookahead_s + LOOKAHEAD_MARGIN_M
-        length = self.net.length
-        if len(ahead) >= ROUTE_AHEAD and sum(float(length[x]) for x in ahead[:-1]) >= reach:
+        if self.behaviour == "trips":
+            self._upkeep_trips(ri)
             return
-        while len(ahead) < ROUTE_AHEAD or sum(float(length[x]) for x in ahead[:-1]) < reach:
+        ahead = route[ri + 1:]
+        if self._covers(ahead):
+            return
+        while not self._covers(ahead):
             succ = self.net.successors(ahead[-1] if ahead else e)
             ahead.append(int(succ[int(self._rng.integers(len(succ)))]))
             self.turns += 1
         # SUMO keeps the edges already driven in the route (its route index stays): so does our copy
         self._route = route[:ri + 1] + ahead
         self._libsumo.vehicle.setRoute(TARGET_ID, [self.net.edge_ids[x] for x in self._route[ri:]])
+
+    def _covers(self, ahead: list[int]) -> bool:
+        """Whether the route ahead of the car is long enough: ``ROUTE_AHEAD`` edges, and all but the last
+        longer together than the car can drive before the next pose read (``max_speed · lookahead_s``
+        plus a margin)."""
+        reach = self._max_speed * self.lookahead_s + LOOKAHEAD_MARGIN_M
+        length = self.net.length
+        return len(ahead) >= ROUTE_AHEAD and sum(float(length[x]) for x in ahead[:-1]) >= reach
+
+    # --------------------------------------------------------------- trips
+    def _upkeep_trips(self, ri: int) -> None:
+        """``trips``: count the destinations the car has left and keep whole trips planned ahead of it."""
+        plan = self._plan
+        while plan and plan[0][0] < ri:
+            plan.pop(0)
+            self.trips_done += 1
+        route = self._route
+        if self._covers(route[ri + 1:]) and not self._route_dirty:
+            return
+        while not self._covers(route[ri + 1:]):
+            self._plan_trip(route)
+        self._route_dirty = False
+        self._libsumo.vehicle.setRoute(TARGET_ID, [self.net.edge_ids[x] for x in route[ri:]])
+
+    def _plan_trip(self, route: list[int]) -> None:
+        """Append the next trip to ``route``: a destination drawn from q(d | o) (module docstring) from the
+        route's last edge ``o``, and SUMO's route there; unreachable ones are skipped and counted."""
+        origin = route[-1]
+        cum = self._dest_cum
+        for _ in range(MAX_DRAWS):
+            d = draw_destination(cum, self._rng)
+            if d != origin and self._route_to(route, d):
+                return
+            self.unreachable_destinations += d != origin
+        # nothing reachable from here: one random turn (among those SUMO drives), then draw again from there
+        ids = self.net.edge_ids
+        succ = [int(b) for b in self.net.successors(origin)
+                if (_find_route(self._libsumo, ids[origin], ids[b]) or ([],))[0] == [ids[origin], ids[b]]]
+        if not succ:
+            raise RuntimeError(f"the target on edge {ids[origin]} can drive onto none of its successors in SUMO")
+        route.append(succ[int(self._rng.integers(len(succ)))])
+        self.detours += 1
+
+    def _route_to(self, route: list[int], d: int) -> bool:
+        """Extend ``route`` with SUMO's route from its last edge to destination ``d`` (planned); False if none."""
+        if route[-1] == d:
+            self._plan.append((len(route) - 1, d))
+            return True
+        found = _find_route(self._libsumo, self.net.edge_ids[route[-1]], self.net.edge_ids[d])
+        leg = [self.net.index.get(eid, -1) for eid in found[0]] if found else []
+        if len(leg) < 2 or min(leg) < 0 or leg[0] != route[-1] or leg[-1] != d:
+            return False  # no route, or one through edges outside our network
+        route.extend(leg[1:])
+        self._plan.append((len(route) - 1, d))
+        return True
+
+    @property
+    def destination(self) -> int:
+        """``trips``: the edge index of the target's current destination (-1 under ``random_turns``)."""
+        return self._plan[0][1] if self._plan else -1
+
+    def target_route(self) -> np.ndarray:
+        """int32 edge indices of the target's route from the edge it is on (at the last upkeep) to its current
+        destination, both included (``trips``); under ``random_turns``, the turns drawn ahead of it."""
+        ri = max(self._route_pos, 0)
+        end = self._plan[0][0] + 1 if self._plan else len(self._route)
+        return np.asarray(self._route[ri:end], dtype=np.int32)
+
+    def trip_counters(self) -> dict[str, int | str]:
+        """What a trial's summary can report about the target's trips (all 0 under ``random_turns``)."""
+        return {"behaviour": self.behaviour, "trips_done": self.trips_done,
+                "unreachable_destinations": self.unreachable_destinations, "detours": self.detours}
 
     @property
     def time_s(self) -> float:
