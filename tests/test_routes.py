@@ -1,0 +1,100 @@
+"""Route tables from SUMO's router: the turn model, the next-hop table and their caches (real SUMO, real files)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from cosim.common.errors import UserError
+from cosim.world import routes
+from cosim.world.network import load_network
+from cosim.world.traffic import router_routes
+
+ROUTES = 1000
+
+
+@pytest.fixture(scope="module")
+def fork_turns(fork_net):
+    return routes.turn_model(fork_net, ROUTES)
+
+
+def test_turn_model_puts_the_fast_turn_first(fork_net, fork_turns):
+    """From ``in``, every trip east takes fast1 (the only fast way); slow gets the trips that end on it."""
+    tm, net = fork_turns, fork_net
+    assert tm.ptr is net.succ_ptr and tm.succ is net.succ
+    e = net.index["in"]
+    block = slice(net.succ_ptr[e], net.succ_ptr[e + 1])
+    p = dict(zip((net.edge_ids[b] for b in net.succ[block]), tm.prob[block]))
+    assert p["fast1"] > 0.6 and p["fast1"] > 5 * p["slow"]
+    assert p["spur"] > 0.0  # smoothing: no allowed turn has probability 0 (no route takes this one)
+    # every block is a distribution, and cum its running sum ending at exactly 1
+    src = np.repeat(np.arange(net.n_edges), np.diff(net.succ_ptr))
+    np.testing.assert_allclose(np.bincount(src, weights=tm.prob), 1.0)
+    assert np.all(tm.cum[net.succ_ptr[1:] - 1] == 1.0)
+    # trips to spur have no route (its connections are closed to cars): skipped and counted
+    assert tm.skipped_pairs > 0 and tm.routes + tm.skipped_pairs == ROUTES
+    # the second call reads the cache beside the net
+    path = routes.cache_path(net, "turn_model", f"r{ROUTES}")
+    assert path.exists()
+    again = routes.turn_model(net, ROUTES)
+    assert np.array_equal(again.prob, tm.prob) and again.skipped_pairs == tm.skipped_pairs
+
+
+def test_a_cache_from_another_network_or_version_is_a_user_error(fork_net, fork_turns, lab_net, tmp_path):
+    src = routes.cache_path(fork_net, "turn_model", f"r{ROUTES}")
+    foreign = routes.cache_path(lab_net, "turn_model", f"r{ROUTES}")
+    shutil.copy(src, foreign)
+    try:
+        with pytest.raises(UserError, match="another network") as err:
+            routes.turn_model(lab_net, ROUTES)
+        assert err.value.file == str(foreign)
+    finally:
+        foreign.unlink()
+    # the same net in another place, whose cache carries another version stamp
+    (tmp_path / "copy").mkdir()
+    copy = load_network(shutil.copy(fork_net.path, tmp_path / "copy" / "fork.net.xml"))
+    with np.load(src) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("meta")))
+    meta["stamp"]["version"] = routes.ROUTES_VERSION + 1
+    stale = routes.cache_path(copy, "turn_model", f"r{ROUTES}")
+    routes._save(stale, arrays, meta)
+    with pytest.raises(UserError, match="another version stamp") as err:
+        routes.turn_model(copy, ROUTES)
+    assert err.value.file == str(stale)
+
+
+def test_next_hop_table_marks_the_unreachable_destination(fork_net):
+    tbl = routes.destinations(fork_net)
+    net = fork_net
+    assert not tbl.sampled and len(tbl.dest) == net.n_edges  # no search area: every edge is a destination
+    assert tbl.dropped_arcs == 3  # in, back and spur_back -> spur: closed to cars
+    j = tbl.dest_index[net.index["spur"]]
+    col = tbl.next_edge[:, j]
+    assert col[net.index["spur"]] == routes.ARRIVED
+    assert np.all(np.delete(col, net.index["spur"]) == routes.NO_ROUTE)
+    assert routes.follow(tbl, net.index["in"], net.index["east"]) == [net.index[e] for e in
+                                                                      ("in", "fast1", "fast2", "east")]
+
+
+def test_next_hop_routes_are_sumo_routes(aguascalientes_downtown):
+    """Following the table gives SUMO's own route, on a real city, for a sample of pairs."""
+    net = load_network(aguascalientes_downtown.net_path)
+    tbl = routes.destinations(net)
+    assert not tbl.sampled and np.array_equal(tbl.dest, np.flatnonzero(net.in_area))
+    assert tbl.next_edge.dtype == np.int32 and tbl.next_edge.shape == (net.n_edges, len(tbl.dest))
+    assert tbl.check_pairs > 150 and tbl.check_identical == tbl.check_pairs  # the build's own check
+    assert tbl.dest_cum[-1] == 1.0 and np.all(np.diff(tbl.dest_cum) > 0)
+    # every entry is a successor of its edge, or the destination itself
+    hop = tbl.next_edge
+    assert np.all(hop[tbl.dest, np.arange(len(tbl.dest))] == routes.ARRIVED)
+    e, j = np.nonzero(hop >= 0)
+    allowed = {(a, int(b)) for a in range(net.n_edges) for b in net.successors(a)}
+    assert all((int(a), int(b)) in allowed for a, b in zip(e[::97], hop[e[::97], j[::97]]))
+    # an independent sample of pairs, asked of SUMO's router
+    rng = np.random.default_rng(5)
+    pairs = [(int(o), int(d)) for o, d in zip(rng.integers(net.n_edges, size=60), rng.choice(tbl.dest, 60))]
+    answers = router_routes(net.path, [(net.edge_ids[o], net.edge_ids[d]) for o, d in pairs])
+    for (o, d), ans in zip(pairs, answers):
+        assert [net.edge_ids[x] for x in routes.follow(tbl, o, d)] == ans[0]
