@@ -49,6 +49,10 @@ def test_default_run_from_any_folder(tmp_path):
     ("agents.colour=red", "agents.colour"),
     ("network.file=/nonexistent/x.net.xml", "network.file"),
     ("network.name=nowhere_city", "network.name"),
+    ("target.behaviour=wander", "target.behaviour"),
+    ("filter.motion=straight_on", "filter.motion"),
+    ("filter.turn_model_routes=0", "filter.turn_model_routes"),
+    ("filter.destinations_max=0", "filter.destinations_max"),
 ])
 def test_bad_values_exit_2_naming_the_key(override, key, capsys):
     code = main(["run", "--set", override, "--quiet"])

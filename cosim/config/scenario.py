@@ -28,6 +28,7 @@ from cosim.common.errors import UserError
 from cosim.config.toml import parse_override, read_toml
 from cosim.planning.eig import DEFAULT_BEAM, DEFAULT_HORIZON_S, DEFAULT_SAMPLES, DEFAULT_SCORE, SCORES
 from cosim.world.buildings import DEFAULT_HEIGHT_M
+from cosim.world.routes import DEFAULT_MAX_DESTINATIONS, DEFAULT_TURN_MODEL_ROUTES, MOTION_MODELS
 
 
 @dataclass
@@ -65,6 +66,9 @@ class FilterConfig:
     resample_threshold: float = 0.5  # resample when N_eff < threshold * N
     refresh_prob: float = 0.002  # per particle per frame: re-appear uniformly anywhere on the network
     speed_noise_mps: float = 1.0  # std of the speed random walk per sqrt(second)
+    motion: str = "random_turns"  # "random_turns" (the paper's) | "turn_model" | "destinations" (cosim.world.routes)
+    turn_model_routes: int = DEFAULT_TURN_MODEL_ROUTES  # turn_model: SUMO routes it is estimated from
+    destinations_max: int = DEFAULT_MAX_DESTINATIONS  # destinations: most destination edges (a sample beyond)
 
 
 @dataclass
@@ -102,6 +106,7 @@ class PlannerConfig:
 @dataclass
 class TargetConfig:
     max_speed_mps: float = 8.0
+    behaviour: str = "random_turns"  # "random_turns" (the paper's) | "trips" (SUMO-routed; cosim.world.traffic)
 
 
 @dataclass
@@ -329,6 +334,16 @@ def validate(sc: Scenario) -> None:
         bad("filter.refresh_prob", f"must be in [0, 1), got {f.refresh_prob:g}")
     if f.speed_noise_mps < 0:
         bad("filter.speed_noise_mps", f"must be >= 0, got {f.speed_noise_mps:g}")
+    if f.motion not in MOTION_MODELS:
+        bad("filter.motion", f"must be one of {', '.join(MOTION_MODELS)}; got {f.motion!r}")
+    if f.turn_model_routes < 1:
+        bad("filter.turn_model_routes", f"must be at least 1, got {f.turn_model_routes}")
+    if f.destinations_max < 1:
+        bad("filter.destinations_max", f"must be at least 1, got {f.destinations_max}")
+    from cosim.world.traffic import TARGET_BEHAVIOURS  # here: traci is not worth importing with the module
+
+    if sc.target.behaviour not in TARGET_BEHAVIOURS:
+        bad("target.behaviour", f"must be one of {', '.join(TARGET_BEHAVIOURS)}; got {sc.target.behaviour!r}")
     if (m.radius_m is None) == (m.radius_frac is None):
         bad("comms.radius_m", "set exactly one of comms.radius_m and comms.radius_frac")
     if m.radius_m is not None and m.radius_m < 0:
