@@ -469,6 +469,8 @@ class Traffic:
                     (not on_junction and self.net.edge_ids[route[ri]] != road):
                 raise RuntimeError(f"target on {road} is not on its route in SUMO, or off the road network")
             self._route_pos = min(self._route_pos, ri - 1)
+            # trips: the destinations on SUMO's route stay planned (the next upkeep plans on from its end)
+            self._plan = [(i, d) for i, d in self._plan if i < len(route) and route[i] == d]
         e = route[ri]  # the normal edge the car is on, or the last one it was on (on a junction)
         if upkeep:
             self._upkeep(e, ri)
@@ -523,13 +525,21 @@ class Traffic:
         self._route = route[:ri + 1] + ahead
         self._libsumo.vehicle.setRoute(TARGET_ID, [self.net.edge_ids[x] for x in self._route[ri:]])
 
-    def _covers(self, ahead: list[int]) -> bool:
-        """Whether the route ahead of the car is long enough: ``ROUTE_AHEAD`` edges, and all but the last
-        longer together than the car can drive before the next pose read (``max_speed · lookahead_s``
-        plus a margin)."""
+    def _covers(self, route: list[int], start: int = 0) -> bool:
+        """Whether the route ahead of the car, ``route[start:]``, is long enough: ``ROUTE_AHEAD`` edges, and
+        all but the last longer together than the car can drive before the next pose read
+        (``max_speed · lookahead_s`` plus a margin). Stops adding lengths once they reach that far (a
+        ``trips`` route runs a whole trip ahead)."""
+        if len(route) - start < ROUTE_AHEAD:
+            return False
         reach = self._max_speed * self.lookahead_s + LOOKAHEAD_MARGIN_M
         length = self.net.length
-        return len(ahead) >= ROUTE_AHEAD and sum(float(length[x]) for x in ahead[:-1]) >= reach
+        total = 0.0
+        for i in range(start, len(route) - 1):
+            total += float(length[route[i]])
+            if total >= reach:
+                return True
+        return False
 
     # --------------------------------------------------------------- trips
     def _upkeep_trips(self, ri: int) -> None:
@@ -539,9 +549,9 @@ class Traffic:
             plan.pop(0)
             self.trips_done += 1
         route = self._route
-        if self._covers(route[ri + 1:]) and not self._route_dirty:
+        if self._covers(route, ri + 1) and not self._route_dirty:
             return
-        while not self._covers(route[ri + 1:]):
+        while not self._covers(route, ri + 1):
             self._plan_trip(route)
         self._route_dirty = False
         self._libsumo.vehicle.setRoute(TARGET_ID, [self.net.edge_ids[x] for x in route[ri:]])
