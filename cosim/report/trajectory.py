@@ -60,7 +60,7 @@ class TrajectoryTrace(Observer):
     def on_start(self, sim) -> None:
         st = sim.state
         self.net_path = str(sim.net.path)
-        b = sim.buildings  # loaded only for camera occlusion or the obstacle radio
+        b = sim.state.buildings  # loaded only for camera occlusion or the obstacle radio
         self.buildings_path = str(b.path) if b is not None and b.path is not None else ""
         self.t.append(st.t)
         self.target.append((st.target.x, st.target.y))
