@@ -9,28 +9,22 @@ import numpy as np
 import pytest
 
 from cosim.agents.camera import footprint_half_sizes, in_footprint
-from cosim.config.scenario import Scenario
+from cosim.config.scenario import Scenario, load_scenario
+from cosim.engine import planner_args
 from cosim.planning import ParticleView, PlanView, TeamPlan, binary_mi, make_planner
 
 from test_planner import make_net
 
 
 def scenario(**planner) -> Scenario:
-    sc = Scenario()
-    sc.agents.speed_mps = 10.0
-    sc.agents.altitude_m = 20.0
-    sc.camera.alpha, sc.camera.beta = 0.01, 0.05
-    sc.target.max_speed_mps = 4.0
-    sc.filter.speed_noise_mps = 1.0
-    for k, v in planner.items():
-        setattr(sc.planner, k, v)
-    sc.planner.kind = "eig"
-    return sc
+    over = ["agents.speed_mps=10.0", "agents.altitude_m=20.0", "camera.alpha=0.01", "camera.beta=0.05",
+            "target.max_speed_mps=4.0", "filter.speed_noise_mps=1.0", "agents.count=2", "planner.kind=eig"]
+    return load_scenario(None, over + [f"planner.{k}={str(v).lower() if isinstance(v, bool) else v}"
+                                       for k, v in planner.items()])
 
 
 def planner_for(net, sc, seed=3, uav=0):
-    return make_planner("eig", net, alpha=sc.camera.alpha, beta=sc.camera.beta, rng=np.random.default_rng(seed),
-                        horizon_edges=sc.planner.horizon_edges, uav=uav, n_uavs=2, scenario=sc)
+    return make_planner("eig", net, rng=np.random.default_rng(seed), uav=uav, **planner_args(sc, 0.0))
 
 
 def view_for(net, node, particles, t=0.0, plans=None, uav=0, next_frame_s=0.1):
@@ -121,7 +115,7 @@ def test_candidates_are_every_path_within_the_bounds():
                 want.add((int(e1), int(e2)))
     assert got == want  # 3 out-edges at 4, each leading on to 2 or 3 junctions: two-edge simple paths
     # a 40 m edge at 10 m/s is 4 s: a 5 s horizon ends every path with its second edge, a 3 s one with its first
-    sc.planner.horizon_s = 3.0
+    sc = scenario(horizon_edges=2, horizon_s=3.0, samples=8)
     pl = planner_for(net, sc)
     la = pl.lookahead(view_for(net, 4, random_particles(net, 50, np.random.default_rng(1))))
     _, lens, _, _ = pl.candidates(4, la, np.zeros(net.n_edges, dtype=bool))
@@ -207,7 +201,7 @@ def test_coordination_in_a_trial_sends_plans_only_when_on():
         over = base + [f"planner.coordinate={str(coord).lower()}", f"comms.radius_frac={radius}"]
         with cosim.Simulation(cosim.load_scenario(None, over), seed=4) as sim:
             s = sim.run()
-            runs[coord, radius] = (s, [dict(d) for d in sim.plan_inbox], sim.tick * sim.dt)
+            runs[coord, radius] = (s, [dict(d) for d in sim.inboxes.inbox], sim.tick * sim.dt)
     (off, inbox_off, _), (on, inbox_on, t_end) = runs[False, "1.0"], runs[True, "1.0"]
     inbox_alone = runs[True, "0.0"][1]
     assert all(not d for d in inbox_off) and all(not d for d in inbox_alone)  # no radio: every UAV plans alone

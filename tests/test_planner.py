@@ -315,7 +315,7 @@ def test_default_collision_cost_dominates_information_cost():
     """With the default c (scenario and make_planner), a 5-edge path with one flagged edge and perfect
     information (every mass at C_opt) loses to a κ-free path with the worst (every mass 0: I_e = C_opt,
     the largest I_e of a zero edge); a c below 5 C_opt would not keep the UAVs apart."""
-    from cosim.config.scenario import PlannerConfig
+    from cosim.planning.mi import MIPlanner
 
     C = c_opt(0.01, 0.05)
     # two 5-edge chains from junction 0 back to it: A = edges 0-4, B = edges 5-9
@@ -325,7 +325,7 @@ def test_default_collision_cost_dominates_information_cost():
     kappa = np.zeros(net.n_edges, dtype=bool)
     kappa[2] = True
     default = make_planner("mi", net, alpha=0.01, beta=0.05, rng=np.random.default_rng(0), horizon_edges=5)
-    assert default.collision_cost == PlannerConfig().collision_cost
+    assert default.collision_cost == MIPlanner.Settings().collision_cost == 10.0
     assert default.path(0, pmf, kappa).tolist() == [5, 6, 7, 8, 9]
     weak = make_planner("mi", net, alpha=0.01, beta=0.05, rng=np.random.default_rng(0), horizon_edges=5,
                         collision_cost=0.9 * 5 * C)
@@ -464,7 +464,7 @@ def test_make_planner_rejects_unknown_values(grid):
     rng = np.random.default_rng(0)
     with pytest.raises(UserError, match="greedy"):
         make_planner("greedy", grid, alpha=0.01, beta=0.05, rng=rng)
-    with pytest.raises(ValueError, match="corridor"):
+    with pytest.raises(UserError, match="planner.edge_target.*corridor"):
         make_planner("mi", grid, alpha=0.01, beta=0.05, edge_target="corridor", rng=rng)
     with pytest.raises(ValueError):
         make_planner("mi", grid, alpha=0.6, beta=0.5, rng=rng)

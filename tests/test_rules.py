@@ -100,10 +100,11 @@ def test_measurements_relay_frames_across_a_chain_up_to_the_hop_limit(lab_net):
     U, period = 3, 0.25
     chain = np.array([[False, True, False], [True, False, True], [False, True, False]])
     for hops, reaches in ((1, True), (0, False)):
-        sc = cosim.load_scenario(None, [f"comms.relay_hops={hops}"])
+        sc = cosim.load_scenario(None, ["comms.fusion=measurements", f"comms.relay_hops={hops}"])
+        assert sc.comms.settings.relay_hops == hops
         bank = _bank(lab_net, U)
         rule = Measurements(sc)
-        rule.setup(FusionContext(lab_net, U, np.random.default_rng(1), bank, period))
+        rule.setup(FusionContext(lab_net, U, np.random.default_rng(1), bank, period, settings=sc.comms.settings))
         pmf = bank.histogram()
         z = np.array([1, 0, 0], dtype=np.int8)
         lk = likelihood_factors(z, 0.02, 0.2)

@@ -73,7 +73,8 @@ class FusionContext:
     rng: np.random.Generator  #: the rule's own random stream (from the agent seed)
     bank: ParticleBank  #: every UAV's filter (rows by UAV id)
     frame_period_s: float  #: time between camera frames
-    scenario: Any = None
+    scenario: Any = None  #: the whole (validated) Scenario; a rule should not need it
+    settings: Any = None  #: the rule's own settings (an instance of its ``Settings``), or None
 
 
 #: payload of one camera frame in a message: sender id and frame index (int32 each), time (float64),
@@ -89,6 +90,8 @@ class FusionRule:
     comms ticks.
     """
 
+    #: the rule's own ``[comms]`` keys, a dataclass validated at load (:mod:`cosim.common.settings`), or None
+    Settings: type | None = None
     #: the rule reads ``Messages.frames`` (the engine then keeps the team's frames of each comms period)
     uses_frames: bool = False
     #: False: :meth:`fuse` is called at every comms tick, also when the radio delivered nothing
@@ -207,11 +210,21 @@ def geometric_pool(own: np.ndarray, received: np.ndarray, delivered: np.ndarray,
 class Geometric(FusionRule):
     """The log-linear pool of the receiver's and the received pmfs (equal weights), then eq. 28."""
 
+    @dataclass(frozen=True)
+    class Settings:
+        """``[comms]`` keys of the geometric pool."""
+
+        geometric_floor: float = 1e-3  #: each pmf mixed with this much of the uniform-by-length prior
+
+        def problems(self):
+            if not 0.0 < self.geometric_floor < 1.0:
+                yield "geometric_floor", f"must be in (0, 1), got {self.geometric_floor:g}"
+
     def setup(self, ctx: FusionContext) -> None:
         super().setup(ctx)
         length = np.asarray(ctx.net.length, dtype=np.float64)
         self.prior = length / length.sum()
-        self.floor = float(getattr(getattr(self.scenario, "comms", None), "geometric_floor", 1e-3))
+        self.floor = float((ctx.settings or self.Settings()).geometric_floor)
 
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
         fused = geometric_pool(pmf, msgs.pmf, msgs.delivered, self.floor, self.prior)
@@ -290,11 +303,24 @@ class Measurements(FusionRule):
 
     uses_frames = True
 
+    @dataclass(frozen=True)
+    class Settings:
+        """``[comms]`` keys of the frame exchange."""
+
+        relay_hops: int = 2  #: how many times a camera frame is relayed onwards
+        frame_max_age_s: float = 2.0  #: older frames received are dropped, not applied
+
+        def problems(self):
+            if self.relay_hops < 0:
+                yield "relay_hops", f"must be >= 0, got {self.relay_hops}"
+            if self.frame_max_age_s < 0:
+                yield "frame_max_age_s", f"must be >= 0, got {self.frame_max_age_s:g}"
+
     def setup(self, ctx: FusionContext) -> None:
         super().setup(ctx)
-        c = getattr(self.scenario, "comms", None)
-        self.hops = int(getattr(c, "relay_hops", 2))
-        self.max_age = float(getattr(c, "frame_max_age_s", 2.0))
+        st = ctx.settings or self.Settings()
+        self.hops = int(st.relay_hops)
+        self.max_age = float(st.frame_max_age_s)
         U = ctx.n_uavs
         self.known: list[dict] = [dict() for _ in range(U)]  # per UAV: (uav, index) -> (frame, hops so far)
         self.outbox: list[list] = [[] for _ in range(U)]  # per UAV: keys to send at the next comms tick

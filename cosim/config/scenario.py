@@ -14,10 +14,9 @@ naming the file and the key.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,8 +24,8 @@ from typing import Any
 from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
 from cosim.agents.radio import OBSTACLE_DEFAULTS
 from cosim.common.errors import UserError
+from cosim.common.settings import check_type, make_settings, setting_names, settings_class, settings_dict
 from cosim.config.toml import parse_override, read_toml
-from cosim.planning.eig import DEFAULT_BEAM, DEFAULT_HORIZON_S, DEFAULT_SAMPLES, DEFAULT_SCORE, SCORES
 from cosim.world.buildings import DEFAULT_HEIGHT_M
 from cosim.world.routes import DEFAULT_MAX_DESTINATIONS, DEFAULT_TURN_MODEL_ROUTES, MOTION_MODELS
 
@@ -78,9 +77,6 @@ class CommsConfig:
     rate_hz: float = 4.0
     loss_prob: float = 0.0
     fusion: str = "hellinger"  # a registered fusion rule (cosim.belief.rules.FUSION_RULES) or "module:attr"
-    relay_hops: int = 2  # fusion "measurements": how many times a camera frame is relayed onwards
-    frame_max_age_s: float = 2.0  # fusion "measurements": older frames received are dropped, not applied
-    geometric_floor: float = 1e-3  # fusion "geometric": each pmf mixed with this much of the uniform prior
     model: str = "disk"  # "disk": every pair within the radius; "obstacle": path loss + buildings (needs buildings)
     tx_power_dbm: float = OBSTACLE_DEFAULTS["tx_power_dbm"]  # obstacle model (defaults: Veins' example)
     ref_loss_db: float = OBSTACLE_DEFAULTS["ref_loss_db"]  # free-space loss at 1 m (5.89 GHz)
@@ -88,19 +84,21 @@ class CommsConfig:
     wall_loss_db: float = OBSTACLE_DEFAULTS["wall_loss_db"]  # per wall crossed below a roof (Sommer et al. 2011)
     metre_loss_db: float = OBSTACLE_DEFAULTS["metre_loss_db"]  # per metre below a roof (Sommer et al. 2011)
     rx_threshold_dbm: float = OBSTACLE_DEFAULTS["rx_threshold_dbm"]  # the least received power that decodes
+    #: the fusion rule's own settings (its ``Settings``: e.g. measurements' relay_hops), set at load; not a key
+    settings: Any = field(default=None, metadata={"key": False})
+    #: every component key given in [comms], the chosen rule's and others' (kept for to_dict); not a key
+    options: dict = field(default_factory=dict, metadata={"key": False})
 
 
 @dataclass
 class PlannerConfig:
     kind: str = "mi"  # a registered planner (cosim.planning.PLANNERS: mi, eig, random, random_goal) or "module:attr"
     horizon_edges: int = 3
-    edge_target: str = "edge"  # "edge": |w - C_opt| (eq. 37) | "path": |w - C_opt / P|
-    collision_cost: float = 10.0
-    horizon_s: float = DEFAULT_HORIZON_S  # eig: seconds of flight a path looks ahead (with horizon_edges: first wins)
-    samples: int = DEFAULT_SAMPLES  # eig: look-ahead particles drawn from the UAV's filter
-    beam: int = DEFAULT_BEAM  # eig: partial paths kept per level (exhaustive below)
-    score: str = DEFAULT_SCORE  # eig: "eig" (expected information of the frames) | "detect" (first-detection prob.)
     coordinate: bool = False  # UAVs send their plans with their messages; eig counts team mates' planned looks
+    #: the planner's own settings (its ``Settings``: e.g. eig's horizon_s), set at load; not a key
+    settings: Any = field(default=None, metadata={"key": False})
+    #: every component key given in [planner], the chosen planner's and others' (kept for to_dict); not a key
+    options: dict = field(default_factory=dict, metadata={"key": False})
 
 
 @dataclass
@@ -166,9 +164,15 @@ class Scenario:
         return float(self.comms.radius_m or 0.0)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d.pop("source")
-        d.pop("base_dir")
+        """Every key with its value (the summary's ``config``): the sections' keys, and in ``planner`` and
+        ``comms`` the chosen component's settings with any other component keys the scenario gave."""
+        d: dict[str, Any] = {"name": self.name, "description": self.description}
+        for sec in _SECTIONS:
+            obj = getattr(self, sec)
+            d[sec] = {k: copy.deepcopy(getattr(obj, k)) for k in _keys(sec)}
+            if sec in _COMPONENT_SECTIONS:
+                d[sec].update(copy.deepcopy(obj.options))
+                d[sec].update(settings_dict(obj.settings))
         return d
 
 
@@ -184,33 +188,37 @@ def _section_class(name: str):
             "sim": SimConfig, "viz": VizConfig}[name]
 
 
-def _check_type(value: Any, tp: Any, key: str, file: str | None) -> Any:
-    """Coerce/check ``value`` against a dataclass field annotation (given as a string)."""
-    tp = {"int": int, "float": float, "bool": bool, "str": str, "list": list,
-          "float | None": float | None, "str | None": str | None, "list | None": list | None}.get(tp, tp)
-    allowed = typing.get_args(tp) if isinstance(tp, types.UnionType) else (tp,)
-    if value is None:
-        if type(None) in allowed:
-            return None
-        raise UserError("must be set (null is not allowed)", file=file, key=key)
-    for t in allowed:
-        if t is type(None):
-            continue
-        if t is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-            v = float(value)
-            if not math.isfinite(v):
-                raise UserError(f"must be a finite number, got {value!r}", file=file, key=key)
-            return v
-        if t is int and isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if t is bool and isinstance(value, bool):
-            return value
-        if t is str and isinstance(value, str):
-            return value
-        if t is list and isinstance(value, list):
-            return value
-    names = " or ".join("null" if t is type(None) else t.__name__ for t in allowed)
-    raise UserError(f"must be {names}, got {type(value).__name__} {value!r}", file=file, key=key)
+def _keys(section: str) -> list[str]:
+    """The keys of a section's own dataclass (not its components' settings)."""
+    return [f.name for f in dataclasses.fields(_section_class(section)) if f.metadata.get("key", True)]
+
+
+def _field_types(section: str) -> dict[str, Any]:
+    return {f.name: f.type for f in dataclasses.fields(_section_class(section)) if f.metadata.get("key", True)}
+
+
+#: the sections whose component (``planner.kind``, ``comms.fusion``) owns keys of them, and its registry
+_COMPONENT_SECTIONS = {"planner": "kind", "comms": "fusion"}
+
+
+def _registry(section: str):
+    if section == "planner":
+        from cosim.planning import PLANNERS
+
+        return PLANNERS
+    from cosim.belief.rules import FUSION_RULES
+
+    return FUSION_RULES
+
+
+def _component_keys(section: str, chosen: Any) -> dict[str, Any]:
+    """key -> the component whose ``Settings`` declares it: the chosen component first, then every registered one."""
+    out: dict[str, Any] = {}
+    reg = _registry(section)
+    for comp in [chosen] + [reg.resolve(n) for n in reg.names()]:
+        for k in setting_names(comp):
+            out.setdefault(k, comp)
+    return out
 
 
 def _split_key(key: str, file: str | None) -> tuple[str, str | None]:
@@ -224,23 +232,34 @@ def _split_key(key: str, file: str | None) -> tuple[str, str | None]:
 
 def build_scenario(data: dict[str, Any], overrides: list[tuple[str, Any]] = (), *,
                    source: str | None = None, base_dir: str | None = None) -> Scenario:
-    """Validate a scenario mapping (as read from TOML) plus ``overrides`` into a :class:`Scenario`."""
+    """Validate a scenario mapping (as read from TOML) plus ``overrides`` into a :class:`Scenario`.
+
+    The planner and the fusion rule are resolved here, once (an alias becomes its registered name), and
+    their own keys (their ``Settings``, :mod:`cosim.common.settings`) are checked and built into
+    ``planner.settings`` / ``comms.settings``; a key that neither the section nor any registered component of
+    it declares is unknown. Every problem is a :class:`UserError` naming the file (for a file's key) and the key.
+    """
     file = source
     merged: dict[str, dict[str, Any]] = {}
+    origin: dict[tuple[str, str], str | None] = {}  # (section, key) -> the file that gave it (None: --set)
     top: dict[str, Any] = {}
+
+    def check_static(sec: str, kk: str, where: str | None) -> None:
+        if sec not in _COMPONENT_SECTIONS and kk not in _keys(sec):
+            raise UserError(f"unknown key (known in [{sec}]: {', '.join(sorted(_keys(sec)))})", file=where,
+                            key=f"{sec}.{kk}")
+
     for k, v in data.items():
         if k in ("name", "description"):
-            top[k] = _check_type(v, "str", k, file)
+            top[k] = check_type(v, "str", k, file)
             continue
         if k not in _SECTIONS:
             raise UserError(f"unknown section (sections: {', '.join(_SECTIONS)})", file=file, key=k)
         if not isinstance(v, dict):
             raise UserError("must be a table", file=file, key=k)
-        names = {f.name for f in dataclasses.fields(_section_class(k))}
         for kk in v:
-            if kk not in names:
-                raise UserError(f"unknown key (known in [{k}]: {', '.join(sorted(names))})", file=file,
-                                key=f"{k}.{kk}")
+            check_static(k, kk, file)
+            origin[(k, kk)] = file
         merged[k] = dict(v)
     for (sec, key), (osec, okey) in _PAIRS.items():
         if key < okey and key in merged.get(sec, {}) and okey in merged.get(osec, {}):
@@ -253,26 +272,56 @@ def build_scenario(data: dict[str, Any], overrides: list[tuple[str, Any]] = (), 
     for key, value in overrides:
         sec, kk = _split_key(key, None)
         if kk is None:
-            top[sec] = _check_type(value, "str", sec, None)
+            top[sec] = check_type(value, "str", sec, None)
             continue
-        names = {f.name for f in dataclasses.fields(_section_class(sec))}
-        if kk not in names:
-            raise UserError(f"unknown key (known in [{sec}]: {', '.join(sorted(names))})", key=key)
+        check_static(sec, kk, None)
         merged.setdefault(sec, {})[kk] = value
+        origin[(sec, kk)] = None
         pair = _PAIRS.get((sec, kk))
         if pair is not None and value is not None:
             merged.setdefault(pair[0], {})[pair[1]] = None
     sections = {}
     for sec in _SECTIONS:
-        cls = _section_class(sec)
-        kwargs = {}
-        for f in dataclasses.fields(cls):
-            if f.name in merged.get(sec, {}):
-                kwargs[f.name] = _check_type(merged[sec][f.name], f.type, f"{sec}.{f.name}", file)
+        cls, types_ = _section_class(sec), _field_types(sec)
+        given = merged.get(sec, {})
+        kwargs = {k: check_type(v, types_[k], f"{sec}.{k}", origin.get((sec, k), file))
+                  for k, v in given.items() if k in types_}
+        if sec in _COMPONENT_SECTIONS:
+            kwargs.update(_component(sec, kwargs, given, origin, file, base_dir))
         sections[sec] = cls(**kwargs)
     sc = Scenario(**top, **sections, source=source, base_dir=base_dir)
     validate(sc)
     return sc
+
+
+def _component(sec: str, kwargs: dict, given: dict, origin: dict, file: str | None,
+               base_dir: str | None) -> dict[str, Any]:
+    """A component section's component (resolved, its canonical name), its settings and the other component
+    keys given (as ``kwargs`` for the section's dataclass)."""
+    kind_key = _COMPONENT_SECTIONS[sec]
+    reg = _registry(sec)
+    spec = kwargs.get(kind_key, getattr(_section_class(sec)(), kind_key))
+    comp = reg.resolve(spec, base_dir=base_dir, file=file)
+    declared = _component_keys(sec, comp)
+    options = {}
+    for k, v in given.items():
+        if k in kwargs:
+            continue
+        where = origin.get((sec, k), file)
+        if k not in declared:
+            known = sorted(set(_keys(sec)) | set(declared))
+            raise UserError(f"unknown key (known in [{sec}]: {', '.join(known)})", file=where, key=f"{sec}.{k}")
+        st = settings_class(declared[k])
+        options[k] = check_type(v, {f.name: f.type for f in dataclasses.fields(st)}[k], f"{sec}.{k}", where)
+    settings = None
+    for c in {id(c): c for c in [comp, *(declared[k] for k in options)]}.values():  # each declaring component
+        try:  # checks its keys; the chosen one's become the settings
+            st = make_settings(c, {k: v for k, v in options.items() if declared[k] is c}, section=sec, file=file)
+        except UserError as exc:  # named with the file only when the key came from it
+            k = (exc.key or "").partition(".")[2]
+            raise UserError(exc.message, file=origin.get((sec, k), file), key=exc.key) from None
+        settings = st if c is comp else settings
+    return {kind_key: reg.canonical(spec), "options": options, "settings": settings}
 
 
 def validate(sc: Scenario) -> None:
@@ -352,12 +401,6 @@ def validate(sc: Scenario) -> None:
         bad("comms.radius_frac", f"must be >= 0, got {m.radius_frac:g}")
     if not 0.0 <= m.loss_prob <= 1.0:
         bad("comms.loss_prob", f"must be in [0, 1], got {m.loss_prob:g}")
-    if m.relay_hops < 0:
-        bad("comms.relay_hops", f"must be >= 0, got {m.relay_hops}")
-    if m.frame_max_age_s < 0:
-        bad("comms.frame_max_age_s", f"must be >= 0, got {m.frame_max_age_s:g}")
-    if not 0.0 < m.geometric_floor < 1.0:
-        bad("comms.geometric_floor", f"must be in (0, 1), got {m.geometric_floor:g}")
     if m.model not in ("disk", "obstacle"):
         bad("comms.model", f"must be 'disk' or 'obstacle', got {m.model!r}")
     if not (sc.network.building_height_m > 0 and math.isfinite(sc.network.building_height_m)):
@@ -367,21 +410,8 @@ def validate(sc: Scenario) -> None:
     for key, v in (("comms.wall_loss_db", m.wall_loss_db), ("comms.metre_loss_db", m.metre_loss_db)):
         if v < 0:
             bad(key, f"must be >= 0 dB, got {v:g}")
-    resolve_components(sc)
     if p.horizon_edges < 1:
         bad("planner.horizon_edges", f"must be at least 1, got {p.horizon_edges}")
-    if p.edge_target not in ("edge", "path"):
-        bad("planner.edge_target", f"must be 'edge' (eq. 37) or 'path' (C_opt / P); got {p.edge_target!r}")
-    if p.collision_cost < 0:
-        bad("planner.collision_cost", f"must be >= 0, got {p.collision_cost:g}")
-    if not (p.horizon_s > 0 and math.isfinite(p.horizon_s)):
-        bad("planner.horizon_s", f"must be a positive number of seconds, got {p.horizon_s!r}")
-    if p.samples < 1:
-        bad("planner.samples", f"must be at least 1, got {p.samples}")
-    if p.beam < 1:
-        bad("planner.beam", f"must be at least 1, got {p.beam}")
-    if p.score not in SCORES:
-        bad("planner.score", f"must be one of {', '.join(SCORES)}; got {p.score!r}")
     if sc.traffic.background_vehicles < 0:
         bad("traffic.background_vehicles", f"must be >= 0, got {sc.traffic.background_vehicles}")
     if sc.viz.particle_subsample < 1:
@@ -396,15 +426,13 @@ def validate(sc: Scenario) -> None:
 
 def resolve_components(sc: Scenario) -> tuple[Any, Any]:
     """The planner and fusion-rule implementations ``planner.kind`` and ``comms.fusion`` name (registered
-    names, aliases or ``"module:attr"`` importable from the scenario's folder or ``sys.path``); an alias
-    is replaced by its registered name. Raises :class:`UserError` naming the key and the known names."""
+    names or ``"module:attr"`` importable from the scenario's folder or ``sys.path``). Raises
+    :class:`UserError` naming the key and the known names; changes nothing."""
     from cosim.belief.rules import FUSION_RULES
     from cosim.planning import PLANNERS
 
     planner = PLANNERS.resolve(sc.planner.kind, base_dir=sc.base_dir, file=sc.source)
     rule = FUSION_RULES.resolve(sc.comms.fusion, base_dir=sc.base_dir, file=sc.source)
-    sc.planner.kind = PLANNERS.canonical(sc.planner.kind)
-    sc.comms.fusion = FUSION_RULES.canonical(sc.comms.fusion)
     return planner, rule
 
 

@@ -6,7 +6,7 @@ and loaded networks across trials), ``tools/bench.py`` (stage timings through an
 """
 
 from cosim.common.errors import ComponentError
-from cosim.engine.build import TrialParts, build, check_start_positions, compile_kernels
+from cosim.engine.build import TrialParts, build, check_start_positions, compile_kernels, planner_args
 from cosim.engine.observers import STAGES, Observer, Progress, StageTimes
 from cosim.engine.record import TrialRecord
 from cosim.engine.runner import Interruptible, LiveSimulationError, Runner, TrialRunner
@@ -18,4 +18,4 @@ from cosim.engine.summary import format_result, versions
 __all__ = ["Simulation", "Runner", "TrialRunner", "TrialParts", "TrialRecord", "State", "Event", "Particles", "Observer",
            "Progress", "StageTimes", "STAGES", "STATUSES", "CHECK_TICKS", "ComponentError", "Interruptible",
            "LiveSimulationError", "Streams", "make_streams", "build", "check_start_positions", "compile_kernels",
-           "format_result", "versions", "readonly", "plan_view"]
+           "format_result", "versions", "readonly", "plan_view", "planner_args"]

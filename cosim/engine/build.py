@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.agents.camera import Cameras
+from cosim.agents.camera import Cameras, footprint_half_sizes
 from cosim.agents.occlusion import Occlusion
 from cosim.agents.radio import Radio
 from cosim.agents.uav import UAVTeam
@@ -76,6 +76,18 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None
     fusion.compile_kernels()
 
 
+def planner_args(sc: Scenario, comm_radius_m: float) -> dict:
+    """What :func:`cosim.planning.make_planner` takes from a scenario besides the kind, the network, the UAV and
+    its stream: the camera, the team, the planner's settings, the target's and the filters' speeds."""
+    a, p = sc.agents, sc.planner
+    along, across = footprint_half_sizes(a.altitude_m, tuple(sc.camera.fov_deg))
+    return dict(alpha=sc.camera.alpha, beta=sc.camera.beta, horizon_edges=p.horizon_edges, settings=p.settings,
+                n_uavs=a.count, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius_m,
+                speed_mps=a.speed_mps, frame_period_s=sc.ticks(sc.camera.rate_hz) * sc.sim.dt,
+                half_along_m=float(along), half_across_m=float(across), target_max_speed_mps=sc.target.max_speed_mps,
+                speed_noise_mps=sc.filter.speed_noise_mps, coordinate=p.coordinate, scenario=sc, base_dir=sc.base_dir)
+
+
 def load_buildings(sc: Scenario, net: RoadNetwork) -> tuple[Buildings, HeightGrid]:
     """The buildings (``network.buildings``, else the file beside the net) for occlusion and the obstacle
     radio; a network without them is a user error naming the key that needs them."""
@@ -118,11 +130,9 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                    avoidance_step_m=a.avoidance_step_m, climb_rate_mps=a.climb_rate_mps, start_xy=start)
     cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera)
     comm_radius = sc.comm_radius(net.area_size_m)  # comms.radius_frac: of the search area's size
-    p = sc.planner
-    planners = [make_planner(p.kind, net, alpha=sc.camera.alpha, beta=sc.camera.beta, rng=st.planners[i],
-                             horizon_edges=p.horizon_edges, edge_target=p.edge_target, collision_cost=p.collision_cost,
-                             uav=i, n_uavs=U, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius,
-                             scenario=sc, base_dir=sc.base_dir) for i in range(U)]
+    frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
+    planners = [make_planner(sc.planner.kind, net, rng=st.planners[i], uav=i, **planner_args(sc, comm_radius))
+                for i in range(U)]
     buildings = grid = occlusion = None
     if sc.camera.occlusion or sc.comms.model == "obstacle":
         buildings, grid = load_buildings(sc, net)
@@ -139,9 +149,9 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                   params={k: getattr(m, k) for k in ("tx_power_dbm", "ref_loss_db", "path_loss_exponent",
                                                       "wall_loss_db", "metre_loss_db", "rx_threshold_dbm")})
     rule = make_fusion_rule(m.fusion, sc, base_dir=sc.base_dir, file=sc.source)
-    frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
     if bank is not None:
-        rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=bank, frame_period_s=frame_dt, scenario=sc))
+        rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=bank, frame_period_s=frame_dt, scenario=sc,
+                                 settings=m.settings))
     backend = BeliefBackend(bank, rule, radio, frame_dt=frame_dt, observe=sc.camera.enabled, threads=threads,
                             free_cores=cores.free_cores() if cores is not None else float("inf"), timed=timed,
                             rule_name=m.fusion)

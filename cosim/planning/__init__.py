@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim.agents.sensor import binary_mi, c_opt
 from cosim.planning.base import PLANNERS, ParticleView, Planner, PlannerContext, PlanView, TeamPlan
 from cosim.planning.baselines import RandomGoalPlanner, RandomWalkPlanner
 from cosim.planning.eig import EIGPlanner
-from cosim.planning.mi import EDGE_TARGETS, MIPlanner, best_path, binary_mi, c_opt, edge_costs
+from cosim.planning.mi import EDGE_TARGETS, MIPlanner, best_path, edge_costs
 from cosim.world.network import RoadNetwork
 
 PLANNERS.register("mi", MIPlanner)
@@ -23,28 +24,41 @@ PLANNERS.register("random_goal", RandomGoalPlanner)
 
 
 def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng: np.random.Generator,
-                 horizon_edges: int = 3, edge_target: str = "edge", collision_cost: float = 10.0,
-                 uav: int = 0, n_uavs: int = 1, collision_radius_m: float = 0.0, comm_radius_m: float = 0.0,
-                 scenario=None, base_dir: str | None = None) -> Planner:
+                 horizon_edges: int = 3, settings=None, uav: int = 0, n_uavs: int = 1, collision_radius_m: float = 0.0,
+                 comm_radius_m: float = 0.0, scenario=None, base_dir: str | None = None, **context) -> Planner:
     """Build the planner ``kind`` (a registered name or ``"module:attr"``) for one UAV.
 
-    The engine builds its planners this way; α and β are the camera's (no default here: the camera
-    model in :mod:`cosim.agents.camera` holds the only defaults).
+    The engine builds its planners this way (:mod:`cosim.engine.build`); α and β are the camera's (no default
+    here: :mod:`cosim.agents.sensor` holds the only defaults). ``settings``: the planner's ``Settings`` (an
+    instance, or a mapping of its keys, checked here; None: its defaults); ``context``: further
+    :class:`PlannerContext` fields (``speed_mps``, ``frame_period_s``, ``half_along_m``...) or, for
+    convenience, keys of the planner's settings (``edge_target="path"``).
 
     Raises
     ------
     UserError
-        For an unknown ``kind``.
+        For an unknown ``kind`` or a bad setting.
     ValueError
-        For an invalid ``edge_target``, α, β or horizon.
+        For an invalid α, β or horizon.
     """
-    if edge_target not in EDGE_TARGETS:
-        raise ValueError(f"unknown edge_target {edge_target!r}; expected one of {EDGE_TARGETS}")
-    factory = PLANNERS.resolve(kind, base_dir=base_dir, file=getattr(scenario, "source", None))
+    from dataclasses import fields
+
+    from cosim.common.settings import make_settings, setting_names
+
+    file = getattr(scenario, "source", None)
+    factory = PLANNERS.resolve(kind, base_dir=base_dir, file=file)
+    ctx_fields = {f.name for f in fields(PlannerContext)}
+    own = {k: context.pop(k) for k in list(context) if k in setting_names(factory)}
+    unknown = sorted(set(context) - ctx_fields)
+    if unknown:
+        raise TypeError(f"make_planner: unknown arguments {unknown} (neither PlannerContext fields nor settings "
+                        f"of planner {kind!r})")
+    if settings is None or isinstance(settings, dict):
+        settings = make_settings(factory, {**(settings or {}), **own}, section="planner", file=file)
     ctx = PlannerContext(net=net, uav=int(uav), n_uavs=int(n_uavs), rng=rng, alpha=float(alpha), beta=float(beta),
-                         c_opt=c_opt(alpha, beta), horizon_edges=int(horizon_edges), edge_target=edge_target,
-                         collision_cost=float(collision_cost), collision_radius_m=float(collision_radius_m),
-                         comm_radius_m=float(comm_radius_m), scenario=scenario)
+                         c_opt=c_opt(alpha, beta), horizon_edges=int(horizon_edges),
+                         collision_radius_m=float(collision_radius_m), comm_radius_m=float(comm_radius_m),
+                         settings=settings, scenario=scenario, **context)
     planner = factory(ctx)
     if not isinstance(planner, Planner):
         raise TypeError(f"planner {kind!r} built a {type(planner).__name__}, not a cosim Planner")

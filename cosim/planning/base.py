@@ -25,7 +25,8 @@ from cosim.world.network import RoadNetwork
 
 @dataclass(frozen=True)
 class PlannerContext:
-    """What a planner is built with: fixed for the trial."""
+    """What a planner is built with: fixed for the trial. Its own settings (the keys its ``Settings`` dataclass
+    declares in ``[planner]``) come as ``settings``."""
 
     net: RoadNetwork
     uav: int  #: this planner's UAV id
@@ -35,11 +36,17 @@ class PlannerContext:
     beta: float  #: camera false-negative rate
     c_opt: float  #: eq. 35-36 for (alpha, beta)
     horizon_edges: int  #: planner.horizon_edges
-    edge_target: str  #: planner.edge_target
-    collision_cost: float  #: planner.collision_cost (c of eq. 38)
     collision_radius_m: float  #: r_c
     comm_radius_m: float  #: r_d
-    scenario: Any = None  #: the whole (validated) Scenario, for a planner's own settings; do not modify
+    settings: Any = None  #: the planner's own settings (an instance of its ``Settings``), or None
+    speed_mps: float = 20.0  #: the UAVs' speed (agents.speed_mps)
+    frame_period_s: float = 0.25  #: time between two camera frames (1 / camera.rate_hz)
+    half_along_m: float = 9.4  #: half size of the footprint at cruise altitude, along the heading
+    half_across_m: float = 12.5  #: ... and across it
+    target_max_speed_mps: float = 8.0  #: the target's top speed (target.max_speed_mps; known to the filters)
+    speed_noise_mps: float = 1.0  #: the filters' speed random walk (filter.speed_noise_mps)
+    coordinate: bool = False  #: planner.coordinate: team mates send their plans (``PlanView.team_plans``)
+    scenario: Any = None  #: the whole (validated) Scenario; a planner should not need it
 
 
 class ParticleView(NamedTuple):
@@ -127,9 +134,12 @@ class Planner:
 
     Subclasses override :meth:`plan`. ``uses_belief = False`` tells the engine that the planner ignores
     ``view.pmf``: when no UAV's planner uses it, no filter and no fusion run (as for the random baselines).
+    A planner with settings of its own declares them as a dataclass ``Settings`` (its fields are keys of
+    ``[planner]``, validated at load: :mod:`cosim.common.settings`) and reads them from ``ctx.settings``.
     """
 
     uses_belief: bool = True
+    Settings: type | None = None
 
     def __init__(self, ctx: PlannerContext):
         self.ctx = ctx

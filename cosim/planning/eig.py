@@ -38,13 +38,12 @@ each candidate path by the camera frames the UAV will take along it (docs/method
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from typing import NamedTuple
-
-from cosim.agents.camera import footprint_half_sizes
 from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb
 from cosim.belief.particles import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView
@@ -319,28 +318,41 @@ class EIGPlanner(Planner):
 
     uses_belief = True
 
+    @dataclass(frozen=True)
+    class Settings:
+        """``[planner]`` keys of the eig planner."""
+
+        horizon_s: float = DEFAULT_HORIZON_S  #: seconds of flight a path looks ahead (with horizon_edges: first wins)
+        samples: int = DEFAULT_SAMPLES  #: look-ahead particles drawn from the UAV's filter
+        beam: int = DEFAULT_BEAM  #: partial paths kept per level (exhaustive below)
+        score: str = DEFAULT_SCORE  #: "eig" (expected information of the frames) | "detect" (first detection)
+
+        def problems(self):
+            if not (self.horizon_s > 0 and math.isfinite(self.horizon_s)):
+                yield "horizon_s", f"must be a positive number of seconds, got {self.horizon_s!r}"
+            if self.samples < 1:
+                yield "samples", f"must be at least 1, got {self.samples}"
+            if self.beam < 1:
+                yield "beam", f"must be at least 1, got {self.beam}"
+            if self.score not in SCORES:
+                yield "score", f"must be one of {', '.join(SCORES)}; got {self.score!r}"
+
     def __init__(self, ctx: PlannerContext):
         super().__init__(ctx)
-        sc = ctx.scenario
-        if sc is None:
-            raise ValueError("the 'eig' planner reads its settings from the scenario (PlannerContext.scenario)")
-        p = sc.planner
-        if p.score not in SCORES:
-            raise ValueError(f"unknown planner.score {p.score!r}; expected one of {SCORES}")
+        p = ctx.settings if ctx.settings is not None else self.Settings()
         self.mode = SCORES.index(p.score)
         self.horizon_edges = int(ctx.horizon_edges)
         self.horizon_s = float(p.horizon_s)
         self.samples = int(p.samples)
         self.beam = int(p.beam)
-        self.coordinate = bool(p.coordinate)
-        self.speed = float(sc.agents.speed_mps)
-        self.frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
+        self.coordinate = bool(ctx.coordinate)
+        self.speed = float(ctx.speed_mps)
+        self.frame_dt = float(ctx.frame_period_s)
         self.n_frames = max(1, int(math.floor(self.horizon_s / self.frame_dt + 1e-9)))
-        along, across = footprint_half_sizes(sc.agents.altitude_m, tuple(sc.camera.fov_deg))
-        self.along, self.across = float(along), float(across)
+        self.along, self.across = float(ctx.half_along_m), float(ctx.half_across_m)
         self.alpha, self.beta = float(ctx.alpha), float(ctx.beta)
-        self.vmax = float(sc.target.max_speed_mps)
-        self.sigma = float(sc.filter.speed_noise_mps)
+        self.vmax = float(ctx.target_max_speed_mps)
+        self.sigma = float(ctx.speed_noise_mps)
         self.camera = SweepCamera(self.frame_dt, self.speed, self.along, self.across, self.alpha, self.beta, self.vmax)
         net = self.net
         self._who = np.empty(self.samples, dtype=np.int64)

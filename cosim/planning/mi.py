@@ -18,6 +18,7 @@ together cover C_opt.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -172,15 +173,27 @@ class MIPlanner(Planner):
 
     uses_belief = True
 
+    @dataclass(frozen=True)
+    class Settings:
+        """``[planner]`` keys of the paper's planner."""
+
+        edge_target: str = "edge"  #: "edge": |w - C_opt| (eq. 37) | "path": |w - C_opt / P| (the author's code)
+        collision_cost: float = 10.0  #: c of eq. 38
+
+        def problems(self):
+            if self.edge_target not in EDGE_TARGETS:
+                yield "edge_target", f"must be 'edge' (eq. 37) or 'path' (C_opt / P); got {self.edge_target!r}"
+            if self.collision_cost < 0:
+                yield "collision_cost", f"must be >= 0, got {self.collision_cost:g}"
+
     def __init__(self, ctx: PlannerContext):
         super().__init__(ctx)
-        if ctx.edge_target not in EDGE_TARGETS:
-            raise ValueError(f"unknown edge_target {ctx.edge_target!r}; expected one of {EDGE_TARGETS}")
+        st = ctx.settings if ctx.settings is not None else self.Settings()
         if ctx.horizon_edges < 1:
             raise ValueError(f"horizon_edges={ctx.horizon_edges!r} must be >= 1")
         self.horizon = int(ctx.horizon_edges)
-        self.edge_target = ctx.edge_target
-        self.collision_cost = float(ctx.collision_cost)
+        self.edge_target = st.edge_target
+        self.collision_cost = float(st.collision_cost)
         self.c_opt = ctx.c_opt
         self.target = self.c_opt if self.edge_target == "edge" else self.c_opt / self.horizon
 
