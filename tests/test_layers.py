@@ -115,11 +115,9 @@ def assert_catches(got: list[str], expect: str | None) -> None:
 #: tools allowed to edit sys.path, with how many places each may do it. tools/bench.py imports
 #: reference_filter.py from its own folder; its owner removes this entry when that import goes.
 SYS_PATH_EXCEPTIONS = {"tools/bench.py": 1}
-#: the modules held to "no private name imported from another module" (the package-wide rule comes later)
-NO_PRIVATE_IMPORTS = (sorted(f"cosim/report/{p.name}" for p in (PKG / "report").glob("*.py"))
-                      + ["cosim/study/store.py", "tools/canyon_study.py", "tools/cooperation_probes.py",
-                         "tools/fig7_claims.py", "tools/fusion_study.py", "tools/planner_probe.py",
-                         "tools/study_table.py"])
+#: the modules held to "no private name imported from another module": the whole package and every tool
+NO_PRIVATE_IMPORTS = ([p.relative_to(ROOT).as_posix() for p in sorted(PKG.rglob("*.py")) if "__pycache__" not in p.parts]
+                      + [p.relative_to(ROOT).as_posix() for p in sorted(TOOLS.glob("*.py"))])
 
 
 def tool_violations(source: str, rel: str) -> list[str]:
@@ -147,7 +145,7 @@ def private_imports(source: str, rel: str) -> list[str]:
         if isinstance(node, ast.ImportFrom) and node.module != "__future__":
             mods = (node.module or "").split(".")
             found += [f"{rel}:{node.lineno} imports {a.name} from {'.' * node.level}{node.module or ''}"
-                      for a in node.names if a.name.startswith("_")]
+                      for a in node.names if a.name.startswith("_") and not a.name.endswith("__")]
             if any(m.startswith("_") for m in mods):
                 found.append(f"{rel}:{node.lineno} imports from the private module {node.module}")
         elif isinstance(node, ast.Import):
@@ -167,7 +165,7 @@ def test_tools_hold_no_sql_and_no_sys_path_edits():
         assert 0 < len(lines) <= allowed, f"{rel} no longer edits sys.path: remove it from SYS_PATH_EXCEPTIONS"
 
 
-def test_report_store_and_study_tools_import_no_private_names():
+def test_no_module_or_tool_imports_a_private_name_from_another():
     found = []
     for rel in NO_PRIVATE_IMPORTS:
         found += private_imports((ROOT / rel).read_text(encoding="utf-8"), rel)
@@ -195,6 +193,39 @@ def test_the_tools_check_catches_what_it_should(rel, source, expect):
     ("import cosim.belief._kernels\n", "private module"),
     ("from cosim.belief._kernels import step\n", "private module"),
     ("from __future__ import annotations\nfrom cosim.report import load\n", None),
+    ("from cosim import __version__\n", None),
 ])
 def test_the_private_import_check_catches_what_it_should(source, expect):
     assert_catches(private_imports(source, "tools/x.py"), expect)
+
+
+def concrete_components(source: str) -> list[str]:
+    """The planner and fusion-rule classes (subclasses of the bases, not the bases) a module imports by name."""
+    import importlib
+
+    from cosim.belief.rules import FusionRule
+    from cosim.planning.base import Planner
+
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("cosim."):
+            mod = importlib.import_module(node.module)
+            for a in node.names:
+                obj = getattr(mod, a.name, None)
+                if isinstance(obj, type) and ((issubclass(obj, Planner) and obj is not Planner)
+                                              or (issubclass(obj, FusionRule) and obj is not FusionRule)):
+                    found.append(f"line {node.lineno}: {a.name} from {node.module}")
+    return found
+
+
+def test_the_engine_imports_no_concrete_planner_or_fusion_rule():
+    """The engine builds components through their registries (make_planner, make_fusion_rule) and talks to them
+    through the base classes: it never names a concrete planner or rule."""
+    found = []
+    for p in sorted((PKG / "engine").glob("*.py")):
+        found += [f"cosim/engine/{p.name}: {f}" for f in concrete_components(p.read_text(encoding="utf-8"))]
+    assert not found, "\n".join(found)
+    assert concrete_components("from cosim.belief.rules import Hellinger, FusionRule\n") == \
+        ["line 1: Hellinger from cosim.belief.rules"]
+    assert concrete_components("from cosim.planning import MIPlanner, make_planner\n") == \
+        ["line 1: MIPlanner from cosim.planning"]

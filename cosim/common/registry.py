@@ -58,9 +58,6 @@ class Registry(Generic[T]):
         """The registered name behind an alias (or ``name`` itself)."""
         return self._aliases.get(name, name)
 
-    def is_external(self, spec: str) -> bool:
-        return ":" in spec
-
     def resolve(self, spec: str, *, base_dir: str | None = None, file: str | None = None) -> T:
         """The implementation ``spec`` names: a registered name, an alias, or ``"module:attr"``."""
         if not isinstance(spec, str) or not spec:

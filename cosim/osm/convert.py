@@ -1,10 +1,10 @@
 """Step 3 of the OSM import: SUMO's ``netconvert`` turns the prepared OSM file into a network.
 
-netconvert runs with an argument list, never a shell string (:func:`_run_netconvert`): passenger
+netconvert runs with an argument list, never a shell string (:func:`run_netconvert`): passenger
 edges only, geometry nodes removed, junction clusters joined, isolated edges removed, U-turns only
 at dead ends, SUMO's OSM typemap (:func:`netconvert_options`). :mod:`cosim.osm.pipeline` runs it
 again on its own output to keep the largest strongly connected part. Also here: the counts of a
-``.net.xml`` (:func:`_net_counts`), SUMO's version and :func:`strip_header` for comparing networks.
+``.net.xml`` (:func:`net_counts`), SUMO's version and :func:`strip_header` for comparing networks.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ TLS_KEEP: tuple[str, ...] = ("--tls.guess-signals", "--tls.discard-simple", "--t
 
 
 # --------------------------------------------------------------------------- netconvert
-def _run_netconvert(args: list[str], log: Path, *, timeout_s: float = 1800.0, what: str = "") -> float:
+def run_netconvert(args: list[str], log: Path, *, timeout_s: float = 1800.0, what: str = "") -> float:
     """Run netconvert with an argument list; returns its wall time in seconds.
 
     A non-zero exit is a :class:`UserError` carrying netconvert's error lines.
@@ -76,7 +76,7 @@ def netconvert_options(*, keep_tls: bool = False, lefthand: bool = False,
     return opts
 
 
-def _net_counts(path: Path) -> tuple[int, int, list[str]]:
+def net_counts(path: Path) -> tuple[int, int, list[str]]:
     """(non-internal edges, non-internal junctions, ids of traffic-light junctions) of a .net.xml."""
     edges = junctions = 0
     tls: list[str] = []

@@ -34,7 +34,7 @@ from pathlib import Path
 from cosim import __version__
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
-from cosim.osm.convert import _net_counts, _run_netconvert, netconvert_options, sumo_version
+from cosim.osm.convert import net_counts, netconvert_options, run_netconvert, sumo_version
 from cosim.osm.prepare import DEFAULT_TYPEMAPS, drivable_highways, prepare_osm, typemap_path
 from cosim.osm.source import ATTRIBUTION, DEFAULT_OVERPASS_URL, BBox, download_overpass, overpass_query
 from cosim.world.cache import network_path, sumo_binary
@@ -74,11 +74,11 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _meta_path(net: Path) -> Path:
+def meta_path(net: Path) -> Path:
     return net.with_name(net.name[: -len(".net.xml")] + ".meta.json")
 
 
-def _output_path(name: str, out_dir: str | os.PathLike | None) -> Path:
+def output_path(name: str, out_dir: str | os.PathLike | None) -> Path:
     default = network_path(name)  # validates the name
     if out_dir is None:
         return default
@@ -113,7 +113,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
         raise UserError(f"must be positive, got {max_mb:g}", key="--max-mb")
     if timeout_s <= 0:
         raise UserError(f"must be positive, got {timeout_s:g}", key="--timeout")
-    net_path = _output_path(name, out_dir)
+    net_path = output_path(name, out_dir)
     src_path = None
     if osm is not None:
         src_path = Path(osm).expanduser()
@@ -155,7 +155,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
         prep = prepare_osm(src_path, prepared_osm, crop=crop, keep_tls=keep_tls, drivable=drivable)
 
         current = work / "pass1.net.xml"
-        runs.append(_run_netconvert([nc, "--osm-files", str(prepared_osm), "--type-files", ",".join(type_files),
+        runs.append(run_netconvert([nc, "--osm-files", str(prepared_osm), "--type-files", ",".join(type_files),
                                      "--output-file", str(current), *options], work / "pass1.log",
                                     what=str(src_path if source["kind"] == "file" else "the download")))
         # keep the largest strongly connected part; repeat: removing edges can split the rest
@@ -164,7 +164,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
         dropped_total = 0
         passes = 1
         for _ in range(5):
-            n_edges, n_junctions, tls = _net_counts(current) if current.exists() else (0, 0, [])
+            n_edges, n_junctions, tls = net_counts(current) if current.exists() else (0, 0, [])
             if n_edges == 0:
                 raise UserError("no drivable roads survived netconvert (passenger edges only)", file=str(src_path))
             try:
@@ -185,7 +185,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                 args.append("--lefthand")
             if extra_tls:
                 args += ["--tls.unset", ",".join(sorted(extra_tls))]
-            runs.append(_run_netconvert(args, work / f"pass{passes + 1}.log", what="the strongly connected part"))
+            runs.append(run_netconvert(args, work / f"pass{passes + 1}.log", what="the strongly connected part"))
             current = nxt
             passes += 1
         else:
@@ -234,7 +234,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             meta["buildings"] = None
         meta["import_time_s"] = round(time.perf_counter() - t0, 3)
         # meta first: a reader that sees the net also sees its meta
-        meta_path = write_text(_meta_path(net_path), json.dumps(meta, indent=2) + "\n")
+        meta_file = write_text(meta_path(net_path), json.dumps(meta, indent=2) + "\n")
         if bfile is not None:
             os.replace(bfile, buildings_path(net_path))
         else:
@@ -242,7 +242,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
         os.replace(current, net_path)  # same folder: an atomic rename
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return ImportResult(name, net_path, meta_path, meta)
+    return ImportResult(name, net_path, meta_file, meta)
 
 
 def _search_area(net, box: BBox, margin_m: float) -> dict:

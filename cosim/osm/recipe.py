@@ -16,8 +16,8 @@ from pathlib import Path
 
 from cosim.common.atomic import write_text
 from cosim.common.errors import UserError
-from cosim.osm.convert import _net_counts, sumo_version
-from cosim.osm.pipeline import ImportResult, _meta_path, _output_path, import_osm
+from cosim.osm.convert import net_counts, sumo_version
+from cosim.osm.pipeline import ImportResult, import_osm, meta_path, output_path
 from cosim.osm.prepare import DEFAULT_TYPEMAPS
 from cosim.osm.source import BBox, find_osm_file, parse_bbox, repo_root
 from cosim.world.cache import BUILTIN_GRIDS, build_grid
@@ -127,16 +127,16 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
     name = name or r.name
     if r.kind == "grid":
         t0 = time.perf_counter()
-        out = _output_path(name, out_dir)
+        out = output_path(name, out_dir)
         build_grid(BUILTIN_GRIDS[r.grid], out)
         import numpy as np
 
         from cosim.world.network import load_network
 
         net = load_network(out)
-        n_edges, n_junctions, _ = _net_counts(out)
-        meta_path = _meta_path(out)
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        n_edges, n_junctions, _ = net_counts(out)
+        meta_file = meta_path(out)
+        meta = json.loads(meta_file.read_text(encoding="utf-8"))
         x0, y0, x1, y1 = net.bbox
         meta.update({"name": name, "recipe": str(r.path), "counts": {"edges": n_edges, "junctions": n_junctions,
                                                                       "traffic_lights": 0},
@@ -146,8 +146,8 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
                                        "total": round(float(net.length.sum()), 1)},
                      "extent_m": [round(x1 - x0, 1), round(y1 - y0, 1)], "sumo_version": sumo_version(),
                      "import_time_s": round(time.perf_counter() - t0, 3)})
-        write_text(meta_path, json.dumps(meta, indent=2) + "\n")
-        return ImportResult(name, out, meta_path, meta)
+        write_text(meta_file, json.dumps(meta, indent=2) + "\n")
+        return ImportResult(name, out, meta_file, meta)
     common = dict(name=name, out_dir=out_dir, lefthand=lefthand or r.lefthand, keep_tls=keep_tls or r.keep_tls,
                   timeout_s=timeout_s, max_mb=max_mb, typemaps=r.typemaps, extra_options=r.netconvert_args,
                   recipe=str(r.path), margin_m=r.margin_m if margin_m is None else margin_m, buildings=buildings)

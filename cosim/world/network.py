@@ -349,20 +349,6 @@ class RoadNetwork:
             g.add_edge(int(self.from_node[e]), int(self.to_node[e]), edge=int(e), length=float(self.length[e]))
         return g
 
-    def edge_graph(self):
-        """networkx ``DiGraph`` whose nodes are edge indices and arcs the successor relation.
-
-        The arc a -> b has ``length`` = length of b, so a shortest path measures distance driven.
-        """
-        import networkx as nx
-
-        g = nx.DiGraph()
-        g.add_nodes_from(range(self.n_edges))
-        for a in range(self.n_edges):
-            for b in self.successors(a):
-                g.add_edge(a, int(b), length=float(self.length[b]))
-        return g
-
 
 def area_mask(net: "RoadNetwork", box) -> np.ndarray:
     """bool[E]: the edges of ``net`` whose midpoint lies in ``box`` = (xmin, ymin, xmax, ymax), metres."""
