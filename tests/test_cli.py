@@ -27,7 +27,9 @@ def test_default_run_from_any_folder(tmp_path):
     assert "real time" in proc.stdout
     s = json.loads(summary.read_text())
     assert s["scenario"] == "lab_grid" and s["config"]["network"]["name"] == "lab_grid"
-    assert s["status"] in ("captured", "censored")
+    assert s["status"] in ("captured", "censored") and s["seed"] == 2
+    assert s["steps"] == round(s["sim_time_s"] / 0.05) > 0 and s["timing"]["real_time_factor"] > 0
+    assert (s["acquisition_time_s"] == s["sim_time_s"]) == (s["status"] == "captured")
     assert not list(summary.parent.glob("*.part"))
     assert not proc.stdout.lower().count("warning")  # libsumo's pyarrow notice is not on stdout
 
@@ -89,15 +91,23 @@ def test_output_folder_blocked_by_a_file(tmp_path, capsys):
 
 
 def test_scenario_files_in_repo_are_valid():
-    from cosim.config.scenario import load_scenario
+    """Every scenario file loads, under its own name, and its resolved form (the summary's config) loads back to
+    itself; every sweep file's configurations load too."""
+    import tomllib
 
-    for path in sorted((ROOT / "scenarios").glob("*.toml")):
-        try:
-            sc = load_scenario(path)
-        except Exception as exc:  # a scenario on a network that must be imported first is fine
-            assert "import-osm" in str(exc), (path, exc)
-            continue
-        assert sc.name
+    from cosim.config.scenario import build_scenario, load_scenario
+    from cosim.study.sweep import load_sweep
+
+    paths = sorted((ROOT / "scenarios").glob("*.toml"))
+    assert len(paths) >= 6
+    for path in paths:
+        sc = load_scenario(path)
+        assert sc.name == tomllib.loads(path.read_text()).get("name", path.stem)
+        d = sc.to_dict()
+        assert build_scenario(d, base_dir=sc.base_dir).to_dict() == d, path
+    for path in sorted((ROOT / "sweeps").glob("*.toml")):
+        sw = load_sweep(path)
+        assert sw.configs and all(sw.scenario(c.name).sim.max_time_s > 0 for c in sw.configs), path
 
 
 def test_paper_sim_grid_scenario_values():

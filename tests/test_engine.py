@@ -145,8 +145,11 @@ def test_module_attr_planner_and_rule_from_the_scenario_folder(plugin_dir):
         max_time_s = 20.0
     ''')
     s = cosim.run_trial(cosim.load_scenario(path), 4)
-    assert s["status"] in ("captured", "censored")
+    assert s["status"] in ("captured", "censored") and s["sim_time_s"] > 1.0
     assert all(a["fusions"] == 0 and a["resamples"] == 0 for a in s["agents"])  # no belief used: no filter
+    # the UAVs flew the plug-in's paths at their speed (20 m/s) the whole trial, and no message went out
+    assert all(a["distance_m"] == pytest.approx(20.0 * s["sim_time_s"], rel=0.01) for a in s["agents"])
+    assert all(a["messages_sent"] == 0 for a in s["agents"])
     s2 = cosim.run_trial(cosim.load_scenario(path, ["planner.kind=mi"]), 4)
     import user_plugins
 
@@ -159,7 +162,9 @@ def test_a_planner_that_raises_fails_the_trial_with_its_name(plugin_dir):
     assert s["status"] == "failed"
     assert "user_plugins:Boom" in s["error"] and "ZeroDivisionError" in s["error"] and "UAV" in s["error"]
     with cosim.Simulation(cosim.load_scenario(None, ["sim.max_time_s=5"]), 1) as sim:  # SUMO is usable again
-        assert sim.run()["status"] in ("captured", "censored")
+        after = sim.run()
+    assert after["status"] in ("captured", "censored") and after["error"] is None
+    assert after["steps"] == round(after["sim_time_s"] / 0.05) > 0
 
 
 def test_registered_planner_and_fusion_none(lab):
@@ -174,8 +179,12 @@ def test_registered_planner_and_fusion_none(lab):
         s = cosim.run_trial(cosim.load_scenario(None, ["sim.max_time_s=20", "planner.kind=test_straight",
                                                        "comms.fusion=none", "comms.radius_frac=1.0"]), 5)
     finally:
-        PLANNERS._items.pop("test_straight")
-    assert all(a["messages_sent"] > 0 and a["fusions"] == 0 and a["resamples"] >= 0 for a in s["agents"])
+        assert PLANNERS.unregister("test_straight") is Straight
+    assert "test_straight" not in PLANNERS.names()
+    assert s["status"] == "censored" and s["sim_time_s"] == 20.0
+    # "none" still sends poses: every comms tick (4 Hz) one 32-byte header to the team mate, never a fusion
+    assert [(a["messages_sent"], a["bytes_sent"], a["fusions"]) for a in s["agents"]] == [(80, 80 * 32, 0)] * 2
+    assert sum(a["resamples"] for a in s["agents"]) > 0  # its planner uses a belief: the filters ran
 
 
 @pytest.mark.parametrize("key, value, known", [("planner.kind", "nonesuch", "mi, eig, random, random_goal"),

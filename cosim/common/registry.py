@@ -50,6 +50,12 @@ class Registry(Generic[T]):
 
         return add(obj) if obj is not None else add
 
+    def unregister(self, name: str) -> T:
+        """Remove ``name`` (and its aliases); returns what it named. KeyError if it is not registered."""
+        obj = self._items.pop(name)
+        self._aliases = {a: n for a, n in self._aliases.items() if n != name}
+        return obj
+
     def names(self) -> list[str]:
         """Registered names (aliases not included), in registration order."""
         return list(self._items)
