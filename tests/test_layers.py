@@ -112,9 +112,9 @@ def assert_catches(got: list[str], expect: str | None) -> None:
 
 
 # ---------------------------------------------------------------------- tools/ and private names
-#: tools allowed to edit sys.path, with how many places each may do it. tools/bench.py imports
-#: reference_filter.py from its own folder; its owner removes this entry when that import goes.
-SYS_PATH_EXCEPTIONS = {"tools/bench.py": 1}
+#: tools allowed to edit sys.path, with how many places each may do it (none: the package is installed, and a
+#: tool loads a module beside it with importlib, as tools/bench.py does reference_filter.py)
+SYS_PATH_EXCEPTIONS: dict[str, int] = {}
 #: the modules held to "no private name imported from another module": the whole package and every tool
 NO_PRIVATE_IMPORTS = ([p.relative_to(ROOT).as_posix() for p in sorted(PKG.rglob("*.py")) if "__pycache__" not in p.parts]
                       + [p.relative_to(ROOT).as_posix() for p in sorted(TOOLS.glob("*.py"))])
@@ -178,8 +178,7 @@ def test_no_module_or_tool_imports_a_private_name_from_another():
     ("tools/x.py", "rows = con.execute('SELECT 1')\n", "calls .execute"),
     ("tools/x.py", "import sys\nsys.path.insert(0, '.')\n", "edits sys.path"),
     ("tools/x.py", "import sys\nsys.path[:0] = ['.']\n", "edits sys.path"),
-    ("tools/bench.py", "import sys\nsys.path.insert(0, '.')\n", None),
-    ("tools/bench.py", "import sys\nsys.path.insert(0, '.')\nsys.path.append('..')\n", "edits sys.path"),
+    ("tools/bench.py", "import sys\nsys.path.insert(0, '.')\n", "edits sys.path"),
     ("tools/x.py", "from cosim.study.store import ResultsStore\nimport cosim\n", None),
 ])
 def test_the_tools_check_catches_what_it_should(rel, source, expect):

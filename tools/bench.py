@@ -32,6 +32,12 @@ threads                   {net: {config: {rtf_1, rtf_2, ratio, ratios, rtf_rows,
                           split over the threads) back to back; ratio = median of the rounds' rtf_2 / rtf_1,
                           rows_ratio the same for the split rows; same = every trial's summary (timing aside)
                           agrees; kernel_ratio = the camera-frame kernel alone, 1 vs 2 threads, in the same rounds
+users                     {map: {quiet|busy: {rtf_default, rtf_one_thread, ratio, ratios, modes}}}  the paper's
+                          A4D100P3 on grid9, aguascalientes_downtown, aguascalientes_centro and monaco as users run
+                          it: each trial in a fresh process through the public API (cosim.run_trial, as cosim run),
+                          COSIM_THREADS unset (the default) and =1 alternated seed by seed, five seeds; then again
+                          beside a busy process (a bounded loop the bench starts and stops); rtf = simulated time /
+                          loop wall time over the seeds; the report's rows rtf_default_<map>, rtf_one_thread_<map>
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -60,13 +66,29 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from reference_filter import ReferenceFilter  # noqa: E402
+
+def _load_beside(name: str):
+    """A module from this script's folder (tools/), without editing sys.path."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # (before it runs: its dataclasses look their module up)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ReferenceFilter = _load_beside("reference_filter").ReferenceFilter
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
         "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "los_us",
-        "rtf_canyon", "threads")
+        "rtf_canyon", "threads", "users")
+#: the maps of the users' rows (``users``): scenario file and network
+USER_MAPS = {"grid9": ("paper_sim_grid9.toml", "grid9"),
+             "aguascalientes_downtown": ("aguascalientes_paper.toml", "aguascalientes_downtown"),
+             "aguascalientes_centro": ("aguascalientes_paper.toml", "aguascalientes_centro"),
+             "monaco": ("aguascalientes_paper.toml", "monaco")}
 GROUPS = ("sumo", "filters", "fusion", "planning", "other")
 MICRO_NETS = ("lab_grid", "aguascalientes_centro", "aguascalientes_full")
 TRIAL_NET = "aguascalientes_centro"
@@ -229,6 +251,7 @@ def bench_fusion(name: str, calls: int) -> float | None:
 # ============================================================ 4. planning
 def bench_plan(name: str, calls: int) -> dict | None:
     from cosim.belief.particles import ParticleBank
+    from cosim.engine import planner_args
     from cosim.planning import ParticleView, PlanView, TeamPlan, make_planner
 
     net = get_net(name)
@@ -271,8 +294,8 @@ def bench_plan(name: str, calls: int) -> dict | None:
     for label, coord in (("eig", False), ("eig_coord", True)):
         sc = scenario(name, "A4D100P8", 900.0, ["planner.kind=eig", "planner.horizon_s=20.0", "planner.samples=128",
                                                 f"planner.coordinate={str(coord).lower()}"])
-        pl = make_planner("eig", net, horizon_edges=8, alpha=0.01, beta=0.05, rng=np.random.default_rng(9),
-                          uav=0, n_uavs=4, scenario=sc)
+        args = {**planner_args(sc, 0.0), "horizon_edges": 8, "alpha": 0.01, "beta": 0.05}
+        pl = make_planner("eig", net, rng=np.random.default_rng(9), uav=0, **args)
 
         def plan(v, pl=pl, coord=coord):
             view = PlanView(uav=0, t=0.0, node=v, net=net, c_opt=0.481, pmf=pmf, xyz=np.zeros(3), yaw=0.0,
@@ -310,13 +333,12 @@ def bench_los(net, calls: int) -> dict:
     x0, y0, x1, y1 = net.bbox
     pts = np.column_stack([rng.uniform(x0, x1, calls), rng.uniform(y0, y1, calls)])
     hidden = b.hidden_edges(net)
-    lut = net.lut
     out = {}
     for label, fn in (
             ("sight_ray", lambda p: sight_clear(p[0], p[1], p[0] + 20.0, p[1] + 15.0, 40.0, *g.args())),
             ("radio_pair", lambda p: crossing(p[0], p[1], 40.0, p[0] + 300.0, p[1] + 200.0, 40.0, *g.args())),
-            ("visible_road", lambda p: visible_road(p[0], p[1], 40.0, 1.0, 0.0, 18.7, 25.0, hidden, net.lut_bbox,
-                                                    lut.ptr, lut.last, lut.inv_step, lut.x, lut.y, *g.args()))):
+            ("visible_road", lambda p: visible_road(p[0], p[1], 40.0, 1.0, 0.0, 18.7, 25.0, hidden, net.arrays,
+                                                    *g.args()))):
         fn(pts[0])
         samples = []
         for p in pts:
@@ -371,6 +393,7 @@ def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
     caps = 0
     rrd_bytes = 0
     uav_min = 0.0
+    rtfs = []
     for s in seeds:
         rrd = None if rrd_dir is None else os.path.join(rrd_dir, f"{sc.name}-{s}.rrd")
         summ = run_trial(sc, s, 1000 + s, rrd=rrd, runner=runner())
@@ -379,18 +402,34 @@ def run_trials(sc, seeds, rrd_dir: str | None = None) -> dict:
         tm = summ["timing"]
         sim += summ["sim_time_s"]
         wall += tm["loop_wall_time_s"]
+        rtfs.append(tm["real_time_factor"])
         caps += bool(summ["captured"])
         uav_min += sc.agents.count * summ["sim_time_s"] / 60.0
         if rrd is not None:
             rrd_bytes += os.path.getsize(rrd)
             os.unlink(rrd)
     return {"rtf": sim / wall if wall > 0 else None, "sim_s": sim, "wall_s": wall, "captured": caps,
-            "trials": len(seeds), "rrd_mb_per_uav_min": (rrd_bytes / 1e6 / uav_min) if rrd_dir and uav_min else None}
+            "trials": len(seeds), "rrd_mb_per_uav_min": (rrd_bytes / 1e6 / uav_min) if rrd_dir and uav_min else None,
+            "rtfs": rtfs}
+
+
+def warm_up(sc) -> None:
+    """One short untimed trial of ``sc`` (5 s simulated): its kernels compiled or loaded, SUMO started."""
+    import copy
+
+    from cosim import run_trial
+
+    short = copy.deepcopy(sc)
+    short.sim.max_time_s = min(5.0, sc.sim.max_time_s)
+    run_trial(short, 99, runner=runner())
 
 
 def run_trials_median(sc, seeds, repeats: int, rrd_dir: str | None = None) -> dict:
-    """:func:`run_trials` ``repeats`` times (the same trials, bit for bit); rtf is the median repeat's."""
+    """:func:`run_trials` ``repeats`` times (the same trials, bit for bit) after a warm-up of ``sc``
+    (:func:`warm_up`; the first repeat's trials are checked by :func:`check_warm`); rtf is the median repeat's."""
+    warm_up(sc)
     runs = [run_trials(sc, seeds, rrd_dir) for _ in range(repeats)]
+    check_warm(f"{sc.name} {sc.agents.count} UAVs", [r for run in runs for r in run["rtfs"]])
     runs.sort(key=lambda r: r["rtf"])
     out = dict(runs[len(runs) // 2])
     out["repeats"] = repeats
@@ -399,24 +438,25 @@ def run_trials_median(sc, seeds, repeats: int, rrd_dir: str | None = None) -> di
 
 
 # ------------------------------------------------------------ profile attribution
-#: stage entry points of the engine's loop (cosim/engine/simulation.py unless a file is named) -> group
-ENGINE = "cosim/engine/simulation.py"
-STAGES = {("cosim/world/traffic.py", "advance"): "sumo", (ENGINE, "_camera_frame"): "filters",
-          (ENGINE, "_comms"): "fusion", (ENGINE, "_plan"): "planning"}
+#: stage entry points of the engine's loop (cosim/engine/loop.py unless a file is named) -> group
+ENGINE = "cosim/engine/loop.py"
+STAGES = {("cosim/world/traffic.py", "advance"): "sumo", (ENGINE, "camera_frame"): "filters",
+          (ENGINE, "comms"): "fusion", (ENGINE, "plan"): "planning"}
 
 
 def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
     """Shares of the loop's time per stage, from the cumulative times of the stage entry points.
 
-    sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``Simulation._camera_frame``
-    (cosim.belief.particles, cosim.agents.camera); fusion = ``Simulation._comms`` (cosim.agents.radio, the
-    fusion rule, ParticleBank.fuse_inboxes or apply_pmfs); planning = ``Simulation._plan`` (cosim.planning and the kappa
-    mask, RoadNetwork.edges_near); other = the rest of ``Simulation._advance`` (UAV kinematics in
-    cosim.agents.uav, the loop itself). These stages do not nest, so the shares add up to 1.
+    sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``loop.camera_frame``
+    (cosim.belief.particles, cosim.agents.camera); fusion = ``loop.comms`` (cosim.agents.radio, the
+    fusion rule, ParticleBank.fuse_inboxes or apply_pmfs); planning = ``loop.plan`` (cosim.planning and the kappa
+    mask, RoadNetwork.edges_near); other = the rest of ``loop.advance`` (UAV kinematics in
+    cosim.agents.uav, the loop itself). These stages do not nest, so the shares add up to 1 (a timed trial keeps
+    the belief kernels on the loop's thread).
     """
     raw = stats.stats
     ct = dict.fromkeys(GROUPS, 0.0)
-    loop = sum(v[3] for f, v in raw.items() if f[0].replace("\\", "/").endswith(ENGINE) and f[2] == "_advance")
+    loop = sum(v[3] for f, v in raw.items() if f[0].replace("\\", "/").endswith(ENGINE) and f[2] == "advance")
     for f, (cc, nc, tt, cum, callers) in raw.items():
         fn = f[0].replace("\\", "/")
         for (mod, name), g in STAGES.items():
@@ -471,6 +511,89 @@ def profile_trial(sc, seeds) -> tuple[dict, dict, list]:
 
 
 # ============================================================ 7. sweep
+# ============================================================ users' paths
+_USER_CHILD = r"""
+import json, sys
+import cosim
+a = json.loads(sys.argv[1])
+sc = cosim.load_scenario(a["path"], a["over"])
+with cosim.Simulation(sc, seed=a["seed"], agent_seed=1000 + a["seed"]) as sim:
+    s = sim.run()
+    mode = sim.parts.backend.mode
+    switches = sim.parts.backend.switches
+print(json.dumps({"sim_s": s["sim_time_s"], "wall_s": s["timing"]["loop_wall_time_s"], "status": s["status"],
+                  "mode": mode, "switches": switches, "rtf": s["timing"]["real_time_factor"]}))
+"""
+
+_BUSY = "import time\nt = time.monotonic()\nwhile time.monotonic() - t < {limit}:\n    pass\n"
+
+
+def _user_trial(path: Path, over: list[str], seed: int, threads: str | None) -> dict:
+    """One trial in a fresh process, through the public API, with ``COSIM_THREADS`` unset (None) or set."""
+    env = dict(os.environ)
+    env.pop("COSIM_THREADS", None)
+    env.pop("COSIM_WORKER", None)
+    if threads is not None:
+        env["COSIM_THREADS"] = threads
+    arg = json.dumps({"path": str(path), "over": over, "seed": seed})
+    out = subprocess.run([sys.executable, "-c", _USER_CHILD, arg], capture_output=True, text=True, env=env,
+                         timeout=900)
+    if out.returncode != 0:
+        raise RuntimeError(f"user trial failed: {out.stderr[-2000:]}")
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if r["status"] == "failed":
+        raise RuntimeError(f"user trial failed ({path.name}, {over}, seed {seed})")
+    return r
+
+
+def check_warm(label: str, rtfs: list[float]) -> None:
+    """Fail loudly when the first timed trial of a row ran more than 3x slower than the rest's median: it timed
+    a compilation (or a cold cache), not the trial."""
+    if len(rtfs) >= 3:
+        rest = statistics.median(rtfs[1:])
+        if rtfs[0] * 3.0 < rest:
+            raise RuntimeError(f"{label}: the first timed trial ran at {rtfs[0]:.0f}x, the rest at {rest:.0f}x "
+                               "(median): it timed a compile or a cold start, not the trial (warm up first)")
+
+
+def bench_users(T: float, seeds: list[int], busy: bool = True) -> dict:
+    """The users' rows (module docstring, ``users``): per map, quiet and beside a busy process."""
+    out: dict = {}
+    for name, (toml, net_name) in USER_MAPS.items():
+        if get_net(net_name) is None:
+            out[name] = None
+            continue
+        path = ROOT / "scenarios" / toml
+        over = [f'network.name="{net_name}"', f"sim.max_time_s={T}", "agents.count=4", "comms.radius_frac=1.0",
+                "planner.horizon_edges=3"]
+        out[name] = {}
+        for phase in ("quiet", "busy") if busy else ("quiet",):
+            proc = None
+            if phase == "busy":  # one core taken by a bounded loop, stopped in any case
+                proc = subprocess.Popen([sys.executable, "-c", _BUSY.format(limit=1800)])
+            try:
+                for th in (None, "1"):  # warm-up: the kernels of both thread counts compiled or loaded
+                    _user_trial(path, over[:1] + ["sim.max_time_s=5"] + over[2:], 99, th)
+                rows = {"default": [], "one": []}
+                for k, seed in enumerate(seeds):
+                    log(f"users {name} ({phase}) seed {seed} ...")
+                    for side in (("default", "one") if k % 2 == 0 else ("one", "default")):
+                        rows[side].append(_user_trial(path, over, seed, None if side == "default" else "1"))
+            finally:
+                if proc is not None:
+                    proc.kill()
+                    proc.wait()
+            for side, rs in rows.items():
+                check_warm(f"users {name} {phase} {side}", [r["rtf"] for r in rs])
+            rtf = {side: sum(r["sim_s"] for r in rs) / sum(r["wall_s"] for r in rs) for side, rs in rows.items()}
+            ratios = [d["rtf"] / o["rtf"] for d, o in zip(rows["default"], rows["one"])]
+            out[name][phase] = {"rtf_default": rtf["default"], "rtf_one_thread": rtf["one"],
+                                "ratio": rtf["default"] / rtf["one"], "ratios": ratios,
+                                "modes": [r["mode"] for r in rows["default"]],
+                                "switches": [r["switches"] for r in rows["default"]]}
+    return out
+
+
 def bench_threads(T: float, seeds, rounds: int) -> dict:
     """rtf on one thread and on two (``COSIM_THREADS``) for A4D100P3 and A6D100P5: in each round every seed's
     trial runs on one thread and on two, back to back (which goes first alternates by round), so a slow spell
@@ -529,29 +652,28 @@ def _frame_kernel_timer(cfg: str, T: float):
     moment, without SUMO, Python or the other stages."""
     import numba
 
-    from cosim.belief import particles
     from cosim.engine import Observer
 
     class Grab(Observer):  # the filters and the UAVs' poses at the trial's last camera frame
         def on_camera(self, sim, frame):
-            self.bank, self.xy, self.yaw = sim.bank, np.ascontiguousarray(frame.xy), frame.yaw.copy()
-            self.saved = [np.copy(a) for a in (sim.bank.edge, sim.bank.s, sim.bank.v, sim.bank.w)]
+            bank = sim.parts.backend.bank
+            self.bank, self.xy, self.yaw = bank, np.ascontiguousarray(frame.xy), frame.yaw.copy()
+            self.saved = [np.copy(a) for a in (bank.edge, bank.s, bank.v, bank.w)]
 
     grab = Grab()
     runner().run(scenario(TRIAL_NET, cfg, 10.0), seed=3, agent_seed=1003, observers=[grab])
     bank, saved, U = grab.bank, grab.saved, grab.bank.U
-    args = bank._frame_args(np.empty((U, bank.net.n_edges)), 0.25, True, grab.xy, grab.yaw, np.full(U, 18.6),
-                            np.full(U, 25.0), np.full(U, 0.05), np.full(U, 0.99), None)
+    lk = (np.full(U, 0.05), np.full(U, 0.99))  # z = 0 everywhere
 
     def timer(n: int) -> float:
         old = numba.get_num_threads()
         numba.set_num_threads(n)
         try:
-            kernel = particles._frame_par if n > 1 else particles._frame
-            kernel(*args)
+            frame = lambda: bank.frame(0.25, lk, grab.xy, grab.yaw, 18.6, 25.0, parallel=n > 1)  # noqa: E731
+            frame()
             t0 = time.perf_counter()
             for _ in range(100):
-                kernel(*args)
+                frame()
             return 1e6 * (time.perf_counter() - t0) / 100
         finally:
             numba.set_num_threads(old)
@@ -878,6 +1000,9 @@ def main(argv=None) -> int:
         net = get_net(TRIAL_NET)
         res["threads"] = {TRIAL_NET: None if net is None else bench_threads(T, seeds, rounds=1 if q else 6)}
 
+    if "users" in only:
+        res["users"] = bench_users(T, seeds, busy=not q)
+
     out = {k: res[k] for k in KEYS if k in res}
     report(out, extra)
     wall = time.perf_counter() - t_all
@@ -965,6 +1090,16 @@ def report(out: dict, extra: dict) -> None:
                          f"target >= 1.5: {'met' if row['ratio'] >= 1.5 else 'NOT met'}); same trials: {row['same']}; "
                          f"rows split instead of the worker {fmt(row['rows_ratio'])}x; "
                          f"frame kernel alone {fmt(row['kernel_ratio'])}x"))
+    for name, d in (out.get("users") or {}).items():
+        for phase, row in (d or {}).items():
+            limit = 0.95 if phase == "quiet" else 0.8
+            rows.append((f"rtf_default_{name}", f"A4D100P3 {phase}", fmt(row["rtf_default"], "x"),
+                         f"modes {','.join(sorted(set(row['modes'])))}" +
+                         (f"; target >= 600x: {'met' if row['rtf_default'] >= 600 else 'NOT met'}"
+                          if phase == "quiet" and name in ("grid9", "aguascalientes_downtown") else "")))
+            rows.append((f"rtf_one_thread_{name}", f"A4D100P3 {phase}", fmt(row["rtf_one_thread"], "x"),
+                         f"default / one thread {fmt(row['ratio'])} (seeds {', '.join(fmt(x) for x in row['ratios'])};"
+                         f" never slower: >= {limit:g} {'met' if row['ratio'] >= limit else 'NOT met'})"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
     for r in rows:
