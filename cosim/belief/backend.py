@@ -119,7 +119,7 @@ class BeliefBackend:
         self._worker: BeliefWorker | None = None
         self._pending: list[tuple[Callable, tuple]] = []  # completions of the worker's jobs, in order
         self._posted_frame = False
-        self.mode = "serial"
+        self.mode: str | None = None  #: one of :data:`MODES` (set by :meth:`retune`)
         self.switches = 0  #: how often the trial moved its kernels (a busy machine, then a free one)
         self.retune(free_cores)
 
@@ -134,9 +134,10 @@ class BeliefBackend:
         self.sync()
         if self.mode == "worker":
             self._close_worker()
-        self.switches += self.mode != "serial" or mode != "serial"
+        self.switches += self.mode is not None
         self.mode = mode
-        self.bank.parallel = mode == "rows"
+        if self.bank is not None:
+            self.bank.parallel = mode == "rows"
         if mode == "worker":
             self._worker = BeliefWorker(self.bank, self.frame_dt, self.observe, self._kernel == JOINT)
         return mode

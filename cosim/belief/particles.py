@@ -969,8 +969,11 @@ def compile_kernels(net: RoadNetwork) -> None:
     own = bank.histogram_one(0)
     bank.apply_pmf(0, np.full(net.n_edges, 1.0 / net.n_edges), own, np.empty(net.n_edges))
     bank.apply_pmfs(np.full((1, net.n_edges), 1.0 / net.n_edges), np.ones(1, dtype=bool), bank.histogram())
-    # a two-UAV bank: the row-parallel reweighting kernels when this process runs more than one thread
+    # a two-UAV bank: the reweighting kernels, rows one after another and in parallel threads (the belief
+    # backend picks either whatever the thread count), and the Hellinger rules' comms tick with read-only
+    # messages as the engine passes them
     two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
-    two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
-    # the Hellinger rules' comms tick, with read-only messages as the engine passes them
-    two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))
+    for par in (False, True):
+        two.parallel = par
+        two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
+        two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))

@@ -20,6 +20,7 @@ and the next post wakes it.
 from __future__ import annotations
 
 import math
+import os
 import platform
 import threading
 import time
@@ -121,6 +122,36 @@ def _relax(typingctx):
     return sig, codegen
 
 
+_POSIX = os.name == "posix"
+
+
+@intrinsic
+def _sched_yield(typingctx):
+    """``sched_yield()``: let another runnable thread have this core (POSIX; nothing elsewhere)."""
+    sig = types.void()
+
+    def codegen(context, builder, signature, args):
+        if _POSIX:
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []), "sched_yield")
+            builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+#: a spinning wait yields its core once every this many polls: on a free core ``sched_yield`` returns at once
+#: (~0.3 us), and when the two threads share a core with other work the thread we wait for gets to run
+YIELD_EVERY = 64
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _backoff(n):  # pragma: no cover
+    """Poll ``n`` of a spinning wait: the CPU's ``pause``, and every :data:`YIELD_EVERY` polls a ``sched_yield``."""
+    _relax()
+    if n % YIELD_EVERY == YIELD_EVERY - 1:
+        _sched_yield()
+
+
 @numba.njit(nogil=True, cache=True)
 def _post(ctrl, kind):  # pragma: no cover
     """Post one job of ``kind`` (its inputs already written); returns the worker's state after the post."""
@@ -133,11 +164,11 @@ def _post(ctrl, kind):  # pragma: no cover
 @numba.njit(nogil=True, cache=True)
 def _wait(ctrl, seq, polls):  # pragma: no cover
     """Poll up to ``polls`` times for job ``seq`` to be done (or the worker to stop); returns jobs done."""
-    for _ in range(polls):
+    for n in range(polls):
         done = _load(ctrl, DONE)
         if done >= seq or _load(ctrl, STATE) >= STOPPED:
             return done
-        _relax()
+        _backoff(n)
     return _load(ctrl, DONE)
 
 
@@ -200,7 +231,7 @@ def _serve(ctrl, spin_limit, gens, job):  # pragma: no cover
                     return 1
                 _store(ctrl, STATE, RUNNING)
                 idle = 0
-            _relax()
+            _backoff(idle)
             continue
         idle = 0
         seq = done + 1
@@ -209,10 +240,12 @@ def _serve(ctrl, spin_limit, gens, job):  # pragma: no cover
         _store(ctrl, CLAIM, (phase << (2 * ROW_BITS)) | U)  # open the phase's rows: 0 .. U - 1 to claim
         while _claim(ctrl, True, gens, job):
             pass
+        n = 0
         while _load(ctrl, FINISHED) < U:  # rows the other thread claimed
             if _load(ctrl, STOP) != 0:  # (it failed in one: the job will never be done)
                 return 0
-            _relax()
+            _backoff(n)
+            n += 1
         done = seq
         _store(ctrl, DONE, seq)
 
@@ -227,7 +260,7 @@ def _help(ctrl, seq, polls, gens, job):  # pragma: no cover
         if done >= seq or _load(ctrl, STATE) >= STOPPED:
             return done
         if not _claim(ctrl, False, gens, job):
-            _relax()
+            _backoff(n)
             n += 1
     return _load(ctrl, DONE)
 
@@ -236,9 +269,9 @@ def _help(ctrl, seq, polls, gens, job):  # pragma: no cover
 def _spin(ctrl, n):  # pragma: no cover
     """``n`` polls as an idle :func:`_serve` makes them (for the calibration)."""
     seen = 0
-    for _ in range(n):
+    for k in range(n):
         seen += _load(ctrl, POSTED) + _load(ctrl, STOP)
-        _relax()
+        _backoff(k)
     return seen
 
 
