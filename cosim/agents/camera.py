@@ -127,6 +127,25 @@ def _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside):  # prag
 
 
 @numba.njit(cache=True)
+def _take(x, y, xyz, yaw, tan_along, tan_across, gens, alpha, beta, enabled, xy, yaw_out, alt, along, across, inside, z,
+          lk_in, lk_out):  # pragma: no cover
+    """A frame without occlusion in one pass: :func:`_look`, then the readings of :func:`_detect` (or, with the
+    cameras off, z = 0 without a draw), and the frame's copies of the UAVs' positions, headings and heights."""
+    _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside)
+    if enabled:
+        _detect(gens, inside, alpha, beta, z, lk_in, lk_out)
+    else:
+        for i in range(inside.shape[0]):
+            z[i] = 0
+            lk_in[i], lk_out[i] = factors_nb(False, alpha, beta)
+    for i in range(xyz.shape[0]):
+        xy[i, 0] = xyz[i, 0]
+        xy[i, 1] = xyz[i, 1]
+        yaw_out[i] = yaw[i]
+        alt[i] = xyz[i, 2]
+
+
+@numba.njit(cache=True)
 def _detect(gens, inside, alpha, beta, z, lk_in, lk_out):  # pragma: no cover
     """:meth:`Cameras.observe` then :meth:`Cameras.factors`: one ``random()`` per camera from ``gens[0]``, in
     camera order (the draws of ``rng.random(U)``)."""
@@ -146,6 +165,8 @@ def compile_kernels() -> None:
     """Compile (or load from numba's cache) the run loop's camera kernels."""
     cams = Cameras(0.1, 0.1, (60.0, 50.0), np.random.default_rng(0))
     cams.detect(cams.look(0.0, 0.0, np.zeros((1, 3)), np.zeros(1))[2])
+    for on in (True, False):
+        cams.take(0.0, 0.0, 0.0, 0, np.zeros((1, 3)), np.zeros(1), enabled=on)
 
 
 class Cameras:
@@ -177,16 +198,29 @@ class Cameras:
         """The team's camera frame at time ``t``, the target at (x, y) on ``edge`` and the UAVs at ``xyz`` with
         headings ``yaw``: ``(frame, inside, seen)``. ``inside`` (U,): the target in each footprint (and, with
         ``occlusion``, :class:`cosim.agents.occlusion.Occlusion`, seen by its camera); ``seen``: the visible and
-        total road under each footprint (occlusion; else None). Disabled cameras read z = 0 without drawing."""
-        along, across, inside = self.look(x, y, xyz, yaw)
-        seen = None if occlusion is None else occlusion.apply(x, y, edge, inside, xyz, yaw, along, across)
-        if enabled:
-            z, lk_in, lk_out = self.detect(inside)
+        total road under each footprint (occlusion; else None). Disabled cameras read z = 0 without drawing.
+        Without occlusion, one compiled call."""
+        if occlusion is not None or not (xyz.flags.c_contiguous and xyz.dtype == np.float64):
+            along, across, inside = self.look(x, y, xyz, yaw)
+            seen = None if occlusion is None else occlusion.apply(x, y, edge, inside, xyz, yaw, along, across)
+            if enabled:
+                z, lk_in, lk_out = self.detect(inside)
+            else:
+                z = np.zeros(len(xyz), dtype=np.int8)
+                lk_in, lk_out = self.factors(z)
+            xy, yaw_c, alt = xyz[:, :2].copy(), yaw.copy(), xyz[:, 2].copy()
         else:
-            z = np.zeros(len(xyz), dtype=np.int8)
-            lk_in, lk_out = self.factors(z)
-        fr = CameraFrame(t, _frozen(z), _frozen(xyz[:, :2].copy()), _frozen(yaw.copy()), _frozen(along),
-                         _frozen(across), _frozen(lk_in), _frozen(lk_out), _frozen(xyz[:, 2].copy()))
+            if self._gens is None:
+                self._gens = numba.typed.List([self.rng])
+            U = xyz.shape[0]
+            xy, yaw_c, alt, along, across = np.empty((U, 2)), np.empty(U), np.empty(U), np.empty(U), np.empty(U)
+            inside, z, lk_in, lk_out = np.empty(U, dtype=np.bool_), np.empty(U, dtype=np.int8), np.empty(U), np.empty(U)
+            _take(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._tan[0], self._tan[1],
+                  self._gens, self.alpha, self.beta, bool(enabled), xy, yaw_c, alt, along, across, inside, z, lk_in,
+                  lk_out)
+            seen = None
+        fr = CameraFrame(t, _frozen(z), _frozen(xy), _frozen(yaw_c), _frozen(along), _frozen(across), _frozen(lk_in),
+                         _frozen(lk_out), _frozen(alt))
         return fr, inside, seen
 
     def detect(self, target_inside: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -157,18 +157,21 @@ class UAVTeam:
 
     def set_path(self, i: int, edges) -> None:
         """Give UAV ``i`` a new path (edge indices starting at its current junction) and start it."""
-        edges = [int(e) for e in edges]
         net = self.net
-        if not edges:
-            raise ValueError(f"empty path for UAV {i}")
-        if min(edges) < 0 or max(edges) >= net.n_edges:
-            raise ValueError(f"path of UAV {i} names an edge outside 0..{net.n_edges - 1}: {edges}")
-        if net.from_node[edges[0]] != self.node[i]:
+        a = np.asarray(edges)
+        if a.ndim != 1 or a.size == 0:
+            raise ValueError(f"empty path for UAV {i}" if a.size == 0 else f"path of UAV {i} is not a list of edges")
+        if not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"path of UAV {i} names edges that are not integers: {a.tolist()}")
+        if a.min() < 0 or a.max() >= net.n_edges:
+            raise ValueError(f"path of UAV {i} names an edge outside 0..{net.n_edges - 1}: {a.tolist()}")
+        if net.from_node[a[0]] != self.node[i]:
             raise ValueError(f"path of UAV {i} does not start at its junction {self.node[i]}")
-        for a, b in zip(edges[:-1], edges[1:]):
-            if net.to_node[a] != net.from_node[b]:
-                raise ValueError(f"path of UAV {i} is not a chain of edges: {a} does not lead to {b}")
-        self.paths[i] = edges
+        broken = np.flatnonzero(net.to_node[a[:-1]] != net.from_node[a[1:]])
+        if broken.size:
+            k = int(broken[0])
+            raise ValueError(f"path of UAV {i} is not a chain of edges: {int(a[k])} does not lead to {int(a[k + 1])}")
+        self.paths[i] = a.tolist()
         self._begin_next(i)
 
     def _begin_next(self, i: int) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cosim.agents.sensor import binary_mi, c_opt  # noqa: F401 - eq. 35-36 and the sensor's MI, re-exported
@@ -102,64 +103,118 @@ def best_path(net: RoadNetwork, start_node: int, costs: np.ndarray, horizon: int
         raise ValueError(f"costs has shape {costs.shape}, expected ({net.n_edges},)")
     if np.any(costs < 0) or not np.all(np.isfinite(costs)):
         raise ValueError("edge costs must be finite and >= 0 (branch-and-bound relies on it)")
-    start = int(start_node)
-    ptr, out_all, to_all = net.node_out_ptr, net.node_out, net.to_node
-    cache: dict[int, tuple[list[int], list[int], list[float]]] = {}
+    found = _best_paths(int(start_node), net.node_out_ptr, net.node_out, net.to_node, costs, _NO_MASK, 0.0, 0.0,
+                        int(horizon))
+    return _pick(found, rng)
 
-    def outs(v: int) -> tuple[list[int], list[int], list[float]]:
-        got = cache.get(v)
-        if got is None:
-            es = out_all[ptr[v]:ptr[v + 1]]
-            got = (es.tolist(), to_all[es].tolist(), costs[es].tolist())
-            cache[v] = got
-        return got
 
+_NO_MASK = np.zeros(0, dtype=np.bool_)
+
+
+def _pick(found, rng: np.random.Generator) -> np.ndarray:
+    """One of the tied best paths :func:`_best_paths` found, uniformly with ``rng`` (no draw for one)."""
+    paths, lens, n = found
+    if n == 0:
+        return np.empty(0, dtype=np.int32)
+    r = int(rng.integers(n)) if n > 1 else 0  # ties broken uniformly with the planner's own stream
+    return paths[r, :lens[r]].astype(np.int32)
+
+
+@numba.njit(cache=True)
+def _best_paths(start, ptr, node_out, to_node, costs, kappa, target, collision_cost, horizon):  # pragma: no cover
+    """The depth-first enumeration of :func:`best_path` (out-edges in ``node_out`` order, branch-and-bound on
+    the best full path's cost, ties within ``TIE_RTOL``): the tied minimum-cost paths of the greatest length
+    found, in the order the enumeration met them, as ``(paths (n, horizon), lengths (n,), n)``; n = 0 when the
+    junction has no out-edge. Edge costs are ``costs[e]``, or with a ``kappa`` mask (non-empty) those of
+    :func:`edge_costs` of ``costs`` (the pmf), ``target`` and ``collision_cost``, computed as edges are met."""
+    lazy = kappa.shape[0] > 0
+    n_nodes = ptr.shape[0] - 1
+    visited = np.zeros(n_nodes, dtype=np.bool_)
+    visited[start] = True
+    path = np.empty(horizon, dtype=np.int64)
+    node_at = np.empty(horizon + 1, dtype=np.int64)
+    cost_at = np.empty(horizon + 1)
+    it = np.empty(horizon + 1, dtype=np.int64)
+    ext = np.zeros(horizon + 1, dtype=np.bool_)
+    cap = 16
+    cand_path = np.empty((cap, horizon), dtype=np.int64)
+    cand_cost = np.empty(cap)
+    n_cand = 0
     best_len = 0
-    best_cost = math.inf
-    cands: list[tuple[float, list[int]]] = []  # (cost, path) of length best_len within tolerance
-    edges: list[int] = []
-    visited = {start}
-
-    def consider(c: float) -> None:
-        nonlocal best_len, best_cost, cands
-        k = len(edges)
-        if k > best_len or (k == best_len and c < best_cost - TIE_RTOL * best_cost):
-            best_len, best_cost, cands = k, c, [(c, edges.copy())]
-        elif k == best_len and c <= best_cost + TIE_RTOL * best_cost:
-            cands.append((c, edges.copy()))
-            best_cost = min(best_cost, c)
-
-    def dfs(v: int, c: float) -> None:
-        depth = len(edges)
-        if depth == horizon:
-            consider(c)
-            return
-        extended = False
-        for e, w, ce in zip(*outs(v)):
-            if w in visited and w != start:
+    best_cost = np.inf
+    d = 0
+    node_at[0] = start
+    cost_at[0] = 0.0
+    it[0] = ptr[start]
+    while d >= 0:
+        k = -1  # the length of a path to consider now, if any
+        c = 0.0
+        if d == horizon:  # a full path
+            k, c = d, cost_at[d]
+        elif it[d] < ptr[node_at[d] + 1]:
+            q = it[d]
+            it[d] += 1
+            e = node_out[q]
+            w = to_node[e]
+            if visited[w] and w != start:
                 continue  # a vertex may repeat only as the final return to the start
-            extended = True
-            nc = c + ce
+            ext[d] = True
+            ce = (abs(costs[e] - target) + (collision_cost if kappa[e] else 0.0)) if lazy else costs[e]
+            nc = cost_at[d] + ce
             if best_len == horizon and nc > best_cost + TIE_RTOL * best_cost:
                 continue  # bound: costs are >= 0, so this branch cannot beat the best full path
-            edges.append(e)
+            path[d] = e
             if w == start:  # closed path: it cannot be extended, so it ends here (maybe short)
-                consider(nc)
+                k, c = d + 1, nc
             else:
-                visited.add(w)
-                dfs(w, nc)
-                visited.discard(w)
-            edges.pop()
-        if not extended:
-            consider(c)  # dead end before the horizon: a maximal shorter path
-
-    dfs(start, 0.0)
+                visited[w] = True
+                d += 1
+                node_at[d] = w
+                cost_at[d] = nc
+                it[d] = ptr[w]
+                ext[d] = False
+                continue
+        elif not ext[d]:
+            k, c = d, cost_at[d]  # a dead end before the horizon: a maximal shorter path
+        if k >= 0:  # consider the path path[:k] of cost c
+            new_best = k > best_len or (k == best_len and c < best_cost - TIE_RTOL * best_cost)
+            if new_best or (k == best_len and c <= best_cost + TIE_RTOL * best_cost):
+                if new_best:
+                    best_len, best_cost, n_cand = k, c, 0
+                else:
+                    best_cost = min(best_cost, c)
+                if n_cand == cap:
+                    cap *= 2
+                    grown = np.empty((cap, horizon), dtype=np.int64)
+                    grown[:n_cand] = cand_path[:n_cand]
+                    cand_path = grown
+                    grown_c = np.empty(cap)
+                    grown_c[:n_cand] = cand_cost[:n_cand]
+                    cand_cost = grown_c
+                cand_path[n_cand, :k] = path[:k]
+                cand_cost[n_cand] = c
+                n_cand += 1
+        if d == horizon or it[d] >= ptr[node_at[d] + 1]:  # this junction is done: back up
+            if d > 0:
+                visited[node_at[d]] = False
+            d -= 1
     if best_len == 0:
-        return np.empty(0, dtype=np.int32)
+        return cand_path[:0], np.zeros(0, dtype=np.int64), 0
     tol = TIE_RTOL * best_cost
-    ties = [p for c, p in cands if c <= best_cost + tol]
-    pick = ties[int(rng.integers(len(ties)))] if len(ties) > 1 else ties[0]
-    return np.asarray(pick, dtype=np.int32)
+    keep = np.zeros(n_cand, dtype=np.bool_)
+    n = 0
+    for r in range(n_cand):
+        if cand_cost[r] <= best_cost + tol:
+            keep[r] = True
+            n += 1
+    out = np.empty((n, horizon), dtype=np.int64)
+    m = 0
+    for r in range(n_cand):
+        if keep[r]:
+            out[m] = cand_path[r]
+            m += 1
+    return out, np.full(n, best_len, dtype=np.int64), n
+
 
 
 # ------------------------------------------------------------------------------------- planner
@@ -201,10 +256,19 @@ class MIPlanner(Planner):
         return edge_costs(pmf, self.target, kappa_mask, self.collision_cost)
 
     def path(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
-        """The plan from junction ``node`` for edge pmf ``pmf`` and collision mask ``kappa_mask``."""
+        """The plan from junction ``node`` for edge pmf ``pmf`` and collision mask ``kappa_mask``:
+        :func:`best_path` over :meth:`costs`, in one compiled call."""
         if pmf is None:
             raise ValueError("the 'mi' planner needs the UAV's edge pmf")
-        return best_path(self.net, node, self.costs(pmf, kappa_mask), self.horizon, self.rng)
+        net = self.net
+        mass = np.ascontiguousarray(pmf, dtype=np.float64)
+        kappa = np.ascontiguousarray(kappa_mask, dtype=np.bool_)
+        if mass.shape != (net.n_edges,) or kappa.shape != mass.shape:
+            raise ValueError(f"pmf {mass.shape} and kappa_mask {kappa.shape} must both be ({net.n_edges},)")
+        if not np.isfinite(mass).all():
+            raise ValueError("the pmf holds a value that is not finite")
+        return _pick(_best_paths(int(node), net.node_out_ptr, net.node_out, net.to_node, mass, kappa, self.target,
+                                 self.collision_cost, self.horizon), self.rng)
 
     def plan(self, view: PlanView) -> np.ndarray:
         return self.path(view.node, view.pmf, view.kappa)

@@ -133,6 +133,20 @@ class RoadNetwork:
         return out
 
     @cached_property
+    def lane_spans(self) -> list[tuple[float, float, float]]:
+        """Per edge ``(length, head, middle)``, m: the polyline's length, its first segment (from the
+        from-junction's centre to SUMO's lane start) and the part SUMO's lane covers (0 head and the whole length
+        for a two-point polyline). Where a lane position maps onto our polyline (the traffic module)."""
+        out = []
+        for e in range(self.n_edges):
+            L = float(self.length[e])
+            pts = self.polyline(e)
+            head = math.dist(self.node_xy[self.from_node[e]], pts[1]) if len(pts) > 2 else 0.0
+            tail = math.dist(pts[-2], self.node_xy[self.to_node[e]]) if len(pts) > 2 else 0.0
+            out.append((L, head, max(0.0, L - head - tail)))
+        return out
+
+    @cached_property
     def arrays(self) -> "NetArrays":
         """The network as the compiled kernels take it (:class:`NetArrays`), built on first use."""
         lut = self.lut

@@ -482,16 +482,12 @@ class Traffic:
             frac = min(1.0, max(0.0, res[_VAR_LANEPOS] / lane_len)) if lane_len > 0 else 0.0
             s = self._s_on_edge(e, frac)
         else:
-            s = float(self.net.length[e])
+            s = self.net.lane_spans[e][0]
         return TargetPose(float(x), float(y), heading, e, s, float(speed), on_junction)
 
     def _s_on_edge(self, e: int, frac: float) -> float:
         """Map SUMO's lane fraction onto our junction-to-junction polyline (the lane is its middle part)."""
-        L = float(self.net.length[e])
-        pts = self.net.polyline(e)
-        head = math.dist(self.net.node_xy[self.net.from_node[e]], pts[1]) if len(pts) > 2 else 0.0
-        tail = math.dist(pts[-2], self.net.node_xy[self.net.to_node[e]]) if len(pts) > 2 else 0.0
-        mid = max(0.0, L - head - tail)
+        L, head, mid = self.net.lane_spans[e]
         return min(L, head + frac * mid)
 
     def _upkeep(self, e: int, ri: int) -> None:
