@@ -198,3 +198,15 @@ def test_the_obstacle_radio_with_no_pair_within_its_radius_runs(tmp_path):
     assert s["sim_time_s"] > 0.25 and s["canyon"]["link_uptime"] in (None, 1.0)
     wide = cosim.run_trial(_lab(tmp_path, far, extra=["comms.model=obstacle", "comms.radius_frac=1.0"]), 2)
     assert wide["canyon"]["link_uptime"] == 1.0 and all(a["messages_sent"] > 0 for a in wide["agents"])
+
+
+def test_the_filters_know_the_buildings_in_a_trial(tmp_path):
+    """With camera occlusion on and every road in a tunnel, no camera sees any particle: every frame weighs
+    every particle alike, so the filters never resample (without occlusion they do)."""
+    sc = _lab(tmp_path, [], tunnel_all=True, extra=["camera.occlusion=true", "sim.max_time_s=20"])
+    with cosim.Simulation(sc, 3) as sim:
+        s = sim.run()
+        assert sim.parts.backend.bank.sight[0] is not None
+    assert s["status"] == "censored" and sum(a["resamples"] for a in s["agents"]) == 0
+    seen = cosim.run_trial(_lab(tmp_path, [], extra=["sim.max_time_s=20"]), 3)
+    assert sum(a["resamples"] for a in seen["agents"]) > 0

@@ -668,6 +668,7 @@ class ParticleBank:
         """Camera occlusion (``camera.occlusion``): ``grid`` a :class:`cosim.world.buildings.HeightGrid`,
         ``hidden`` bool (E,) edges in tunnels; a particle in a footprint then counts as inside only if the
         camera sees it. ``default_z_m``: the camera height of frames that carry none. None: no occlusion."""
+        self.sight = (grid, hidden, float(default_z_m))  #: what set_sight was given (to give another bank the same)
         if grid is None:
             sight = (False, np.zeros((1, 1), dtype=np.float32), 0.0, 0.0, 1.0, np.zeros(self.net.n_edges, bool))
         else:

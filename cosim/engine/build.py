@@ -144,6 +144,8 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters)
+        if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
+            bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms
     radio = Radio(U, comm_radius, m.loss_prob, st.radio, model=m.model, grid=grid,
                   params={k: getattr(m, k) for k in ("tx_power_dbm", "ref_loss_db", "path_loss_exponent",
