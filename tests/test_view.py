@@ -44,12 +44,12 @@ def target_pixels(png: bytes) -> int:
     return int((d <= 12).sum())
 
 
-def start_view(*args):
-    """``cosim view --web`` on free ports; returns (process, url) once it printed the URL."""
+def start_view(*args, env=None):
+    """``cosim view --web`` on free ports; returns (process, url, ports) once it printed the URL."""
     port, grpc = free_port(), free_port()
     proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "view", *args, "--web", "--port", str(port),
                              "--grpc-port", str(grpc)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, env=env)
     line = proc.stdout.readline()
     if "http://127.0.0.1:" not in line:
         proc.kill()
@@ -58,25 +58,53 @@ def start_view(*args):
 
 
 def stop(proc, ports):
-    os.kill(proc.pid, signal.SIGINT)  # cosim view stops its server (by process group) and exits
+    os.kill(proc.pid, signal.SIGINT)  # cosim view stops its server and exits
     assert proc.wait(timeout=20) == 0
-    import socket
-
     for p in ports:  # nothing listens any more
-        with pytest.raises(OSError):
-            socket.create_connection(("127.0.0.1", p), timeout=0.5).close()
+        assert not _listening(p), p
 
 
-def test_web_viewer_shows_the_recording_in_chromium(tmp_path):
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    import cosim
+
+    rrd = tmp_path_factory.mktemp("view") / "trial.rrd"
+    s = cosim.run_trial(cosim.load_scenario(None, ["sim.max_time_s=20"]), 1, rrd=str(rrd))
+    assert rrd.stat().st_size > 10_000 and s["status"] in ("captured", "censored")
+    return rrd
+
+
+def test_served_viewer_idles_without_a_browser_and_leaves_nothing(recording, tmp_path):
+    """``cosim view FILE --web`` with no browser connected: the command and its server use at most 10 % of a
+    core over 10 s (the Rerun CLI given the file itself spun at 99 %); the page it serves has Rerun's analytics
+    off (no notice over the map); after Ctrl-C nothing it started runs and its temporary folder is empty."""
+    import urllib.request
+
+    from procs import cpu_seconds, descendants, wait_gone
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    view, url, ports = start_view(str(recording), env=dict(os.environ, TMPDIR=str(tmp)))
+    try:
+        page = urllib.request.urlopen(url, timeout=10).read().decode()
+        assert '<meta name="rerun-analytics" content="off"' in page
+        procs = {view.pid: 0, **descendants(view.pid)}
+        assert len(procs) >= 2  # cosim and its server
+        t0, c0 = time.monotonic(), cpu_seconds(procs)
+        time.sleep(10.0)
+        share = (cpu_seconds(procs) - c0) / (time.monotonic() - t0)
+        assert share <= 0.10, f"{100 * share:.1f} % of a core while idle"
+    finally:
+        stop(view, ports)
+    assert not wait_gone({p: s for p, s in procs.items() if p != view.pid})
+    assert list(tmp.iterdir()) == []
+
+
+def test_web_viewer_shows_the_recording_in_chromium(recording, tmp_path):
     _need_browser()
     from playwright.sync_api import sync_playwright
 
-    import cosim
-
-    rrd = tmp_path / "trial.rrd"
-    s = cosim.run_trial(cosim.load_scenario(None, ["sim.max_time_s=20"]), 1, rrd=str(rrd))
-    assert rrd.stat().st_size > 10_000 and s["status"] in ("captured", "censored")
-    view, url, ports = start_view(str(rrd))
+    view, url, ports = start_view(str(recording))
     empty, empty_url, empty_ports = start_view()
     try:
         with sync_playwright() as p:
@@ -125,31 +153,115 @@ def test_view_errors_are_one_line_naming_the_input(tmp_path):
     assert proc.returncode == 2 and ".rrd" in proc.stderr
 
 
-def test_run_serve_web_streams_a_live_run_and_stops_its_server(tmp_path):
-    """cosim run --serve-web: the page is served on 127.0.0.1 while the trial runs and after it ends (the
-    gRPC server holds the stream); SIGINT stops it, and both ports close."""
+SERVE_WEB_STAGES = {  # stage -> (what triggers the SIGINT, exit codes the command may end with)
+    "start-up": ("0.3 s after the start (the interpreter starting, cosim importing)", {130, -signal.SIGINT}),
+    "server starting": ("the server process appears", {130}),
+    "server up": ("the URL line", {1, 130}),  # 1: the trial had begun, and ends as interrupted
+    "trial": ("1 s after the URL line", {1, 130}),
+    "still serving": ("the still-serving line", {0}),
+    # the second SIGINT may come once everything is stopped, while the interpreter exits: it then ends the
+    # process by its default action
+    "stopping": ("the still-serving line, and again 50 ms later", {0, -signal.SIGINT}),
+}
+
+
+def _free_ports(n: int) -> list[int]:
+    """``n`` distinct free ports on 127.0.0.1 (held open together while they are picked)."""
     import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+        return True
+    except OSError:
+        return False
+
+
+def _serve_web_case(stage: str, ports: tuple[int, int], watch, out: dict) -> None:
+    """Run ``cosim run --serve-web`` on ``ports``, send SIGINT at ``stage``, and record in ``out`` its exit code,
+    output, what was served before the SIGINT, the processes it left running and the ports still listening."""
     import urllib.request
 
-    port, grpc = free_port(), free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "--serve-web", "--port", str(port),
-                             "--grpc-port", str(grpc), "--set", "sim.max_time_s=30", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    from procs import descendants, wait_gone
+
+    max_t = 900 if stage == "trial" else 5  # the trial ends at once, except where SIGINT must come during it
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "--serve-web", "--port", str(ports[0]),
+                             "--grpc-port", str(ports[1]), "--quiet", "--set", f"sim.max_time_s={max_t}",
+                             "--set", "camera.enabled=false"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    watch.add(proc.pid)
+    lines, stdout = [], ""
     try:
-        lines = []
-        while not any("still serving" in ln for ln in lines):
-            ln = proc.stderr.readline()
-            assert ln, f"cosim run --serve-web ended early: {''.join(lines)}"
-            lines.append(ln)
-        assert f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy" in lines[0]
-        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
-        assert "<html" in page.lower()
-        with socket.create_connection(("127.0.0.1", grpc), timeout=2):
-            pass
-    finally:
+        if stage == "start-up":
+            time.sleep(0.3)
+        elif stage == "server starting":
+            while not (found := descendants(proc.pid)) and proc.poll() is None:
+                time.sleep(0.002)
+            watch.add(proc.pid, found)
+        else:
+            marker = "still serving" if stage in ("still serving", "stopping") else "the web viewer is at"
+            while not any(marker in ln for ln in lines) and (ln := proc.stderr.readline()):
+                lines.append(ln)
+            if stage == "trial":
+                time.sleep(1.0)
+        if stage == "still serving":  # the page and the data are served on 127.0.0.1 after the trial ended
+            page = urllib.request.urlopen(f"http://127.0.0.1:{ports[0]}/", timeout=10).read().decode()
+            out["served"] = "<html" in page.lower() and _listening(ports[1])
         os.kill(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 0 and ("acquired the target" in out or "Not captured" in out)
-    for p in (port, grpc):
-        with pytest.raises(OSError):
-            socket.create_connection(("127.0.0.1", p), timeout=0.5).close()
+        if stage == "stopping":
+            time.sleep(0.05)
+            os.kill(proc.pid, signal.SIGINT)
+        stdout, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        err = "(still running 60 s after the SIGINT)"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        seen = watch.of(proc.pid)
+    out.update(ports=ports, code=proc.returncode, stdout=stdout, stderr="".join(lines) + err, children=len(seen),
+               left=wait_gone(seen), listening=[p for p in ports if _listening(p)])
+
+
+def test_serve_web_stopped_by_sigint_at_any_stage_leaves_nothing_running():
+    """``cosim run --serve-web`` serves the page and the data on 127.0.0.1 while the trial runs and after it
+    ends; SIGINT at each stage of its start-up, its trial and its shut-down, with a second process keeping a
+    core busy, ends the command, no process it started outlives it and both ports close."""
+    import threading
+
+    from procs import Watch, busy_core
+
+    results = {stage: {} for stage in SERVE_WEB_STAGES}
+    ports = _free_ports(2 * len(SERVE_WEB_STAGES))
+    watch = Watch()
+    try:
+        with busy_core(90.0):
+            threads = [threading.Thread(target=_serve_web_case,
+                                        args=(s, tuple(ports[2 * i:2 * i + 2]), watch, results[s]))
+                       for i, s in enumerate(SERVE_WEB_STAGES)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+    finally:
+        watch.stop()
+    bad = {f"{stage} ({SERVE_WEB_STAGES[stage][0]})": r for stage, r in results.items()
+           if r["code"] not in SERVE_WEB_STAGES[stage][1] or r["left"] or r["listening"]}
+    assert not bad, bad
+    assert results["server starting"]["children"] >= 1  # the SIGINT did come with the server there
+    done = results["still serving"]
+    assert done["served"] and "Not captured" in done["stdout"], done
+    web, grpc = done["ports"]
+    assert f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy" in done["stderr"]

@@ -200,12 +200,16 @@ def _cmd_view(args) -> int:
         print(f"cosim view: server pid {viewer.pid}; Ctrl-C stops it; from another machine forward both ports: "
               f"ssh -L {args.port}:127.0.0.1:{args.port} -L {args.grpc_port}:127.0.0.1:{args.grpc_port} user@host",
               file=sys.stderr, flush=True)
-        viewer.wait()
+        rc = viewer.wait()
+        tail = viewer.log_tail()
     except KeyboardInterrupt:
         print("cosim view: stopped", file=sys.stderr)
+        return 0
     finally:
         viewer.stop()
-    return 0
+    print(f"cosim view: the Rerun server ended by itself (exit code {rc}){': ' + tail if tail else ''}",
+          file=sys.stderr)
+    return 1
 
 
 def build_parser() -> argparse.ArgumentParser:

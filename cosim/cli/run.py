@@ -6,6 +6,7 @@ import json
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from cosim.common.atomic import prepare_parent, write_text
@@ -72,15 +73,26 @@ def main_run(args) -> int:
     # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     web = None
+    try:
+        if getattr(args, "serve_web", False):
+            from cosim.viz.viewer import serve_web, stop_on_sigterm
+
+            stop_on_sigterm()
+            web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
+            print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
+        return _trial(args, sc, net_file, figure, trace_file, web)
+    finally:  # whatever ends the command (Ctrl-C at any stage, an error), the server ends with it
+        if web is not None:
+            web.stop()
+
+
+def _trial(args, sc, net_file: Path, figure: str | None, trace_file: str | None, web) -> int:
+    """Run the trial, write its outputs and, with a web viewer, serve it until Ctrl-C; the exit code."""
     rrd = args.rrd
     observers = []
-    if getattr(args, "serve_web", False):
+    if web is not None:
         from cosim.viz import RecorderObserver
-        from cosim.viz.viewer import serve_web, stop_on_sigterm
 
-        stop_on_sigterm()
-        web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
-        print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
         observers.append(RecorderObserver(rrd, connect=web.grpc_url))
         rrd = None
     notice = [] if args.quiet else [SlowStartNotice()]
@@ -94,13 +106,14 @@ def main_run(args) -> int:
     try:
         summary = run_trial(sc, args.seed, args.agent_seed, rrd=rrd, spawn=args.spawn,
                             progress=not args.quiet, trial_timeout_s=args.trial_timeout, observers=observers)
-    except BaseException:
-        if web is not None:
-            web.stop()
-        raise
     finally:
         for o in notice:
             o.cancel()
+    interrupted = summary["status"] == "interrupted"
+    stop = []  # after the trial, a Ctrl-C (or SIGTERM) stops the server: it no longer interrupts anything
+    if web is not None and not interrupted:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: stop.append(signum))
     if args.summary:
         write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
     if trace_file and trace is not None and trace.summary is not None:
@@ -112,13 +125,9 @@ def main_run(args) -> int:
         plot_trajectories(load_network(net_file), trace, figure)
     print(format_result(summary))
     code = 0 if summary["status"] in ("captured", "censored") else 1
-    if web is not None:
+    if web is not None and not interrupted:  # a Ctrl-C during the trial stopped it all
         print(f"cosim run: the trial ended; still serving it at {web.url} (Ctrl-C stops the server)",
               file=sys.stderr, flush=True)
-        try:
-            web.wait()
-        except KeyboardInterrupt:
-            pass
-        finally:
-            web.stop()
+        while not stop and web.running():
+            time.sleep(0.2)
     return code

@@ -1,11 +1,26 @@
 """Looking at recordings: Rerun's native viewer, or its web viewer served on 127.0.0.1 (``cosim view``).
 
-``serve_web(path)`` starts the Rerun CLI that ships with rerun-sdk (``python -m rerun --serve-web``) in a
-process group of its own, bound to 127.0.0.1 only: an HTTP server for the web viewer (``web_port``) and
-a gRPC server (``grpc_port``) that holds the recording, or, without a file, waits for a live run to
-send to it (``cosim run --serve-web``). Its log lines go to a debug log file unless ``debug``; the
-returned :class:`WebViewer` knows the URL to open and stops the server and everything it started
-(the whole process group) on :meth:`WebViewer.stop`.
+``serve_web(path)`` starts the Rerun CLI binary that ships with rerun-sdk as a server bound to 127.0.0.1 only:
+an HTTP server for the web viewer (``web_port``) and a gRPC server (``grpc_port``) that holds the data. The
+server is started *empty*; a recording file is then sent to it over gRPC by this process (a client that loads
+the file with Rerun's own importer), and a live run (``cosim run --serve-web``) sends to it the same way.
+
+Choices, measured with rerun-sdk 0.46.1 (README, "Looking at a run on a machine without a display"):
+
+- The CLI given the file itself (``rerun FILE --serve-web``, or the file on its stdin) keeps one of its threads
+  spinning at 90-100 % of a core for as long as it serves, with no browser connected; the same server started
+  empty and sent the file over gRPC idles (0.0 % over 10 s). Rerun's in-process SDK servers
+  (``rr.serve_grpc`` + ``rr.serve_web_viewer``) idle too (0.7 %), but bind every interface (0.0.0.0) with no
+  option to narrow them: not what a viewer of your recordings should do on a shared machine.
+- Rerun's web viewer shows an analytics notice on its first visit, over the top right of the page, where our
+  layout puts the map; the page takes its analytics mode from the serving process's Rerun analytics config
+  (``rerun analytics disable`` writes it). The server runs with ``XDG_CONFIG_HOME`` pointing at a config of
+  our own with analytics off (in the cosim cache folder), so the served viewer collects nothing and shows no
+  notice; your own ``~/.config/rerun`` is not touched.
+- The server ends with this process however it ends: it runs in a session of its own (a Ctrl-C in the
+  terminal reaches only cosim, which stops it: :meth:`WebViewer.stop`), and on Linux the kernel kills it when
+  the process that started it dies, even by SIGKILL (``PR_SET_PDEATHSIG``). Its log lines go to an anonymous
+  temporary file (nothing is left in the temporary folder, even after a crash) unless ``debug``.
 
 From another machine, forward both ports over ssh, then open the URL there::
 
@@ -14,27 +29,40 @@ From another machine, forward both ports over ssh, then open the URL there::
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+from typing import IO, Iterator
 from urllib.parse import quote
 
+from cosim.common.atomic import write_text
 from cosim.common.errors import UserError
 
 HOST = "127.0.0.1"
 WEB_PORT = 9090  #: Rerun's default web-viewer port
 GRPC_PORT = 9876  #: Rerun's default gRPC port
 START_TIMEOUT_S = 30.0
+LOAD_TIMEOUT_S = 600.0  #: at most this long to send a recording file to the server
+#: the gRPC server keeps this much data for viewers that connect late (Rerun's default), or 4x the file
+SERVER_MEMORY_MIB = 1024
 
 
-def rerun_cli() -> list[str]:
-    """The Rerun CLI of the installed rerun-sdk (the same version as the recorder's)."""
-    return [sys.executable, "-m", "rerun"]
+def rerun_binary() -> str:
+    """The Rerun CLI binary of the installed rerun-sdk (the same version as the recorder's), or
+    ``RERUN_CLI_PATH`` as rerun-sdk's own ``rerun`` script honours it."""
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    import rerun_cli  # the package of the rerun-sdk wheel that holds the binary
+
+    return str(Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun"))
 
 
 def _port_free(port: int) -> bool:
@@ -61,15 +89,128 @@ def _listening(port: int) -> bool:
         return False
 
 
+@contextlib.contextmanager
+def deferred_interrupts(reraise: bool = True) -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back while the block runs (in the main thread; elsewhere do nothing) and raise
+    ``KeyboardInterrupt`` at its end if one came (unless not ``reraise``): for steps that must not be cut in
+    two, such as starting a process and taking ownership of it, or stopping one."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if got and reraise:
+            raise KeyboardInterrupt
+
+
+def _die_with_parent():
+    """A ``preexec_fn`` that has the kernel kill the child when this process dies (Linux), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    parent = os.getpid()
+
+    def setup() -> None:  # runs in the child between fork and exec: nothing but two system calls
+        prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died before the line above: do not run on alone
+            os._exit(1)
+
+    return setup
+
+
+def analytics_off_config() -> Path:
+    """A folder for ``XDG_CONFIG_HOME`` whose ``rerun/analytics.json`` turns Rerun's analytics off (in the
+    cosim cache folder; written once)."""
+    from cosim.world.cache import cache_dir
+
+    home = cache_dir() / "rerun-config"
+    path = home / "rerun" / "analytics.json"
+    config = {"analytics_enabled": False, "analytics_id": "cosim-served-viewer", "metadata": {},
+              "config_file_path": str(path), "data_dir_path": str(home / "rerun-data")}
+    try:
+        if json.loads(path.read_text()) == config:
+            return home
+    except (OSError, ValueError):
+        pass
+    write_text(path, json.dumps(config) + "\n")
+    return home
+
+
+def _store_of(path: Path) -> tuple[str, str] | None:
+    """(application id, recording id) of the first recording in an ``.rrd`` file, from its first messages, or
+    None when the file does not look as expected (the file is then sent under a fresh recording id, and the
+    viewer lists one empty recording beside it).
+
+    The file is ``RRF2``, 8 bytes of version and options, then messages of a 16-byte header (kind, length:
+    little-endian u64) and a protobuf body; kind 1 is ``SetStoreInfo``, whose field 2 (``StoreInfo``) holds
+    field 2 (``StoreId``): field 1 its kind (1: a recording), 2 the recording id, 3 the application id (in
+    its field 1)."""
+
+    def fields(buf: bytes):
+        i = 0
+        while i < len(buf):
+            key, i = varint(buf, i)
+            wire = key & 7
+            if wire == 0:
+                value, i = varint(buf, i)
+            elif wire == 2:
+                n, i = varint(buf, i)
+                value, i = buf[i:i + n], i + n
+            elif wire in (1, 5):
+                value, i = None, i + (8 if wire == 1 else 4)
+            else:
+                raise ValueError(wire)
+            yield key >> 3, value
+
+    def varint(buf: bytes, i: int) -> tuple[int, int]:
+        shift = value = 0
+        while True:
+            b = buf[i]
+            value |= (b & 0x7F) << shift
+            i += 1
+            if b < 0x80:
+                return value, i
+            shift += 7
+
+    def field(buf, number):
+        return next((v for k, v in fields(buf) if k == number), None)
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+        if head[:4] != b"RRF2":
+            return None
+        i = 12
+        while i + 16 <= len(head):
+            kind, n = int.from_bytes(head[i:i + 8], "little"), int.from_bytes(head[i + 8:i + 16], "little")
+            body = head[i + 16:i + 16 + n]
+            i += 16 + n
+            if kind != 1 or len(body) < n:
+                continue
+            store = field(field(body, 2), 2)
+            if store is not None and field(store, 1) == 1:
+                return field(field(store, 3), 1).decode(), field(store, 2).decode()
+    except (OSError, ValueError, IndexError, TypeError, AttributeError, UnicodeDecodeError):
+        pass
+    return None
+
+
 class WebViewer:
     """A running web-viewer server (see :func:`serve_web`)."""
 
-    def __init__(self, proc: subprocess.Popen, web_port: int, grpc_port: int, log_path: Path | None):
+    def __init__(self, proc: subprocess.Popen, web_port: int, grpc_port: int, log: IO[bytes] | None):
         self.proc = proc
         self.pid = proc.pid
         self.web_port = web_port
         self.grpc_port = grpc_port
-        self.log_path = log_path
+        self._log = log
 
     @property
     def grpc_url(self) -> str:
@@ -87,23 +228,49 @@ class WebViewer:
     def wait(self) -> int:
         return self.proc.wait()
 
+    def log_tail(self) -> str:
+        """The server's last log line (empty with ``debug``, where its log goes to stderr)."""
+        if self._log is None or self._log.closed:
+            return ""
+        self._log.seek(0)
+        lines = [ln for ln in self._log.read().decode(errors="replace").splitlines() if ln.strip()]
+        return lines[-1][-200:] if lines else ""
+
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the server and every process it started (its process group): SIGTERM, then SIGKILL."""
-        if self.proc.poll() is None:
-            for sig in (signal.SIGTERM, signal.SIGKILL):
-                try:
-                    os.killpg(self.proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    self.proc.wait(timeout=timeout_s)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
-        try:  # children that outlived the leader
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        """Stop the server and every process it started (its process group): SIGTERM, then SIGKILL. A Ctrl-C
+        while it stops changes nothing: it is stopping already."""
+        with deferred_interrupts(reraise=False):
+            if self.proc.poll() is None:
+                for sig in (signal.SIGTERM, signal.SIGKILL):
+                    try:
+                        os.killpg(self.proc.pid, sig)
+                    except ProcessLookupError:
+                        break
+                    try:
+                        self.proc.wait(timeout=timeout_s)
+                        break
+                    except subprocess.TimeoutExpired:
+                        continue
+            try:  # children that outlived the leader
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            if self._log is not None:
+                self._log.close()
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Send the recording ``path`` to the server (Rerun's importer, over gRPC), under the file's own
+        application and recording ids, and wait until it is sent."""
+        import rerun as rr
+
+        app, recording = _store_of(Path(path)) or ("cosim", None)
+        rec = rr.RecordingStream(app, recording_id=recording, send_properties=False)
+        rec.connect_grpc(self.grpc_url)
+        try:
+            rr.log_file_from_path(path, recording=rec)
+            rec.flush(timeout_sec=LOAD_TIMEOUT_S)
+        finally:
+            rec.disconnect()
 
     def __enter__(self) -> "WebViewer":
         return self
@@ -116,46 +283,51 @@ def serve_web(path: str | os.PathLike | None = None, *, web_port: int = WEB_PORT
               debug: bool = False, key: str = "FILE") -> WebViewer:
     """Serve Rerun's web viewer and the recording ``path`` (or an empty server for a live run) on 127.0.0.1.
 
+    Call it from the main thread: on Linux the server dies with the thread that started it.
+
     Raises
     ------
     UserError
         For a missing or non-.rrd ``path``, a port in use, or a server that does not come up.
     """
-    args = rerun_cli() + ["--serve-web", "--bind", HOST, "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
+    p = None
     if path is not None:
         p = Path(path)
         if not p.is_file():
             raise UserError(f"no such recording: {p}", key=key)
         if p.suffix != ".rrd":
             raise UserError(f"expected a Rerun recording (.rrd), got {p}", key=key)
-        args.insert(len(rerun_cli()), str(p.resolve()))
     for flag, port in (("--port", web_port), ("--grpc-port", grpc_port)):
         if not _port_free(port):
             raise UserError(f"port {port} on {HOST} is in use (another viewer?); pick another with {flag}", key=flag)
-    log_path = None
-    if debug:
-        out = None
-    else:
-        fd, name = tempfile.mkstemp(prefix="cosim-view-", suffix=".log")
-        out = os.fdopen(fd, "w")
-        log_path = Path(name)
-    env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "info"))
-    proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT if out is not None else None,
-                            stdin=subprocess.DEVNULL, start_new_session=True, env=env)
-    if out is not None:
-        out.close()
-    viewer = WebViewer(proc, web_port, grpc_port, log_path)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while not (_listening(web_port) and _listening(grpc_port)):
-        if proc.poll() is not None or time.monotonic() > deadline:
+    memory_mib = max(SERVER_MEMORY_MIB, 4 * (p.stat().st_size >> 20)) if p is not None else SERVER_MEMORY_MIB
+    args = [rerun_binary(), "--serve-web", "--bind", HOST, "--web-viewer-port", str(web_port), "--port",
+            str(grpc_port), "--server-memory-limit", f"{memory_mib}MiB"]
+    env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "info"), XDG_CONFIG_HOME=str(analytics_off_config()))
+    log = None if debug else tempfile.TemporaryFile()  # anonymous: gone with the last descriptor, however we end
+    viewer = None
+    try:
+        with deferred_interrupts():  # a Ctrl-C cannot come between the start of the server and its owner
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                    stderr=subprocess.STDOUT if log is not None else None,
+                                    start_new_session=True, env=env, preexec_fn=_die_with_parent())
+            viewer = WebViewer(proc, web_port, grpc_port, log)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not (_listening(web_port) and _listening(grpc_port)):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                tail = viewer.log_tail()
+                raise UserError(f"the Rerun web viewer did not start{': ' + tail if tail else ''}"
+                                f"{'' if debug else ' (--debug shows its log)'}", key="--web")
+            time.sleep(0.05)
+        if p is not None:
+            viewer.load(p.resolve())
+        return viewer
+    except BaseException:
+        if viewer is not None:
             viewer.stop()
-            tail = ""
-            if log_path is not None and log_path.exists():
-                lines = [ln for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
-                tail = f": {lines[-1][-200:]}" if lines else ""
-            raise UserError(f"the Rerun web viewer did not start{tail} (log: {log_path or 'stderr'})", key="--web")
-        time.sleep(0.1)
-    return viewer
+        elif log is not None:
+            log.close()
+        raise
 
 
 def stop_on_sigterm() -> None:
@@ -178,10 +350,13 @@ def view_native(path: str | os.PathLike, *, debug: bool = False) -> int:
     check_display("FILE", f"serve it to a browser instead: cosim view {p} --web (on 127.0.0.1; ssh -L the two "
                           f"ports to look from another machine)")
     out = None if debug else subprocess.DEVNULL
-    proc = subprocess.Popen(rerun_cli() + [str(p)], stdout=out, stderr=out, start_new_session=True)
+    with deferred_interrupts():
+        proc = subprocess.Popen([rerun_binary(), str(p)], stdout=out, stderr=out, start_new_session=True,
+                                preexec_fn=_die_with_parent())
     try:
         return proc.wait()
     except KeyboardInterrupt:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait()
+        with deferred_interrupts(reraise=False):
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
         return 130
