@@ -110,8 +110,9 @@ def test_rrd_from_a_trial_verifies_and_holds_the_entities(tmp_path):
     out = subprocess.run([_rerun(), "rrd", "print", "-v", str(rrd)], capture_output=True, text=True, timeout=120).stdout
     for entity in ("/world/map/roads", "/world/target", "/world/uav/0", "/world/uav/1/footprint",
                    "/world/uav/0/path", "/world/uav/0/particles", "/world/uav/1/pmf", "/world/comms",
-                   "/scalars/entropy", "/scalars/true_edge_mass", "/scalars/disagreement", "/map/uavs"):
+                   "/scalars/entropy", "/scalars/true_edge_mass", "/scalars/disagreement"):
         assert entity in out, entity
+    assert " - /map/" not in out  # the lab grid is no place on Earth: no world map (/world/map/roads is 3D)
 
 
 def acquisition_times(runner, kind, seeds, extra):

@@ -135,9 +135,10 @@ class SyntheticTrial:
 
 @pytest.fixture(scope="module")
 def recording(net, tmp_path_factory) -> Path:
-    """A few seconds of a 3-UAV trial, written to a path whose parent folders do not exist yet."""
+    """A few seconds of a 3-UAV trial, written to a path whose parent folders do not exist yet; with the map
+    view of a geo-referenced city (the lab grid's anchor gives it lon/lat)."""
     path = tmp_path_factory.mktemp("rec") / "runs" / "trial_0" / "viz.rrd"
-    with Recorder(net, n_uavs=U, rrd_path=path, recording_id="test-viz") as rec:
+    with Recorder(net, n_uavs=U, rrd_path=path, recording_id="test-viz", geo=True) as rec:
         SyntheticTrial(net).run(rec, seconds=4.0)
     return path
 
@@ -174,8 +175,11 @@ def test_archetypes_and_blueprint(recording, rerun_cli):
                 "/world/uav/0/particles@Points3D:positions", "/scalars/entropy@Scalars:scalars",
                 "/events@TextLog:text", "/world/target@Boxes3D:rotation_axis_angles",
                 # the map view draws no text: its points are labelled through class ids ("target", "uav i")
-                "/map@AnnotationContext:context", "/map/target@GeoPoints:class_ids", "/map/uavs@GeoPoints:class_ids"):
+                "/map@AnnotationContext:context", "/map/target@GeoPoints:class_ids", "/map/uavs@GeoPoints:class_ids",
+                "/world/uav/0@Boxes3D:labels"):
         assert col in out.stdout, col
+    # the target's label sat under the label of the UAV above it: the one red box has none
+    assert "/world/target@Boxes3D:labels" not in out.stdout
     out = _run(rerun_cli, "rrd", "print", "-vvv", str(recording))
     assert out.returncode == 0, out.stderr
     text = out.stdout
@@ -226,9 +230,12 @@ def test_needs_a_destination(net):
         Recorder(net, n_uavs=0, rrd_path="/nonexistent/never.rrd")
 
 
-def test_network_without_geo_has_no_map(net, tmp_path, rerun_cli):
-    flat = dataclasses.replace(net, proj=None)
-    assert not flat.has_geo
+@pytest.mark.parametrize("how", ["built-in grid", "no projection"])
+def test_network_without_geo_reference_has_no_map(net, tmp_path, rerun_cli, how):
+    """No world map under a network that lies nowhere on Earth: a built-in grid (its anchor only gives it
+    lon/lat) or a net without a projection. The 3D view and the time series are there."""
+    flat = net if how == "built-in grid" else dataclasses.replace(net, proj=None)
+    assert flat.has_geo == (how == "built-in grid")
     path = tmp_path / "flat.rrd"
     with Recorder(flat, n_uavs=2, rrd_path=path) as rec:
         SyntheticTrial(flat, n_uavs=2, n_particles=300).run(rec, seconds=1.0)
@@ -237,7 +244,7 @@ def test_network_without_geo_has_no_map(net, tmp_path, rerun_cli):
     assert not any(e.startswith("/map") for e in ents)
     out = _run(rerun_cli, "rrd", "print", "-vvv", str(path))
     assert not re.search(r"┆ \[Map\]\s+┆", out.stdout)
-    assert re.search(r"┆ \[3D\]\s+┆", out.stdout)
+    assert re.search(r"┆ \[3D\]\s+┆", out.stdout) and re.search(r"┆ \[TimeSeries\]\s+┆", out.stdout)
 
 
 # ----------------------------------------------------------------- observer
@@ -308,9 +315,18 @@ def test_no_uav_is_drawn_in_the_target_red():
     assert min(np.linalg.norm(uav_color(i).astype(float) - target) for i in range(20)) > 80
 
 
+def _views(container, kind: str) -> list:
+    """The views of type ``kind`` inside a blueprint container, depth first."""
+    if type(container).__name__ == kind:
+        return [container]
+    inner = getattr(container, "contents", None)
+    return [v for c in inner for v in _views(c, kind)] if isinstance(inner, (list, tuple)) else []
+
+
 def test_viewer_layout_opens_close_with_legends_off_the_curves(net, tmp_path):
     """The 3D view opens on the search area from about one area-diagonal away (it used to open at 1.2
-    net-diagonals, the city a third of the view), and no time-series legend covers its curves."""
+    net-diagonals, the city a third of the view), no time-series legend covers its curves, and their scalar
+    axes open on the series' whole ranges (auto-ranged, their labels were cut as the data came in)."""
     import math
 
     rec = Recorder(net, n_uavs=2, rrd_path=tmp_path / "layout.rrd")
@@ -323,10 +339,12 @@ def test_viewer_layout_opens_close_with_legends_off_the_curves(net, tmp_path):
         assert look[:2] == pytest.approx([(a0 + a1) / 2, (b0 + b1) / 2])
         dist = math.dist(pos, look)
         assert 0.7 <= dist / math.hypot(a1 - a0, b1 - b0) <= 1.0
-        series = [v for c in right.contents for v in (getattr(c, "contents", None) or [c])
-                  if type(v).__name__ == "TimeSeriesView"]
+        series = _views(right, "TimeSeriesView")
         assert len(series) == 3
         assert all(v.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False] for v in series)
+        ranges = [v.properties["ScalarAxis"].range.as_arrow_array().to_pylist()[0] for v in series]
+        assert ranges == [pytest.approx([0.0, math.log(net.n_edges)], abs=0.1), [0.0, 1.0], [0.0, 2.0]]
+        assert ranges[0][1] >= math.log(net.n_edges)  # entropy, nats: its top is the uniform belief's
     finally:
         rec.abort()
 

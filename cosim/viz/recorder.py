@@ -21,6 +21,9 @@ Entities (all times on the ``sim_time`` duration timeline, seconds)::
     map/target                  GeoPoints                                        log_tick (geo nets)
     map/uavs                    GeoPoints, one per UAV                           log_tick (geo nets)
     map/footprints              GeoLineStrings, one per UAV                      log_tick (geo nets)
+
+(geo nets: an imported city, whose projection places it on Earth; not a built-in grid, whose anchor
+only gives it lon/lat.)
     scalars/entropy             Scalars, one series per UAV                      log_scalars
     scalars/true_edge_mass      Scalars, one series per UAV                      log_scalars
     scalars/disagreement        Scalars, Δ(k) of Prop. 3                         log_scalars
@@ -55,6 +58,7 @@ import rerun.blueprint as rrb
 
 from cosim.common.atomic import commit, discard, reserve_temp
 from cosim.common.errors import UserError
+from cosim.world.cache import on_world_map
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0
@@ -226,6 +230,9 @@ class Recorder:
         Open a Rerun viewer and stream to it (as well as to the file, if ``rrd_path`` is given).
     app_id, recording_id
         Rerun application and recording ids (``recording_id`` defaults to a fresh uuid4).
+    geo
+        Draw the map view and the ``map/*`` entities (lat/lon): by default for a network with a real
+        geo-reference (:func:`cosim.world.cache.on_world_map`: an imported city, not a built-in grid).
     particle_subsample
         At most this many particles per UAV per :meth:`log_particles` call (evenly strided).
     uav_altitude_m
@@ -240,7 +247,7 @@ class Recorder:
 
     def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
                  connect: str | None = None, canyon: bool = False, app_id: str = "cosim",
-                 recording_id: str | None = None,
+                 recording_id: str | None = None, geo: bool | None = None,
                  particle_subsample: int = 500, uav_altitude_m: float = 20.0, flush_s: float = 0.25) -> None:
         if rrd_path is None and not spawn and not connect:
             raise ValueError("Recorder needs rrd_path, spawn=True or connect (without any, do not build one)")
@@ -252,7 +259,7 @@ class Recorder:
         self.n_uavs = int(n_uavs)
         self.particle_subsample = int(particle_subsample)
         self.uav_altitude_m = float(uav_altitude_m)
-        self.geo = bool(getattr(net, "has_geo", False))
+        self.geo = on_world_map(net) if geo is None else bool(geo and getattr(net, "has_geo", False))
         self.rrd_path: Path | None = Path(rrd_path) if rrd_path is not None else None
         self.spawn = bool(spawn or connect)  # a live viewer (spawned, or a server at ``connect``)
         self.canyon = bool(canyon)  # camera occlusion: a series of the visible road under each footprint
@@ -384,16 +391,20 @@ class Recorder:
             eye_controls=rrb.EyeControls3D(position=[ax, ay - 0.7 * asize, 0.6 * asize],
                                            look_target=[ax, ay, 0.0], eye_up=[0.0, 0.0, 1.0]))
         # no legends: they covered the curves, and the viewer (0.46) ignores a legend's corner; the series
-        # have the UAVs' colours (as labelled in the 3D view) and their names show on hover
+        # have the UAVs' colours (as labelled in the 3D view) and their names show on hover. The scalar axes open
+        # on each series' whole range (entropy 0..ln E nats, a mass 0..1, Δ 0..U(U-1)): auto-ranged axes change
+        # their labels' width as the data come in, and the viewer cut them (at 1400 x 900: "296" for 4.296)
+        U, E = self.n_uavs, self.net.n_edges
+
+        def plot(origin: str, name: str, top: float | None) -> rrb.TimeSeriesView:
+            return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.PlotLegend(visible=False),
+                                      axis_y=None if top is None else rrb.ScalarAxis(range=(0.0, top)))
+
         series = rrb.Vertical(
-            rrb.TimeSeriesView(origin="scalars/entropy", name="Entropy of edge pmf (per UAV)",
-                               plot_legend=rrb.PlotLegend(visible=False)),
-            rrb.TimeSeriesView(origin="scalars/true_edge_mass", name="Mass on the target's edge (per UAV)",
-                               plot_legend=rrb.PlotLegend(visible=False)),
-            rrb.TimeSeriesView(origin="scalars/disagreement", name="Team disagreement Δ(k)",
-                               plot_legend=rrb.PlotLegend(visible=False)),
-            *([rrb.TimeSeriesView(origin="scalars/visible_road", name="Visible road under each footprint (m)",
-                                  plot_legend=rrb.PlotLegend(visible=False))] if self.canyon else []),
+            plot("scalars/entropy", "Entropy of edge pmf (per UAV, nats)", math.ceil(10 * math.log(max(E, 2))) / 10),
+            plot("scalars/true_edge_mass", "Mass on the target's edge (per UAV)", 1.0),
+            plot("scalars/disagreement", "Team disagreement Δ(k)", float(max(1, U * (U - 1)))),
+            *([plot("scalars/visible_road", "Visible road under each footprint (m)", None)] if self.canyon else []),
         )
         left = rrb.Vertical(view3d, rrb.TextLogView(origin="events", name="Events"), row_shares=[3, 1])
         if self.geo:
@@ -410,8 +421,9 @@ class Recorder:
         rec = self.rec
         U = self.n_uavs
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        # the target has no label (it is the one red box): its label sat under the label of the UAV above it
         rec.log("world/target", rr.Boxes3D(half_sizes=[[2.3, 1.0, 0.8]], colors=[_TARGET_RGB],
-                                           labels=["target"], fill_mode=rr.components.FillMode.Solid), static=True)
+                                           fill_mode=rr.components.FillMode.Solid), static=True)
         rec.log("world/comms", rr.LineStrips3D.from_fields(colors=[(0, 200, 255)],
                                                            radii=rr.Radius.ui_points(1.5)), static=True)
         for i in range(U):

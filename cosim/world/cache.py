@@ -54,8 +54,9 @@ def sumo_binary(tool: str) -> str:
 class GridRecipe:
     """A square grid made by ``netgenerate --grid``.
 
-    ``anchor_lonlat`` geo-references the grid: the network's origin (0, 0) sits at that lon/lat in a
-    local transverse-Mercator projection, so the grid can be drawn on a map like an imported city.
+    ``anchor_lonlat`` gives the grid lon/lat: the network's origin (0, 0) sits at that lon/lat in a local
+    transverse-Mercator projection. It is no place on Earth, so the recorder draws no world map for it
+    (:func:`on_world_map`).
     """
 
     name: str
@@ -96,13 +97,32 @@ BUILTIN_GRIDS: dict[str, GridRecipe] = {
 }
 
 
+def meta_path(net_path: str | os.PathLike) -> Path:
+    """``NAME.meta.json`` beside the network ``NAME.net.xml``."""
+    p = Path(net_path)
+    return p.with_name(p.name.replace(".net.xml", ".meta.json"))
+
+
+def on_world_map(net) -> bool:
+    """Whether ``net`` (a :class:`~cosim.world.network.RoadNetwork`) may be drawn on a world map: it has a
+    projection, and not only the documented anchor of a built-in grid (``anchor_lonlat`` in its meta), which
+    gives lon/lat to a network that lies nowhere on Earth."""
+    if not getattr(net, "has_geo", False):
+        return False
+    try:
+        meta = json.loads(meta_path(net.path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return True
+    return not (isinstance(meta, dict) and "anchor_lonlat" in meta)
+
+
 def build_grid(recipe: GridRecipe, out: Path | None = None) -> Path:
     """Generate ``recipe`` with netgenerate into ``out`` (default: the cache) atomically."""
     out = Path(out) if out is not None else network_path(recipe.name)
     meta = {"name": recipe.name, "source": "netgenerate --grid", "grid_number": recipe.number,
             "grid_length_m": recipe.length_m, "anchor_lonlat": list(recipe.anchor_lonlat), "proj": recipe.proj}
     # meta first (it holds the projection): a reader that sees the net also sees its meta
-    write_text(out.with_name(out.name.replace(".net.xml", ".meta.json")), json.dumps(meta, indent=2) + "\n")
+    write_text(meta_path(out), json.dumps(meta, indent=2) + "\n")
     with temp_path(out) as tmp:
         tmp_net = tmp.with_suffix(".net.xml")
         try:
