@@ -209,3 +209,23 @@ print([len(k.signatures) for k in ks])
     assert proc.returncode == 0, proc.stderr
     assert "compiling kernels" in proc.stderr and "kernels ready" in proc.stdout
     assert all(n >= 1 for n in eval(proc.stdout.strip().splitlines()[-1]))
+
+
+def test_planner_plugin_from_the_current_folder(tmp_path, monkeypatch, capsys):
+    """``cosim run --set planner.kind=maxmass:MaxMass`` run (with the installed ``cosim`` command, whose
+    sys.path holds its own folder) from the folder of maxmass.py finds it, with no PYTHONPATH. The module is
+    the multi-edge example of docs/api.md: the trial plans with it from the start, and an invalid path would
+    fail the trial (exit 1). A module that is nowhere is exit 2 naming the folders looked in."""
+    doc = (ROOT / "docs" / "api.md").read_text()
+    at = doc.index("class MaxMass(cosim.Planner)")
+    code = doc[doc.rindex("```python\n", 0, at) + len("```python\n"):doc.index("```", at)]
+    (tmp_path / "maxmass.py").write_text(code)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([str(Path(sys.executable).with_name("cosim")), "run", "--set", "planner.kind=maxmass:MaxMass",
+                        "--set", "sim.max_time_s=10", "--quiet"], capture_output=True, text=True, cwd=tmp_path,
+                       env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--set", "planner.kind=nomodule:X", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot import module 'nomodule'" in err and str(tmp_path) in err and err.count("\n") == 1, err

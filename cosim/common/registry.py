@@ -2,13 +2,16 @@
 
 A scenario names an implementation either by a registered name (``planner.kind = "mi"``) or as
 ``"module:attr"`` (``planner.kind = "my_planners:GreedyMass"``): the module is imported from the
-scenario's folder first, then from ``sys.path``. Every failure is a :class:`~cosim.common.errors.UserError`
-that names the key and the known names.
+scenario's folder first, then from the current folder, then from ``sys.path`` (the ``cosim`` command's
+``sys.path`` holds its own folder, not the one it runs in, so ``cosim run --set planner.kind=mine:Planner``
+from the folder of ``mine.py`` would not find it otherwise). Every failure is a
+:class:`~cosim.common.errors.UserError` that names the key and the known names.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -84,23 +87,22 @@ class Registry(Generic[T]):
 
 def load_attr(spec: str, *, base_dir: str | None = None, file: str | None = None, key: str | None = None,
               what: str = "object") -> Any:
-    """Import ``"package.module:attr.sub"``, looking in ``base_dir`` first, then ``sys.path``."""
+    """Import ``"package.module:attr.sub"``, looking in ``base_dir`` first, then in the current folder, then in
+    ``sys.path``."""
     mod_name, _, attr = spec.partition(":")
     if not mod_name or not attr:
         raise UserError(f"{spec!r} must be 'module:attr'", file=file, key=key)
-    added = False
-    if base_dir and str(Path(base_dir)) not in sys.path:
-        sys.path.insert(0, str(Path(base_dir)))
-        added = True
+    folders = list(dict.fromkeys(str(Path(d)) for d in (base_dir, os.getcwd()) if d))
+    sys.path[:0] = folders  # in front, in this order, even where sys.path has them further down
     try:
         module = importlib.import_module(mod_name)
     except Exception as exc:  # noqa: BLE001 - not found, or the user's module failed while importing
-        where = f" (looked in {base_dir} and sys.path)" if base_dir else " (looked in sys.path)"
-        raise UserError(f"cannot import module {mod_name!r} for the {what} {spec!r}{where}: "
+        where = ", ".join(folders + ["sys.path"])
+        raise UserError(f"cannot import module {mod_name!r} for the {what} {spec!r} (looked in {where}): "
                         f"{type(exc).__name__}: {exc}", file=file, key=key) from None
     finally:
-        if added:
-            sys.path.remove(str(Path(base_dir)))
+        for d in folders:
+            sys.path.remove(d)  # the first one: ours
     obj: Any = module
     for part in attr.split("."):
         if not hasattr(obj, part):
