@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -149,6 +150,7 @@ def test_figure_of_a_trial(tmp_path):
     r = cosim("run", "--seed", "7", "--set", "sim.max_time_s=40", "--figure", str(fig), "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+    assert f"cosim run: wrote {fig} (figure)" in r.stderr  # it says where
     assert [p.name for p in fig.parent.iterdir()] == ["trial.png"]  # no temporary file left
     bad = cosim("run", "--figure", str(tmp_path / "trial.gif"), "--quiet", cwd=tmp_path)
     assert bad.returncode == 2 and "--figure" in bad.stderr
@@ -190,9 +192,44 @@ def test_trace_file_and_cosim_plot(tmp_path, capsys):
         assert key in err and err.count("\n") == 1, err
 
 
+def test_messages_name_the_user_s_file_in_one_line(tmp_path, capsys, lab_net):
+    """Outputs that cannot be written are exit 2 at once, naming the user's path and option (not a temporary
+    .part file, not after the trial); cosim plot on something that is not a trace says so (not numpy's pickle
+    advice); an unknown network suggests a recipe only where there is one; a broken net file is the one line
+    on stderr (no header before it)."""
+    for key, path in (("--rrd", "/proc/x.rrd"), ("--summary", "/proc/x.json"), ("--figure", "/proc/x.png"),
+                      ("--trace", "/proc/x.npz")):
+        assert main(["run", key, path, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"{path}: {key}: cannot create a file in /proc" in err and ".part" not in err, err
+        assert err.count("\n") == 1, err
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a trace")
+    for f in (notes, tmp_path / "trial.rrd"):
+        f.write_bytes(notes.read_bytes())
+        assert main(["plot", str(f), "--out", str(tmp_path / "x.png")]) == 2
+        err = capsys.readouterr().err
+        assert f"{f}: TRACE: not a cosim trace" in err and "pickle" not in err and err.count("\n") == 1, err
+    assert main(["run", "--set", "network.name=nowhere_city", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--recipe" not in err and "--osm FILE --name nowhere_city" in err and "lab_grid" in err, err
+    assert main(["run", "--set", "network.name=dallas_downtown", "--quiet"]) == 2  # a recipe, not imported
+    err = capsys.readouterr().err
+    recipe = err.split("--recipe ", 1)[1].split("`", 1)[0]
+    assert Path(recipe).is_file() and recipe.endswith("networks/dallas_downtown.toml"), err
+    broken = tmp_path / "broken.net.xml"
+    broken.write_text(lab_net.path.read_text()[:3000])
+    (tmp_path / "broken.toml").write_text('[network]\nfile = "broken.net.xml"\n')
+    assert main(["run", str(tmp_path / "broken.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cosim: error: {broken}: not a readable SUMO network") and err.count("\n") == 1, err
+
+
 def test_warmup_compiles_the_kernels(tmp_path):
     """In a fresh process no kernel is compiled; after cosim warmup the loop's and the eig planner's are
-    (compiled, or loaded from numba's cache), and it says so."""
+    (compiled, or loaded from numba's cache), and it says which; it announces a compile only when numba
+    compiles (a cache miss), not when everything loads from the cache (it used to say "compiling ... ~40 s",
+    then "ready in 1.3 s")."""
     code = """
 import numba
 from cosim.belief import particles
@@ -207,7 +244,10 @@ print([len(k.signatures) for k in ks])
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                           env=os.environ.copy(), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "compiling kernels" in proc.stderr and "kernels ready" in proc.stdout
+    m = re.search(r"kernels ready in [\d.]+ s \((?:(\d+) compiled and cached for later runs, \d+|all \d+) loaded "
+                  r"from numba's cache\)", proc.stdout)
+    assert m, proc.stdout
+    assert ("compiling kernels" in proc.stderr) == bool(m.group(1)), (proc.stderr, proc.stdout)
     assert all(n >= 1 for n in eval(proc.stdout.strip().splitlines()[-1]))
 
 
@@ -229,3 +269,33 @@ def test_planner_plugin_from_the_current_folder(tmp_path, monkeypatch, capsys):
     assert main(["run", "--set", "planner.kind=nomodule:X", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "cannot import module 'nomodule'" in err and str(tmp_path) in err and err.count("\n") == 1, err
+
+
+def test_compile_notice_speaks_only_when_numba_compiles(capsys):
+    """The notice of cosim run and cosim warmup comes when numba compiles one of cosim's kernels (a cache
+    miss), not before, and once."""
+    import time
+    import types
+
+    import numba
+
+    from cosim.cli.run import CompileNotice
+
+    mod = types.ModuleType("cosim._notice_test")  # a kernel of a cosim module, compiled at its first call
+    mod.kernel = numba.njit(lambda x: x + 1)
+    sys.modules[mod.__name__] = mod
+    try:
+        notice = CompileNotice("NOTICE: compiling", period_s=0.02)
+        time.sleep(0.1)
+        assert "NOTICE" not in capsys.readouterr().err
+        assert mod.kernel(1) == 2
+        err, t0 = "", time.monotonic()
+        while "NOTICE" not in err and time.monotonic() - t0 < 10.0:
+            time.sleep(0.02)
+            err += capsys.readouterr().err
+        assert mod.kernel(2) == 3
+        time.sleep(0.1)
+        notice.cancel()
+        assert (err + capsys.readouterr().err).count("NOTICE: compiling") == 1
+    finally:
+        del sys.modules[mod.__name__]

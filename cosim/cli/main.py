@@ -131,19 +131,27 @@ def _add_warmup(sub) -> None:
 def _cmd_warmup(args) -> int:
     import time
 
-    t0 = time.perf_counter()
-    print("cosim warmup: compiling kernels (first run only, ~40 s) ...", file=sys.stderr, flush=True)
-    from cosim.engine.simulation import compile_kernels
-    from cosim.planning.eig import compile_kernels as compile_eig
-    from cosim.world.buildings import compile_kernels as compile_buildings
-    from cosim.world.cache import resolve_network
-    from cosim.world.network import load_network
+    from cosim.cli.run import CompileNotice, kernel_counts
 
-    net = load_network(resolve_network("lab_grid"))
-    compile_kernels(net, belief_worker=True)
-    compile_eig(net)
-    compile_buildings()
-    print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")
+    t0 = time.perf_counter()
+    notice = CompileNotice("cosim warmup: compiling kernels (first run after an install, ~40 s) ...")
+    try:
+        from cosim.engine.simulation import compile_kernels
+        from cosim.planning.eig import compile_kernels as compile_eig
+        from cosim.world.buildings import compile_kernels as compile_buildings
+        from cosim.world.cache import resolve_network
+        from cosim.world.network import load_network
+
+        net = load_network(resolve_network("lab_grid"))
+        compile_kernels(net, belief_worker=True)
+        compile_eig(net)
+        compile_buildings()
+    finally:
+        notice.cancel()
+    compiled, loaded = kernel_counts()
+    how = (f"{compiled} compiled and cached for later runs, {loaded} loaded from numba's cache" if compiled
+           else f"all {loaded} loaded from numba's cache")
+    print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s ({how})")
     return 0
 
 
@@ -161,6 +169,12 @@ def _cmd_plot(args) -> int:
     from cosim.report.trajectory import TrajectoryTrace, plot_trajectories
     from cosim.world.network import load_network
 
+    trace = Path(args.trace)
+    if trace.is_file():  # a trace is a NumPy .npz, which is a zip archive: anything else gets numpy's pickle advice
+        with open(trace, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise UserError("not a cosim trace: a trace is the .npz file that cosim run --trace FILE.npz writes",
+                                file=args.trace, key="TRACE")
     tr = TrajectoryTrace.load(args.trace)
     if Path(args.out).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise UserError("the figure must end in .png, .svg or .pdf", file=args.out, key="--out")

@@ -9,33 +9,57 @@ import threading
 import time
 from pathlib import Path
 
-from cosim.common.atomic import prepare_parent, write_text
+from cosim.common.atomic import check_writable, write_text
 from cosim.common.errors import UserError
 from cosim.config.scenario import check_sandbox, load_scenario
-from cosim.engine import Observer, format_result
+from cosim.engine import Runner, format_result
 from cosim.study.trial import run_trial
 from cosim.world.cache import scenario_network
 
 
-class SlowStartNotice(Observer):
-    """One line on stderr when setting a trial up takes longer than ``after_s``: the first run after an
-    install compiles the numerical kernels (about 20 s; numba caches them for later runs)."""
+def kernel_counts() -> tuple[int, int]:
+    """(compiled, loaded): how many of the numba kernels of cosim's imported modules this process compiled so
+    far (numba's cache misses) and how many it loaded from numba's on-disk cache (hits)."""
+    if "numba" not in sys.modules:
+        return 0, 0
+    from numba.core.registry import CPUDispatcher
 
-    def __init__(self, after_s: float = 3.0):
-        self._timer = threading.Timer(after_s, self._say)
-        self._timer.daemon = True
-        self._timer.start()
+    compiled = loaded = 0
+    seen: set[int] = set()
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == "cosim" or name.startswith("cosim.")):
+            continue
+        for v in list(vars(module).values()):
+            if isinstance(v, CPUDispatcher) and id(v) not in seen:
+                seen.add(id(v))
+                compiled += sum(v.stats.cache_misses.values())
+                loaded += sum(v.stats.cache_hits.values())
+    return compiled, loaded
 
-    @staticmethod
-    def _say() -> None:
-        print("cosim: compiling kernels, first run only, ~40 s (cosim warmup does it ahead; later runs load them "
-              "from numba's cache)", file=sys.stderr, flush=True)
 
-    def on_start(self, sim) -> None:
-        self.cancel()
+class CompileNotice:
+    """One line on stderr as soon as numba compiles one of cosim's kernels (the first run after an install,
+    or after their source changed: about 40 s), and none when they all load from numba's cache; it watches
+    numba's cache misses (beyond those at its start) every ``period_s`` until :meth:`cancel`."""
+
+    def __init__(self, message: str, period_s: float = 0.25):
+        self.message = message
+        self._done = threading.Event()
+        self._before = kernel_counts()[0]
+        threading.Thread(target=self._watch, args=(period_s,), name="cosim-compile-notice", daemon=True).start()
+
+    def _watch(self, period_s: float) -> None:
+        while not self._done.wait(period_s):
+            if kernel_counts()[0] > self._before:
+                print(self.message, file=sys.stderr, flush=True)
+                return
 
     def cancel(self) -> None:
-        self._timer.cancel()
+        self._done.set()
+
+
+RUN_COMPILE_NOTICE = ("cosim: compiling kernels, first run only, ~40 s (cosim warmup does it ahead; later runs load "
+                      "them from numba's cache)")
 
 
 def main_run(args) -> int:
@@ -46,20 +70,20 @@ def main_run(args) -> int:
     if getattr(args, "sandbox", False):
         check_sandbox(sc)
     if args.summary:
-        prepare_parent(args.summary, key="--summary")
+        check_writable(args.summary, key="--summary")
     if args.rrd:
-        prepare_parent(args.rrd, key="--rrd")
+        check_writable(args.rrd, key="--rrd")
     figure = getattr(args, "figure", None)
     if figure:
         if Path(figure).suffix.lower() not in (".png", ".svg", ".pdf"):
             raise UserError("the figure must end in .png, .svg or .pdf", file=figure, key="--figure")
-        prepare_parent(figure, key="--figure")
+        check_writable(figure, key="--figure")
     trace_file = getattr(args, "trace", None)
     if trace_file:
         if Path(trace_file).suffix.lower() != ".npz":
             raise UserError("the trace must end in .npz (a NumPy archive; see cosim plot --help)", file=trace_file,
                             key="--trace")
-        prepare_parent(trace_file, key="--trace")
+        check_writable(trace_file, key="--trace")
     if args.spawn and getattr(args, "serve_web", False):
         raise UserError("--spawn opens the native viewer, --serve-web the web viewer: choose one", key="--serve-web")
     if args.spawn:
@@ -67,26 +91,29 @@ def main_run(args) -> int:
 
         check_display()  # before SUMO starts: one line, at once
     net_file = scenario_network(sc)
-    if not args.quiet:
-        print(f"cosim run: {sc.name} on {net_file.name}, {sc.agents.count} UAVs, planner {sc.planner.kind}, "
-              f"seed {args.seed}", file=sys.stderr)
-    # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    web = None
-    try:
-        if getattr(args, "serve_web", False):
-            from cosim.viz.viewer import serve_web, stop_on_sigterm
+    with Runner() as runner:
+        runner.network(net_file)  # loaded here: a broken net file is one line on stderr, before any other
+        if not args.quiet:
+            print(f"cosim run: {sc.name} on {net_file.name}, {sc.agents.count} UAVs, planner {sc.planner.kind}, "
+                  f"seed {args.seed}", file=sys.stderr)
+        # SIGINT ends the trial as "interrupted" (cooperatively inside the loop, see cosim.engine.simulation);
+        # installed explicitly: a shell starts a background job with SIGINT ignored
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        web = None
+        try:
+            if getattr(args, "serve_web", False):
+                from cosim.viz.viewer import serve_web, stop_on_sigterm
 
-            stop_on_sigterm()
-            web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
-            print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
-        return _trial(args, sc, net_file, figure, trace_file, web)
-    finally:  # whatever ends the command (Ctrl-C at any stage, an error), the server ends with it
-        if web is not None:
-            web.stop()
+                stop_on_sigterm()
+                web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
+                print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
+            return _trial(args, sc, runner, net_file, figure, trace_file, web)
+        finally:  # whatever ends the command (Ctrl-C at any stage, an error), the server ends with it
+            if web is not None:
+                web.stop()
 
 
-def _trial(args, sc, net_file: Path, figure: str | None, trace_file: str | None, web) -> int:
+def _trial(args, sc, runner: Runner, net_file: Path, figure: str | None, trace_file: str | None, web) -> int:
     """Run the trial, write its outputs and, with a web viewer, serve it until Ctrl-C; the exit code."""
     rrd = args.rrd
     observers = []
@@ -95,8 +122,7 @@ def _trial(args, sc, net_file: Path, figure: str | None, trace_file: str | None,
 
         observers.append(RecorderObserver(rrd, connect=web.grpc_url))
         rrd = None
-    notice = [] if args.quiet else [SlowStartNotice()]
-    observers += notice
+    notice = None if args.quiet else CompileNotice(RUN_COMPILE_NOTICE)
     trace = None
     if figure or trace_file:
         from cosim.report.trajectory import TrajectoryTrace
@@ -104,26 +130,31 @@ def _trial(args, sc, net_file: Path, figure: str | None, trace_file: str | None,
         trace = TrajectoryTrace()
         observers.append(trace)
     try:
-        summary = run_trial(sc, args.seed, args.agent_seed, rrd=rrd, spawn=args.spawn,
-                            progress=not args.quiet, trial_timeout_s=args.trial_timeout, observers=observers)
+        summary = run_trial(sc, args.seed, args.agent_seed, rrd=rrd, spawn=args.spawn, progress=not args.quiet,
+                            trial_timeout_s=args.trial_timeout, observers=observers, runner=runner)
     finally:
-        for o in notice:
-            o.cancel()
+        if notice is not None:
+            notice.cancel()
     interrupted = summary["status"] == "interrupted"
     stop = []  # after the trial, a Ctrl-C (or SIGTERM) stops the server: it no longer interrupts anything
     if web is not None and not interrupted:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda signum, frame: stop.append(signum))
+    written = []  # (path, what), said after the result
+    if args.rrd and summary["status"] != "failed" and Path(args.rrd).is_file():  # a failed trial writes none
+        written.append((args.rrd, "recording"))
     if args.summary:
-        write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n", key="--summary")
+        written.append((write_text(args.summary, json.dumps(summary, indent=2, allow_nan=False) + "\n",
+                                   key="--summary"), "summary"))
     if trace_file and trace is not None and trace.summary is not None:
-        trace.save(trace_file)
+        written.append((trace.save(trace_file), "trace"))
     if figure and trace is not None and trace.summary is not None:
         from cosim.report.trajectory import plot_trajectories
-        from cosim.world.network import load_network
 
-        plot_trajectories(load_network(net_file), trace, figure)
+        written.append((plot_trajectories(runner.network(net_file), trace, figure), "figure"))
     print(format_result(summary))
+    if written:
+        print("cosim run: wrote " + ", ".join(f"{p} ({what})" for p, what in written), file=sys.stderr)
     code = 0 if summary["status"] in ("captured", "censored") else 1
     if web is not None and not interrupted:  # a Ctrl-C during the trial stopped it all
         print(f"cosim run: the trial ended; still serving it at {web.url} (Ctrl-C stops the server)",

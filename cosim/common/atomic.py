@@ -30,11 +30,22 @@ def prepare_parent(path: str | os.PathLike, *, key: str | None = None) -> Path:
 
 
 def reserve_temp(path: str | os.PathLike, *, key: str | None = None) -> Path:
-    """Create (empty) and return a temporary file beside ``path`` for :func:`commit` or :func:`discard`."""
+    """Create (empty) and return a temporary file beside ``path`` for :func:`commit` or :func:`discard`; a
+    folder where no file can be created is a :class:`UserError` naming ``path`` (not the temporary name)."""
     p = prepare_parent(path, key=key)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    except OSError as exc:
+        raise UserError(f"cannot create a file in {p.parent} ({exc.strerror or exc})", file=str(p), key=key) from None
     os.close(fd)
     return Path(tmp)
+
+
+def check_writable(path: str | os.PathLike, *, key: str | None = None) -> Path:
+    """Create the parent folders of ``path`` and check that a file can be written there (a temporary one,
+    deleted at once), so that a command fails at its start, not after its work."""
+    discard(reserve_temp(path, key=key))
+    return Path(path)
 
 
 def commit(tmp: Path, path: str | os.PathLike) -> None:

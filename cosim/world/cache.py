@@ -146,10 +146,32 @@ def resolve_network(name: str) -> Path:
         return path
     if name in BUILTIN_GRIDS:
         return build_grid(BUILTIN_GRIDS[name], path)
-    raise UserError(
-        f"network {name!r} is not in the cache ({path}); import it first with "
-        f"`cosim import-osm --recipe networks/{name}.toml` (or `cosim import-osm --osm FILE --name {name}`)",
-        key="network.name")
+    recipe = recipe_path(name)
+    if recipe is not None:
+        how = f"`cosim import-osm --recipe {recipe}` (or `cosim import-osm --osm FILE --name {name}`)"
+    else:
+        cached = sorted(p.name[:-len(".net.xml")] for p in networks_dir().glob("*.net.xml"))
+        known = ", ".join(sorted(set(cached) | set(BUILTIN_GRIDS)))
+        how = (f"`cosim import-osm --osm FILE --name {name}` or `cosim import-osm --bbox S,W,N,E --name {name}` "
+               f"(there is no recipe networks/{name}.toml; networks you can name now: {known})")
+    raise UserError(f"network {name!r} is not in the cache ({path}); import it first with {how}", key="network.name")
+
+
+#: the repository's network recipes (present in a source checkout, not in an installed package)
+RECIPES_DIR = Path(__file__).resolve().parents[2] / "networks"
+
+
+def recipe_path(name: str) -> Path | None:
+    """The recipe ``networks/NAME.toml`` in the current folder or in the repository, as a path to type (relative
+    to the current folder where it lies below it), or None."""
+    for folder in (Path.cwd() / "networks", RECIPES_DIR):
+        p = folder / f"{name}.toml"
+        if p.is_file():
+            try:
+                return p.resolve().relative_to(Path.cwd().resolve())
+            except ValueError:
+                return p.resolve()
+    return None
 
 
 def scenario_network(sc) -> Path:
