@@ -299,3 +299,34 @@ def test_compile_notice_speaks_only_when_numba_compiles(capsys):
         assert (err + capsys.readouterr().err).count("NOTICE: compiling") == 1
     finally:
         del sys.modules[mod.__name__]
+
+
+def test_help_has_a_description_and_a_line_for_every_option(capsys, tmp_path):
+    """Every command has a description and every option a help line; the top-level description is plain text
+    (no reStructuredText back-quotes); sweep's usage shows which forms need the sweep file; no error repeats
+    its option ("--db: --db is required")."""
+    import argparse
+
+    from cosim.cli.main import build_parser
+    from cosim.study.store import ResultsStore
+
+    parser = build_parser()
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    for name, sub in subs.items():
+        assert sub.description, name
+        for action in sub._actions:
+            assert action.help, (name, action.option_strings or action.dest)
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "UAVs search a SUMO city" in out, out
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    out = capsys.readouterr().out
+    assert "cosim sweep SWEEP.toml --db DB" in out and "cosim sweep SWEEP.toml --show CONFIG K" in out, out
+    with ResultsStore(tmp_path / "empty.db"):
+        pass
+    for argv in (["sweep"], ["sweep", "--show", "A", "0"], ["report", str(tmp_path / "empty.db"), "--trajectories", "1"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("cosim: error: ") and not re.search(r"(--[\w-]+): \1\b", err), err

@@ -38,7 +38,7 @@ def main_import(args) -> int:
         res = import_osm(args.osm, name=args.name or _default_name(args), crop=crop, margin_m=margin or 0.0, **common)
     else:
         if crop is not None:
-            raise UserError("--crop goes with --osm or --recipe; --bbox already crops to its box", key="--crop")
+            raise UserError("goes with --osm or --recipe; --bbox already crops to its box", key="--crop")
         bbox = parse_bbox(args.bbox, key="--bbox")
         res = import_osm(bbox=bbox, name=args.name or _default_name(args), overpass_url=args.overpass_url,
                          margin_m=margin or 0.0, **common)

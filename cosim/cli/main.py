@@ -78,18 +78,29 @@ def _cmd_import(args) -> int:
 
 
 def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)")
-    p.add_argument("sweep", nargs="?", help="sweep TOML file")
-    p.add_argument("--db", help="SQLite results store")
+    p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)",
+                       usage="%(prog)s SWEEP.toml --db DB [options]\n"
+                             "       %(prog)s SWEEP.toml --show CONFIG K [--db DB]\n"
+                             "       %(prog)s --db DB --export FILE [SWEEP.toml]",
+                       description="Run (or resume) a Monte Carlo study: every configuration of a sweep file "
+                                   "times its trials, in worker processes or on a Dask cluster, into an SQLite "
+                                   "results store; rows already stored are skipped. Also prints the cosim run "
+                                   "command of one row (--show) or exports the store (--export). See "
+                                   "docs/sweeps.md.")
+    p.add_argument("sweep", nargs="?", metavar="SWEEP.toml",
+                   help="the sweep file: needed to run and for --show (--export needs only --db)")
+    p.add_argument("--db", help="the SQLite results store (created if missing; a run resumes into it)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key in every configuration, e.g. --set network.name=dallas_downtown")
     p.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
-    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS")
-    p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"), help="print the cosim run command of a row")
-    p.add_argument("--export", help="write the store to a .csv or .parquet file")
+    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a trial after this much wall-clock time (stored with status timeout)")
+    p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"),
+                   help="print the cosim run command of configuration CONFIG's trial K (needs the sweep file)")
+    p.add_argument("--export", metavar="FILE", help="write the store to a .csv or .parquet file")
     p.add_argument("--force", action="store_true", help="use a DB made by another sweep file")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no closing summary line")
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -100,7 +111,10 @@ def _cmd_sweep(args) -> int:
 
 
 def _add_report(sub) -> None:
-    p = sub.add_parser("report", help="figures and tables from a sweep's results store")
+    p = sub.add_parser("report", help="figures and tables from a sweep's results store",
+                       description="Statistics, figures and tables of a sweep's results store: with --out DIR the "
+                                   "full report (report.md, box plots, Kaplan-Meier curves, the Fig. 8 matrix), "
+                                   "with --compare A B one paired comparison printed. See docs/sweeps.md.")
     p.add_argument("db", help="SQLite results store")
     p.add_argument("--out", help="output folder (the full report)")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"),
@@ -227,7 +241,9 @@ def _cmd_view(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="cosim", description="cosim: UAVs search a SUMO city for a moving car. "
+                                     "One trial (run), real cities (import-osm), Monte Carlo studies (sweep, "
+                                     "report), figures (plot), recordings (view), kernels compiled ahead (warmup).")
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of user errors")
     sub = parser.add_subparsers(dest="command", required=True)

@@ -46,7 +46,7 @@ def main_report(args) -> int:
     if k < 0:
         raise UserError(f"must be >= 0, got {k}", key="--trajectories")
     if k and not args.out:
-        raise UserError("--trajectories K draws into OUT/trajectories: give --out DIR", key="--trajectories")
+        raise UserError("its figures go into OUT/trajectories: give --out DIR", key="--trajectories")
     if args.out:
         res = report(db, args.out, test=getattr(args, "test", "auto"))
         print(f"report: {len(res['names'])} configurations ({'paired signed-rank' if res['paired'] else 'rank-sum'} "

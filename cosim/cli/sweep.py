@@ -53,7 +53,7 @@ def main_sweep(args) -> int:
 
     if getattr(args, "show", None):
         if sw is None:
-            raise UserError("--show needs the sweep file", key="--show")
+            raise UserError("needs the sweep file: cosim sweep SWEEP.toml --show CONFIG K", key="--show")
         name, k = args.show
         try:
             k = int(k)
@@ -70,7 +70,7 @@ def main_sweep(args) -> int:
         return 0
 
     if not getattr(args, "db", None):
-        raise UserError("--db is required (the SQLite results store)", key="--db")
+        raise UserError("required: the SQLite results store to run into (cosim sweep SWEEP.toml --db DB)", key="--db")
 
     if getattr(args, "export", None):
         with ResultsStore(args.db, create=False) as store:
@@ -82,7 +82,7 @@ def main_sweep(args) -> int:
         return 0
 
     if sw is None:
-        raise UserError("give the sweep file: cosim sweep SWEEP.toml --db DB")
+        raise UserError("give the sweep file: cosim sweep SWEEP.toml --db DB", key="SWEEP.toml")
     workers = args.workers if getattr(args, "workers", None) is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise UserError(f"must be at least 1, got {workers}", key="--workers")

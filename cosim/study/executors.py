@@ -224,7 +224,7 @@ def run_dask(tasks: Iterator[dict[str, Any]], on_record, *, address: str) -> Non
     try:
         from distributed import Client, as_completed
     except ImportError:
-        raise UserError("--scheduler needs dask distributed (pip install distributed)", key="--scheduler") from None
+        raise UserError("needs dask distributed (pip install distributed)", key="--scheduler") from None
     try:
         client = Client(address, timeout="20s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
