@@ -357,6 +357,72 @@ def test_sigkill_then_rerun_equals_uninterrupted_run(tmp_path):
     assert rows(db) == rows(ref)
 
 
+LONG_SWEEP = """name = "long"
+trials = 40
+seed = 3
+[set]
+"sim.max_time_s" = 900.0
+"camera.enabled" = false
+[configs.A2P3]
+"planner.horizon_edges" = 3
+"""
+
+
+def _sigint_sweep(f: Path, db: Path, how: str, out: dict) -> None:
+    """Start ``cosim sweep`` (two workers) as ``how`` says, SIGINT it once both workers run, and note in ``out``
+    its exit code, how many processes it had started and which of them still run after it ended."""
+    from procs import Watch, descendants, wait_gone
+
+    cmd = [sys.executable, "-m", "cosim.cli", "sweep", str(f), "--db", str(db), "--workers", "2", "--quiet"]
+    if how == "background":  # as `cosim sweep ... &` in a script: bash starts it with SIGINT ignored
+        proc = subprocess.Popen(["bash", "-c", shlex.join(cmd) + " & echo $!; wait $!"], stdout=subprocess.PIPE,
+                                text=True, start_new_session=True)
+        pid = int(proc.stdout.readline())
+    else:  # a terminal's Ctrl-C: SIGINT to the whole process group
+        proc = subprocess.Popen(cmd, start_new_session=True)
+        pid = proc.pid
+    watch = Watch()
+    watch.add(pid)
+    try:
+        deadline = time.monotonic() + 120
+        while len(descendants(pid)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # the workers are importing cosim or running their first trials
+        out["before"] = len(watch.of(pid))
+        if how == "background":
+            os.kill(pid, signal.SIGINT)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        out["code"] = proc.wait(60)
+    except subprocess.TimeoutExpired:
+        out["code"] = "still running 60 s after the SIGINT"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        watch.stop()
+    out["left"] = wait_gone(watch.of(pid))
+
+
+def test_sigint_stops_a_sweep_and_its_workers_in_the_background_and_from_a_terminal(tmp_path):
+    """``cosim sweep ... &`` in a script (bash starts it with SIGINT ignored: Python then installed no handler,
+    and kill -INT let it run to the end) now stops on kill -INT, exit 130; a Ctrl-C to the process group still
+    does. Either way no worker process outlives it, and no row is stored for the interrupted trials."""
+    import threading
+
+    f = write(tmp_path / "long.toml", LONG_SWEEP)
+    results = {"background": {}, "terminal": {}}
+    threads = [threading.Thread(target=_sigint_sweep, args=(f, tmp_path / f"{how}.db", how, results[how]))
+               for how in results]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for how, r in results.items():
+        assert r["code"] == 130 and r["before"] >= 2 and not r["left"], (how, r)
+        assert _count(tmp_path / f"{how}.db") < 40
+
+
 def test_one_worker_gives_the_same_rows_as_two(local_db, tmp_path):
     db = tmp_path / "one.db"
     assert cli_main(["sweep", str(SMOKE), "--db", str(db), "--workers", "1", "--quiet"]) == 0

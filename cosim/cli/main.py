@@ -7,7 +7,9 @@ traceback); anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from cosim import __version__
@@ -259,6 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if threading.current_thread() is threading.main_thread():
+        # A shell starts a background job (`cosim sweep ... &` in a script) with SIGINT ignored, and Python then
+        # installs no handler of its own: kill -INT did nothing. cosim relies on Ctrl-C (an interrupted trial,
+        # a sweep that stops its worker processes, a server stopped), so it installs the handler itself.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = build_parser()
     # allow --debug after the sub-command too
     debug = "--debug" in argv
