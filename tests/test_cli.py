@@ -119,29 +119,35 @@ def test_spawn_without_a_display_is_a_clear_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no recording, no .part left behind
 
 
-def test_rough_edges_a_new_user_met(tmp_path):
+def test_rough_edges_a_new_user_met(tmp_path, capsys, monkeypatch):
     """Negative seeds are the user's error; a scenario without a name is named after its file; a missing
     network names the scenario file; a bad --set of a sweep is blamed on the command line; a failed
-    report leaves no folder; the result line says "localized" only when it happened."""
-    r = cosim("run", "--seed", "-1", "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "--seed" in r.stderr and r.stderr.count("\n") == 1
+    report leaves no folder; the result line says "localized" only when it happened. (In this process: the
+    command's own code, without an interpreter start per command.)"""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--seed", "-1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed" in err and err.count("\n") == 1
     f = tmp_path / "mine.toml"
     f.write_text('[network]\nname = "grid6"\n[sim]\nmax_time_s = 3.0\n')
-    r = cosim("run", str(f), cwd=tmp_path)
-    assert r.returncode == 0 and "cosim run: mine on grid6" in r.stderr and "never localized" not in r.stdout
+    assert main(["run", str(f)]) == 0
+    out, err = capsys.readouterr()
+    assert "cosim run: mine on grid6" in err and "never localized" not in out
     g = tmp_path / "nonet.toml"
     g.write_text('[network]\nname = "nosuchnet"\n')
-    r = cosim("run", str(g), "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "nonet.toml" in r.stderr and "network.name" in r.stderr
-    r = cosim("sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", str(tmp_path / "s.db"), "--set",
-              "agents.count=0", "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "--set agents.count=0" in r.stderr and "smoke.toml" not in r.stderr
+    assert main(["run", str(g), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "nonet.toml" in err and "network.name" in err
+    assert main(["sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", str(tmp_path / "s.db"), "--set",
+                 "agents.count=0", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--set agents.count=0" in err and "smoke.toml" not in err
     from cosim.study.store import ResultsStore
 
     with ResultsStore(tmp_path / "empty.db"):
         pass
-    r = cosim("report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep"), cwd=tmp_path)
-    assert r.returncode == 2 and not (tmp_path / "rep").exists()
+    assert main(["report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep")]) == 2
+    assert not (tmp_path / "rep").exists()
 
 
 def test_figure_of_a_trial(tmp_path):

@@ -1,7 +1,9 @@
-"""``cosim view --web`` in a real browser: Debian's Chromium, headless with SwiftShader, driven by Playwright
-through its executable path (no browser download). The page must show the recording — pixels of the target's
-colour — and, as a control, the viewer served without a recording must show none. Servers are stopped by
-their PID. ``.ci/run`` installs Chromium and sets COSIM_REQUIRE_BROWSER=1, so there a missing browser fails."""
+"""``cosim view --web`` and ``cosim run --serve-web``: the served viewer in a real browser (Debian's Chromium,
+headless with SwiftShader, driven by Playwright through its executable path: no browser download), its idle
+CPU, and SIGINT at every stage of a live run's start-up and shut-down. The page must show the recording —
+pixels of the target's colour — and, as a control, the viewer with no data must show none. Servers are
+stopped through their command (SIGINT); ``.ci/run`` installs Chromium and sets COSIM_REQUIRE_BROWSER=1, so
+there a missing browser fails."""
 
 from __future__ import annotations
 
@@ -22,18 +24,24 @@ from cosim.viz.viewer import free_port
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def _need_browser():
+@pytest.fixture
+def chromium() -> str:
+    """Debian's Chromium, and Playwright to drive it; without them the browser test is skipped with a reason
+    that says how to get them (pytest's -ra, in pyproject.toml, prints it in the closing summary), or fails
+    where COSIM_REQUIRE_BROWSER is set (.ci/run)."""
     missing = []
     if CHROMIUM is None:
-        missing.append("chromium")
+        missing.append("Debian's chromium (apt-get install chromium)")
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:
-        missing.append("playwright")
+        missing.append("playwright (pip install -e '.[dev]')")
     if missing:
+        what = f"the browser test of cosim view --web needs {' and '.join(missing)}"
         if os.environ.get("COSIM_REQUIRE_BROWSER"):
-            pytest.fail(f"COSIM_REQUIRE_BROWSER is set but {', '.join(missing)} is missing")
-        pytest.skip(f"{', '.join(missing)} not installed (.ci/run installs them)")
+            pytest.fail(f"COSIM_REQUIRE_BROWSER is set but {what}")
+        pytest.skip(f"{what}; .ci/run installs it and makes its absence a failure (COSIM_REQUIRE_BROWSER=1)")
+    return CHROMIUM
 
 
 def target_pixels(png: bytes) -> int:
@@ -75,44 +83,49 @@ def recording(tmp_path_factory):
 
 
 def test_served_viewer_idles_without_a_browser_and_leaves_nothing(recording, tmp_path):
-    """``cosim view FILE --web`` with no browser connected: the command and its server use at most 10 % of a
-    core over 10 s (the Rerun CLI given the file itself spun at 99 %); the page it serves has Rerun's analytics
-    off (no notice over the map); after Ctrl-C nothing it started runs and its temporary folder is empty."""
+    """``cosim view FILE --web``, and ``cosim view --web`` without a file (an empty viewer for a live run), with no
+    browser connected: each command and its server use at most 10 % of a core over 10 s (the Rerun CLI given
+    the file itself spun at 99 %); the page has Rerun's analytics off (no notice over the map); after Ctrl-C
+    nothing they started runs and their temporary folder is empty."""
     import urllib.request
 
     from procs import cpu_seconds, descendants, wait_gone
 
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    view, url, ports = start_view(str(recording), env=dict(os.environ, TMPDIR=str(tmp)))
+    env = dict(os.environ, TMPDIR=str(tmp))
+    views = [start_view(str(recording), env=env), start_view(env=env)]
+    started = {}
     try:
-        page = urllib.request.urlopen(url, timeout=10).read().decode()
-        assert '<meta name="rerun-analytics" content="off"' in page
-        procs = {view.pid: 0, **descendants(view.pid)}
-        assert len(procs) >= 2  # cosim and its server
-        t0, c0 = time.monotonic(), cpu_seconds(procs)
+        for view, url, ports in views:
+            page = urllib.request.urlopen(url, timeout=10).read().decode()
+            assert '<meta name="rerun-analytics" content="off"' in page
+            assert _listening(ports[1])
+            started[view.pid] = descendants(view.pid)
+            assert len(started[view.pid]) == 1  # its server
+        procs = {pid: [pid, *kids] for pid, kids in started.items()}
+        t0, c0 = time.monotonic(), {pid: cpu_seconds(ps) for pid, ps in procs.items()}
         time.sleep(10.0)
-        share = (cpu_seconds(procs) - c0) / (time.monotonic() - t0)
-        assert share <= 0.10, f"{100 * share:.1f} % of a core while idle"
+        shares = [(cpu_seconds(ps) - c0[pid]) / (time.monotonic() - t0) for pid, ps in procs.items()]
+        assert max(shares) <= 0.10, f"{[f'{100 * x:.1f} %' for x in shares]} of a core while idle"
     finally:
-        stop(view, ports)
-    assert not wait_gone({p: s for p, s in procs.items() if p != view.pid})
+        for view, _, ports in views:
+            stop(view, ports)
+    assert not wait_gone({p: st for kids in started.values() for p, st in kids.items()})
     assert list(tmp.iterdir()) == []
 
 
-def test_web_viewer_shows_the_recording_in_chromium(recording, tmp_path):
-    _need_browser()
+def test_web_viewer_shows_the_recording_in_chromium(chromium, recording, tmp_path):
+    """The page shows the recording (pixels of the target's colour); as a control, the same viewer with no data
+    source (its welcome screen) shows none."""
     from playwright.sync_api import sync_playwright
 
     view, url, ports = start_view(str(recording))
-    empty, empty_url, empty_ports = start_view()
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+            browser = p.chromium.launch(executable_path=chromium, headless=True,
                                         args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
             page = browser.new_page(viewport={"width": 1280, "height": 800})
-            control = browser.new_page(viewport={"width": 1280, "height": 800})  # the viewer without a recording
-            control.goto(empty_url)
             page.goto(url)
             t0, seen, shot = time.monotonic(), 0, b""
             while time.monotonic() - t0 < 60.0 and seen < 30:
@@ -122,35 +135,40 @@ def test_web_viewer_shows_the_recording_in_chromium(recording, tmp_path):
             (tmp_path / "viewer.png").write_bytes(shot)
             waited = time.monotonic() - t0
             assert seen >= 30, f"no target-coloured pixels after {waited:.0f} s (screenshot {tmp_path / 'viewer.png'})"
-            control.wait_for_timeout(2000)  # it has had as long as the recording's page, and more
-            shot = control.screenshot()
-            assert "rerun" in control.title().lower()  # the viewer did load
+            page.goto(f"http://127.0.0.1:{ports[0]}/")  # the control: no ?url=, no data
+            page.wait_for_timeout(2000)
+            shot = page.screenshot()
+            assert "rerun" in page.title().lower()  # the viewer did load
             assert target_pixels(shot) == 0
             browser.close()
     finally:
-        for proc, prts in ((view, ports), (empty, empty_ports)):
-            if proc.poll() is None:
-                stop(proc, prts)
+        if view.poll() is None:
+            stop(view, ports)
 
 
-def test_view_errors_are_one_line_naming_the_input(tmp_path):
-    for args, needle in ((["view", str(tmp_path / "missing.rrd"), "--web"], "no such recording"),
-                         (["view", str(tmp_path), "--web"], "no such recording"),
-                         (["view"], "give a recording")):
-        proc = subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and needle in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):  # the native viewer needs one
-        env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-        rec = tmp_path / "x.rrd"
-        rec.write_bytes(b"RRF2")
-        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "view", str(rec)], capture_output=True, text=True,
-                              timeout=60, env=env)
-        assert proc.returncode == 2 and "needs a display" in proc.stderr and "--web" in proc.stderr, proc.stderr
+def test_view_errors_are_one_line_naming_the_input(tmp_path, capsys, monkeypatch):
+    from cosim.cli.main import main
+
     bad = tmp_path / "notes.txt"
     bad.write_text("x")
-    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "view", str(bad), "--web"], capture_output=True,
-                          text=True, timeout=60)
-    assert proc.returncode == 2 and ".rrd" in proc.stderr
+    rec = tmp_path / "x.rrd"
+    rec.write_bytes(b"RRF2")
+    monkeypatch.delenv("DISPLAY", raising=False)  # the native viewer needs one
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # cosim view sets its own
+    try:
+        for args, needle in ((["view", str(tmp_path / "missing.rrd"), "--web"], "no such recording"),
+                             (["view", str(tmp_path), "--web"], "no such recording"),
+                             (["view"], "give a recording"),
+                             (["view", str(bad), "--web"], "expected a Rerun recording (.rrd)"),
+                             (["view", str(rec)], "needs a display")):
+            assert main(args) == 2, args
+            err = capsys.readouterr().err
+            assert needle in err and err.count("\n") == 1, err
+        assert "--web" in err  # the native viewer's error points to the web viewer
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
 
 
 SERVE_WEB_STAGES = {  # stage -> (what triggers the SIGINT, exit codes the command may end with)
