@@ -166,6 +166,10 @@ def test_view_errors_are_one_line_naming_the_input(tmp_path, capsys, monkeypatch
             err = capsys.readouterr().err
             assert needle in err and err.count("\n") == 1, err
         assert "--web" in err  # the native viewer's error points to the web viewer
+        monkeypatch.setenv("RERUN_CLI_PATH", str(tmp_path / "no-rerun"))
+        assert main(["view", "--web", "--port", str(free_port()), "--grpc-port", str(free_port())]) == 2
+        err = capsys.readouterr().err
+        assert "cannot start the Rerun CLI" in err and "RERUN_CLI_PATH" in err and err.count("\n") == 1, err
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)

@@ -308,9 +308,14 @@ def serve_web(path: str | os.PathLike | None = None, *, web_port: int = WEB_PORT
     viewer = None
     try:
         with deferred_interrupts():  # a Ctrl-C cannot come between the start of the server and its owner
-            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                    stderr=subprocess.STDOUT if log is not None else None,
-                                    start_new_session=True, env=env, preexec_fn=_die_with_parent())
+            try:
+                proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                        stderr=subprocess.STDOUT if log is not None else None,
+                                        start_new_session=True, env=env, preexec_fn=_die_with_parent())
+            except OSError as exc:
+                fix = "check RERUN_CLI_PATH" if os.environ.get("RERUN_CLI_PATH") else "reinstall rerun-sdk"
+                raise UserError(f"cannot start the Rerun CLI {args[0]} ({exc.strerror or exc}); {fix}",
+                                key="--web") from None
             viewer = WebViewer(proc, web_port, grpc_port, log)
         deadline = time.monotonic() + START_TIMEOUT_S
         while not (_listening(web_port) and _listening(grpc_port)):
