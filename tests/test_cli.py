@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -132,29 +133,35 @@ def test_spawn_without_a_display_is_a_clear_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no recording, no .part left behind
 
 
-def test_rough_edges_a_new_user_met(tmp_path):
+def test_rough_edges_a_new_user_met(tmp_path, capsys, monkeypatch):
     """Negative seeds are the user's error; a scenario without a name is named after its file; a missing
     network names the scenario file; a bad --set of a sweep is blamed on the command line; a failed
-    report leaves no folder; the result line says "localized" only when it happened."""
-    r = cosim("run", "--seed", "-1", "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "--seed" in r.stderr and r.stderr.count("\n") == 1
+    report leaves no folder; the result line says "localized" only when it happened. (In this process: the
+    command's own code, without an interpreter start per command.)"""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--seed", "-1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed" in err and err.count("\n") == 1
     f = tmp_path / "mine.toml"
     f.write_text('[network]\nname = "grid6"\n[sim]\nmax_time_s = 3.0\n')
-    r = cosim("run", str(f), cwd=tmp_path)
-    assert r.returncode == 0 and "cosim run: mine on grid6" in r.stderr and "never localized" not in r.stdout
+    assert main(["run", str(f)]) == 0
+    out, err = capsys.readouterr()
+    assert "cosim run: mine on grid6" in err and "never localized" not in out
     g = tmp_path / "nonet.toml"
     g.write_text('[network]\nname = "nosuchnet"\n')
-    r = cosim("run", str(g), "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "nonet.toml" in r.stderr and "network.name" in r.stderr
-    r = cosim("sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", str(tmp_path / "s.db"), "--set",
-              "agents.count=0", "--quiet", cwd=tmp_path)
-    assert r.returncode == 2 and "--set agents.count=0" in r.stderr and "smoke.toml" not in r.stderr
+    assert main(["run", str(g), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "nonet.toml" in err and "network.name" in err
+    assert main(["sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", str(tmp_path / "s.db"), "--set",
+                 "agents.count=0", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--set agents.count=0" in err and "smoke.toml" not in err
     from cosim.study.store import ResultsStore
 
     with ResultsStore(tmp_path / "empty.db"):
         pass
-    r = cosim("report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep"), cwd=tmp_path)
-    assert r.returncode == 2 and not (tmp_path / "rep").exists()
+    assert main(["report", str(tmp_path / "empty.db"), "--out", str(tmp_path / "rep")]) == 2
+    assert not (tmp_path / "rep").exists()
 
 
 def test_figure_of_a_trial(tmp_path):
@@ -163,6 +170,7 @@ def test_figure_of_a_trial(tmp_path):
     r = cosim("run", "--seed", "7", "--set", "sim.max_time_s=40", "--figure", str(fig), "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+    assert f"cosim run: wrote {fig} (figure)" in r.stderr  # it says where
     assert [p.name for p in fig.parent.iterdir()] == ["trial.png"]  # no temporary file left
     bad = cosim("run", "--figure", str(tmp_path / "trial.gif"), "--quiet", cwd=tmp_path)
     assert bad.returncode == 2 and "--figure" in bad.stderr
@@ -204,9 +212,44 @@ def test_trace_file_and_cosim_plot(tmp_path, capsys):
         assert key in err and err.count("\n") == 1, err
 
 
+def test_messages_name_the_user_s_file_in_one_line(tmp_path, capsys, lab_net):
+    """Outputs that cannot be written are exit 2 at once, naming the user's path and option (not a temporary
+    .part file, not after the trial); cosim plot on something that is not a trace says so (not numpy's pickle
+    advice); an unknown network suggests a recipe only where there is one; a broken net file is the one line
+    on stderr (no header before it)."""
+    for key, path in (("--rrd", "/proc/x.rrd"), ("--summary", "/proc/x.json"), ("--figure", "/proc/x.png"),
+                      ("--trace", "/proc/x.npz")):
+        assert main(["run", key, path, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"{path}: {key}: cannot create a file in /proc" in err and ".part" not in err, err
+        assert err.count("\n") == 1, err
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a trace")
+    for f in (notes, tmp_path / "trial.rrd"):
+        f.write_bytes(notes.read_bytes())
+        assert main(["plot", str(f), "--out", str(tmp_path / "x.png")]) == 2
+        err = capsys.readouterr().err
+        assert f"{f}: TRACE: not a cosim trace" in err and "pickle" not in err and err.count("\n") == 1, err
+    assert main(["run", "--set", "network.name=nowhere_city", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--recipe" not in err and "--osm FILE --name nowhere_city" in err and "lab_grid" in err, err
+    assert main(["run", "--set", "network.name=dallas_downtown", "--quiet"]) == 2  # a recipe, not imported
+    err = capsys.readouterr().err
+    recipe = err.split("--recipe ", 1)[1].split("`", 1)[0]
+    assert Path(recipe).is_file() and recipe.endswith("networks/dallas_downtown.toml"), err
+    broken = tmp_path / "broken.net.xml"
+    broken.write_text(lab_net.path.read_text()[:3000])
+    (tmp_path / "broken.toml").write_text('[network]\nfile = "broken.net.xml"\n')
+    assert main(["run", str(tmp_path / "broken.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cosim: error: {broken}: not a readable SUMO network") and err.count("\n") == 1, err
+
+
 def test_warmup_compiles_the_kernels(tmp_path):
     """In a fresh process no kernel is compiled; after cosim warmup the loop's and the eig planner's are
-    (compiled, or loaded from numba's cache), and it says so."""
+    (compiled, or loaded from numba's cache), and it says which; it announces a compile only when numba
+    compiles (a cache miss), not when everything loads from the cache (it used to say "compiling ... ~40 s",
+    then "ready in 1.3 s")."""
     code = """
 import numba
 from cosim.belief import particles
@@ -221,5 +264,89 @@ print([len(k.signatures) for k in ks])
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                           env=os.environ.copy(), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "compiling kernels" in proc.stderr and "kernels ready" in proc.stdout
+    m = re.search(r"kernels ready in [\d.]+ s \((?:(\d+) compiled and cached for later runs, \d+|all \d+) loaded "
+                  r"from numba's cache\)", proc.stdout)
+    assert m, proc.stdout
+    assert ("compiling kernels" in proc.stderr) == bool(m.group(1)), (proc.stderr, proc.stdout)
     assert all(n >= 1 for n in eval(proc.stdout.strip().splitlines()[-1]))
+
+
+def test_planner_plugin_from_the_current_folder(tmp_path, monkeypatch, capsys):
+    """``cosim run --set planner.kind=maxmass:MaxMass`` run (with the installed ``cosim`` command, whose
+    sys.path holds its own folder) from the folder of maxmass.py finds it, with no PYTHONPATH. The module is
+    the multi-edge example of docs/api.md: the trial plans with it from the start, and an invalid path would
+    fail the trial (exit 1). A module that is nowhere is exit 2 naming the folders looked in."""
+    doc = (ROOT / "docs" / "api.md").read_text()
+    at = doc.index("class MaxMass(cosim.Planner)")
+    code = doc[doc.rindex("```python\n", 0, at) + len("```python\n"):doc.index("```", at)]
+    (tmp_path / "maxmass.py").write_text(code)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([str(Path(sys.executable).with_name("cosim")), "run", "--set", "planner.kind=maxmass:MaxMass",
+                        "--set", "sim.max_time_s=10", "--quiet"], capture_output=True, text=True, cwd=tmp_path,
+                       env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--set", "planner.kind=nomodule:X", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot import module 'nomodule'" in err and str(tmp_path) in err and err.count("\n") == 1, err
+
+
+def test_compile_notice_speaks_only_when_numba_compiles(capsys):
+    """The notice of cosim run and cosim warmup comes when numba compiles one of cosim's kernels (a cache
+    miss), not before, and once."""
+    import time
+    import types
+
+    import numba
+
+    from cosim.cli.run import CompileNotice
+
+    mod = types.ModuleType("cosim._notice_test")  # a kernel of a cosim module, compiled at its first call
+    mod.kernel = numba.njit(lambda x: x + 1)
+    sys.modules[mod.__name__] = mod
+    try:
+        notice = CompileNotice("NOTICE: compiling", period_s=0.02)
+        time.sleep(0.1)
+        assert "NOTICE" not in capsys.readouterr().err
+        assert mod.kernel(1) == 2
+        err, t0 = "", time.monotonic()
+        while "NOTICE" not in err and time.monotonic() - t0 < 10.0:
+            time.sleep(0.02)
+            err += capsys.readouterr().err
+        assert mod.kernel(2) == 3
+        time.sleep(0.1)
+        notice.cancel()
+        assert (err + capsys.readouterr().err).count("NOTICE: compiling") == 1
+    finally:
+        del sys.modules[mod.__name__]
+
+
+def test_help_has_a_description_and_a_line_for_every_option(capsys, tmp_path):
+    """Every command has a description and every option a help line; the top-level description is plain text
+    (no reStructuredText back-quotes); sweep's usage shows which forms need the sweep file; no error repeats
+    its option ("--db: --db is required")."""
+    import argparse
+
+    from cosim.cli.main import build_parser
+    from cosim.study.store import ResultsStore
+
+    parser = build_parser()
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    for name, sub in subs.items():
+        assert sub.description, name
+        for action in sub._actions:
+            assert action.help, (name, action.option_strings or action.dest)
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "UAVs search a SUMO city" in out, out
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    out = capsys.readouterr().out
+    assert "cosim sweep SWEEP.toml --db DB" in out and "cosim sweep SWEEP.toml --show CONFIG K" in out, out
+    with ResultsStore(tmp_path / "empty.db"):
+        pass
+    for argv in (["sweep"], ["sweep", "--show", "A", "0"], ["report", str(tmp_path / "empty.db"), "--trajectories", "1"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("cosim: error: ") and not re.search(r"(--[\w-]+): \1\b", err), err

@@ -7,7 +7,9 @@ traceback); anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from cosim import __version__
@@ -78,18 +80,29 @@ def _cmd_import(args) -> int:
 
 
 def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)")
-    p.add_argument("sweep", nargs="?", help="sweep TOML file")
-    p.add_argument("--db", help="SQLite results store")
+    p = sub.add_parser("sweep", help="run a Monte Carlo study (resumable)",
+                       usage="%(prog)s SWEEP.toml --db DB [options]\n"
+                             "       %(prog)s SWEEP.toml --show CONFIG K [--db DB]\n"
+                             "       %(prog)s --db DB --export FILE [SWEEP.toml]",
+                       description="Run (or resume) a Monte Carlo study: every configuration of a sweep file "
+                                   "times its trials, in worker processes or on a Dask cluster, into an SQLite "
+                                   "results store; rows already stored are skipped. Also prints the cosim run "
+                                   "command of one row (--show) or exports the store (--export). See "
+                                   "docs/sweeps.md.")
+    p.add_argument("sweep", nargs="?", metavar="SWEEP.toml",
+                   help="the sweep file: needed to run and for --show (--export needs only --db)")
+    p.add_argument("--db", help="the SQLite results store (created if missing; a run resumes into it)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key in every configuration, e.g. --set network.name=dallas_downtown")
     p.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
-    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS")
-    p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"), help="print the cosim run command of a row")
-    p.add_argument("--export", help="write the store to a .csv or .parquet file")
+    p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a trial after this much wall-clock time (stored with status timeout)")
+    p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"),
+                   help="print the cosim run command of configuration CONFIG's trial K (needs the sweep file)")
+    p.add_argument("--export", metavar="FILE", help="write the store to a .csv or .parquet file")
     p.add_argument("--force", action="store_true", help="use a DB made by another sweep file")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no closing summary line")
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -100,7 +113,10 @@ def _cmd_sweep(args) -> int:
 
 
 def _add_report(sub) -> None:
-    p = sub.add_parser("report", help="figures and tables from a sweep's results store")
+    p = sub.add_parser("report", help="figures and tables from a sweep's results store",
+                       description="Statistics, figures and tables of a sweep's results store: with --out DIR the "
+                                   "full report (report.md, box plots, Kaplan-Meier curves, the Fig. 8 matrix), "
+                                   "with --compare A B one paired comparison printed. See docs/sweeps.md.")
     p.add_argument("db", help="SQLite results store")
     p.add_argument("--out", help="output folder (the full report)")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"),
@@ -131,19 +147,27 @@ def _add_warmup(sub) -> None:
 def _cmd_warmup(args) -> int:
     import time
 
-    t0 = time.perf_counter()
-    print("cosim warmup: compiling kernels (first run only, ~40 s) ...", file=sys.stderr, flush=True)
-    from cosim.engine.build import compile_kernels
-    from cosim.planning.eig import compile_kernels as compile_eig
-    from cosim.world.buildings import compile_kernels as compile_buildings
-    from cosim.world.cache import resolve_network
-    from cosim.world.network import load_network
+    from cosim.cli.run import CompileNotice, kernel_counts
 
-    net = load_network(resolve_network("lab_grid"))
-    compile_kernels(net, belief_worker=True)
-    compile_eig(net)
-    compile_buildings(net)
-    print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s (cached for later runs)")
+    t0 = time.perf_counter()
+    notice = CompileNotice("cosim warmup: compiling kernels (first run after an install, ~40 s) ...")
+    try:
+        from cosim.engine.build import compile_kernels
+        from cosim.planning.eig import compile_kernels as compile_eig
+        from cosim.world.buildings import compile_kernels as compile_buildings
+        from cosim.world.cache import resolve_network
+        from cosim.world.network import load_network
+
+        net = load_network(resolve_network("lab_grid"))
+        compile_kernels(net, belief_worker=True)
+        compile_eig(net)
+        compile_buildings(net)
+    finally:
+        notice.cancel()
+    compiled, loaded = kernel_counts()
+    how = (f"{compiled} compiled and cached for later runs, {loaded} loaded from numba's cache" if compiled
+           else f"all {loaded} loaded from numba's cache")
+    print(f"cosim warmup: kernels ready in {time.perf_counter() - t0:.1f} s ({how})")
     return 0
 
 
@@ -161,6 +185,12 @@ def _cmd_plot(args) -> int:
     from cosim.report.trajectory import TrajectoryTrace, plot_trajectories
     from cosim.world.network import load_network
 
+    trace = Path(args.trace)
+    if trace.is_file():  # a trace is a NumPy .npz, which is a zip archive: anything else gets numpy's pickle advice
+        with open(trace, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise UserError("not a cosim trace: a trace is the .npz file that cosim run --trace FILE.npz writes",
+                                file=args.trace, key="TRACE")
     tr = TrajectoryTrace.load(args.trace)
     if Path(args.out).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise UserError("the figure must end in .png, .svg or .pdf", file=args.out, key="--out")
@@ -200,16 +230,22 @@ def _cmd_view(args) -> int:
         print(f"cosim view: server pid {viewer.pid}; Ctrl-C stops it; from another machine forward both ports: "
               f"ssh -L {args.port}:127.0.0.1:{args.port} -L {args.grpc_port}:127.0.0.1:{args.grpc_port} user@host",
               file=sys.stderr, flush=True)
-        viewer.wait()
+        rc = viewer.wait()
+        tail = viewer.log_tail()
     except KeyboardInterrupt:
         print("cosim view: stopped", file=sys.stderr)
+        return 0
     finally:
         viewer.stop()
-    return 0
+    print(f"cosim view: the Rerun server ended by itself (exit code {rc}){': ' + tail if tail else ''}",
+          file=sys.stderr)
+    return 1
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cosim", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="cosim", description="cosim: UAVs search a SUMO city for a moving car. "
+                                     "One trial (run), real cities (import-osm), Monte Carlo studies (sweep, "
+                                     "report), figures (plot), recordings (view), kernels compiled ahead (warmup).")
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of user errors")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -225,6 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if threading.current_thread() is threading.main_thread():
+        # A shell starts a background job (`cosim sweep ... &` in a script) with SIGINT ignored, and Python then
+        # installs no handler of its own: kill -INT did nothing. cosim relies on Ctrl-C (an interrupted trial,
+        # a sweep that stops its worker processes, a server stopped), so it installs the handler itself.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = build_parser()
     # allow --debug after the sub-command too
     debug = "--debug" in argv
