@@ -47,7 +47,7 @@ import numpy as np
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fold_row, joint_row, sqrt_senders  # noqa: F401
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.buildings import sight_clear
-from cosim.world.network import RoadNetwork, lut_point
+from cosim.world.network import RoadNetwork, lut_of, lut_point
 
 _EMPTY = np.zeros(0)
 
@@ -141,14 +141,14 @@ def uniform_point(gen, cum_len, length):  # pragma: no cover
 @numba.njit(cache=True)
 def prior_row(gen, i, F):  # pragma: no cover
     """Row i to the uniform prior: ``random(N)`` positions, then ``random(N)`` speeds, weights 1/N."""
-    edge, s, v, w = F.edge, F.s, F.v, F.w
+    edge, s, v, w, cum, lens, vmax = F.edge, F.s, F.v, F.w, F.prior_cum, F.prior_len, F.vmax
     N = edge.shape[1]
     for k in range(N):
-        e, ss = uniform_point(gen, F.prior_cum, F.prior_len)
+        e, ss = uniform_point(gen, cum, lens)
         edge[i, k] = e
         s[i, k] = ss
     for k in range(N):
-        v[i, k] = gen.random() * F.vmax
+        v[i, k] = gen.random() * vmax
     for k in range(N):
         w[i, k] = 1.0 / N
 
@@ -193,6 +193,7 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net
         edge[i, k] = e
         s[i, k] = ss
     if refresh_p > 0.0:  # i.i.d. Bernoulli(p) per particle, by geometric gaps between the chosen ones
+        cum_len = net.cum_len
         m = 0
         k = -1
         while True:
@@ -202,7 +203,7 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net
             who[m] = k
             m += 1
         for r in range(m):
-            e, ss = uniform_point(gen, net.cum_len, length)
+            e, ss = uniform_point(gen, cum_len, length)
             edge[i, who[r]] = e
             s[i, who[r]] = ss
         for r in range(m):
@@ -219,7 +220,8 @@ def observe_row(i, F, near, net, cx, cy, cos_yaw, sin_yaw, half_along, half_acro
     camera occlusion (``F.sight_on``) a particle in the footprint counts as inside only when its edge is not
     in a tunnel (``F.hidden``) and the ray to the camera at height ``cz`` clears the buildings.
     """
-    edge, s, w, bbox = F.edge, F.s, F.w, net.bbox
+    edge, s, w, bbox, lut = F.edge, F.s, F.w, net.bbox, lut_of(net)  # (locals: see lut_of)
+    sight_on, hidden, sh, sx0, sy0, sinv = F.sight_on, F.hidden, F.sight_h, F.sight_x0, F.sight_y0, F.sight_inv
     N = edge.shape[1]
     r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
     for e in range(bbox.shape[0]):
@@ -231,15 +233,14 @@ def observe_row(i, F, near, net, cx, cy, cos_yaw, sin_yaw, half_along, half_acro
         e = edge[i, k]
         inside = False
         if near[e]:
-            x, y = lut_point(net, e, s[i, k])
+            x, y = lut_point(lut, e, s[i, k])
             dx = x - cx
             dy = y - cy
             a = dx * cos_yaw + dy * sin_yaw
             b = -dx * sin_yaw + dy * cos_yaw
             inside = abs(a) <= half_along and abs(b) <= half_across
-            if inside and F.sight_on:
-                inside = not F.hidden[e] and sight_clear(x, y, cx, cy, cz, F.sight_h, F.sight_x0, F.sight_y0,
-                                                         F.sight_inv)
+            if inside and sight_on:
+                inside = not hidden[e] and sight_clear(x, y, cx, cy, cz, sh, sx0, sy0, sinv)
         ww = w[i, k] * (lk_in if inside else lk_out)
         w[i, k] = ww
         acc += ww
@@ -455,7 +456,7 @@ def relocate_row(gen, i, F, own, fused, victims, new_e, length):  # pragma: no c
     """:func:`relocation` for row i, then the moves themselves: each victim goes to its new edge with weight
     1, then ``random()`` per victim for its place along the edge, then ``random()`` per victim for its speed
     (the draws of ``gen.random(m) * length``, ``gen.random(m) * vmax``). Returns the number moved."""
-    edge, s, v, w = F.edge, F.s, F.v, F.w
+    edge, s, v, w, vmax = F.edge, F.s, F.v, F.w, F.vmax
     m = relocation(i, edge, w, own, fused, victims, new_e)
     for r in range(m):
         edge[i, victims[r]] = new_e[r]
@@ -463,7 +464,7 @@ def relocate_row(gen, i, F, own, fused, victims, new_e, length):  # pragma: no c
     for r in range(m):
         s[i, victims[r]] = gen.random() * length[new_e[r]]
     for r in range(m):
-        v[i, victims[r]] = gen.random() * F.vmax
+        v[i, victims[r]] = gen.random() * vmax
     return m
 
 
@@ -556,7 +557,7 @@ def predict(gens, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
 def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma: no cover
     """One camera frame of row i, drawing only from ``gen`` (the row's generator) and touching only row
     i's slices: predict, correct, resample when due, histogram (see :meth:`ParticleBank.frame`)."""
-    edge, w = F.edge, F.w
+    edge, w, threshold = F.edge, F.w, F.threshold
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
     predict_row(gen, i, edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
@@ -575,7 +576,7 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
                 sq += ww * ww
                 hist[i, edge[i, k]] += ww
             done = True
-            if 1.0 / sq < F.threshold * N:
+            if 1.0 / sq < threshold * N:
                 systematic_row(i, gen.random(), F, who, np.empty(N, dtype=edge.dtype), np.empty(N), np.empty(N))
                 F.resamples[i] += 1
                 done = False
@@ -676,9 +677,10 @@ class ParticleBank:
             sight = (True, *grid.args(), hid)
         self.sight_default_z = float(default_z_m)
         #: the bank as the kernels take it (:class:`FilterArrays`)
-        self.arrays = make_filter_arrays((self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
-                                          self.refresh_prob, self.resample_threshold, self._prior_cum,
-                                          self._prior_len, *sight))
+        #: the fields of :attr:`arrays` (to build another struct over the same arrays: the belief worker's own)
+        self.arrays_fields = (self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
+                              self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight)
+        self.arrays = make_filter_arrays(self.arrays_fields)
 
     def _parallel(self) -> bool:
         return parallel_rows(self.U) if self.parallel is None else bool(self.parallel)

@@ -25,6 +25,7 @@ import platform
 import threading
 import time
 import weakref
+from collections import namedtuple
 
 import numba
 import numpy as np
@@ -32,7 +33,19 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from cosim.belief.particles import FOLD, JOINT, ParticleBank, frame_row, fuse_row
+from cosim.belief.particles import (FILTER_FIELDS, FOLD, FUSE_FIELDS, JOINT, LOOK_FIELDS, ParticleBank, frame_row,
+                                    fuse_row)
+from cosim.world.network import NET_FIELDS
+
+# The worker's copies of the kernels' structs, passed by value: the same fields over the same arrays, as named
+# tuples instead of numba StructRefs. Through a StructRef a kernel reads its fields from the struct's heap memory;
+# on the worker, beside the loop's Python, that made a camera frame and comms tick 25-35 % slower (downtown
+# A4D100P3, interleaved against the arrays-as-arguments worker of 8395d7e), and by value the worker is as fast as
+# it was. The row kernels take either (numba compiles each).
+FilterByValue = namedtuple("FilterByValue", FILTER_FIELDS)
+NetByValue = namedtuple("NetByValue", NET_FIELDS)
+LookByValue = namedtuple("LookByValue", LOOK_FIELDS)
+FuseByValue = namedtuple("FuseByValue", FUSE_FIELDS)
 
 # ctrl slots (int64): jobs posted and done so far, the worker's state, a stop request, the kinds of the
 # two job slots (a job's kind is in slot seq % 2: at most two jobs are outstanding), the open phase and its
@@ -259,7 +272,12 @@ def _help(ctrl, seq, polls, gens, job):  # pragma: no cover
         done = _load(ctrl, DONE)
         if done >= seq or _load(ctrl, STATE) >= STOPPED:
             return done
-        if not _claim(ctrl, False, gens, job):
+        # a row to claim? (only then the call that takes the job: passing it touches the job's reference counts,
+        # which sit beside the data the worker's rows read)
+        c = _load(ctrl, CLAIM)
+        if (c >> (2 * ROW_BITS)) != 0 and ((c >> ROW_BITS) & ROW_MASK) < (c & ROW_MASK):
+            _claim(ctrl, False, gens, job)
+        else:
             _backoff(n)
             n += 1
     return _load(ctrl, DONE)
@@ -373,15 +391,17 @@ class BeliefWorker:
         self.hist_pre = np.zeros((U, E))
         self.delivered = np.zeros((U, U), dtype=np.bool_)
         payload = np.zeros((U, E), dtype=np.float32)
-        X = bank.scratch
         _, _, _, _, self.moved, self.ok, self.got = bank.scratch_arrays
         #: what the rows of a job read and write (:func:`_row`): the bank, the network, the frame's footprints
         #: (the bank's, filled by post_frame), the pmfs before and after fusion, the payload, the fusion's
         #: scratch, who got whose message, the fusion's mode, the frame's length and speed noise, whether the
         #: cameras correct (the generators are passed apart: a typed List inside a tuple costs numba's
         #: dispatch 0.2 ms a call, alone 1 us)
-        self.job = (bank.arrays, bank.net.arrays, bank.look, self.hist, self.hist_pre, payload, X, self.delivered,
-                    JOINT if joint else FOLD, float(frame_dt), bank._sigma_sqrt(frame_dt), bool(observe))
+        # (the structs by value: see FilterByValue)
+        self.job = (FilterByValue(*bank.arrays_fields), NetByValue(*bank.net.arrays_fields),
+                    LookByValue(*bank.look_arrays), self.hist, self.hist_pre, payload,
+                    FuseByValue(*bank.scratch_arrays), self.delivered, JOINT if joint else FOLD, float(frame_dt),
+                    bank._sigma_sqrt(frame_dt), bool(observe))
         self._args = (bank.gens, self.job)
         self._ctrl = np.zeros(8, dtype=np.int64)
         self._ctrl[STATE] = PARKED

@@ -63,7 +63,25 @@ def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | Non
 def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None:
     """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
     pays it as start-up, not loop time. The belief worker's (8-9 s cold) with ``belief_worker``, or if None
-    when this process runs more than one thread. Draws nothing from any trial's generators."""
+    when this process runs more than one thread. Draws nothing from any trial's generators.
+
+    A numba cache written by another version of cosim can name a type this version no longer has (numba
+    unpickles a cache's index before it checks the source's stamp, and fails): the cache is then cleared
+    (:func:`clear_kernel_cache`, with a warning) and the kernels compiled afresh."""
+    try:
+        _compile_kernels(net, belief_worker)
+    except (AttributeError, ImportError) as exc:
+        if "cosim" not in str(exc):
+            raise
+        import warnings
+
+        n = clear_kernel_cache()
+        warnings.warn(f"cosim: numba's cache of another cosim version could not be read ({exc}); cleared its "
+                      f"{n} files, compiling the kernels afresh", RuntimeWarning, stacklevel=2)
+        _compile_kernels(net, belief_worker)
+
+
+def _compile_kernels(net: RoadNetwork, belief_worker: bool | None) -> None:
     from cosim.agents import camera, radio, uav
     from cosim.belief import fusion, particles, worker
 
@@ -74,6 +92,18 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None
     camera.compile_kernels()
     radio.compile_kernels()
     fusion.compile_kernels()
+
+
+def clear_kernel_cache() -> int:
+    """Remove numba's cache files of cosim's kernels (``*.nbi``, ``*.nbc`` in the package's ``__pycache__``
+    folders); returns how many went."""
+    import cosim
+
+    n = 0
+    for p in Path(cosim.__file__).resolve().parent.rglob("__pycache__/*.nb[ic]"):
+        p.unlink(missing_ok=True)
+        n += 1
+    return n
 
 
 def planner_args(sc: Scenario, comm_radius_m: float) -> dict:
