@@ -36,7 +36,8 @@ users                     {map: {quiet|busy: {rtf_default, rtf_one_thread, ratio
                           A4D100P3 on grid9, aguascalientes_downtown, aguascalientes_centro and monaco as users run
                           it: each trial in a fresh process through the public API (cosim.run_trial, as cosim run),
                           COSIM_THREADS unset (the default) and =1 alternated seed by seed, five seeds; then again
-                          beside a busy process (a bounded loop the bench starts and stops); rtf = simulated time /
+                          beside a busy process (a bounded loop the bench starts and stops), each seed twice per side
+                          in A B B A order; rtf = simulated time /
                           loop wall time over the seeds; the report's rows rtf_default_<map>, rtf_one_thread_<map>
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
@@ -577,7 +578,10 @@ def bench_users(T: float, seeds: list[int], busy: bool = True) -> dict:
                 rows = {"default": [], "one": []}
                 for k, seed in enumerate(seeds):
                     log(f"users {name} ({phase}) seed {seed} ...")
-                    for side in (("default", "one") if k % 2 == 0 else ("one", "default")):
+                    order = ("default", "one") if k % 2 == 0 else ("one", "default")
+                    if phase == "busy":  # A B B A: the busy machine's drift within a seed cancels
+                        order = order + order[::-1]
+                    for side in order:
                         rows[side].append(_user_trial(path, over, seed, None if side == "default" else "1"))
             finally:
                 if proc is not None:
@@ -586,7 +590,9 @@ def bench_users(T: float, seeds: list[int], busy: bool = True) -> dict:
             for side, rs in rows.items():
                 check_warm(f"users {name} {phase} {side}", [r["rtf"] for r in rs])
             rtf = {side: sum(r["sim_s"] for r in rs) / sum(r["wall_s"] for r in rs) for side, rs in rows.items()}
-            ratios = [d["rtf"] / o["rtf"] for d, o in zip(rows["default"], rows["one"])]
+            per = len(rows["default"]) // len(seeds)  # runs per seed and side
+            ratios = [sum(d["rtf"] for d in rows["default"][k * per:(k + 1) * per]) /
+                      sum(o["rtf"] for o in rows["one"][k * per:(k + 1) * per]) for k in range(len(seeds))]
             out[name][phase] = {"rtf_default": rtf["default"], "rtf_one_thread": rtf["one"],
                                 "ratio": rtf["default"] / rtf["one"], "ratios": ratios,
                                 "modes": [r["mode"] for r in rows["default"]],

@@ -49,12 +49,15 @@ class TrialRecord:
 
     def localize(self, t: float, pmf: np.ndarray | None, edge: int) -> None:
         """Note the first frame at which some UAV's pmf puts half its mass on the target's edge."""
-        if pmf is not None and self.localized is None and pmf[:, edge].max() >= 0.5:
-            self.localized = t
+        if pmf is not None and self.localized is None and any(row[edge] >= 0.5 for row in pmf):  # (U scalars: cheaper
+            self.localized = t  # than numpy's gather and max)
 
     def fused(self, delivered: np.ndarray, fused: np.ndarray) -> None:
         """A comms tick's fusions: a bool per receiver (it fused every message it got), or the rule's own count."""
-        self.fusions += delivered.sum(axis=0) * fused if fused.dtype == bool else fused.astype(np.int64)
+        if fused.dtype == bool:
+            np.add(self.fusions, delivered.sum(axis=0), out=self.fusions, where=fused)
+        else:
+            self.fusions += fused.astype(np.int64)
 
     def seen(self, visible_m: np.ndarray, road_m: np.ndarray) -> None:
         """A frame's visible and total road under each footprint (camera occlusion)."""
