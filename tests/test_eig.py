@@ -201,7 +201,7 @@ def test_coordination_in_a_trial_sends_plans_only_when_on():
         over = base + [f"planner.coordinate={str(coord).lower()}", f"comms.radius_frac={radius}"]
         with cosim.Simulation(cosim.load_scenario(None, over), seed=4) as sim:
             s = sim.run()
-            runs[coord, radius] = (s, [dict(d) for d in sim.inboxes.inbox], sim.tick * sim.dt)
+            runs[coord, radius] = (s, [dict(d) for d in sim.team_state.inbox], sim.tick * sim.dt)
     (off, inbox_off, _), (on, inbox_on, t_end) = runs[False, "1.0"], runs[True, "1.0"]
     inbox_alone = runs[True, "0.0"][1]
     assert all(not d for d in inbox_off) and all(not d for d in inbox_alone)  # no radio: every UAV plans alone

@@ -26,6 +26,7 @@ from cosim.agents.radio import OBSTACLE_DEFAULTS
 from cosim.common.errors import UserError
 from cosim.common.settings import check_type, make_settings, setting_names, settings_class, settings_dict
 from cosim.config.toml import parse_override, read_toml
+from cosim.planning.team import DEFAULT_PARTITION_WEIGHT, TEAM_MODES
 from cosim.world.buildings import DEFAULT_HEIGHT_M
 from cosim.world.routes import DEFAULT_MAX_DESTINATIONS, DEFAULT_TURN_MODEL_ROUTES, MOTION_MODELS
 
@@ -94,7 +95,9 @@ class CommsConfig:
 class PlannerConfig:
     kind: str = "mi"  # a registered planner (cosim.planning.PLANNERS: mi, eig, random, random_goal) or "module:attr"
     horizon_edges: int = 3
-    coordinate: bool = False  # UAVs send their plans with their messages; eig counts team mates' planned looks
+    team: str = "independent"  # team coordination (cosim.planning.team): independent | sequential | partition
+    partition_weight: float = DEFAULT_PARTITION_WEIGHT  # team "partition": weight of the mass outside a UAV's cell
+    coordinate: bool = False  # the first name of team = "sequential" (true sets it)
     #: the planner's own settings (its ``Settings``: e.g. eig's horizon_s), set at load; not a key
     settings: Any = field(default=None, metadata={"key": False})
     #: every component key given in [planner], the chosen planner's and others' (kept for to_dict); not a key
@@ -289,6 +292,12 @@ def build_scenario(data: dict[str, Any], overrides: list[tuple[str, Any]] = (), 
         if sec in _COMPONENT_SECTIONS:
             kwargs.update(_component(sec, kwargs, given, origin, file, base_dir))
         sections[sec] = cls(**kwargs)
+    p = sections["planner"]
+    if p.coordinate:  # the first name of sequential coordination
+        if p.team not in ("independent", "sequential"):
+            raise UserError(f"planner.coordinate = true means team = 'sequential', but team is {p.team!r}",
+                            file=origin.get(("planner", "coordinate"), file), key="planner.coordinate")
+        p.team = "sequential"
     sc = Scenario(**top, **sections, source=source, base_dir=base_dir)
     validate(sc)
     return sc
@@ -412,6 +421,10 @@ def validate(sc: Scenario) -> None:
             bad(key, f"must be >= 0 dB, got {v:g}")
     if p.horizon_edges < 1:
         bad("planner.horizon_edges", f"must be at least 1, got {p.horizon_edges}")
+    if p.team not in TEAM_MODES:
+        bad("planner.team", f"must be one of {', '.join(TEAM_MODES)}; got {p.team!r}")
+    if not 0.0 <= p.partition_weight <= 1.0:
+        bad("planner.partition_weight", f"must be in [0, 1], got {p.partition_weight:g}")
     if sc.traffic.background_vehicles < 0:
         bad("traffic.background_vehicles", f"must be >= 0, got {sc.traffic.background_vehicles}")
     if sc.viz.particle_subsample < 1:

@@ -84,8 +84,10 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None
 def _compile_kernels(net: RoadNetwork, belief_worker: bool | None) -> None:
     from cosim.agents import camera, radio, uav
     from cosim.belief import fusion, particles, worker
+    from cosim.planning import team
 
     particles.compile_kernels(net)
+    team.compile_kernels(net)
     if belief_worker or (belief_worker is None and threads_now() > 1):
         worker.compile_kernels(net)
     uav.compile_kernels(net)
@@ -115,7 +117,7 @@ def planner_args(sc: Scenario, comm_radius_m: float) -> dict:
                 n_uavs=a.count, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius_m,
                 speed_mps=a.speed_mps, frame_period_s=sc.ticks(sc.camera.rate_hz) * sc.sim.dt,
                 half_along_m=float(along), half_across_m=float(across), target_max_speed_mps=sc.target.max_speed_mps,
-                speed_noise_mps=sc.filter.speed_noise_mps, coordinate=p.coordinate, scenario=sc, base_dir=sc.base_dir)
+                speed_noise_mps=sc.filter.speed_noise_mps, team=p.team, scenario=sc, base_dir=sc.base_dir)
 
 
 def load_buildings(sc: Scenario, net: RoadNetwork) -> tuple[Buildings, HeightGrid]:

@@ -100,10 +100,10 @@ def plan(sim: "Simulation", i: int) -> None:
             sim.pending.pop(i, None)
         else:
             who = f"planner {sim.scenario.planner.kind!r}"
-            sim.inboxes.before_plan(i, sim.tick, team.xy, p.comm_radius, lambda j: team_plan(sim, j))
+            sim.team_state.before_plan(i, sim.tick, team.xy, p.comm_radius, lambda j: team_plan(sim, j))
             path = p.planners[i].plan(plan_view(sim, i))
         team.set_path(i, path)
-        sim.inboxes.planned(i, sim.tick)
+        sim.team_state.planned(i, sim.tick)
     except Exception as exc:
         raise ComponentError(f"{who} of UAV {i} at t = {sim.tick * sim.dt:.2f} s: "
                              f"{type(exc).__name__}: {exc}") from exc
@@ -134,18 +134,18 @@ def camera_frame(sim: "Simulation") -> bool:
 def comms(sim: "Simulation") -> None:
     """The radio delivers each UAV's message; the fusion rule updates the receivers' beliefs."""
     t0 = time.perf_counter() if sim._timers else 0.0
-    p, t, inboxes = sim.parts, sim.tick * sim.dt, sim.inboxes
+    p, t, team = sim.parts, sim.tick * sim.dt, sim.team_state
     frames, sim.frames = tuple(sim.frames), []  # the camera frames of this comms period
     xyz = p.team.xyz.copy()
-    plans = [team_plan(sim, j) for j in range(sim.U)] if inboxes.on and p.backend.bank is not None else None
+    plans = [team_plan(sim, j) for j in range(sim.U)] if team.on and p.backend.bank is not None else None
 
     def done(res) -> None:
         if p.radio.model == "obstacle":  # link up-time: pairs within the radius whose link holds
             disk = np.triu(in_range(xyz[:, :2], p.comm_radius), 1)
             if disk.any():  # (the radio measures the margins only when a pair is within the radius)
                 sim.record.links(int(disk.sum()), int((disk & (p.radio.margin >= 0)).sum()))
-        if plans is not None:
-            inboxes.deliver(res.delivered, plans)
+        if team.mode != "independent":  # the plans (sequential) and poses (partition) team mates sent
+            team.deliver(t, res.delivered, xyz, plans)
         if res.messages is not None:
             sim.messages = res.messages
             sim.record.fused(res.delivered, res.fused)
@@ -153,7 +153,7 @@ def comms(sim: "Simulation") -> None:
                 stage(sim, "fusion", t0)
             notify(sim, "on_comms", res.messages, res.fused)
 
-    p.backend.comms(t, xyz, frames, None if plans is None else inboxes.outgoing(plans), done)
+    p.backend.comms(t, xyz, frames, None if plans is None else team.outgoing(plans), done)
 
 
 def notify(sim: "Simulation", hook: str, *args) -> None:

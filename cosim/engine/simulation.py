@@ -27,7 +27,7 @@ from cosim.engine.record import TrialRecord, summary
 from cosim.engine.runner import Interruptible, LiveSimulationError, Runner
 from cosim.engine.state import State
 from cosim.planning import PlanView
-from cosim.planning.team import PlanInboxes
+from cosim.planning.team import TeamState
 from cosim.world.cache import scenario_network
 
 STATUSES = ("captured", "censored", "interrupted", "failed", "timeout")
@@ -146,7 +146,8 @@ class Simulation:
         self.frames: list[CameraFrame] = []  # since the last comms tick, for rules that use them
         self.messages = None
         self.in_footprint = np.zeros(U, dtype=bool)
-        self.inboxes = PlanInboxes(U, sc.planner.coordinate)  # planner.coordinate: the plans team mates sent
+        #: team coordination (planner.team): the plans and poses team mates sent
+        self.team_state = TeamState(U, sc.planner.team, sc.planner.partition_weight)
         self._sim_every = [self.cam_period, self.comm_period, CHECK_TICKS]
         self._every = self._sim_every + [int(q) for o in self.observers for q in o.periods(self)]
         p.traffic.lookahead_s = min(self._sim_every) * self.dt

@@ -192,5 +192,5 @@ def plan_view(sim: "Simulation", i: int) -> PlanView:
                     team_xyz=readonly(team.xyz), known=readonly(known), kappa=kappa,
                     team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
                                         for j in np.flatnonzero(known)},
-                    particles=particles, team_plans=lambda: sim.inboxes.received(i),
+                    particles=particles, team_plans=lambda: sim.team_state.received(i), team=lambda: sim.team_state.view(i, net, team.xyz[i]),
                     next_frame_s=(-sim.tick % sim.cam_period) * sim.dt)

@@ -45,8 +45,13 @@ class PlannerContext:
     half_across_m: float = 12.5  #: ... and across it
     target_max_speed_mps: float = 8.0  #: the target's top speed (target.max_speed_mps; known to the filters)
     speed_noise_mps: float = 1.0  #: the filters' speed random walk (filter.speed_noise_mps)
-    coordinate: bool = False  #: planner.coordinate: team mates send their plans (``PlanView.team_plans``)
+    team: str = "independent"  #: planner.team (:mod:`cosim.planning.team`)
     scenario: Any = None  #: the whole (validated) Scenario; a planner should not need it
+
+    @property
+    def coordinate(self) -> bool:
+        """Team mates send their plans (``planner.team = "sequential"``; ``PlanView.team_plans``)."""
+        return self.team == "sequential"
 
 
 class ParticleView(NamedTuple):
@@ -90,7 +95,8 @@ class PlanView:
                  xyz: np.ndarray, yaw: float, team_xyz: np.ndarray, known: np.ndarray,
                  kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]],
                  particles: Callable[[], ParticleView | None] = lambda: None,
-                 team_plans: Callable[[], dict[int, TeamPlan]] = dict, next_frame_s: float = 0.0):
+                 team_plans: Callable[[], dict[int, TeamPlan]] = dict, next_frame_s: float = 0.0,
+                 team: Callable[[], Any] = lambda: None):
         self.uav = uav
         self.t = t
         self.node = node
@@ -106,6 +112,7 @@ class PlanView:
         self._team_paths = team_paths
         self._particles = particles
         self._team_plans = team_plans
+        self._team = team
 
     @cached_property
     def kappa(self) -> np.ndarray:
@@ -121,6 +128,12 @@ class PlanView:
     def particles(self) -> ParticleView | None:
         """This UAV's own particles, or None when no filter runs."""
         return self._particles()
+
+    @cached_property
+    def team(self):
+        """What this UAV knows of its team for coordination (:class:`cosim.planning.team.TeamView`: the mode, the
+        latest team mates' poses, its own cell under ``"partition"``), or None outside a trial."""
+        return self._team()
 
     @cached_property
     def team_plans(self) -> dict[int, TeamPlan]:

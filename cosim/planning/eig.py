@@ -21,9 +21,11 @@ each candidate path by the camera frames the UAV will take along it (docs/method
      along the path is a true one (the "not yet detected" map).
 
    then w_m ← w_m · β / (1 − α) inside footprint k (the z = 0 update; outside weights keep their value).
-4. **Team coordination** (``planner.coordinate``): before scoring, the latest plan received from each team
-   mate is swept the same way (its frames from where it is now, along the rest of its plan, within the
-   horizon) and applied to w as z = 0 looks that will happen.
+4. **Team coordination** (``planner.team``, :mod:`cosim.planning.team`): with ``"sequential"``, before
+   scoring, the latest plan received from each team mate is swept the same way (its frames from where it is
+   now, along the rest of its plan, within the horizon) and applied to w as z = 0 looks that will happen; with
+   ``"partition"``, the weights of the particles outside this UAV's cell are multiplied by
+   ``planner.partition_weight`` before the sample is drawn.
 5. **Candidates**: chains of directed edges from the junction, vertices distinct except a final return
    to the start (as eq. 39), ending at ``planner.horizon_edges`` edges or with the edge during which
    ``horizon_s`` of flight is reached, whichever comes first. Expanded level by level: exhaustive while a
@@ -380,6 +382,9 @@ class EIGPlanner(Planner):
         rng = self.rng
         pw = np.asarray(part.w, dtype=np.float64)
         pe = np.asarray(part.edge)
+        team = view.team
+        if team is not None and team.mode == "partition":  # the mass outside this UAV's cell, weighted down
+            pw = pw * team.edge_weight[pe]
         # only particles on edges within reach can be seen in the horizon: sample among them, keep the rest
         # of the mass as a constant in the normalisation (a stratified sample; exact when they are <= M)
         bb = net.lut_bbox

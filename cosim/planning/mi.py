@@ -271,4 +271,29 @@ class MIPlanner(Planner):
                                  self.collision_cost, self.horizon), self.rng)
 
     def plan(self, view: PlanView) -> np.ndarray:
-        return self.path(view.node, view.pmf, view.kappa)
+        team = view.team
+        pmf = view.pmf
+        if team is not None and team.mode != "independent" and pmf is not None:
+            pmf = self.team_masses(view, pmf)
+        return self.path(view.node, pmf, view.kappa)
+
+    def team_masses(self, view: PlanView, pmf: np.ndarray) -> np.ndarray:
+        """The edge masses this UAV plans on under team coordination (docs/method.md, "Team coordination"):
+        ``sequential``: its team mates' planned edges (what is left of each received plan now) as looks that
+        come back negative, the z = 0 update of eq. 3 with eq. 30-33 (β on the planned edges, 1 − α elsewhere,
+        renormalised); ``partition``: the masses outside its own cell times ``planner.partition_weight``."""
+        team, ctx = view.team, self.ctx
+        m = np.array(pmf, dtype=np.float64)
+        if team.mode == "sequential":
+            planned = np.zeros(len(m), dtype=bool)
+            for plan in view.team_plans.values():
+                edges, _ = plan.now(view.t, ctx.speed_mps, self.net)
+                planned[edges] = True
+            if planned.any():
+                m *= np.where(planned, ctx.beta, 1.0 - ctx.alpha)
+                tot = m.sum()
+                if tot > 0:
+                    m /= tot
+        elif team.mode == "partition":
+            m *= team.edge_weight
+        return m
