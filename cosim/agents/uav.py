@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-from cosim.world.network import RoadNetwork, lut_of, lut_point
+from cosim.world.network import RoadNetwork, lut_point
 
 ALTITUDE_TAU_S = 1.0
 
@@ -33,7 +33,7 @@ def fly(T, step, dt, net, r_c, cruise, climb, tau):  # pragma: no cover
     """One tick of every UAV's flight, in place; returns which UAVs need a plan (see UAVTeam.step). ``T`` is the
     team's state (:attr:`UAVTeam.arrays`: edge, s, carry, node, xyz, yaw, distance_m, avoiding, avoid_alt)."""
     edge, s, carry, node, xyz, yaw, distance_m, avoiding, avoid_alt = T
-    length, node_xy, lut = net.length, net.node_xy, lut_of(net)
+    length, node_xy = net.length, net.node_xy
     U = edge.shape[0]
     need = np.zeros(U, dtype=np.bool_)
     for i in range(U):
@@ -48,7 +48,7 @@ def fly(T, step, dt, net, r_c, cruise, climb, tau):  # pragma: no cover
                 ss = length[e]
                 need[i] = True
             s[i] = ss
-            x, y = lut_point(lut, e, ss)
+            x, y = lut_point(net, e, ss)
         else:  # flying straight to its start junction, or waiting there for a first plan
             tx = node_xy[node[i], 0]
             ty = node_xy[node[i], 1]

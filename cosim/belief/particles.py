@@ -47,7 +47,7 @@ import numpy as np
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fold_row, joint_row, sqrt_senders  # noqa: F401
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.buildings import sight_clear
-from cosim.world.network import RoadNetwork, lut_of, lut_point
+from cosim.world.network import RoadNetwork, lut_point
 
 _EMPTY = np.zeros(0)
 
@@ -220,7 +220,7 @@ def observe_row(i, F, near, net, cx, cy, cos_yaw, sin_yaw, half_along, half_acro
     camera occlusion (``F.sight_on``) a particle in the footprint counts as inside only when its edge is not
     in a tunnel (``F.hidden``) and the ray to the camera at height ``cz`` clears the buildings.
     """
-    edge, s, w, bbox, lut = F.edge, F.s, F.w, net.bbox, lut_of(net)  # (locals: see lut_of)
+    edge, s, w, bbox = F.edge, F.s, F.w, net.bbox
     sight_on, hidden, sh, sx0, sy0, sinv = F.sight_on, F.hidden, F.sight_h, F.sight_x0, F.sight_y0, F.sight_inv
     N = edge.shape[1]
     r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
@@ -233,7 +233,7 @@ def observe_row(i, F, near, net, cx, cy, cos_yaw, sin_yaw, half_along, half_acro
         e = edge[i, k]
         inside = False
         if near[e]:
-            x, y = lut_point(lut, e, s[i, k])
+            x, y = lut_point(net, e, s[i, k])
             dx = x - cx
             dy = y - cy
             a = dx * cos_yaw + dy * sin_yaw

@@ -49,7 +49,7 @@ import numpy as np
 from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb
 from cosim.belief.particles import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView
-from cosim.world.network import RoadNetwork, lut_of, lut_point, lut_segment
+from cosim.world.network import RoadNetwork, lut_point, lut_segment
 
 SCORES = ("eig", "detect")
 #: the eig planner's own settings (``planner.*`` keys; the scenario's defaults)
@@ -99,14 +99,13 @@ def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax
                         py):  # pragma: no cover
     """Propagate the sample (row 0 of ``edge, s, v``) to each frame time; positions into ``px, py (M, K)``."""
     M = edge.shape[1]
-    lut = lut_of(net)
     for k in range(n_frames):
         dt = first_dt if k == 0 else frame_dt
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
             predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, net)
         for m in range(M):
-            px[m, k], py[m, k] = lut_point(lut, edge[0, m], s[0, m])
+            px[m, k], py[m, k] = lut_point(net, edge[0, m], s[0, m])
 
 
 # ------------------------------------------------------------------------------------ frame sweep
@@ -148,11 +147,10 @@ def sweep_edge(e, d0, s0, w, W, pnd, score, mode, fr, cam, net, cand):  # pragma
     ratio = beta / (1.0 - alpha)
     hb = entropy_nb(beta)
     ha = entropy_nb(alpha)
-    lut = lut_of(net)
-    lut_x, lut_y = lut[3], lut[4]
+    lut_x, lut_y = net.lut_x, net.lut_y
     for k in range(k0, k1 + 1):
         s = s0 + speed * (first_off + k * frame_dt) - d0
-        q, t = lut_segment(lut, e, s)
+        q, t = lut_segment(net, e, s)
         dx = lut_x[q + 1] - lut_x[q]
         dy = lut_y[q + 1] - lut_y[q]
         x = lut_x[q] + t * dx

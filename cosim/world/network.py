@@ -542,8 +542,8 @@ class NetArrays(Proxy):
     (its cumulative sum), the successors' CSR ``succ_ptr`` int64[E+1] / ``succ`` int32 with ``deg`` int64[E],
     the lookup table of :attr:`RoadNetwork.lut` (``lut_ptr``, ``lut_inv_step``, ``lut_last``, ``lut_x``,
     ``lut_y``) and its boxes ``bbox`` (E, 4), the junctions ``node_xy`` (V, 2) with their out-edges'
-    CSR ``node_out_ptr`` / ``node_out``, and ``to_node`` int32[E]. A kernel reads the fields it needs into
-    locals before its loops (:func:`lut_of` for the lookup table)."""
+    CSR ``node_out_ptr`` / ``node_out``, and ``to_node`` int32[E]. Read with :func:`lut_point` and
+    :func:`lut_segment` in kernels."""
 
 
 declare(NetArraysType, NetArrays, NET_FIELDS)
@@ -556,35 +556,27 @@ def make_net_arrays(fields):  # pragma: no cover
 
 
 @numba.njit(cache=True, inline="always")
-def lut_of(net):  # pragma: no cover
-    """The lookup table's arrays of a :class:`NetArrays` as a local tuple ``(ptr, inv_step, last, x, y)``, for
-    :func:`lut_segment` and :func:`lut_point`. Take it once, before a loop: the tuple lives in the kernel's
-    registers, while a struct's fields are read from the struct's memory each time (and a line of it another
-    thread dirtied costs a cache miss: the belief worker runs beside the loop's Python)."""
-    return net.lut_ptr, net.lut_inv_step, net.lut_last, net.lut_x, net.lut_y
-
-
-@numba.njit(cache=True, inline="always")
-def lut_segment(lut, e, s):  # pragma: no cover
-    """Where ``s`` metres along edge ``e`` falls in the lookup table ``lut`` (:func:`lut_of`): ``(q, t)``, the
-    sample before it (``x[q]``) and the fraction towards the next one, both clamped to the edge. The one
-    interpolation of :meth:`RoadNetwork.positions` in the kernels."""
-    ptr, inv_step, last = lut[0], lut[1], lut[2]
-    f = s * inv_step[e]
+def lut_segment(net, e, s):  # pragma: no cover
+    """Where ``s`` metres along edge ``e`` falls in the lookup table of ``net`` (a :class:`NetArrays`, or the
+    belief worker's by-value copy): ``(q, t)``, the sample before it (``net.lut_x[q]``) and the fraction towards
+    the next one, both clamped to the edge. The one interpolation of :meth:`RoadNetwork.positions` in the
+    kernels. (It reads the struct's fields at each call: taking them into a tuple of arrays first cost the
+    camera frame 40-90 % more on the loop's thread, measured: numba counts references on every array it
+    takes out of a tuple.)"""
+    f = s * net.lut_inv_step[e]
     j = int(f)
-    if j > last[e]:
-        j = last[e]
+    if j > net.lut_last[e]:
+        j = net.lut_last[e]
     if j < 0:
         j = 0
     t = min(max(f - j, 0.0), 1.0)
-    return ptr[e] + j, t
+    return net.lut_ptr[e] + j, t
 
 
 @numba.njit(cache=True, inline="always")
-def lut_point(lut, e, s):  # pragma: no cover
+def lut_point(net, e, s):  # pragma: no cover
     """The ground point ``(x, y)`` of ``s`` metres along edge ``e`` (:meth:`RoadNetwork.positions`)."""
-    q, t = lut_segment(lut, e, s)
-    lx, ly = lut[3], lut[4]
-    x = lx[q] + t * (lx[q + 1] - lx[q])
-    y = ly[q] + t * (ly[q + 1] - ly[q])
+    q, t = lut_segment(net, e, s)
+    x = net.lut_x[q] + t * (net.lut_x[q + 1] - net.lut_x[q])
+    y = net.lut_y[q] + t * (net.lut_y[q + 1] - net.lut_y[q])
     return x, y
