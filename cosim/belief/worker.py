@@ -35,6 +35,7 @@ from numba.extending import intrinsic
 
 from cosim.belief.particles import (FILTER_FIELDS, FOLD, FUSE_FIELDS, JOINT, LOOK_FIELDS, ParticleBank, frame_row,
                                     fuse_row)
+from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.network import NET_FIELDS
 
 # The worker's copies of the kernels' structs, passed by value: the same fields over the same arrays, as named
@@ -46,6 +47,25 @@ FilterByValue = namedtuple("FilterByValue", FILTER_FIELDS)
 NetByValue = namedtuple("NetByValue", NET_FIELDS)
 LookByValue = namedtuple("LookByValue", LOOK_FIELDS)
 FuseByValue = namedtuple("FuseByValue", FUSE_FIELDS)
+
+
+class JobBoxType(KernelStruct):
+    pass
+
+
+class JobBox(Proxy):
+    """The generators and the by-value job in one struct, for the waiting loop's calls (:func:`_help_boxed`):
+    numba's dispatch unboxes a struct as one pointer, while the job's tuples hold some fifty arrays, which cost
+    ~12.5 us to unbox at every wait (two a camera frame: 6 % of a frame at A4D100P3 on the centro map)."""
+
+
+declare(JobBoxType, JobBox, ("gens", "job"))
+
+
+@numba.njit(cache=True)
+def make_job_box(gens, job):  # pragma: no cover
+    """A :class:`JobBox` over ``gens`` and ``job`` (:attr:`BeliefWorker.job`)."""
+    return JobBox(gens, job)
 
 # ctrl slots (int64): jobs posted and done so far, the worker's state, a stop request, the kinds of the
 # two job slots (a job's kind is in slot seq % 2: at most two jobs are outstanding), the open phase and its
@@ -284,6 +304,12 @@ def _help(ctrl, seq, polls, gens, job):  # pragma: no cover
 
 
 @numba.njit(nogil=True, cache=True)
+def _help_boxed(ctrl, seq, polls, box):  # pragma: no cover
+    """:func:`_help` with the generators and the job taken from a :class:`JobBox` (a cheap call from Python)."""
+    return _help(ctrl, seq, polls, box.gens, box.job)
+
+
+@numba.njit(nogil=True, cache=True)
 def _spin(ctrl, n):  # pragma: no cover
     """``n`` polls as an idle :func:`_serve` makes them (for the calibration)."""
     seen = 0
@@ -403,6 +429,7 @@ class BeliefWorker:
                     FuseByValue(*bank.scratch_arrays), self.delivered, JOINT if joint else FOLD, float(frame_dt),
                     bank._sigma_sqrt(frame_dt), bool(observe))
         self._args = (bank.gens, self.job)
+        self._box = make_job_box(bank.gens, self.job)  # (the same, for the waits: see JobBox)
         self._ctrl = np.zeros(8, dtype=np.int64)
         self._ctrl[STATE] = PARKED
         self._errors: list[BaseException] = []
@@ -444,7 +471,7 @@ class BeliefWorker:
             seq -= self.pending - jobs
         while True:
             try:
-                if _help(ctrl, seq, 4096, *self._args) >= seq:  # (running rows of its own meanwhile)
+                if _help_boxed(ctrl, seq, 4096, self._box) >= seq:  # (running rows of its own meanwhile)
                     break
             except BaseException:  # a row failed on this thread: the job cannot end; stop the worker
                 self._errors.append(None)
@@ -485,7 +512,7 @@ def compile_kernels(net) -> None:
         w = BeliefWorker(bank, 0.1, True, joint)
         w._ctrl[STOP] = 1
         _serve(w._ctrl, 1, *w._args)
-        _help(w._ctrl, 0, 1, *w._args)
+        _help_boxed(w._ctrl, 0, 1, w._box)
     ctrl = np.zeros(8, dtype=np.int64)
     _store_py(ctrl, STATE, STOPPED)
     _post(ctrl, FRAME)
