@@ -92,22 +92,31 @@ def test_under_sequential_the_second_uav_avoids_the_first_ones_planned_edge_when
 
 @pytest.fixture(scope="module")
 def team_runs():
-    base = ["network.name=grid9", "agents.count=3", "comms.radius_frac=1.0", "sim.max_time_s=60",
-            "comms.fusion=none"]
-    return {mode: cosim.run_trial(cosim.load_scenario("scenarios/paper_sim_grid9.toml",
-                                                      base + [f"planner.team={mode}"]), 4)
-            for mode in ("independent", "sequential", "partition")}
+    """Three UAVs on grid9 for 60 s under each team mode, starting side by side, with fusion "none"
+    (headers only) and "hellinger"."""
+    out = {}
+    for fusion in ("none", "hellinger"):
+        base = ["network.name=grid9", "agents.count=3", "comms.radius_frac=1.0", "sim.max_time_s=60",
+                f"comms.fusion={fusion}", "agents.start=[[228, 240], [240, 240], [252, 240]]"]
+        for mode in ("independent", "sequential", "partition"):
+            sc = cosim.load_scenario("scenarios/paper_sim_grid9.toml", base + [f"planner.team={mode}"])
+            with cosim.Simulation(sc, 4) as sim:
+                out[fusion, mode] = sim.run()
+                out[fusion, mode]["final_xy"] = sim.state.uav_xyz[:, :2].round(3).tolist()
+    return out
 
 
 def test_team_modes_in_trials_carry_what_they_need(team_runs):
     """fusion "none" sends headers only (32 bytes a message): sequential adds each plan (4 bytes per edge + 8),
-    partition nothing (the header's pose is what it uses); every mode runs and plans differently."""
-    per_msg = {m: [a["bytes_sent"] / a["messages_sent"] for a in s["agents"]] for m, s in team_runs.items()}
+    partition nothing (the header's pose is what it uses). From side by side on one fused belief (hellinger) the
+    three modes fly the team three ways."""
+    per_msg = {m: [a["bytes_sent"] / a["messages_sent"] for a in s["agents"]] for (f, m), s in team_runs.items()
+               if f == "none"}
     assert per_msg["independent"] == per_msg["partition"] == [32.0] * 3
     assert all(b >= 32 + 4 + 8 for b in per_msg["sequential"])
-    dist = {m: [round(a["distance_m"], 6) for a in s["agents"]] for m, s in team_runs.items()}
     assert all(s["status"] in ("captured", "censored") and s["sim_time_s"] > 0 for s in team_runs.values())
-    assert len({tuple(d) for d in dist.values()}) == 3  # three modes, three different flights
+    ends = {m: str(s["final_xy"]) for (f, m), s in team_runs.items() if f == "hellinger"}
+    assert len(set(ends.values())) == 3  # three modes, three different flights
 
 
 def test_planner_coordinate_is_team_sequential_and_bad_modes_are_exit_2():
