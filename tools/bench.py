@@ -37,8 +37,11 @@ users                     {map: {quiet|busy: {rtf_default, rtf_one_thread, ratio
                           it: each trial in a fresh process through the public API (cosim.run_trial, as cosim run),
                           COSIM_THREADS unset (the default) and =1 alternated seed by seed, five seeds; then again
                           beside a busy process (a bounded loop the bench starts and stops), each seed twice per side
-                          in A B B A order; rtf = simulated time /
-                          loop wall time over the seeds; the report's rows rtf_default_<map>, rtf_one_thread_<map>
+                          in A B B A order; rtf = simulated time / loop wall time over the seeds; ratio = the
+                          median over the seeds of the seed's default rtf / one-thread rtf (the paired ratio;
+                          ratio_of_totals = rtf_default / rtf_one_thread, which the longest trials dominate); modes =
+                          where each default trial ran its kernels (cosim.belief.backend.choose_mode: "serial" is
+                          the one-thread path); the report's rows rtf_default_<map>, rtf_one_thread_<map>
 
 Configurations ``A{n}D{100 * radius_frac}P{horizon}``; the paper's settings (alpha 0.01, beta 0.05, UAVs
 10 m/s, target <= 4 m/s, altitude 40 m) come from ``scenarios/aguascalientes_paper.toml`` when it
@@ -594,7 +597,8 @@ def bench_users(T: float, seeds: list[int], busy: bool = True) -> dict:
             ratios = [sum(d["rtf"] for d in rows["default"][k * per:(k + 1) * per]) /
                       sum(o["rtf"] for o in rows["one"][k * per:(k + 1) * per]) for k in range(len(seeds))]
             out[name][phase] = {"rtf_default": rtf["default"], "rtf_one_thread": rtf["one"],
-                                "ratio": rtf["default"] / rtf["one"], "ratios": ratios,
+                                "ratio": statistics.median(ratios), "ratios": ratios,
+                                "ratio_of_totals": rtf["default"] / rtf["one"],
                                 "modes": [r["mode"] for r in rows["default"]],
                                 "switches": [r["switches"] for r in rows["default"]]}
     return out
@@ -1104,7 +1108,7 @@ def report(out: dict, extra: dict) -> None:
                          (f"; target >= 600x: {'met' if row['rtf_default'] >= 600 else 'NOT met'}"
                           if phase == "quiet" and name in ("grid9", "aguascalientes_downtown") else "")))
             rows.append((f"rtf_one_thread_{name}", f"A4D100P3 {phase}", fmt(row["rtf_one_thread"], "x"),
-                         f"default / one thread {fmt(row['ratio'])} (seeds {', '.join(fmt(x) for x in row['ratios'])};"
+                         f"default / one thread {fmt(row['ratio'])}, the seeds' median ({', '.join(fmt(x) for x in row['ratios'])};"
                          f" never slower: >= {limit:g} {'met' if row['ratio'] >= limit else 'NOT met'})"))
     w = [max(len(r[i]) for r in rows) if rows else 0 for i in range(3)]
     print()
