@@ -8,7 +8,9 @@ threads by UAV row, or on the belief worker beside the loop (:mod:`cosim.belief.
 - :meth:`~BeliefBackend.comms` at each comms tick (the radio's deliveries, then the rule: eq. 13, 27-28),
 - :meth:`~BeliefBackend.sync` before anything reads a belief (a plan, an observer, the end of a step),
 
-and reads :attr:`~BeliefBackend.pmf` and :attr:`~BeliefBackend.bank`. Each call takes a completion (a
+and reads :attr:`~BeliefBackend.edge_pmf` (what planners and observers see), :attr:`~BeliefBackend.pmf` (the
+pmfs over the belief's cells, which messages carry and rules fuse: the edges, or with ``comms.bins_m`` the
+sub-edge bins of :mod:`cosim.belief.bins`) and :attr:`~BeliefBackend.bank`. Each call takes a completion (a
 function) that the backend calls once its work is done, in the order the calls were made: at once on the
 loop's thread, or at the next :meth:`sync` when the worker took the work. The loop therefore never knows
 where the kernels ran, and the results are the same bit for bit either way (every row draws only from its
@@ -114,7 +116,9 @@ class BeliefBackend:
         self.observe = bool(observe)
         self.threads = int(threads)
         self.timed = bool(timed)
+        #: (U, B) the UAVs' pmfs over the cells (bank.bins: the edges, or sub-edge bins), or None without filters
         self.pmf: np.ndarray | None = None if bank is None else bank.histogram()
+        self._edge_pmf: np.ndarray | None = None  # edge_pmf's sums of the bins, until the pmfs change
         self._kernel = rule.kernel(self.U) if bank is not None else None
         self._worker: BeliefWorker | None = None
         self._pending: list[tuple[Callable, tuple]] = []  # completions of the worker's jobs, in order
@@ -143,6 +147,15 @@ class BeliefBackend:
         return mode
 
     @property
+    def edge_pmf(self) -> np.ndarray | None:
+        """(U, E) the UAVs' edge pmfs (eq. 6): :attr:`pmf` itself, or with sub-edge bins each edge's bins summed."""
+        if self.pmf is None or not self.bank.bins.on:
+            return self.pmf
+        if self._edge_pmf is None:
+            self._edge_pmf = self.bank.edge_pmf(self.pmf)
+        return self._edge_pmf
+
+    @property
     def on_worker(self) -> bool:
         """The kernels run on the belief worker (:mod:`cosim.belief.worker`) now."""
         return self._worker is not None
@@ -150,7 +163,7 @@ class BeliefBackend:
     # ------------------------------------------------------------ the loop's calls
     def frame(self, fr: CameraFrame, then: Callable[[np.ndarray], Any] | None = None) -> None:
         """One camera frame of every filter (``fr``: the team's frame; its likelihood factors apply when the
-        cameras are on); ``then(pmf)`` once the pmfs are the frame's."""
+        cameras are on); ``then(pmf)`` (the edge pmfs) once the pmfs are the frame's."""
         if self.bank is None:
             return
         lk = (fr.lk_in, fr.lk_out) if self.observe else None
@@ -162,14 +175,16 @@ class BeliefBackend:
             return
         self.pmf = self.bank.frame(self.frame_dt, lk, fr.xy, fr.yaw, fr.half_along, fr.half_across, fr.alt,
                                    parallel=self.mode == "rows")
+        self._edge_pmf = None
         if then is not None:
-            then(self.pmf)
+            then(self.edge_pmf)
 
     def _frame_done(self, then) -> None:
         self._worker.wait(1)
         self.pmf = self._worker.hist_pre.copy()
+        self._edge_pmf = None
         if then is not None:
-            then(self.pmf)
+            then(self.edge_pmf)
 
     def comms(self, t: float, xyz: np.ndarray, frames: tuple = (), extra_bytes: np.ndarray | None = None,
               then: Callable[[CommsResult], Any] | None = None) -> None:
@@ -220,6 +235,7 @@ class BeliefBackend:
                 fused = self._worker_fusion() if on_worker else np.asarray(self.rule.fuse(self.bank, self.pmf, msgs))
             except Exception as exc:
                 raise self._rule_failed(t, exc) from exc
+            self._edge_pmf = None  # (the rule changed the pmfs in place)
             result = CommsResult(t, delivered, msgs, fused)
         if then is not None:
             then(result)

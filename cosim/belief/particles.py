@@ -44,6 +44,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from cosim.belief.bins import Bins
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fold_row, joint_row, sqrt_senders  # noqa: F401
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.buildings import sight_clear
@@ -61,7 +62,8 @@ def _per_uav(x, U: int) -> np.ndarray:
 # ------------------------------------------------------------------------------------ the structs
 #: the fields of :class:`FilterArrays`, in order
 FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
-                 "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden")
+                 "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden", "bin_on", "bin_ptr",
+                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len")
 
 
 class FilterArraysType(KernelStruct):
@@ -73,7 +75,8 @@ class FilterArrays(Proxy):
     float64 (U, N); the counters ``resamples``, ``collapses`` int64 (U,); the motion model's ``vmax``,
     ``refresh_p``, the resampling ``threshold``; the prior over the search area (``prior_cum``, ``prior_len``);
     camera occlusion (``sight_on``, the height grid ``sight_h``, ``sight_x0``, ``sight_y0``, ``sight_inv``,
-    tunnel edges ``hidden``)."""
+    tunnel edges ``hidden``); the cells of its pmfs (:class:`cosim.belief.bins.Bins`: ``bin_on``, ``bin_ptr``,
+    ``bin_inv``, ``bin_last``, ``bin_edge``, ``bin_start``, ``bin_len``; read with :func:`bin_of`)."""
 
 
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
@@ -124,6 +127,20 @@ def make_look(fields):  # pragma: no cover
 @numba.njit(cache=True)
 def make_fuse_scratch(fields):  # pragma: no cover
     return FuseScratch(*fields)
+
+
+@numba.njit(cache=True, inline="always")
+def bin_of(F, e, s):  # pragma: no cover
+    """The pmf cell of a particle ``s`` metres along edge ``e``: the edge itself, or with sub-edge bins
+    (``F.bin_on``) its bin (:class:`cosim.belief.bins.Bins`)."""
+    if not F.bin_on:
+        return e
+    j = int(s * F.bin_inv[e])
+    if j > F.bin_last[e]:
+        j = F.bin_last[e]
+    if j < 0:
+        j = 0
+    return F.bin_ptr[e] + j
 
 
 # ------------------------------------------------------------------------------------ the kernels
@@ -306,11 +323,13 @@ def systematic(rows, u0, F):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
-    """Scale row i's weights so each edge's particles sum to ``fused[e]`` (edges with no particle get
-    nothing), renormalise, and write the row's edge histogram into ``hist``. False if nothing is left.
+def scale_to_pmf(i, F, fused, hist, own):  # pragma: no cover
+    """Scale row i's weights so each cell's particles sum to ``fused[b]`` (cells with no particle get
+    nothing), renormalise, and write the row's histogram (over the cells: :func:`bin_of`) into ``hist``. False
+    if nothing is left.
 
     ``own`` is the row's current histogram, or empty to count it here."""
+    edge, s, w = F.edge, F.s, F.w
     N = edge.shape[1]
     E = fused.shape[0]
     if own.shape[0] == E:
@@ -320,12 +339,12 @@ def scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
         for e in range(E):
             hist[e] = 0.0
         for k in range(N):
-            hist[edge[i, k]] += w[i, k]
+            hist[bin_of(F, edge[i, k], s[i, k])] += w[i, k]
     for e in range(E):
-        hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per edge
+        hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per cell
     tot = 0.0
     for k in range(N):
-        ww = w[i, k] * hist[edge[i, k]]
+        ww = w[i, k] * hist[bin_of(F, edge[i, k], s[i, k])]
         w[i, k] = ww
         tot += ww
     if not (tot > 0.0 and np.isfinite(tot)):
@@ -335,7 +354,7 @@ def scale_to_pmf(i, edge, w, fused, hist, own):  # pragma: no cover
     for k in range(N):
         ww = w[i, k] / tot
         w[i, k] = ww
-        hist[edge[i, k]] += ww
+        hist[bin_of(F, edge[i, k], s[i, k])] += ww
     return True
 
 
@@ -377,13 +396,15 @@ def kth_smallest(x, k):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
-    """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which edges.
+def relocation(i, F, own, fused, victims, new_e):  # pragma: no cover
+    """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which cells (edges, or with
+    sub-edge bins the bins: :func:`bin_of`).
 
     Fills ``victims[:moved]`` and ``new_e[:moved]`` and returns ``moved``. Victims are the particles
     with the lowest weight after eq. 28, ties to the lower index, in index order; the first particle
-    of each occupied edge is never one of them. Draws nothing: :func:`relocate_row` moves them.
+    of each occupied cell is never one of them. Draws nothing: :func:`relocate_row` moves them.
     """
+    edge, s, w = F.edge, F.s, F.w
     N = edge.shape[1]
     E = fused.shape[0]
     n_missing = 0
@@ -418,8 +439,8 @@ def relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
             first = np.full(E, -1, dtype=np.int64)
             n_free = 0
             for k in range(N):
-                e = edge[i, k]
-                if first[e] < 0:  # never empty an edge the fused pmf keeps: its first particle stays
+                e = bin_of(F, edge[i, k], s[i, k])
+                if first[e] < 0:  # never empty a cell the fused pmf keeps: its first particle stays
                     first[e] = k
                     post[k] = np.inf
                 else:
@@ -452,17 +473,19 @@ def relocation(i, edge, w, own, fused, victims, new_e):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def relocate_row(gen, i, F, own, fused, victims, new_e, length):  # pragma: no cover
-    """:func:`relocation` for row i, then the moves themselves: each victim goes to its new edge with weight
-    1, then ``random()`` per victim for its place along the edge, then ``random()`` per victim for its speed
-    (the draws of ``gen.random(m) * length``, ``gen.random(m) * vmax``). Returns the number moved."""
+def relocate_row(gen, i, F, own, fused, victims, new_e):  # pragma: no cover
+    """:func:`relocation` for row i, then the moves themselves: each victim goes to its new cell's edge with
+    weight 1, then ``random()`` per victim for its place, uniform along the cell (the whole edge, or its bin),
+    then ``random()`` per victim for its speed (the draws of ``gen.random(m) * length``, ``gen.random(m) *
+    vmax``). Returns the number moved."""
     edge, s, v, w, vmax = F.edge, F.s, F.v, F.w, F.vmax
-    m = relocation(i, edge, w, own, fused, victims, new_e)
+    b_edge, b_start, b_len = F.bin_edge, F.bin_start, F.bin_len
+    m = relocation(i, F, own, fused, victims, new_e)
     for r in range(m):
-        edge[i, victims[r]] = new_e[r]
+        edge[i, victims[r]] = b_edge[new_e[r]]
         w[i, victims[r]] = 1.0
     for r in range(m):
-        s[i, victims[r]] = gen.random() * length[new_e[r]]
+        s[i, victims[r]] = b_start[new_e[r]] + gen.random() * b_len[new_e[r]]
     for r in range(m):
         v[i, victims[r]] = gen.random() * vmax
     return m
@@ -488,8 +511,8 @@ def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
     moved[i] = 0
     ok[i] = True
     if got[i]:
-        moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i], net.length)
-        ok[i] = scale_to_pmf(i, F.edge, F.w, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
+        moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i])
+        ok[i] = scale_to_pmf(i, F, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
 
 
 @numba.njit(cache=True)
@@ -557,10 +580,10 @@ def predict(gens, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
 def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma: no cover
     """One camera frame of row i, drawing only from ``gen`` (the row's generator) and touching only row
     i's slices: predict, correct, resample when due, histogram (see :meth:`ParticleBank.frame`)."""
-    edge, w, threshold = F.edge, F.w, F.threshold
+    edge, s, w, threshold = F.edge, F.s, F.w, F.threshold
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
-    predict_row(gen, i, edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
+    predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
     done = False
     if observe:
         near = np.empty(net.bbox.shape[0], dtype=np.bool_)
@@ -574,7 +597,7 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
                 ww = w[i, k] / tot
                 w[i, k] = ww
                 sq += ww * ww
-                hist[i, edge[i, k]] += ww
+                hist[i, bin_of(F, edge[i, k], s[i, k])] += ww
             done = True
             if 1.0 / sq < threshold * N:
                 systematic_row(i, gen.random(), F, who, np.empty(N, dtype=edge.dtype), np.empty(N), np.empty(N))
@@ -587,7 +610,7 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
         for e in range(hist.shape[1]):
             hist[i, e] = 0.0
         for k in range(N):
-            hist[i, edge[i, k]] += w[i, k]
+            hist[i, bin_of(F, edge[i, k], s[i, k])] += w[i, k]
 
 
 @numba.njit(cache=True)
@@ -619,12 +642,19 @@ class ParticleBank:
     rng : the filters' random streams: a sequence of U generators (row i draws only from ``rng[i]``), or
         one generator, whose ``spawn(U)`` children are then the rows' streams. Because each row has its own
         stream, the rows can run in parallel threads and a result never depends on the thread count.
+    bins : the cells of the pmfs (:class:`cosim.belief.bins.Bins`): None for whole edges. Every pmf the bank
+        makes or takes (:meth:`frame`, :meth:`histogram`, :meth:`apply_pmfs`, :meth:`fuse_inboxes`) is over
+        its ``bins.n`` cells; :meth:`edge_pmf` sums them per edge.
     """
 
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
-                 rng: np.random.Generator | Sequence[np.random.Generator]):
+                 rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None):
         self.net = net
+        self.bins = Bins(net) if bins is None else bins  #: the pmfs' cells
+        if self.bins.n_edges != net.n_edges:
+            raise ValueError(f"bins: made for {self.bins.n_edges} edges, the network has {net.n_edges}")
+        self.n_bins = self.bins.n  #: B, the length of every pmf the bank makes or takes
         self.U = int(n_uavs)
         self.N = int(n_particles)
         self.vmax = float(max_speed_mps)
@@ -679,7 +709,8 @@ class ParticleBank:
         #: the bank as the kernels take it (:class:`FilterArrays`)
         #: the fields of :attr:`arrays` (to build another struct over the same arrays: the belief worker's own)
         self.arrays_fields = (self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
-                              self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight)
+                              self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight,
+                              *self.bins.fields)
         self.arrays = make_filter_arrays(self.arrays_fields)
 
     def _parallel(self) -> bool:
@@ -759,7 +790,7 @@ class ParticleBank:
         (default: :attr:`parallel`) the rows run in parallel threads; the result is the same.
         Without ``likelihood`` (camera off) the filters only predict.
         """
-        hist = np.empty((self.U, self.net.n_edges))
+        hist = np.empty((self.U, self.n_bins))
         self.fill_look(likelihood, uav_xy, yaw, half_along, half_across, uav_z)
         par = self._parallel() if parallel is None else parallel
         (frame_par if par else frame)(self.gens, self.arrays, hist, self.net.arrays, self.look, float(dt),
@@ -846,20 +877,26 @@ class ParticleBank:
 
     # ------------------------------------------------------------ histogram
     def histogram(self) -> np.ndarray:
-        """Edge pmfs E_w(i, e) (eq. 6) of all UAVs, ``(U, E)``."""
-        E = self.net.n_edges
-        flat = self.edge + (np.arange(self.U, dtype=np.int64) * E)[:, None]
-        return np.bincount(flat.ravel(), weights=self.w.ravel(), minlength=self.U * E).reshape(self.U, E)
+        """The pmfs of all UAVs over the cells, ``(U, B)``: the edge pmfs E_w(i, e) of eq. 6, or with sub-edge bins
+        the same sums per bin."""
+        B = self.n_bins
+        flat = self.bins.of(self.edge, self.s) + (np.arange(self.U, dtype=np.int64) * B)[:, None]
+        return np.bincount(flat.ravel(), weights=self.w.ravel(), minlength=self.U * B).reshape(self.U, B)
 
     def histogram_one(self, i: int) -> np.ndarray:
-        return np.bincount(self.edge[i], weights=self.w[i], minlength=self.net.n_edges)
+        """Row ``i`` of :meth:`histogram`."""
+        return np.bincount(self.bins.of(self.edge[i], self.s[i]), weights=self.w[i], minlength=self.n_bins)
+
+    def edge_pmf(self, pmf: np.ndarray) -> np.ndarray:
+        """The edge pmfs ``(..., E)`` of pmfs over the cells ``(..., B)`` (the same array with whole edges)."""
+        return self.bins.to_edges(pmf)
 
     # --------------------------------------------------------------- fusion
     @property
     def scratch(self) -> "FuseScratch":
         """The comms ticks' working arrays (:class:`FuseScratch`; the belief worker shares them)."""
         if self._scratch is None:
-            U, E, N = self.U, self.net.n_edges, self.N
+            U, E, N = self.U, self.n_bins, self.N
             self._scratch_arrays = (np.empty((U, E)), np.empty((U, E)), np.empty((U, N), dtype=np.int64),
                                     np.empty((U, N), dtype=self.edge.dtype), np.zeros(U, dtype=np.int64),
                                     np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_))
@@ -874,23 +911,24 @@ class ParticleBank:
 
     def apply_pmf(self, i: int, fused: np.ndarray, own: np.ndarray | None = None,
                   out: np.ndarray | None = None) -> int:
-        """Reweight UAV ``i``'s particles so its edge histogram equals ``fused`` (eq. 28).
+        """Reweight UAV ``i``'s particles so its histogram equals ``fused`` (eq. 28), over the cells (edges, or
+        with sub-edge bins the bins).
 
         ``w_k ← w_k F(e_k) / E_w(i, e_k)``, with ``own`` = E_w(i, ·), the row's current histogram
-        (:meth:`histogram_one` if not given). Mass that ``fused`` puts on edges where UAV i has no
-        particle would vanish under eq. 28, so particles are moved there (uniform along the edge):
-        the lowest-weight particles are relocated, each new edge getting about ``F(e) N`` of them (at
-        least one), and every edge's particles are finally scaled to sum to ``F(e)``. Returns the
-        number of particles relocated; the row's new edge histogram is written into ``out`` if given.
+        (:meth:`histogram_one` if not given). Mass that ``fused`` puts on cells where UAV i has no
+        particle would vanish under eq. 28, so particles are moved there (uniform along the cell):
+        the lowest-weight particles are relocated, each new cell getting about ``F(e) N`` of them (at
+        least one), and every cell's particles are finally scaled to sum to ``F(e)``. Returns the
+        number of particles relocated; the row's new histogram is written into ``out`` if given.
         """
         own = np.ascontiguousarray(self.histogram_one(i) if own is None else own, dtype=np.float64)
         fused = np.ascontiguousarray(fused, dtype=np.float64)
-        hist = np.empty(self.net.n_edges) if out is None else out
+        hist = np.empty(self.n_bins) if out is None else out
         moved = relocate_row(self.rngs[i], int(i), self.arrays, own, fused, self._who,
-                             np.empty(self.N, dtype=self.edge.dtype), self.net.length)
+                             np.empty(self.N, dtype=self.edge.dtype))
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
         # (the histogram passed in is the row's when no particle moved)
-        if not scale_to_pmf(i, self.edge, self.w, fused, hist, _EMPTY if moved else own):  # nothing left
+        if not scale_to_pmf(i, self.arrays, fused, hist, _EMPTY if moved else own):  # nothing left
             self.collapses[i] += 1
             self.uniform_prior(i)
             hist[:] = self.histogram_one(i)
@@ -913,7 +951,7 @@ class ParticleBank:
         (U, E)`` the senders' pmfs, ``delivered[j, i]`` whether i got j's message. Draw for draw and bit for
         bit the two calls in turn (each receiver's row is independent, so the rows run in parallel threads
         when :func:`parallel_rows`); returns bool (U,): which receivers got anything."""
-        U, E = self.U, self.net.n_edges
+        U, E = self.U, self.n_bins
         payload = _read_only(np.ascontiguousarray(payload, dtype=np.float32))
         delivered = _read_only(np.ascontiguousarray(delivered, dtype=np.bool_))
         if payload.shape != (U, E) or delivered.shape != (U, U):
@@ -922,7 +960,7 @@ class ParticleBank:
         return self._post_fusion(JOINT if joint else FOLD, pmf, payload, delivered)[1]
 
     def _post_fusion(self, mode, pmf, payload, delivered) -> tuple[np.ndarray, np.ndarray]:
-        U, E = self.U, self.net.n_edges
+        U, E = self.U, self.n_bins
         if pmf.shape != (U, E) or pmf.dtype != np.float64 or not pmf.flags.c_contiguous or not pmf.flags.writeable:
             raise ValueError(f"pmf: need a writeable C-contiguous float64 ({U}, {E}) array (the rows' histograms)")
         X = self.scratch
@@ -970,13 +1008,14 @@ def compile_kernels(net: RoadNetwork) -> None:
     bank.w[:] = [[1.0, 0.0]]
     bank.resample_if_needed()
     own = bank.histogram_one(0)
-    bank.apply_pmf(0, np.full(net.n_edges, 1.0 / net.n_edges), own, np.empty(net.n_edges))
-    bank.apply_pmfs(np.full((1, net.n_edges), 1.0 / net.n_edges), np.ones(1, dtype=bool), bank.histogram())
+    B = bank.n_bins
+    bank.apply_pmf(0, np.full(B, 1.0 / B), own, np.empty(B))
+    bank.apply_pmfs(np.full((1, B), 1.0 / B), np.ones(1, dtype=bool), bank.histogram())
     # a two-UAV bank: the reweighting kernels, rows one after another and in parallel threads (the belief
     # backend picks either whatever the thread count), and the Hellinger rules' comms tick with read-only
     # messages as the engine passes them
     two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
     for par in (False, True):
         two.parallel = par
-        two.apply_pmfs(np.full((2, net.n_edges), 1.0 / net.n_edges), np.ones(2, dtype=bool), two.histogram())
+        two.apply_pmfs(np.full((2, B), 1.0 / B), np.ones(2, dtype=bool), two.histogram())
         two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))

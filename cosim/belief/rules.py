@@ -50,7 +50,7 @@ class Messages:
 
     t: float  #: simulated time, s
     delivered: np.ndarray  #: bool (U, U): ``delivered[j, i]`` — receiver i got sender j's message
-    pmf: np.ndarray  #: float32 (U, E): each sender's edge pmf, snapshot before any fusion
+    pmf: np.ndarray  #: float32 (U, B): each sender's pmf over the cells (edges, or comms.bins_m bins), before fusion
     pose: np.ndarray  #: (U, 3): each sender's position x, y, z at the tick
     frames: tuple[CameraFrame, ...] = field(default=())  #: the team's camera frames since the last comms tick
 
@@ -122,8 +122,9 @@ class FusionRule:
     def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
         """Update the receivers' beliefs in place; return bool (U,): which beliefs changed.
 
-        ``bank`` holds every UAV's particles (rows by UAV id); ``pmf (U, E)`` their edge pmfs, which the
-        rule must keep equal to the rows' edge histograms (``bank.apply_pmfs`` does both).
+        ``bank`` holds every UAV's particles (rows by UAV id); ``pmf (U, B)`` their pmfs over the belief's cells
+        (``bank.bins``: the edges, or with ``comms.bins_m`` sub-edge bins), which the rule must keep equal to the
+        rows' histograms (``bank.apply_pmfs`` does both; ``bank.edge_pmf`` sums bins per edge).
         """
         raise NotImplementedError
 
@@ -222,7 +223,7 @@ class Geometric(FusionRule):
 
     def setup(self, ctx: FusionContext) -> None:
         super().setup(ctx)
-        length = np.asarray(ctx.net.length, dtype=np.float64)
+        length = np.asarray(ctx.bank.bins.length, dtype=np.float64)  # (the cells: edges, or sub-edge bins)
         self.prior = length / length.sum()
         self.floor = float((ctx.settings or self.Settings()).geometric_floor)
 
@@ -270,7 +271,8 @@ class Centralized(FusionRule):
         super().setup(ctx)
         b = ctx.bank
         self.team = ParticleBank(ctx.net, 1, b.N, max_speed_mps=b.vmax, speed_noise_mps=b.sigma,
-                                 refresh_prob=b.refresh_prob, resample_threshold=b.resample_threshold, rng=ctx.rng)
+                                 refresh_prob=b.refresh_prob, resample_threshold=b.resample_threshold, rng=ctx.rng,
+                                 bins=b.bins)
         self.team.set_sight(*b.sight)  # camera occlusion: the team filter sees what the UAVs' filters see
         self.t = 0.0
 

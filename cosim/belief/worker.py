@@ -411,7 +411,7 @@ class BeliefWorker:
     """
 
     def __init__(self, bank: ParticleBank, frame_dt: float, observe: bool, joint: bool = False):
-        U, E = bank.U, bank.net.n_edges
+        U, E = bank.U, bank.n_bins
         self.bank = bank
         self.hist = np.zeros((U, E))
         self.hist_pre = np.zeros((U, E))

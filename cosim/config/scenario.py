@@ -78,6 +78,7 @@ class CommsConfig:
     rate_hz: float = 4.0
     loss_prob: float = 0.0
     fusion: str = "hellinger"  # a registered fusion rule (cosim.belief.rules.FUSION_RULES) or "module:attr"
+    bins_m: float = 0.0  # pmf cells: 0 = whole edges (the paper); else sub-edge bins of at most this length, m
     model: str = "disk"  # "disk": every pair within the radius; "obstacle": path loss + buildings (needs buildings)
     tx_power_dbm: float = OBSTACLE_DEFAULTS["tx_power_dbm"]  # obstacle model (defaults: Veins' example)
     ref_loss_db: float = OBSTACLE_DEFAULTS["ref_loss_db"]  # free-space loss at 1 m (5.89 GHz)
@@ -410,6 +411,8 @@ def validate(sc: Scenario) -> None:
         bad("comms.radius_frac", f"must be >= 0, got {m.radius_frac:g}")
     if not 0.0 <= m.loss_prob <= 1.0:
         bad("comms.loss_prob", f"must be in [0, 1], got {m.loss_prob:g}")
+    if not (m.bins_m >= 0.0 and math.isfinite(m.bins_m)):
+        bad("comms.bins_m", f"must be a length >= 0 in metres (0: whole edges), got {m.bins_m:g}")
     if m.model not in ("disk", "obstacle"):
         bad("comms.model", f"must be 'disk' or 'obstacle', got {m.model!r}")
     if not (sc.network.building_height_m > 0 and math.isfinite(sc.network.building_height_m)):

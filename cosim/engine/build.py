@@ -18,6 +18,7 @@ from cosim.agents.occlusion import Occlusion
 from cosim.agents.radio import Radio
 from cosim.agents.uav import UAVTeam
 from cosim.belief.backend import BeliefBackend, threads_now
+from cosim.belief.bins import Bins
 from cosim.belief.particles import ParticleBank
 from cosim.belief.rules import FusionContext, FusionRule, make_fusion_rule
 from cosim.common.errors import UserError
@@ -175,7 +176,8 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         f = sc.filter
         bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
-                            resample_threshold=f.resample_threshold, rng=st.filters)
+                            resample_threshold=f.resample_threshold, rng=st.filters,
+                            bins=Bins(net, sc.comms.bins_m))
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms

@@ -114,8 +114,21 @@ class State:
     @property
     def pmf(self) -> np.ndarray | None:
         """(U, E) each UAV's edge pmf (eq. 6), or None when no filter runs."""
+        p = self._sim.parts.backend.edge_pmf
+        return None if p is None else readonly(p)
+
+    @property
+    def bin_pmf(self) -> np.ndarray | None:
+        """(U, B) each UAV's pmf over the belief's cells (:attr:`bins`): the edge pmf, or with ``comms.bins_m``
+        the sub-edge bins' (what messages carry and rules fuse); None when no filter runs."""
         p = self._sim.parts.backend.pmf
         return None if p is None else readonly(p)
+
+    @property
+    def bins(self):
+        """The belief's cells (:class:`cosim.belief.bins.Bins`), or None when no filter runs."""
+        b = self._sim.parts.backend.bank
+        return None if b is None else b.bins
 
     @property
     def particles(self) -> Particles | None:
@@ -186,7 +199,7 @@ def plan_view(sim: "Simulation", i: int) -> PlanView:
 
     particles = (lambda: None) if bank is None else (lambda: ParticleView(
         readonly(bank.edge[i]), readonly(bank.s[i]), readonly(bank.v[i]), readonly(bank.w[i])))
-    pmf = p.backend.pmf
+    pmf = p.backend.edge_pmf
     return PlanView(uav=i, t=sim.tick * sim.dt, node=int(team.node[i]), net=net, c_opt=p.c_opt,
                     pmf=None if pmf is None else readonly(pmf[i]), xyz=readonly(team.xyz[i]), yaw=float(team.yaw[i]),
                     team_xyz=readonly(team.xyz), known=readonly(known), kappa=kappa,
