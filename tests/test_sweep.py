@@ -128,6 +128,12 @@ def test_smoke_file():
     ('trials = 2\nseed = 1\n', None, "no configurations"),
     ('trials = 2\nseed = 1\n[grid]\n"agents.count" = [2]\n[configs.A2]\n', "configs.A2", "defined twice"),
     ('trials = 2\nseed = 1\n[configs."a b"]\n', "configs.a b", "name"),
+    ('trials = 2\nseed = 1\ncross = true\n[configs.X]\n', "cross", "needs both"),
+    ('trials = 2\nseed = 1\ncross = 1\n[configs.X]\n', "cross", "true or false"),
+    ('trials = 2\nseed = 1\ncross = true\n[grid]\n"comms.fusion" = ["none", "nope"]\n[configs.X]\n"agents.count" = 2\n',
+     "grid.comms.fusion", "nope"),
+    ('trials = 2\nseed = 1\ncross = true\n[grid]\n"comms.fusion" = ["none"]\n[configs.X]\n"agents.count" = 0\n',
+     "configs.X.agents.count", "at least 1"),
 ])
 def test_sweep_file_errors_name_the_key(tmp_path, capsys, body, key, msg):
     f = write(tmp_path / "bad.toml", body)
@@ -138,6 +144,20 @@ def test_sweep_file_errors_name_the_key(tmp_path, capsys, body, key, msg):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(f) in err[0]
     assert not (tmp_path / "x.db").exists()
+
+
+def test_cross_puts_every_configuration_at_every_grid_point(tmp_path):
+    f = write(tmp_path / "c.toml", 'trials = 1\nseed = 4\ncross = true\n[set]\n"agents.count" = 3\n'
+                                   '[grid]\n"target.max_speed_mps" = [0.2, 4.0]\n"comms.fusion" = ["none", "hellinger"]\n'
+                                   '[configs.mi_ind]\n"planner.kind" = "mi"\n'
+                                   '[configs.eig_seq]\n"planner.kind" = "eig"\n"planner.team" = "sequential"\n')
+    sw = load_sweep(f)
+    assert [c.name for c in sw.configs] == [f"{d}_{g}" for d in ("mi_ind", "eig_seq") for g in
+                                            ("V0.2_none", "V0.2_hellinger",
+                                             "V4_none", "V4_hellinger")]
+    sc = sw.scenario("eig_seq_V4_hellinger")
+    assert (sc.agents.count, sc.planner.kind, sc.planner.team, sc.target.max_speed_mps, sc.comms.fusion) == \
+        (3, "eig", "sequential", 4.0, "hellinger")
 
 
 def test_base_relative_to_sweep_file_and_nested_keys(tmp_path):

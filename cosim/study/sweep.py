@@ -41,7 +41,7 @@ from cosim.common.errors import UserError
 from cosim.config.scenario import Scenario, build_scenario, parse_override, read_toml
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
-_TOP_KEYS = ("name", "description", "base", "trials", "seed", "set", "grid", "configs")
+_TOP_KEYS = ("name", "description", "base", "trials", "seed", "cross", "set", "grid", "configs")
 
 
 # ====================================================================== seeds
@@ -70,7 +70,7 @@ class ConfigSpec:
 
     name: str
     overrides: tuple[tuple[str, Any], ...]  # the sweep's [set] first, then the configuration's own
-    origin: str  # "grid" or "configs"
+    origin: str  # "grid", "configs", or "cross:NAME" (configs.NAME at a grid point)
 
 
 @dataclass
@@ -86,6 +86,7 @@ class Sweep:
     _base_data: dict = field(default_factory=dict, repr=False)
     _scenarios: dict = field(default_factory=dict, repr=False)
     cli_overrides: tuple[str, ...] = ()  # cosim sweep --set KEY=VALUE, applied last to every configuration
+    grid_keys: tuple[str, ...] = ()  # the [grid] table's keys
 
     def config(self, name: str) -> ConfigSpec:
         for c in self.configs:
@@ -111,10 +112,12 @@ class Sweep:
             cli = {o.split("=", 1)[0].strip(): o for o in self.cli_overrides}
             if exc.key in cli:  # the value came from the command line, not from the sweep file
                 raise UserError(f"{exc.message} (configuration {spec.name})", key=f"--set {cli[exc.key]}") from None
-            table = "grid" if spec.origin == "grid" else f"configs.{spec.name}"
+            explicit = spec.name if spec.origin == "configs" else spec.origin.partition(":")[2]
+            table = "grid" if spec.origin == "grid" else f"configs.{explicit}"
             keys = [k for k, _ in spec.overrides]
             if exc.key in keys:
-                key = f"{table}.{exc.key}" if spec.origin == "configs" else f"grid.{exc.key}"
+                in_table = spec.origin == "configs" or (spec.origin != "grid" and exc.key not in self.grid_keys)
+                key = f"{table}.{exc.key}" if in_table else f"grid.{exc.key}"
                 raise UserError(f"{exc.message} (configuration {spec.name})", file=str(self.path),
                                 key=key) from None
             raise UserError(f"{exc} (configuration {spec.name})", file=str(self.path), key=table) from None
@@ -145,6 +148,10 @@ def _grid_part(key: str, value: Any) -> str:
         return f"P{value}"
     if key == "comms.radius_m":
         return f"C{float(value):g}"
+    if key == "target.max_speed_mps":
+        return f"V{float(value):g}"
+    if key == "comms.fusion":
+        return f"_{value}"
     if key == "planner.kind":
         return {"random": "Rand", "random_goal": "RandGoal", "mi": "MI"}.get(str(value), str(value))
     short = key.split(".")[-1]
@@ -184,6 +191,9 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sweep:
     seed = need("seed", int)
     if seed < 0:
         raise UserError(f"must be >= 0 (a SeedSequence entropy), got {seed}", file=file, key="seed")
+    cross = data.get("cross", False)
+    if not isinstance(cross, bool):
+        raise UserError(f"must be true or false, got {cross!r}", file=file, key="cross")
 
     base = None
     base_data: dict = {}
@@ -210,18 +220,29 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sweep:
     for key, values in grid_items:
         if not isinstance(values, list) or not values:
             raise UserError("must be a non-empty list of values", file=file, key=f"grid.{key}")
+    combos = []  # (name, overrides) of the grid's product
     if grid_items:
         keys = [k for k, _ in grid_items]
         for combo in itertools.product(*(v for _, v in grid_items)):
-            cname = "".join(_grid_part(k, v) for k, v in zip(keys, combo)).lstrip("_")
-            configs.append(ConfigSpec(cname, common_ov + tuple(zip(keys, combo)), "grid"))
+            combos.append(("".join(_grid_part(k, v) for k, v in zip(keys, combo)).lstrip("_"),
+                           tuple(zip(keys, combo))))
     explicit = data.get("configs", {})
     if not isinstance(explicit, dict):
         raise UserError("must be a table of [configs.NAME] tables", file=file, key="configs")
     for cname, table in explicit.items():
         if not isinstance(table, dict):
             raise UserError("must be a table of overrides", file=file, key=f"configs.{cname}")
-        configs.append(ConfigSpec(cname, common_ov + tuple(_flatten(table)), "configs"))
+    if cross and not (combos and explicit):
+        raise UserError("cross = true needs both a [grid] and [configs.NAME] tables (every configuration is "
+                        "crossed with every grid point)", file=file, key="cross")
+    if cross:  # every explicit configuration at every grid point: NAME_<grid name>, the grid's keys last
+        for cname, table in explicit.items():
+            for gname, gov in combos:
+                configs.append(ConfigSpec(f"{cname}_{gname}", common_ov + tuple(_flatten(table)) + gov,
+                                          f"cross:{cname}"))
+    else:
+        configs += [ConfigSpec(g, common_ov + gov, "grid") for g, gov in combos]
+        configs += [ConfigSpec(c, common_ov + tuple(_flatten(t)), "configs") for c, t in explicit.items()]
     if not configs:
         raise UserError("no configurations: add a [grid] or [configs.NAME] tables", file=file)
     seen: set[str] = set()
@@ -238,7 +259,7 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sweep:
     sw = Sweep(path=p, name=name, description=description, base=base, trials=trials, seed=seed,
                configs=configs, file_hash=hashlib.sha256(raw + "".join(f"\n--set {o}" for o in overrides)
                                                          .encode()).hexdigest(), _base_data=base_data,
-               cli_overrides=overrides)
+               cli_overrides=overrides, grid_keys=tuple(k for k, _ in grid_items))
     if base is not None:
         try:
             build_scenario(base_data, [], source=str(base), base_dir=str(base.parent))
