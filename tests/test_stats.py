@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
+import cosim
 from cosim import report
 from cosim.report.figures import team_panels
 from cosim.cli.main import main as cli_main
@@ -306,3 +307,78 @@ def test_report_figures_fill_their_canvas_with_legible_text(tmp_path, shape, fig
     reject = report.wilcoxon_matrix([c.times for c in data]) < 0.05
     for fig in (boxes_figure(data), km_figure(data), matrix_figure(names, reject, "title")):
         assert figure_layout(fig) == [], fig.axes[0].get_title()
+
+
+# ---------------------------------------------------------------------- --baseline and --best-by
+def make_design_store(path, design: dict[str, tuple[list[str], np.ndarray]], max_time_s=900.0):
+    """A paired store whose configurations carry their scenarios (``design[name] = (overrides, times)``)."""
+    import json
+
+    import cosim
+
+    with ResultsStore(path) as st:
+        st.put_configs([{"name": n, "position": i, "max_time_s": max_time_s, "camera_rate_hz": 4.0,
+                         "scenario_json": json.dumps(cosim.load_scenario(None, ov).to_dict(), sort_keys=True)}
+                        for i, (n, (ov, _)) in enumerate(design.items())])
+        rows = []
+        for n, (_, xs) in design.items():
+            for k, x in enumerate(np.asarray(xs, float)):
+                cap = x < max_time_s
+                rows.append({"config": n, "trial": k, "master_seed": 3, "max_time_s": max_time_s,
+                             "status": "captured" if cap else "censored", "captured": int(cap),
+                             "acquisition_time_s": float(x) if cap else None, "sim_time_s": float(min(x, max_time_s))})
+        st.put_many(rows)
+        st.set_meta({"sweep_name": "design", "master_seed": 3})
+    return path
+
+
+def test_report_baseline_compares_each_configuration_with_its_group_and_the_best_with_the_best(tmp_path):
+    """Two speeds x {mi, eig} x {none, hellinger, centralized}: at 0.2 m/s hellinger takes 0.7 of none's time
+    under eig and the same under mi; at 4 m/s nothing changes. Each row's shift and its group's baseline come
+    out so, the heat map and tables are written, and per speed the best sharing team (centralized left out)
+    meets the best team without."""
+    rng = np.random.default_rng(11)
+    base = rng.exponential(100.0, 60) + 20.0
+    jitter = lambda: rng.normal(0, 1.0, 60)  # noqa: E731
+    design = {}
+    for v in (0.2, 4.0):
+        for pl in ("mi", "eig"):
+            slow = base * (1.3 if pl == "mi" else 1.0)
+            for fu, factor in (("none", 1.0), ("hellinger", 0.7 if (v == 0.2 and pl == "eig") else 1.0),
+                               ("centralized", 0.5)):
+                t = np.maximum(1.0, slow * factor + (jitter() if fu != "none" else 0.0))
+                design[f"{pl}_{fu}_v{v:g}"] = ([f"target.max_speed_mps={v}", f"planner.kind={pl}",
+                                                f"comms.fusion={fu}"], t)
+    db = make_design_store(tmp_path / "d.db", design)
+    res = report.report(db, tmp_path / "rep", bootstrap=20, baseline="comms.fusion=none",
+                        across="target.max_speed_mps", best_by=["target.max_speed_mps"],
+                        exclude=["comms.fusion=centralized"],
+                        reference=["planner.kind=mi", "comms.fusion=hellinger"])
+    rows = {r["config"]: r for r in res["baseline"]}
+    assert len(rows) == 8 and rows["eig_hellinger_v0.2"]["baseline"] == "eig_none_v0.2"
+
+    def hl(a: str, b: str) -> float:  # Hodges-Lehmann shift of a - b (median of the Walsh averages) / b's median
+        d = design[a][1] - design[b][1]
+        return float(np.median((d[:, None] + d[None, :])[np.triu_indices(len(d))] / 2.0) / np.median(design[b][1]))
+
+    assert rows["eig_hellinger_v0.2"]["shift_of_b_median"] == pytest.approx(hl("eig_hellinger_v0.2", "eig_none_v0.2"))
+    assert -0.4 < rows["eig_hellinger_v0.2"]["shift_of_b_median"] < -0.3
+    assert rows["eig_hellinger_v0.2"]["p_holm"] < 1e-6
+    assert abs(rows["mi_hellinger_v4"]["shift_of_b_median"]) < 0.03
+    assert rows["mi_centralized_v4"]["shift_of_b_median"] == pytest.approx(hl("mi_centralized_v4", "mi_none_v4"))
+    best = {r["target.max_speed_mps"]: r for r in res["best"]}
+    assert best[0.2]["best_without"] == "eig_none_v0.2" and best[0.2]["best_with"] == "eig_hellinger_v0.2"
+    assert best[0.2]["with_vs_without_shift_of_b_median"] == pytest.approx(hl("eig_hellinger_v0.2", "eig_none_v0.2"))
+    assert best[0.2]["with_vs_without_p_holm"] < 1e-6 and best[4.0]["with_vs_without_p_holm"] > 0.05
+    assert best[0.2]["reference"] == "mi_hellinger_v0.2"
+    assert best[0.2]["without_vs_reference_shift_of_b_median"] == pytest.approx(hl("eig_none_v0.2", "mi_hellinger_v0.2"))
+    out = tmp_path / "rep"
+    for f in ("baseline.csv", "best.csv", "baseline_heatmap.png", "best_vs_best.png"):
+        assert (out / f).read_bytes()[:8] == PNG if f.endswith(".png") else (out / f).stat().st_size > 0
+    md = (out / "report.md").read_text()
+    assert "## Against the baseline comms.fusion = none" in md and "eig_hellinger_v0.2" in md
+    with pytest.raises(cosim.UserError, match="comms"):
+        report.report(db, tmp_path / "bad", baseline="comms.fusion=nothing")
+    with pytest.raises(cosim.UserError, match="comms"):
+        report.report(db, tmp_path / "bad", baseline="comms.no_such_key=1")
+    assert not (tmp_path / "bad").exists()

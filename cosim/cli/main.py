@@ -126,6 +126,19 @@ def _add_report(sub) -> None:
     p.add_argument("--trajectories", type=int, default=0, metavar="K",
                    help="with --out: re-run the K slowest trials of each configuration from their stored seeds and "
                         "draw their trajectories into OUT/trajectories/")
+    p.add_argument("--baseline", metavar="KEY=VALUE",
+                   help="with --out: every configuration against the one of its group (equal in every other key "
+                        "that varies) with KEY = VALUE, e.g. comms.fusion=none: paired HL shifts and Holm-corrected "
+                        "signed-rank tests (baseline.csv, baseline_heatmap.png)")
+    p.add_argument("--across", metavar="KEY", help="with --baseline: the heat map's columns, e.g. target.max_speed_mps")
+    p.add_argument("--best-by", metavar="KEY[,KEY]",
+                   help="with --baseline: per context (these keys' values) the best configuration without the "
+                        "baseline value against the best with it (best.csv, best_vs_best.png)")
+    p.add_argument("--exclude", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --best-by: leave configurations with KEY = VALUE out of the candidates (repeatable)")
+    p.add_argument("--reference", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --best-by: the configuration matching every such pair is compared with both bests "
+                        "(repeatable, e.g. the paper's team)")
     p.set_defaults(func=_cmd_report)
 
 

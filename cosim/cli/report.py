@@ -33,8 +33,14 @@ def main_report(args) -> int:
         raise UserError(f"must be >= 0, got {k}", key="--trajectories")
     if k and not args.out:
         raise UserError("its figures go into OUT/trajectories: give --out DIR", key="--trajectories")
+    for opt in ("baseline", "across", "best_by"):
+        if getattr(args, opt, None) and not args.out:
+            raise UserError("its tables and figures go into the report: give --out DIR", key="--" + opt.replace("_", "-"))
     if args.out:
-        res = report(db, args.out, test=getattr(args, "test", "auto"))
+        by = [k.strip() for k in (getattr(args, "best_by", None) or "").split(",") if k.strip()]
+        res = report(db, args.out, test=getattr(args, "test", "auto"), baseline=getattr(args, "baseline", None),
+                     across=getattr(args, "across", None), best_by=by, exclude=getattr(args, "exclude", []),
+                     reference=getattr(args, "reference", []))
         print(f"report: {len(res['names'])} configurations ({'paired signed-rank' if res['paired'] else 'rank-sum'} "
               f"tests) -> {Path(args.out) / 'report.md'}")
     if k:

@@ -27,20 +27,26 @@ from typing import Any
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
 from cosim.report.estimators import BOOTSTRAP, RankTests, ks_rows, rank_tests, summary_rows
-from cosim.report.figures import plot_boxes, plot_km, plot_matrix
+from cosim.report import baseline as bl
+from cosim.report.figures import baseline_heatmap_figure, best_figure, plot_boxes, plot_km, plot_matrix, save_figure
 from cosim.report.loading import ConfigData, is_paired, load
-from cosim.report.tables import ks_table, summary_table, write_csv
+from cosim.report.tables import fmt, interval, ks_table, markdown, summary_table, write_csv
 from cosim.study.store import ResultsStore
 
 TESTS = ("auto", "signed-rank", "rank-sum")
 
 
 def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP,
-           test: str = "auto") -> dict[str, Any]:
+           test: str = "auto", baseline: str | None = None, across: str | None = None,
+           best_by: list[str] | None = None, exclude: list[str] = (), reference: list[str] = ()) -> dict[str, Any]:
     """Write every table and figure of the report into ``out``; returns what was computed.
 
     ``test``: ``"auto"`` (the signed-rank test on the paired trials when the store's trials pair up,
     :func:`cosim.report.loading.is_paired`; the rank-sum test otherwise), ``"signed-rank"`` or ``"rank-sum"``.
+    ``baseline`` (``"KEY=VALUE"``): every configuration against its group's configuration with that value
+    (:mod:`cosim.report.baseline`), the heat map's columns the values of ``across``; ``best_by`` (keys): per
+    context the best configuration with another value against the best with it, candidates matching an
+    ``exclude`` pair left out, and both against the configuration matching every ``reference`` pair.
     """
     if test not in TESTS:
         raise UserError(f"unknown test {test!r}; expected auto, signed-rank or rank-sum", key="--test")
@@ -48,6 +54,9 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     data = load(db)
     if not data or all(c.times.size == 0 for c in data):
         raise UserError("no finished trials (captured or censored) in this store", file=str(db))
+    if best_by and not baseline:
+        raise UserError("needs --baseline KEY=VALUE (the side the best is compared with)", key="--best-by")
+    base = _baseline_parts(db, data, baseline, across, best_by, exclude, reference) if baseline else None
     prepare_parent(out / "report.md", key="--out")  # only now: a failed report leaves no empty folder
     names = [c.name for c in data]
     n = len(data)
@@ -62,11 +71,93 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     figs += plot_matrix(names, rt.reject, out, "fig8_wilcoxon", f"{test_name} at 5 %, uncorrected")
     figs += plot_matrix(names, rt.reject_holm, out, "fig8_wilcoxon_holm",
                         f"{test_name} at 5 %, Holm's correction over {n * (n - 1)} ordered pairs")
+    if base is not None:
+        figs += _write_baseline(out, base)
     with ResultsStore(db, create=False) as st:
         meta = st.meta()
-    write_text(out / "report.md", _markdown(db, meta, data, summ, rt, ks, bootstrap))
+    text = _markdown(db, meta, data, summ, rt, ks, bootstrap)
+    if base is not None:
+        text += _baseline_markdown(base)
+    write_text(out / "report.md", text)
     return {"names": names, "p": rt.p, "p_holm": rt.p_holm, "reject": rt.reject, "reject_holm": rt.reject_holm,
-            "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs}
+            "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs,
+            "baseline": None if base is None else base["rows"], "best": None if base is None else base["best"]}
+
+
+def _baseline_parts(db, data, baseline, across, best_by, exclude, reference) -> dict[str, Any]:
+    """The --baseline / --best-by tables (computed before anything is written: a bad key leaves no folder)."""
+    with ResultsStore(db, create=False) as st:
+        scenarios = {c["name"]: c.get("scenario_json") for c in st.configs()}
+    described, varying = bl.describe(data, scenarios)
+    key, value = bl.parse_pair(baseline, "--baseline")
+    if across:
+        bl._check_key(across, described, "--across")
+    rows = bl.baseline_rows(described, varying, key, value)
+    if not rows:
+        raise UserError(f"no configuration has a group mate with {key} = {value!r} (groups: configurations equal "
+                        f"in every other key that varies: {', '.join(k for k in varying if k != key) or 'none'})",
+                        key="--baseline")
+    best = None
+    if best_by:
+        best = bl.best_rows(described, key, value, list(best_by),
+                            exclude=[bl.parse_pair(x, "--exclude") for x in exclude],
+                            reference=[bl.parse_pair(x, "--reference") for x in reference])
+    return {"key": key, "value": value, "across": across, "rows": rows, "best": best, "by": list(best_by or ()),
+            "exclude": list(exclude), "reference": list(reference), "varying": varying}
+
+
+def _write_baseline(out: Path, base: dict[str, Any]) -> list[Path]:
+    rows = base["rows"]
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    write_csv(out / "baseline.csv", cols, [[r.get(c) for c in cols] for r in rows])
+    name = f"{base['key']}={base['value']}"
+    figs = save_figure(baseline_heatmap_figure(rows, base["key"], base["across"], name), out, "baseline_heatmap")
+    if base["best"]:
+        cols = list(dict.fromkeys(k for r in base["best"] for k in r))
+        write_csv(out / "best.csv", cols, [[r.get(c) for c in cols] for r in base["best"]])
+        figs += save_figure(best_figure(base["best"], name), out, "best_vs_best")
+    return figs
+
+
+def _baseline_markdown(base: dict[str, Any]) -> str:
+    key, value = base["key"], base["value"]
+    lines = ["", f"## Against the baseline {key} = {value} (`baseline.csv`, `baseline_heatmap.png`)", "",
+             f"Groups: configurations equal in every other key that varies "
+             f"({', '.join(k for k in base['varying'] if k != key) or 'none'}). Each configuration against its "
+             "group's baseline on the paired trials: the Hodges-Lehmann shift (negative: faster) with its bootstrap "
+             "95 % interval, as % of the baseline's median; two-sided signed-rank p, and Holm's correction over "
+             f"the {len(base['rows'])} comparisons.", ""]
+    lines.append(markdown(["configuration", "baseline", "n", "median", "baseline median", "HL shift [95 %]",
+                           "% of baseline", "p", "p (Holm)"],
+                          [[r["config"], r["baseline"], r["n"], fmt(r["median_a_s"]), fmt(r["median_b_s"]),
+                            interval(r["hl_shift_s"], r["hl_lo_s"], r["hl_hi_s"], unit="s"),
+                            fmt(100 * r["shift_of_b_median"], 0), f"{r['p_two_sided']:.3g}", f"{r['p_holm']:.3g}"]
+                           for r in base["rows"]], right=range(2, 9)))
+    lines += ["", "![against the baseline](baseline_heatmap.png)", ""]
+    if base["best"]:
+        lines += [f"## The best with {key} != {value} against the best with it (`best.csv`, `best_vs_best.png`)", "",
+                  f"Per context ({', '.join(base['by'])}): the configuration with {key} = {value} of lowest median, "
+                  "and against it every other candidate"
+                  + (f" (left out: {', '.join(base['exclude'])})" if base["exclude"] else "")
+                  + ": one-sided signed-rank test that the candidate is faster, Holm over the candidates; the "
+                  "row shows the candidate with the largest shift. (Choosing the best baseline-side configuration "
+                  "on the same trials favours that side.)"
+                  + (f" Reference: {', '.join(base['reference'])}." if base["reference"] else ""), ""]
+        hdr = ["context", "best without", "best with", "HL shift [95 %]", "% of without", "p (Holm)"]
+        if base["reference"]:
+            hdr += ["with vs reference", "without vs reference"]
+        body = []
+        for r in base["best"]:
+            row = [r["context"], r["best_without"], r["best_with"],
+                   interval(r["with_vs_without_hl_shift_s"], r["with_vs_without_hl_lo_s"],
+                            r["with_vs_without_hl_hi_s"], unit="s"),
+                   fmt(100 * r["with_vs_without_shift_of_b_median"], 0), f"{r['with_vs_without_p_holm']:.3g}"]
+            if base["reference"]:
+                row += [f"{100 * r[f'{s}_vs_reference_shift_of_b_median']:+.0f} % (p {r[f'{s}_vs_reference_p_two_sided']:.2g})"
+                        if f"{s}_vs_reference_shift_of_b_median" in r else "—" for s in ("with", "without")]
+            body.append(row)
+        lines += [markdown(hdr, body, right=range(3, len(hdr))), "", "![best against best](best_vs_best.png)", ""]
+    return "\n".join(lines)
 
 
 def _write_rows(path: Path, rows: list[dict[str, Any]]) -> None:

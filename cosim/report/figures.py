@@ -243,3 +243,79 @@ def matrix_figure(names: list[str], reject: np.ndarray, title: str):
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.01), fontsize=8, frameon=False,
               title=title, title_fontsize=8, alignment="left", ncol=1, borderaxespad=0.0)
     return fig
+
+
+def _fmt_value(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def baseline_heatmap_figure(rows: list[dict], key: str, across: str | None, baseline: str):
+    """The shift of each configuration against its group's baseline, as % of the baseline's median: one row per
+    (``key`` value, the group's other keys but ``across``), one column per value of ``across``; blue is faster.
+    ``**`` marks p < 0.05 after Holm's correction over the table, ``*`` p < 0.05 uncorrected."""
+    cols = sorted({r.get(across) for r in rows}, key=lambda v: (str(type(v)), v)) if across else [None]
+    def row_label(r):
+        rest = [k for k in r["group"].split(", ") if across is None or not k.startswith(across.split(".")[-1] + "=")]
+        return f"{key.split('.')[-1]}={_fmt_value(r[key])}" + (f" | {', '.join(rest)}" if rest and rest != ["all"] else "")
+    labels = list(dict.fromkeys(row_label(r) for r in rows))
+    grid = np.full((len(labels), len(cols)), np.nan)
+    marks = [["" for _ in cols] for _ in labels]
+    for r in rows:
+        i, j = labels.index(row_label(r)), cols.index(r.get(across) if across else None)
+        grid[i, j] = 100.0 * r["shift_of_b_median"]
+        marks[i][j] = "**" if r.get("p_holm", 1.0) < 0.05 else ("*" if r["p_two_sided"] < 0.05 else "")
+    lim = max(10.0, float(np.nanmax(np.abs(grid))) if np.isfinite(grid).any() else 10.0)
+    label_in = 0.065 * max((len(s) for s in labels), default=10)  # the row labels' width, inches at 8 pt
+    fig = new_figure((max(6.5, 1.3 * len(cols) + label_in + 2.5), max(3.0, 0.36 * len(labels) + 2.0)))
+    ax = fig.subplots()
+    im = ax.imshow(grid, cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
+    for i in range(len(labels)):
+        for j in range(len(cols)):
+            if np.isfinite(grid[i, j]):
+                ax.text(j, i, f"{grid[i, j]:+.0f} %{marks[i][j]}", ha="center", va="center", fontsize=8,
+                        color="white" if abs(grid[i, j]) > 0.6 * lim else "black")
+    ax.set_xticks(range(len(cols)))
+    ax.set_xticklabels([_fmt_value(c) for c in cols] if across else ["all"], fontsize=8)
+    ax.set_yticks(range(len(labels)))
+    ax.set_yticklabels(labels, fontsize=8)
+    ax.set_xlabel(across or "", fontsize=9)
+    cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02)
+    cb.set_label(f"HL shift against {baseline}, % of its median (blue: faster)", fontsize=8)
+    cb.ax.tick_params(labelsize=8)
+    ax.set_title(f"each configuration against its group's {baseline} (same trials)\n** Holm p < 0.05, "
+                 "* uncorrected", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def best_figure(rows: list[dict], baseline: str):
+    """Per context: the best configuration "with" against the best "without" (``baseline``), and each against the
+    reference when there is one: the HL shift in % of the compared-with median, with its 95 % interval."""
+    series = [("with_vs_without", f"best with vs best {baseline}", "tab:blue"),
+              ("with_vs_reference", "best with vs reference", "tab:green"),
+              ("without_vs_reference", f"best {baseline} vs reference", "tab:orange")]
+    series = [s for s in series if any(f"{s[0]}_hl_shift_s" in r for r in rows)]
+    n = len(rows)
+    fig = new_figure((max(5.0, 0.9 * n * len(series) + 2.5), 4.2))
+    ax = fig.subplots()
+    w = 0.8 / max(1, len(series))
+    for k, (pre, name, colour) in enumerate(series):
+        xs, ys, lo, hi = [], [], [], []
+        for i, r in enumerate(rows):
+            if f"{pre}_hl_shift_s" not in r:
+                continue
+            m = r[f"{pre}_median_b_s"]
+            xs.append(i + (k - (len(series) - 1) / 2) * w)
+            ys.append(100 * r[f"{pre}_hl_shift_s"] / m)
+            lo.append(100 * (r[f"{pre}_hl_shift_s"] - r[f"{pre}_hl_lo_s"]) / m)
+            hi.append(100 * (r[f"{pre}_hl_hi_s"] - r[f"{pre}_hl_shift_s"]) / m)
+        ax.bar(xs, ys, width=w * 0.9, color=colour, label=name, yerr=[lo, hi], capsize=3, error_kw={"lw": 0.8})
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.set_xticks(range(n))
+    ax.set_xticklabels([r["context"] for r in rows], fontsize=8, rotation=20, ha="right")
+    ax.set_ylabel("HL shift, % of the compared-with median (< 0: faster)", fontsize=9)
+    ax.tick_params(axis="y", labelsize=8)
+    ax.legend(fontsize=8, frameon=False)
+    ax.set_title("best team with against best team without, per context (95 % bootstrap intervals)", fontsize=9)
+    fig.tight_layout()
+    return fig
