@@ -50,6 +50,18 @@ def test_mi_policy_reproduces_cosim_run(seed):
         assert total == pytest.approx(100.0 - s["acquisition_time_s"])
 
 
+@pytest.mark.parametrize("team", ["sequential", "partition"])
+def test_mi_policy_follows_the_team_mode_as_cosim_run_does(team):
+    """Under sequential each UAV plans on the plans its lower-id mates made at the same tick and hears its mates'
+    whole plans; the env's MIPolicy gives the trial of cosim run."""
+    over = ["sim.max_time_s=90", "agents.count=3", "comms.radius_frac=1.0", f"planner.team={team}"]
+    s = _episode(parallel_env(None, overrides=over), MIPolicy, 4)[0]
+    ref = cosim.run_trial(cosim.load_scenario(None, over), 4)
+    assert s["sim_time_s"] == ref["sim_time_s"] and s["acquisition_time_s"] == ref["acquisition_time_s"]
+    assert [a["distance_m"] for a in s["agents"]] == [a["distance_m"] for a in ref["agents"]]
+    assert [a["bytes_sent"] for a in s["agents"]] == [a["bytes_sent"] for a in ref["agents"]]
+
+
 def test_eig_policy_reproduces_cosim_run():
     over = ["sim.max_time_s=60", "planner.kind=eig"]
     s = _episode(parallel_env(None, overrides=over), EIGPolicy, 3)[0]

@@ -43,6 +43,9 @@ except ImportError as exc:  # pragma: no cover - the extra is missing
 
 from cosim.config.scenario import Scenario, load_scenario
 from cosim.engine import Simulation
+from cosim.common.arrays import readonly
+from cosim.engine.state import team_plan
+from cosim.planning.base import TeamPlan
 from cosim.world.cache import scenario_network
 from cosim.world.network import load_network
 
@@ -94,6 +97,7 @@ class CosimParallelEnv(ParallelEnv):
         self.sim = Simulation(self.scenario, self._seed, agent_seed, external_decisions=True)
         self.sim.reset()
         self.agents = list(self.possible_agents)
+        self.plans: dict[int, np.ndarray] = {}  #: whole plans a policy proposes for this step (see _BuiltinPolicy)
         self._t = 0.0
         self._deciding = self.sim.decide() or ()
         return self._observations(), self._infos()
@@ -110,7 +114,9 @@ class CosimParallelEnv(ParallelEnv):
             a = int(actions[agent])
             if not 0 <= a < len(out):
                 raise ValueError(f"{agent}: action {a} is not one of the {len(out)} out-edges of its junction")
-            sim.actions[i] = out[a:a + 1]
+            plan = self.plans.pop(i, None)  # a built-in policy's whole plan, when its first edge is the action
+            sim.actions[i] = plan if plan is not None and len(plan) and plan[0] == out[a] else out[a:a + 1]
+        self.plans.clear()
         t0 = sim.state.t
         self._deciding = sim.decide() or ()
         dt = sim.state.t - t0
@@ -182,8 +188,21 @@ class _BuiltinPolicy:
     def __call__(self, observations=None) -> dict[str, int]:
         sim = self.env.sim
         acts = {}
-        for i, view in sim.pending.items():
+        team, ts, tick = sim.parts.team, sim.team_state, sim.tick
+        decided: dict[int, np.ndarray] = {}
+
+        def plan_of(j: int) -> TeamPlan:  # a mate that decided in this call: the plan it just made
+            if j in decided:
+                return TeamPlan(j, tick * sim.dt, readonly(np.asarray(decided[j], dtype=np.int64)), 0.0)
+            return team_plan(sim, j)
+
+        for i in sorted(sim.pending):  # in id order, as cosim run plans (planner.team = "sequential" reads it)
+            view = sim.pending[i]
+            ts.before_plan(i, tick, team.xy, sim.parts.comm_radius, plan_of)
             path = np.asarray(sim.planners[i].plan(view))
+            decided[i] = path
+            self.env.plans[i] = path  # the whole plan, as cosim run flies and broadcasts it
+            ts.planned(i, tick)
             out = sim.net.out_edges(int(view.node))
             acts[self.env.possible_agents[i]] = int(np.flatnonzero(out == path[0])[0])
         return acts
