@@ -279,8 +279,15 @@ def test_serve_web_stopped_by_sigint_at_any_stage_leaves_nothing_running():
                 t.join()
     finally:
         watch.stop()
+
+    def allowed(stage: str, r: dict) -> set:
+        # on a loaded machine the 0.3 s sleep may end after the server is up: judged then as the stage it hit
+        if stage == "start-up" and "the web viewer is at" in r["stderr"]:
+            return SERVE_WEB_STAGES["server up"][1]
+        return SERVE_WEB_STAGES[stage][1]
+
     bad = {f"{stage} ({SERVE_WEB_STAGES[stage][0]})": r for stage, r in results.items()
-           if r["code"] not in SERVE_WEB_STAGES[stage][1] or r["left"] or r["listening"]}
+           if r["code"] not in allowed(stage, r) or r["left"] or r["listening"]}
     assert not bad, bad
     assert results["server starting"]["children"] >= 1  # the SIGINT did come with the server there
     done = results["still serving"]
