@@ -22,6 +22,8 @@ scale                     {net: {config: {...}}}  rtf and wall ms per simulated 
                           A4/A20/A50/A100 at D20 hellinger and D100 hellinger_joint, A4 with 20 000 particles
 rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each comms.fusion rule (same seeds)
 rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig, eig + coordination (same seeds)
+rtf_team                  {net: {mode: {rtf, vs_independent}}}  A4D100P3 with each planner.team mode, and with sub-edge
+                          bins (comms.bins_m = 25, independent); rows rtf_team_<mode>, rtf_bins_25
 los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one camera ray (ground to 40 m), one
                           UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
@@ -86,8 +88,8 @@ def _load_beside(name: str):
 ReferenceFilter = _load_beside("reference_filter").ReferenceFilter
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
-        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "los_us",
-        "rtf_canyon", "threads", "users")
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "rtf_team",
+        "los_us", "rtf_canyon", "threads", "users")
 #: the maps of the users' rows (``users``): scenario file and network
 USER_MAPS = {"grid9": ("paper_sim_grid9.toml", "grid9"),
              "aguascalientes_downtown": ("aguascalientes_paper.toml", "aguascalientes_downtown"),
@@ -989,6 +991,15 @@ def main(argv=None) -> int:
             "mi", scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.kind=eig"]), seeds, 1 if q else 3,
             f"rtf_planner on {FUSION_NET}")}
 
+    if "rtf_team" in only:
+        net = get_net(FUSION_NET)
+        cfgs = {mode: [f"planner.team={mode}"] for mode in ("independent", "sequential", "partition")}
+        cfgs["bins_25"] = ["comms.bins_m=25"]
+        res["rtf_team"] = {FUSION_NET: None if net is None else rtf_rows(
+            {label: scenario(FUSION_NET, "A4D100P3", T, over) for label, over in cfgs.items()},
+            "independent", scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.team=partition", "comms.bins_m=25"]),
+            seeds, 1 if q else 3, f"rtf_team on {FUSION_NET}")}
+
     if only & {"los_us", "rtf_canyon"}:
         net = get_net(CANYON_NET)
         if net is None:
@@ -1084,6 +1095,14 @@ def report(out: dict, extra: dict) -> None:
             rows.append((f"rtf_planner_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x mi" + ("" if label == "mi" else
                                               f" (target >= 200x: {'met' if row['rtf'] >= 200 else 'NOT met'})")))
+    for net, d in (out.get("rtf_team") or {}).items():
+        for label, row in (d or {}).items():
+            rel = row.get("vs_independent")
+            limit = 1 / 1.5 if label.startswith("bins") else 1 / 1.3  # at most +50 % / +30 % trial time
+            name = f"rtf_{label}" if label.startswith("bins") else f"rtf_team_{label}"
+            rows.append((name, f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x independent" + ("" if label == "independent" else
+                                                        f" (target >= {limit:.2f}: {'met' if rel and rel >= limit else 'NOT met'})")))
     for net, d in (out.get("los_us") or {}).items():
         if d:
             rows.append(("los_us", net, "  ".join(f"{k} {fmt(v, ' us')}" for k, v in d.items()), ""))
