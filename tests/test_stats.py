@@ -349,13 +349,17 @@ def test_report_baseline_compares_each_configuration_with_its_group_and_the_best
                 t = np.maximum(1.0, slow * factor + (jitter() if fu != "none" else 0.0))
                 design[f"{pl}_{fu}_v{v:g}"] = ([f"target.max_speed_mps={v}", f"planner.kind={pl}",
                                                 f"comms.fusion={fu}"], t)
+    # a rule with settings of its own (measurements' frame_max_age_s...) is still in its planner's group
+    design["eig_measurements_v4"] = (["target.max_speed_mps=4.0", "planner.kind=eig", "comms.fusion=measurements"],
+                                     design["eig_none_v4"][1] + 1.0)
     db = make_design_store(tmp_path / "d.db", design)
     res = report.report(db, tmp_path / "rep", bootstrap=20, baseline="comms.fusion=none",
                         across="target.max_speed_mps", best_by=["target.max_speed_mps"],
                         exclude=["comms.fusion=centralized"],
                         reference=["planner.kind=mi", "comms.fusion=hellinger"])
     rows = {r["config"]: r for r in res["baseline"]}
-    assert len(rows) == 8 and rows["eig_hellinger_v0.2"]["baseline"] == "eig_none_v0.2"
+    assert len(rows) == 9 and rows["eig_hellinger_v0.2"]["baseline"] == "eig_none_v0.2"
+    assert rows["eig_measurements_v4"]["baseline"] == "eig_none_v4" and rows["eig_measurements_v4"]["hl_shift_s"] == 1.0
 
     def hl(a: str, b: str) -> float:  # Hodges-Lehmann shift of a - b (median of the Walsh averages) / b's median
         d = design[a][1] - design[b][1]

@@ -4,7 +4,10 @@ against the best of the other (``--best-by``).
 Configurations are described by their scenarios' dotted keys (the store's ``scenario_json``). With
 ``--baseline comms.fusion=none``:
 
-- **groups**: configurations that agree on every key that varies in the store except ``comms.fusion``; in each,
+- **groups**: configurations that agree on every key that varies in the store except ``comms.fusion`` and the
+  keys that follow from another (:func:`group_keys`: a rule's own settings, such as ``measurements``'
+  ``comms.frame_max_age_s``, follow from ``comms.fusion``; a planner's, such as ``planner.beam``, from
+  ``planner.kind``); in each,
   every configuration is compared with the group's baseline (``comms.fusion = "none"``) on the paired trials:
   the Hodges-Lehmann shift (negative: faster than the baseline) with its bootstrap 95 % interval, as a share of
   the baseline's median, and the signed-rank p-value (two-sided), with Holm's correction over every comparison
@@ -103,25 +106,51 @@ def label(values: dict[str, Any], keys: list[str]) -> str:
     return ", ".join(f"{k.split('.')[-1]}={values.get(k)}" for k in keys) or "all"
 
 
+def _value(d: Described, k: str) -> str:
+    return json.dumps(d.values.get(k), sort_keys=True, default=str)
+
+
+def _determines(described: list[Described], a: str, b: str) -> bool:
+    """Whether key ``b``'s value is a function of key ``a``'s over the store's configurations."""
+    seen: dict[str, str] = {}
+    return all(seen.setdefault(_value(d, a), _value(d, b)) == _value(d, b) for d in described)
+
+
+def group_keys(described: list[Described], varying: list[str], key: str) -> list[str]:
+    """The keys that define the groups of ``--baseline key=...``: the varying keys but ``key``, those whose
+    value follows from ``key``'s (that setting's own options), and those that follow from another kept key
+    (kept first: the keys of more distinct values, then those never unset, then by name)."""
+    rest = [k for k in varying if k != key and not _determines(described, key, k)]
+    order = sorted(rest, key=lambda k: (-len({_value(d, k) for d in described}),
+                                        any(d.values.get(k) is None for d in described), k))
+    kept: list[str] = []
+    for k in order:
+        if not any(_determines(described, j, k) for j in kept):
+            kept.append(k)
+    return [k for k in rest if k in kept]
+
+
 def baseline_rows(described: list[Described], varying: list[str], key: str, value: Any, *,
-                  B: int = 2000) -> list[dict[str, Any]]:
-    """Every configuration against its group's baseline (module docstring); Holm over the table."""
+                  B: int = 2000, unmatched: list | None = None) -> list[dict[str, Any]]:
+    """Every configuration against its group's baseline (module docstring); Holm over the table. The names of
+    configurations whose group has no baseline are appended to ``unmatched``."""
     _check_key(key, described, "--baseline")
-    group_keys = [k for k in varying if k != key]
-    base = {tuple(json.dumps(d.values.get(k), default=str) for k in group_keys): d
-            for d in described if same(d.values.get(key), value)}
+    group_keys_ = group_keys(described, varying, key)
+    base = {tuple(_value(d, k) for k in group_keys_): d for d in described if same(d.values.get(key), value)}
     if not base:
         raise UserError(f"no configuration has {key} = {value!r}", key="--baseline")
     rows = []
     for d in described:
         if same(d.values.get(key), value):
             continue
-        b = base.get(tuple(json.dumps(d.values.get(k), default=str) for k in group_keys))
+        b = base.get(tuple(_value(d, k) for k in group_keys_))
         if b is None:
+            if unmatched is not None:
+                unmatched.append(d.data.name)
             continue
         r = compare(d.data, b.data, B=B)
-        rows.append({"config": d.data.name, "baseline": b.data.name, "group": label(d.values, group_keys),
-                     key: d.values.get(key), **{k: d.values.get(k) for k in group_keys}, **r})
+        rows.append({"config": d.data.name, "baseline": b.data.name, "group": label(d.values, group_keys_),
+                     key: d.values.get(key), **{k: d.values.get(k) for k in group_keys_}, **r})
     if rows:
         adj = holm(np.array([r["p_two_sided"] for r in rows], dtype=float))
         for r, p in zip(rows, adj):

@@ -92,18 +92,20 @@ def _baseline_parts(db, data, baseline, across, best_by, exclude, reference) -> 
     key, value = bl.parse_pair(baseline, "--baseline")
     if across:
         bl._check_key(across, described, "--across")
-    rows = bl.baseline_rows(described, varying, key, value)
+    unmatched: list[str] = []
+    rows = bl.baseline_rows(described, varying, key, value, unmatched=unmatched)
+    groups = bl.group_keys(described, varying, key)
     if not rows:
         raise UserError(f"no configuration has a group mate with {key} = {value!r} (groups: configurations equal "
-                        f"in every other key that varies: {', '.join(k for k in varying if k != key) or 'none'})",
-                        key="--baseline")
+                        f"in {', '.join(groups) or 'nothing'})", key="--baseline")
     best = None
     if best_by:
         best = bl.best_rows(described, key, value, list(best_by),
                             exclude=[bl.parse_pair(x, "--exclude") for x in exclude],
                             reference=[bl.parse_pair(x, "--reference") for x in reference])
     return {"key": key, "value": value, "across": across, "rows": rows, "best": best, "by": list(best_by or ()),
-            "exclude": list(exclude), "reference": list(reference), "varying": varying}
+            "exclude": list(exclude), "reference": list(reference), "varying": varying, "groups": groups,
+            "unmatched": unmatched}
 
 
 def _write_baseline(out: Path, base: dict[str, Any]) -> list[Path]:
@@ -122,11 +124,13 @@ def _write_baseline(out: Path, base: dict[str, Any]) -> list[Path]:
 def _baseline_markdown(base: dict[str, Any]) -> str:
     key, value = base["key"], base["value"]
     lines = ["", f"## Against the baseline {key} = {value} (`baseline.csv`, `baseline_heatmap.png`)", "",
-             f"Groups: configurations equal in every other key that varies "
-             f"({', '.join(k for k in base['varying'] if k != key) or 'none'}). Each configuration against its "
+             f"Groups: configurations equal in {', '.join(base['groups']) or 'nothing'} (the keys that vary, "
+             f"but {key} and the keys that follow from another). Each configuration against its "
              "group's baseline on the paired trials: the Hodges-Lehmann shift (negative: faster) with its bootstrap "
              "95 % interval, as % of the baseline's median; two-sided signed-rank p, and Holm's correction over "
-             f"the {len(base['rows'])} comparisons.", ""]
+             f"the {len(base['rows'])} comparisons."
+             + (f" Without a baseline in their group (not compared): {', '.join(base['unmatched'])}."
+                if base["unmatched"] else ""), ""]
     lines.append(markdown(["configuration", "baseline", "n", "median", "baseline median", "HL shift [95 %]",
                            "% of baseline", "p", "p (Holm)"],
                           [[r["config"], r["baseline"], r["n"], fmt(r["median_a_s"]), fmt(r["median_b_s"]),
@@ -135,7 +139,7 @@ def _baseline_markdown(base: dict[str, Any]) -> str:
                            for r in base["rows"]], right=range(2, 9)))
     lines += ["", "![against the baseline](baseline_heatmap.png)", ""]
     if base["best"]:
-        lines += [f"## The best with {key} != {value} against the best with it (`best.csv`, `best_vs_best.png`)", "",
+        lines += [f"## The best with {key} != {value} against the best with {key} = {value} (`best.csv`, `best_vs_best.png`)", "",
                   f"Per context ({', '.join(base['by'])}): the configuration with {key} = {value} of lowest median, "
                   "and against it every other candidate"
                   + (f" (left out: {', '.join(base['exclude'])})" if base["exclude"] else "")
