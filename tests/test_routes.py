@@ -98,3 +98,50 @@ def test_next_hop_routes_are_sumo_routes(aguascalientes_downtown):
     answers = router_routes(net.path, [(net.edge_ids[o], net.edge_ids[d]) for o, d in pairs])
     for (o, d), ans in zip(pairs, answers):
         assert [net.edge_ids[x] for x in routes.follow(tbl, o, d)] == ans[0]
+
+
+def test_turn_model_filter_takes_the_turns_the_model_gives(fork_net, fork_turns):
+    """``filter.motion = "turn_model"``: particles that pass the end of ``in`` leave it by each turn in the
+    model's proportions (the paper's uniform turns without it: 1 / deg each), one uniform per particle still."""
+    from cosim.belief.particles import ParticleBank
+
+    net, tm = fork_net, fork_turns
+    e = net.index["in"]
+    block = slice(net.succ_ptr[e], net.succ_ptr[e + 1])
+    N = 40_000
+    shares = {}
+    for name, cum in (("model", tm.cum), ("uniform", None)):
+        bank = ParticleBank(net, 1, N, max_speed_mps=4.0, speed_noise_mps=0.0, rng=np.random.default_rng(5),
+                            turn_cum=cum)
+        bank.edge = e
+        bank.s = net.length[e] - 0.5
+        bank.v = 1.0  # 1 m past the junction: on the next edge, never beyond it
+        bank.predict(1.0)
+        shares[name] = np.array([(bank.edge[0] == b).mean() for b in net.succ[block]])
+    sd = np.sqrt(tm.prob[block] * (1 - tm.prob[block]) / N)
+    np.testing.assert_array_less(np.abs(shares["model"] - tm.prob[block]), 4 * sd + 1e-12)
+    np.testing.assert_allclose(shares["uniform"], 1.0 / len(shares["uniform"]), atol=0.01)
+    with pytest.raises(ValueError, match="turn_cum"):
+        ParticleBank(net, 1, 4, max_speed_mps=4.0, rng=np.random.default_rng(0), turn_cum=tm.cum[:-1])
+
+
+def test_trips_target_and_turn_model_filter_in_a_trial(tmp_path):
+    """``target.behaviour = "trips"`` and ``filter.motion = "turn_model"`` run from ``cosim run``: the summary
+    counts the target's trips; the same seeds give the same summary; ``destinations`` is refused, naming the key."""
+    import cosim
+
+    over = ["target.behaviour=trips", "filter.motion=turn_model", "filter.turn_model_routes=200",
+            "sim.max_time_s=120", "agents.count=2", "camera.enabled=false"]  # no capture: the whole 120 s
+    sc = cosim.load_scenario(None, over)
+    with cosim.Simulation(sc, 3) as sim:
+        a = sim.run()
+    with cosim.Simulation(sc, 3) as sim:
+        b = sim.run()
+    for s in (a, b):
+        s.pop("timing")
+    assert a == b and a["status"] == "censored"
+    assert a["target"]["behaviour"] == "trips" and a["target"]["trips_done"] >= 1
+    with cosim.Simulation(cosim.load_scenario(None, ["sim.max_time_s=1"]), 3) as sim:
+        assert "target" not in sim.run()  # the default summary is unchanged
+    with pytest.raises(cosim.UserError, match="filter.motion"):
+        cosim.load_scenario(None, ["filter.motion=destinations"])

@@ -6,7 +6,9 @@ normalised weight ``w[i, k]``.
 
 Motion model (the target's own model): ``s += v dt``; at an edge's end the particle carries its
 overshoot onto a successor drawn uniformly (``succ[succ_ptr[e] + floor(u deg[e])]``), as the target
-chooses at junctions; the speed follows a random walk ``v += N(0, σ² dt)`` reflected into
+chooses at junctions (``filter.motion = "random_turns"``, the paper's), or from the turn model
+P(next | edge) of :func:`cosim.world.routes.turn_model` (``"turn_model"``: the first ``j`` with
+``u < cum[succ_ptr[e] + j]``, one uniform still); the speed follows a random walk ``v += N(0, σ² dt)`` reflected into
 ``[0, v_max]``. A particle also *re-appears* uniformly anywhere on the network with probability
 ``refresh_prob`` per frame (a mixture motion model). Without it, many frames of z = 0 plus resampling
 can leave no particle where the target really is, and the filter would never find it again.
@@ -63,7 +65,7 @@ def _per_uav(x, U: int) -> np.ndarray:
 #: the fields of :class:`FilterArrays`, in order
 FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
                  "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden", "bin_on", "bin_ptr",
-                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len")
+                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum")
 
 
 class FilterArraysType(KernelStruct):
@@ -76,7 +78,8 @@ class FilterArrays(Proxy):
     ``refresh_p``, the resampling ``threshold``; the prior over the search area (``prior_cum``, ``prior_len``);
     camera occlusion (``sight_on``, the height grid ``sight_h``, ``sight_x0``, ``sight_y0``, ``sight_inv``,
     tunnel edges ``hidden``); the cells of its pmfs (:class:`cosim.belief.bins.Bins`: ``bin_on``, ``bin_ptr``,
-    ``bin_inv``, ``bin_last``, ``bin_edge``, ``bin_start``, ``bin_len``; read with :func:`bin_of`)."""
+    ``bin_inv``, ``bin_last``, ``bin_edge``, ``bin_start``, ``bin_len``; read with :func:`bin_of`); the turn
+    model's cumulative P(next | edge) per successor slot ``turn_cum`` (empty: uniform turns)."""
 
 
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
@@ -171,7 +174,7 @@ def prior_row(gen, i, F):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net):  # pragma: no cover
+def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, turn_cum, net):  # pragma: no cover
     """Road-graph motion of row i of ``edge, s, v`` in place (see :meth:`ParticleBank.predict` for the draws).
 
     ``who`` is scratch of N int64: first the particles past their edge's end, then the ones that re-appear.
@@ -179,6 +182,7 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net
     length, succ_ptr, succ, deg = net.length, net.succ_ptr, net.succ, net.deg
     N = edge.shape[1]
     m = 0
+    turn = turn_cum.shape[0] > 0
     noise = sigma_sqrt_dt > 0.0
     for k in range(N):
         vv = v[i, k]
@@ -201,11 +205,19 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, net
         while ss > length[e]:
             ss -= length[e]
             d = deg[e]
-            x = u * d
-            j = int(x)
-            if j >= d:
-                j = d - 1
-            u = x - j  # the remainder is again uniform and independent of j: the next junction's
+            if turn:  # the turn model: the slot whose cumulative interval holds u
+                p0 = succ_ptr[e]
+                j = 0
+                while j < d - 1 and u >= turn_cum[p0 + j]:
+                    j += 1
+                lo = turn_cum[p0 + j - 1] if j > 0 else 0.0
+                u = min(max((u - lo) / (turn_cum[p0 + j] - lo), 0.0), 1.0 - 1e-16)  # again uniform, independent
+            else:
+                x = u * d
+                j = int(x)
+                if j >= d:
+                    j = d - 1
+                u = x - j  # the remainder is again uniform and independent of j: the next junction's
             e = succ[succ_ptr[e] + j]
         edge[i, k] = e
         s[i, k] = ss
@@ -573,7 +585,7 @@ def sum_sq(w):  # pragma: no cover
 @numba.njit(cache=True)
 def predict(gens, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
     for i in range(F.edge.shape[0]):
-        predict_row(gens[i], i, F.edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
+        predict_row(gens[i], i, F.edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, net)
 
 
 @numba.njit(cache=True)
@@ -583,7 +595,7 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
     edge, s, w, threshold = F.edge, F.s, F.w, F.threshold
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
-    predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, net)
+    predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, net)
     done = False
     if observe:
         near = np.empty(net.bbox.shape[0], dtype=np.bool_)
@@ -649,8 +661,13 @@ class ParticleBank:
 
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
-                 rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None):
+                 rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None,
+                 turn_cum: np.ndarray | None = None):
         self.net = net
+        #: the motion model's turns: None uniform (the paper), else a turn model's ``cum`` (slots of net.succ)
+        self.turn_cum = np.zeros(0) if turn_cum is None else np.ascontiguousarray(turn_cum, dtype=np.float64)
+        if self.turn_cum.shape[0] not in (0, net.succ.shape[0]):
+            raise ValueError(f"turn_cum: {self.turn_cum.shape[0]} slots, the network has {net.succ.shape[0]} turns")
         self.bins = Bins(net) if bins is None else bins  #: the pmfs' cells
         if self.bins.n_edges != net.n_edges:
             raise ValueError(f"bins: made for {self.bins.n_edges} edges, the network has {net.n_edges}")
@@ -710,7 +727,7 @@ class ParticleBank:
         #: the fields of :attr:`arrays` (to build another struct over the same arrays: the belief worker's own)
         self.arrays_fields = (self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
                               self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight,
-                              *self.bins.fields)
+                              *self.bins.fields, self.turn_cum)
         self.arrays = make_filter_arrays(self.arrays_fields)
 
     def _parallel(self) -> bool:

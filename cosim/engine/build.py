@@ -28,6 +28,7 @@ from cosim.engine.seeds import Streams, make_streams
 from cosim.planning import Planner, make_planner
 from cosim.world.buildings import Buildings, HeightGrid, buildings_and_grid, buildings_path
 from cosim.world.network import RoadNetwork
+from cosim.world.routes import turn_model
 from cosim.world.traffic import TargetPose, Traffic
 
 
@@ -153,7 +154,8 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
     U = sc.agents.count
     st = make_streams(seed, agent_seed, U)
     pose = traffic.start(seed=st.sumo_seed, rng=st.target, max_speed_mps=sc.target.max_speed_mps,
-                         background_vehicles=sc.traffic.background_vehicles, max_time_s=sc.sim.max_time_s)
+                         background_vehicles=sc.traffic.background_vehicles, max_time_s=sc.sim.max_time_s,
+                         behaviour=sc.target.behaviour)
     a = sc.agents
     start = None
     if a.start is not None:
@@ -177,7 +179,7 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters,
-                            bins=Bins(net, sc.comms.bins_m))
+                            bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net))
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms
@@ -194,3 +196,12 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
     return TrialParts(traffic=traffic, pose=pose, streams=st, team=team, cameras=cameras, planners=planners,
                       c_opt=planners[0].ctx.c_opt, comm_radius=comm_radius, radio=radio, rule=rule, backend=backend,
                       buildings=buildings, height_grid=grid, occlusion=occlusion)
+
+
+def motion_turns(sc, net) -> np.ndarray | None:
+    """The filters' turns at junctions (``filter.motion``): None for the paper's uniform turns, else the turn
+    model's cumulative P(next | edge) (:func:`cosim.world.routes.turn_model`, built once per network and
+    cached beside it)."""
+    if sc.filter.motion == "turn_model":
+        return turn_model(net, sc.filter.turn_model_routes).cum
+    return None

@@ -110,6 +110,8 @@ def summary(sim: "Simulation") -> dict[str, Any]:
                     timing={"wall_time_s": time.perf_counter() - sim.t_start, "startup_s": sim.startup_s,
                             "loop_wall_time_s": wall_loop,
                             "real_time_factor": (t / wall_loop) if wall_loop > 0 else None})
+    if sc.target.behaviour != "random_turns" and sim.parts is not None:  # trips: what the router did
+        s["target"] = sim.parts.traffic.trip_counters()
     if sc.camera.occlusion or sc.comms.model == "obstacle":
         s["canyon"] = sim.record.canyon_summary() if sim.record is not None else TrialRecord(0).canyon_summary()
     s["versions"] = versions()
