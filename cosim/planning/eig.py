@@ -94,6 +94,10 @@ def systematic_sample(w: np.ndarray, m: int, u0: float) -> np.ndarray:
     return np.minimum(idx, len(c) - 1)
 
 
+#: the look-ahead's turns: uniform, the paper's model (``filter.motion = "turn_model"`` is not yet passed here)
+NO_TURN_MODEL = np.zeros(0)
+
+
 @numba.njit(cache=True)
 def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax, sigma, net, px,
                         py):  # pragma: no cover
@@ -103,7 +107,7 @@ def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax
         dt = first_dt if k == 0 else frame_dt
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
-            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, net)
+            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, NO_TURN_MODEL, net)
         for m in range(M):
             px[m, k], py[m, k] = lut_point(net, edge[0, m], s[0, m])
 
