@@ -39,10 +39,12 @@ def streets(net: RoadNetwork, edges: np.ndarray) -> list[np.ndarray]:
 
 def information_half_life(net: RoadNetwork, max_speed_mps: float, *, alpha: float = 0.01, beta: float = 0.05,
                           speed_noise_mps: float = 1.0, probes: int = 16, particles: int = 50_000,
-                          dt: float = 0.5, horizon_s: float = 3600.0, seed: int = 0) -> dict:
+                          dt: float = 0.5, check_s: float = 2.0, horizon_s: float = 3600.0,
+                          seed: int = 0) -> dict:
     """The half-life of a look on ``net`` for a target of ``max_speed_mps`` (module docstring): a dict with
     ``half_life_s``, ``t90_s`` (None if censored at ``horizon_s``), the per-probe ``probe_half_life_s``
-    (median, q25, q75), the start deficit ``deficit0`` and the ``curve`` (τ, mean deficit) sampled."""
+    (median, q25, q75), the start deficit ``deficit0`` and the ``curve`` (τ, mean deficit) sampled. The
+    deficit is read every ``check_s`` (the times' resolution); the particles move ``dt`` at a time."""
     if not (max_speed_mps > 0 and dt > 0 and probes >= 1 and particles >= 1):
         raise ValueError("max_speed_mps, dt must be > 0 and probes, particles >= 1")
     rng = np.random.default_rng(seed)
@@ -51,29 +53,30 @@ def information_half_life(net: RoadNetwork, max_speed_mps: float, *, alpha: floa
     cells = streets(net, probe_edges)
     bank = ParticleBank(net, probes, particles, max_speed_mps=max_speed_mps, speed_noise_mps=speed_noise_mps,
                         refresh_prob=0.0, rng=[np.random.default_rng(s) for s in rng.integers(0, 2**63, probes)])
-    on = np.stack([np.isin(bank.edge[i], cells[i]) for i in range(probes)])
-    m0 = np.array([bank.w[i, on[i]].sum() for i in range(probes)])
-    w = np.where(on, beta, 1.0 - alpha) * bank.w
+    street = np.zeros((probes, net.n_edges))
+    for i, c in enumerate(cells):
+        street[i, c] = 1.0
+    rows = np.arange(probes)[:, None]
+
+    def mass() -> np.ndarray:  # each row's weight on its street
+        return (bank.w * street[rows, bank.edge]).sum(axis=1)
+
+    m0 = mass()
+    w = np.where(street[rows, bank.edge] > 0, beta, 1.0 - alpha) * bank.w
     bank.w = w / w.sum(axis=1, keepdims=True)
-
-    def deficit() -> np.ndarray:
-        return 1.0 - np.array([bank.w[i, np.isin(bank.edge[i], cells[i])].sum() for i in range(probes)]) / m0
-
-    d = deficit()
-    d0 = float(d.mean())
+    d0 = float((1.0 - mass() / m0).mean())
     first_half = np.full(probes, np.nan)
     curve = [(0.0, d0)]
     half = t90 = None
-    steps = int(np.ceil(horizon_s / dt))
-    for k in range(1, steps + 1):
-        bank.predict(dt)
-        d = deficit()
-        tau = k * dt
-        newly = np.isnan(first_half) & (d <= d0 / 2)
-        first_half[newly] = tau
+    sub = max(1, int(round(check_s / dt)))
+    for k in range(1, int(np.ceil(horizon_s / (sub * dt))) + 1):
+        for _ in range(sub):
+            bank.predict(dt)
+        d = 1.0 - mass() / m0
+        tau = k * sub * dt
+        first_half[np.isnan(first_half) & (d <= d0 / 2)] = tau
         mean = float(d.mean())
-        if k % max(1, int(round(5.0 / dt))) == 0:
-            curve.append((tau, mean))
+        curve.append((tau, mean))
         if half is None and mean <= d0 / 2:
             half = tau
         if t90 is None and mean <= d0 / 10:
