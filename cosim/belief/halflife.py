@@ -16,7 +16,9 @@ measures it in the posterior of the target's own motion model (the filters' mode
 The deficit D(τ) = 1 − m(τ) / m(0⁻) (m(0⁻) the street's prior mass) starts at about 1 − β and decays to 0.
 The half-life is the first τ at which the probes' mean deficit is at most half its start; ``t90_s`` the
 first τ at which it is at most a tenth. Streets are not equal: the per-probe half-lives' median and
-quartiles are reported too. Censored at ``horizon_s`` (reported as None).
+quartiles are reported too (a street still short of half at ``horizon_s`` counts as longer than any; a
+quartile among those is None). A street at the edge of the search area may never refill to its share: the
+prior puts no mass outside the area, so less flows in than was there.
 """
 
 from __future__ import annotations
@@ -83,8 +85,9 @@ def information_half_life(net: RoadNetwork, max_speed_mps: float, *, alpha: floa
             t90 = tau
         if t90 is not None and not np.isnan(first_half).any():
             break
-    done = first_half[~np.isnan(first_half)]
-    q = np.percentile(done, [25, 50, 75]) if done.size == probes else [None, None, None]
+    # quartiles over the streets, a street still short of half at the horizon counted as longer than any
+    q = [None if not np.isfinite(x) else float(x)
+         for x in np.percentile(np.where(np.isnan(first_half), np.inf, first_half), [25, 50, 75], method="lower")]
     return {"max_speed_mps": float(max_speed_mps), "half_life_s": half, "t90_s": t90, "deficit0": d0,
             "probe_half_life_s": {"q25": q[0], "median": q[1], "q75": q[2]},
             "street_length_m": float(np.median([net.length[c].mean() for c in cells])),
