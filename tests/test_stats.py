@@ -353,7 +353,7 @@ def test_report_baseline_compares_each_configuration_with_its_group_and_the_best
     design["eig_measurements_v4"] = (["target.max_speed_mps=4.0", "planner.kind=eig", "comms.fusion=measurements"],
                                      design["eig_none_v4"][1] + 1.0)
     db = make_design_store(tmp_path / "d.db", design)
-    res = report.report(db, tmp_path / "rep", bootstrap=20, baseline="comms.fusion=none",
+    res = report.report(db, tmp_path / "rep", bootstrap=20, interval_bootstrap=200, baseline="comms.fusion=none",
                         across="target.max_speed_mps", best_by=["target.max_speed_mps"],
                         exclude=["comms.fusion=centralized"],
                         reference=["planner.kind=mi", "comms.fusion=hellinger"])

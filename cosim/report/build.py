@@ -38,7 +38,8 @@ TESTS = ("auto", "signed-rank", "rank-sum")
 
 def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP,
            test: str = "auto", baseline: str | None = None, across: str | None = None,
-           best_by: list[str] | None = None, exclude: list[str] = (), reference: list[str] = ()) -> dict[str, Any]:
+           best_by: list[str] | None = None, exclude: list[str] = (), reference: list[str] = (),
+           interval_bootstrap: int = 2000) -> dict[str, Any]:
     """Write every table and figure of the report into ``out``; returns what was computed.
 
     ``test``: ``"auto"`` (the signed-rank test on the paired trials when the store's trials pair up,
@@ -46,7 +47,8 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     ``baseline`` (``"KEY=VALUE"``): every configuration against its group's configuration with that value
     (:mod:`cosim.report.baseline`), the heat map's columns the values of ``across``; ``best_by`` (keys): per
     context the best configuration with another value against the best with it, candidates matching an
-    ``exclude`` pair left out, and both against the configuration matching every ``reference`` pair.
+    ``exclude`` pair left out, and both against the configuration matching every ``reference`` pair; their HL
+    shifts' 95 % intervals from ``interval_bootstrap`` paired resamples (``bootstrap`` is the KS tests').
     """
     if test not in TESTS:
         raise UserError(f"unknown test {test!r}; expected auto, signed-rank or rank-sum", key="--test")
@@ -56,7 +58,8 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
         raise UserError("no finished trials (captured or censored) in this store", file=str(db))
     if best_by and not baseline:
         raise UserError("needs --baseline KEY=VALUE (the side the best is compared with)", key="--best-by")
-    base = _baseline_parts(db, data, baseline, across, best_by, exclude, reference) if baseline else None
+    base = (_baseline_parts(db, data, baseline, across, best_by, exclude, reference, interval_bootstrap)
+            if baseline else None)
     prepare_parent(out / "report.md", key="--out")  # only now: a failed report leaves no empty folder
     names = [c.name for c in data]
     n = len(data)
@@ -84,7 +87,7 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
             "baseline": None if base is None else base["rows"], "best": None if base is None else base["best"]}
 
 
-def _baseline_parts(db, data, baseline, across, best_by, exclude, reference) -> dict[str, Any]:
+def _baseline_parts(db, data, baseline, across, best_by, exclude, reference, B: int = 2000) -> dict[str, Any]:
     """The --baseline / --best-by tables (computed before anything is written: a bad key leaves no folder)."""
     with ResultsStore(db, create=False) as st:
         scenarios = {c["name"]: c.get("scenario_json") for c in st.configs()}
@@ -93,7 +96,7 @@ def _baseline_parts(db, data, baseline, across, best_by, exclude, reference) -> 
     if across:
         bl._check_key(across, described, "--across")
     unmatched: list[str] = []
-    rows = bl.baseline_rows(described, varying, key, value, unmatched=unmatched)
+    rows = bl.baseline_rows(described, varying, key, value, unmatched=unmatched, B=B)
     groups = bl.group_keys(described, varying, key)
     if not rows:
         raise UserError(f"no configuration has a group mate with {key} = {value!r} (groups: configurations equal "
@@ -102,7 +105,7 @@ def _baseline_parts(db, data, baseline, across, best_by, exclude, reference) -> 
     if best_by:
         best = bl.best_rows(described, key, value, list(best_by),
                             exclude=[bl.parse_pair(x, "--exclude") for x in exclude],
-                            reference=[bl.parse_pair(x, "--reference") for x in reference])
+                            reference=[bl.parse_pair(x, "--reference") for x in reference], B=B)
     return {"key": key, "value": value, "across": across, "rows": rows, "best": best, "by": list(best_by or ()),
             "exclude": list(exclude), "reference": list(reference), "varying": varying, "groups": groups,
             "unmatched": unmatched}
