@@ -146,3 +146,26 @@ def test_ctrl_c_during_a_trial_on_the_worker_ends_it_as_interrupted(monkeypatch)
             assert released()
         assert strip(cosim.run_trial(cosim.load_scenario(None, ["agents.count=3", "sim.max_time_s=5"]), 1,
                                      runner=runner))["status"] in ("captured", "censored")
+
+
+def test_the_thread_choice_is_a_function_of_its_inputs():
+    """Where a team's kernels run (issue 28): one thread whenever fewer than MIN_FREE_CORES cores are free beside
+    the loop (unless COSIM_WORKER=1), the worker for a team with a rule kernel up to WORKER_MAX_UAVS, rows split
+    otherwise; a stage timer never gets the worker; one thread is always serial."""
+    from cosim.belief.backend import MIN_FREE_CORES, choose_mode
+    from cosim.belief.particles import FOLD
+    from cosim.belief.worker import WORKER_MAX_UAVS
+
+    free, busy = 1.0, MIN_FREE_CORES - 0.01
+    assert choose_mode(4, 1, FOLD, free) == "serial"
+    assert choose_mode(4, 2, FOLD, free) == "worker"
+    assert choose_mode(4, 2, FOLD, float("inf")) == "worker"  # unmeasured: trust the cores
+    assert choose_mode(4, 2, FOLD, busy) == "serial"  # another process holds the second core
+    assert choose_mode(4, 2, FOLD, busy, worker="on") == "worker"  # COSIM_WORKER=1 whatever the load
+    assert choose_mode(4, 2, FOLD, free, worker="off") == "rows"
+    assert choose_mode(4, 2, None, free) == "rows"  # the rule's comms tick runs in Python
+    assert choose_mode(WORKER_MAX_UAVS, 2, FOLD, free) == "worker"
+    assert choose_mode(WORKER_MAX_UAVS + 1, 2, FOLD, free) == "rows"
+    assert choose_mode(4, 2, FOLD, free, timed=True) == "rows"  # stages must not overlap
+    assert choose_mode(1, 2, None, free) == "serial"
+
