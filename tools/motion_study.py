@@ -1,0 +1,102 @@
+"""A target that drives like a car, and filters that know where cars go (docs/results.md; issue 26, in part):
+the trials of a sweep file (sweeps/motion_trips.toml) re-run with a tracing observer. Per configuration: the
+acquisition time (censored at sim.max_time_s), the mass the filters put on the target's true edge (× the uniform
+value, mean over frames and UAVs) and the share of trials localised before capture; then the paired comparisons
+fixed in the sweep file.
+
+    python tools/motion_study.py sweeps/motion_trips.toml [--set network.name=monaco] [--trials 120] [--workers 2]
+
+The observer changes nothing in the trials it watches: the times equal those of `cosim sweep` on the same file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+from scipy.stats import wilcoxon
+
+import cosim
+from cosim.report import hl_interval, hodges_lehmann
+from cosim.report.tables import markdown
+from cosim.study.sweep import agent_seed, load_sweep, world_seed
+
+#: (A, B, what it asks): A faster than B, one-sided signed-rank
+PAIRS = (("TripsTM_mi", "TripsRT_mi", "turn model vs uniform turns, trips target, mi"),
+         ("TripsTM_eig", "TripsRT_eig", "turn model vs uniform turns, trips target, eig"),
+         ("TurnsTM_mi", "TurnsRT_mi", "turn model vs uniform turns, random-turns target (the wrong model), mi"),
+         ("TripsRT_mi", "TurnsRT_mi", "trips vs random-turns target, uniform-turn filters, mi"))
+
+
+class Belief(cosim.Observer):
+    def __init__(self):
+        self.mass = []
+
+    def on_camera(self, sim, fr):
+        st = sim.state
+        if st.pmf is not None:
+            self.mass.append(float(st.pmf[:, st.target_edge].mean()) * int(sim.net.in_area.sum()))
+
+
+def _config(job):
+    path, overrides, cfg, n = job
+    sw = load_sweep(path, overrides)
+    sc = sw.scenario(cfg)
+    T = sc.sim.max_time_s
+    times, mass, loc = [], [], []
+    with cosim.Runner() as r:
+        for k in range(n):
+            ob = Belief()
+            s = r.run(sc, world_seed(sw.seed, k), agent_seed(sw.seed, k, cfg), observers=[ob])
+            if s["status"] == "failed":
+                raise RuntimeError(f"{cfg} trial {k} failed: {s.get('error')}")
+            times.append(s["acquisition_time_s"] if s["captured"] else T)
+            mass.append(np.mean(ob.mass) if ob.mass else np.nan)
+            loc.append(s["localized_time_s"] is not None and (not s["captured"] or s["localized_time_s"] <= s["acquisition_time_s"]))
+    return cfg, np.array(times), np.array(mass), np.array(loc)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sweep")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--trials", type=int)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    sw = load_sweep(a.sweep, a.set)
+    n = a.trials or sw.trials
+    t0 = time.perf_counter()
+    jobs = [(a.sweep, a.set, c.name, n) for c in sw.configs]
+    if a.workers > 1:  # the workers fill the cores: one thread each, as in cosim sweep
+        os.environ["COSIM_THREADS"] = "1"
+    with ProcessPoolExecutor(a.workers) as ex:
+        res = {cfg: (t, m, l) for cfg, t, m, l in ex.map(_config, jobs)}
+    rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %"]
+            for cfg, (t, m, l) in res.items()]
+    print(markdown(["configuration", "trials", "median s", "mass on the true edge (× uniform)", "localised before capture"],
+                   rows, right=range(1, 5)))
+    print()
+    out = []
+    for A, B, what in PAIRS:
+        if A not in res or B not in res:
+            continue
+        d = res[A][0] - res[B][0]
+        lo, hi = hl_interval(d, B=2000)
+        p = wilcoxon(res[A][0], res[B][0], alternative="less").pvalue if np.any(d != 0) else 1.0
+        dm = res[A][1] - res[B][1]
+        pm = wilcoxon(dm).pvalue if np.any(dm != 0) else 1.0
+        out.append([what, f"{A} − {B}", f"{hodges_lehmann(d):+.1f} s [{lo:+.1f}, {hi:+.1f}]",
+                    f"{100 * hodges_lehmann(d) / np.median(res[B][0]):+.0f} %", f"{p:.3g}",
+                    f"{np.nanmean(res[A][1]):.2f} vs {np.nanmean(res[B][1]):.2f}× (p {pm:.2g})"])
+    print(markdown(["question", "A − B", "HL shift [95 %]", "% of B's median", "p (A faster)", "true-edge mass (two-sided p)"],
+                   out, right=range(2, 6)))
+    print(f"\n{len(jobs)} configurations × {n} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
