@@ -24,6 +24,9 @@ rtf_fusion                {net: {rule: {rtf, vs_hellinger}}}  A4D100P3 with each
 rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig, eig + coordination (same seeds)
 rtf_team                  {net: {mode: {rtf, vs_independent}}}  A4D100P3 with each planner.team mode, and with sub-edge
                           bins (comms.bins_m = 25, independent); rows rtf_team_<mode>, rtf_bins_25
+rtf_motion                {net: {model: {rtf, vs_random_turns}}}  A4D100P3 with the target on SUMO-routed trips
+                          (target.behaviour = "trips") and each filter.motion model that runs (random_turns,
+                          turn_model), beside the paper's random-turns target; rows rtf_motion_<model>
 los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one camera ray (ground to 40 m), one
                           UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
@@ -88,7 +91,7 @@ def _load_beside(name: str):
 ReferenceFilter = _load_beside("reference_filter").ReferenceFilter
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
-        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "rtf_team",
+        "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "rtf_team", "rtf_motion",
         "los_us", "rtf_canyon", "threads", "users")
 #: the maps of the users' rows (``users``): scenario file and network
 USER_MAPS = {"grid9": ("paper_sim_grid9.toml", "grid9"),
@@ -1000,6 +1003,15 @@ def main(argv=None) -> int:
             "independent", scenario(FUSION_NET, "A2D100P3", 5.0, ["planner.team=partition", "comms.bins_m=25"]),
             seeds, 1 if q else 3, f"rtf_team on {FUSION_NET}")}
 
+    if "rtf_motion" in only:
+        net = get_net(FUSION_NET)
+        cfgs = {"random_turns": [], "trips_random_turns": ['target.behaviour="trips"'],
+                "trips_turn_model": ['target.behaviour="trips"', 'filter.motion="turn_model"']}
+        res["rtf_motion"] = {FUSION_NET: None if net is None else rtf_rows(
+            {label: scenario(FUSION_NET, "A4D100P3", T, over) for label, over in cfgs.items()},
+            "random_turns", scenario(FUSION_NET, "A2D100P3", 5.0, cfgs["trips_turn_model"]),
+            seeds, 1 if q else 3, f"rtf_motion on {FUSION_NET}")}
+
     if only & {"los_us", "rtf_canyon"}:
         net = get_net(CANYON_NET)
         if net is None:
@@ -1103,6 +1115,12 @@ def report(out: dict, extra: dict) -> None:
             rows.append((name, f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x independent" + ("" if label == "independent" else
                                                         f" (target >= {limit:.2f}: {'met' if rel and rel >= limit else 'NOT met'})")))
+    for net, d in (out.get("rtf_motion") or {}).items():
+        for label, row in (d or {}).items():
+            rel = row.get("vs_random_turns")
+            rows.append((f"rtf_motion_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x the random-turns target" + ("" if label == "random_turns" else
+                                                                   f" (target >= 300x: {'met' if row['rtf'] >= 300 else 'NOT met'})")))
     for net, d in (out.get("los_us") or {}).items():
         if d:
             rows.append(("los_us", net, "  ".join(f"{k} {fmt(v, ' us')}" for k, v in d.items()), ""))
