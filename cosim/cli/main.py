@@ -163,7 +163,7 @@ def _cmd_warmup(args) -> int:
     from cosim.cli.run import CompileNotice, kernel_counts
 
     t0 = time.perf_counter()
-    notice = CompileNotice("cosim warmup: compiling kernels (first run after an install, ~40 s) ...")
+    notice = CompileNotice("cosim warmup: compiling kernels (first run after an install, about a minute) ...")
     try:
         from cosim.engine.build import compile_kernels
         from cosim.planning.eig import compile_kernels as compile_eig

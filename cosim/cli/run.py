@@ -58,8 +58,8 @@ class CompileNotice:
         self._done.set()
 
 
-RUN_COMPILE_NOTICE = ("cosim: compiling kernels, first run only, ~40 s (cosim warmup does it ahead; later runs load "
-                      "them from numba's cache)")
+RUN_COMPILE_NOTICE = ("cosim: compiling kernels, first run only, about a minute (cosim warmup does it ahead; "
+                      "later runs load them from numba's cache)")
 
 
 def main_run(args) -> int:
