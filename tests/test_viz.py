@@ -356,3 +356,22 @@ def test_link_colours_follow_the_radio_margin():
     assert c[0].tolist() == c[1].tolist() and c[1][0] > 200 and c[1][1] < 60  # red at (or below) the threshold
     assert c[2][0] > 200 and c[2][1] > 180  # yellow half way
     assert c[3].tolist() == c[4].tolist() and c[3][1] > c[3][0]  # green from 30 dB on
+
+
+def test_a_trips_target_draws_its_route_and_destination(net, tmp_path, rerun_cli):
+    """Under target.behaviour = "trips" the recording has the target's route to its destination and the
+    destination itself (issue 26); under the paper's random turns it has neither. Recording changes nothing."""
+    import cosim
+
+    paths, summaries = {}, {}
+    for behaviour in ("trips", "random_turns"):
+        sc = cosim.load_scenario(None, [f'target.behaviour="{behaviour}"', "sim.max_time_s=20"])
+        paths[behaviour] = tmp_path / f"{behaviour}.rrd"
+        summaries[behaviour] = cosim.run_trial(sc, 5, 1005, rrd=str(paths[behaviour]))
+        plain = cosim.run_trial(sc, 5, 1005)
+        assert {k: v for k, v in plain.items() if k != "timing"} == \
+               {k: v for k, v in summaries[behaviour].items() if k != "timing"}
+    trips, turns = _entities(rerun_cli, paths["trips"]), _entities(rerun_cli, paths["random_turns"])
+    assert {"/world/target_route", "/world/target_destination"} <= trips
+    assert not {"/world/target_route", "/world/target_destination"} & turns
+    assert summaries["trips"]["target"]["behaviour"] == "trips"

@@ -75,6 +75,17 @@ class State:
         return int(self._sim.pose.edge)
 
     @property
+    def target_route(self) -> np.ndarray:
+        """int32 edge indices of the target's route from the edge it is on to its current destination, both
+        included (``target.behaviour = "trips"``); under ``random_turns``, the turns drawn ahead of it."""
+        return readonly(self._sim.parts.traffic.target_route())
+
+    @property
+    def target_destination(self) -> int:
+        """The edge index of the target's current destination (``trips``), or -1 (``random_turns``)."""
+        return int(self._sim.parts.traffic.destination)
+
+    @property
     def uav_xyz(self) -> np.ndarray:
         """(U, 3) positions, network metres (z: altitude)."""
         return readonly(self._sim.parts.team.xyz)

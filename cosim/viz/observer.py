@@ -46,6 +46,8 @@ class RecorderObserver(Observer):
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
+        self._route_key = None  # (destination, first edge) of the target's route when last drawn (trips)
+        self._trips = sc.target.behaviour == "trips"
         if sim.state.buildings is not None:
             self.recorder.log_buildings(sim.state.buildings)
 
@@ -75,6 +77,12 @@ class RecorderObserver(Observer):
             rec.log_tick(t, target_xy=np.array([st.target.x, st.target.y]), target_heading=st.target.heading,
                          uav_xyz=st.uav_xyz.copy(), footprints=st.footprints, links=links,
                          link_margin_db=None if m is None else [m[i, j] for i, j in links])
+            if self._trips:  # the route to the destination, drawn again when the target moves on or re-routes
+                route, dest = st.target_route, st.target_destination
+                key = (dest, int(route[0]) if route.size else -1, int(route.size))
+                if key != self._route_key:
+                    self._route_key = key
+                    rec.log_target_route(t, route, dest)
         parts = st.particles
         if parts is not None and tick % per["particles"] == 0:
             # only the logged subsample is located (the recorder would pick the same particles)

@@ -17,6 +17,8 @@ Entities (all times on the ``sim_time`` duration timeline, seconds)::
     world/uav/{i}/pmf           LineStrips3D, one strip per edge: geometry static,
                                 colours (edge pmf) per call                      log_pmf
     world/comms                 LineStrips3D, one segment per linked UAV pair    log_tick
+    world/target_route          LineStrips3D, the target's route to its destination,
+                                and world/target_destination Points3D (trips) log_target_route
     map/roads                   GeoLineStrings                                   static (geo nets)
     map/target                  GeoPoints                                        log_tick (geo nets)
     map/uavs                    GeoPoints, one per UAV                           log_tick (geo nets)
@@ -575,6 +577,24 @@ class Recorder:
         pts = self._xyz[idx].copy()
         pts[:, 2] = self.uav_altitude_m
         self.rec.log(f"world/uav/{uav}/path", rr.LineStrips3D.from_fields(strips=[pts]))
+
+    def log_target_route(self, t: float, route_edges, destination: int) -> None:
+        """The target's route (edge indices, in order, to ``destination``) as one strip just above the roads, and
+        the destination edge's midpoint as a point (``target.behaviour = "trips"``); both toggle in the viewer."""
+        self._time(t)
+        edges = np.asarray(route_edges, dtype=np.int64).reshape(-1)
+        ptr = np.asarray(self.net.shape_ptr)
+        strips = [] if edges.size == 0 else [self._xyz[np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in edges])]
+                                            + np.array([0.0, 0.0, 0.3], dtype=np.float32)]
+        self.rec.log("world/target_route", rr.LineStrips3D.from_fields(strips=strips, colors=[_TARGET_RGB],
+                                                                       radii=rr.Radius.ui_points(2.5)))
+        if destination >= 0:
+            pts = self._xyz[ptr[destination]:ptr[destination + 1]]
+            mid = pts[len(pts) // 2].copy()
+            mid[2] = 0.5
+            self.rec.log("world/target_destination", rr.Points3D([mid], colors=[_TARGET_RGB],
+                                                                  radii=rr.Radius.ui_points(10.0),
+                                                                  labels=["destination"]))
 
     def log_particles(self, t: float, uav: int, xy, w) -> None:
         """A deterministic subsample of UAV ``uav``'s particles, coloured by weight.
