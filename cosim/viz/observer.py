@@ -46,7 +46,7 @@ class RecorderObserver(Observer):
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
-        self._route_key = None  # (destination, first edge) of the target's route when last drawn (trips)
+        self._route_key = None  # (destination, first edge, length) of the target's route when last drawn (trips)
         self._trips = sc.target.behaviour == "trips"
         if sim.state.buildings is not None:
             self.recorder.log_buildings(sim.state.buildings)

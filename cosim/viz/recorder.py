@@ -568,28 +568,33 @@ class Recorder:
     def log_paths(self, t: float, uav: int, path_edges) -> None:
         """Planned path of UAV ``uav`` (edge indices, in order) as one strip at the flight altitude."""
         self._time(t)
-        edges = np.asarray(path_edges, dtype=np.int64).reshape(-1)
-        if edges.size == 0:
+        pts = self._route_points(path_edges)
+        if pts is None:
             self.rec.log(f"world/uav/{uav}/path", rr.LineStrips3D.from_fields(strips=[]))
             return
-        ptr = np.asarray(self.net.shape_ptr)
-        idx = np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in edges])
-        pts = self._xyz[idx].copy()
         pts[:, 2] = self.uav_altitude_m
         self.rec.log(f"world/uav/{uav}/path", rr.LineStrips3D.from_fields(strips=[pts]))
+
+    def _route_points(self, edges) -> np.ndarray | None:
+        """The shape points (a new (P, 3) float32 array, z = 0) of ``edges`` in order, or None for no edge."""
+        edges = np.asarray(edges, dtype=np.int64).reshape(-1)
+        if edges.size == 0:
+            return None
+        ptr = np.asarray(self.net.shape_ptr)
+        return self._xyz[np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in edges])]
 
     def log_target_route(self, t: float, route_edges, destination: int) -> None:
         """The target's route (edge indices, in order, to ``destination``) as one strip just above the roads, and
         the destination edge's midpoint as a point (``target.behaviour = "trips"``); both toggle in the viewer."""
         self._time(t)
-        edges = np.asarray(route_edges, dtype=np.int64).reshape(-1)
-        ptr = np.asarray(self.net.shape_ptr)
-        strips = [] if edges.size == 0 else [self._xyz[np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in edges])]
-                                            + np.array([0.0, 0.0, 0.3], dtype=np.float32)]
-        self.rec.log("world/target_route", rr.LineStrips3D.from_fields(strips=strips, colors=[_TARGET_RGB],
+        pts = self._route_points(route_edges)
+        if pts is not None:
+            pts[:, 2] = 0.3  # just above the roads
+        self.rec.log("world/target_route", rr.LineStrips3D.from_fields(strips=[] if pts is None else [pts],
+                                                                       colors=[_TARGET_RGB],
                                                                        radii=rr.Radius.ui_points(2.5)))
         if destination >= 0:
-            pts = self._xyz[ptr[destination]:ptr[destination + 1]]
+            pts = self._route_points([destination])
             mid = pts[len(pts) // 2].copy()
             mid[2] = 0.5
             self.rec.log("world/target_destination", rr.Points3D([mid], colors=[_TARGET_RGB],
