@@ -146,6 +146,23 @@ def bin_of(F, e, s):  # pragma: no cover
     return F.bin_ptr[e] + j
 
 
+@numba.njit(cache=True, inline="always")
+def row_cells(F, i, out):  # pragma: no cover
+    """Row i's particles' pmf cells (:func:`bin_of`), N int32: with whole edges the row of ``F.edge`` itself (a
+    view, so it follows the particles' moves), else each particle's bin written into ``out`` (N int32).
+
+    The kernels look the cells up in one pass and then scatter into a histogram in another: a scatter whose
+    index needs the bin arithmetic stalls on each store (the next load cannot pass a store whose address is
+    not known yet), and the two passes take less than half the time of one (downtown, 25 m bins). The sums
+    are the same, in the same order."""
+    if not F.bin_on:
+        return F.edge[i]
+    edge, s = F.edge, F.s
+    for k in range(edge.shape[1]):
+        out[k] = bin_of(F, edge[i, k], s[i, k])
+    return out
+
+
 # ------------------------------------------------------------------------------------ the kernels
 @numba.njit(cache=True, inline="always")
 def uniform_point(gen, cum_len, length):  # pragma: no cover
@@ -335,14 +352,15 @@ def systematic(rows, u0, F):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def scale_to_pmf(i, F, fused, hist, own):  # pragma: no cover
+def scale_to_pmf(i, F, fused, hist, own, cell):  # pragma: no cover
     """Scale row i's weights so each cell's particles sum to ``fused[b]`` (cells with no particle get
     nothing), renormalise, and write the row's histogram (over the cells: :func:`bin_of`) into ``hist``. False
     if nothing is left.
 
-    ``own`` is the row's current histogram, or empty to count it here."""
-    edge, s, w = F.edge, F.s, F.w
-    N = edge.shape[1]
+    ``own`` is the row's current histogram, or empty to count it here; ``cell`` its particles' cells
+    (:func:`row_cells`)."""
+    w = F.w
+    N = w.shape[1]
     E = fused.shape[0]
     if own.shape[0] == E:
         for e in range(E):
@@ -351,12 +369,12 @@ def scale_to_pmf(i, F, fused, hist, own):  # pragma: no cover
         for e in range(E):
             hist[e] = 0.0
         for k in range(N):
-            hist[bin_of(F, edge[i, k], s[i, k])] += w[i, k]
+            hist[cell[k]] += w[i, k]
     for e in range(E):
         hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per cell
     tot = 0.0
     for k in range(N):
-        ww = w[i, k] * hist[bin_of(F, edge[i, k], s[i, k])]
+        ww = w[i, k] * hist[cell[k]]
         w[i, k] = ww
         tot += ww
     if not (tot > 0.0 and np.isfinite(tot)):
@@ -366,7 +384,7 @@ def scale_to_pmf(i, F, fused, hist, own):  # pragma: no cover
     for k in range(N):
         ww = w[i, k] / tot
         w[i, k] = ww
-        hist[bin_of(F, edge[i, k], s[i, k])] += ww
+        hist[cell[k]] += ww
     return True
 
 
@@ -408,16 +426,16 @@ def kth_smallest(x, k):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def relocation(i, F, own, fused, victims, new_e):  # pragma: no cover
+def relocation(i, F, own, fused, victims, new_e, cell):  # pragma: no cover
     """Which of row i's particles :meth:`ParticleBank.apply_pmf` moves, and to which cells (edges, or with
-    sub-edge bins the bins: :func:`bin_of`).
+    sub-edge bins the bins: :func:`bin_of`; ``cell`` holds the particles' cells, :func:`row_cells`).
 
     Fills ``victims[:moved]`` and ``new_e[:moved]`` and returns ``moved``. Victims are the particles
     with the lowest weight after eq. 28, ties to the lower index, in index order; the first particle
     of each occupied cell is never one of them. Draws nothing: :func:`relocate_row` moves them.
     """
-    edge, s, w = F.edge, F.s, F.w
-    N = edge.shape[1]
+    w = F.w
+    N = w.shape[1]
     E = fused.shape[0]
     n_missing = 0
     for e in range(E):
@@ -451,7 +469,7 @@ def relocation(i, F, own, fused, victims, new_e):  # pragma: no cover
             first = np.full(E, -1, dtype=np.int64)
             n_free = 0
             for k in range(N):
-                e = bin_of(F, edge[i, k], s[i, k])
+                e = cell[k]
                 if first[e] < 0:  # never empty a cell the fused pmf keeps: its first particle stays
                     first[e] = k
                     post[k] = np.inf
@@ -485,19 +503,23 @@ def relocation(i, F, own, fused, victims, new_e):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def relocate_row(gen, i, F, own, fused, victims, new_e):  # pragma: no cover
+def relocate_row(gen, i, F, own, fused, victims, new_e, cell):  # pragma: no cover
     """:func:`relocation` for row i, then the moves themselves: each victim goes to its new cell's edge with
     weight 1, then ``random()`` per victim for its place, uniform along the cell (the whole edge, or its bin),
     then ``random()`` per victim for its speed (the draws of ``gen.random(m) * length``, ``gen.random(m) *
-    vmax``). Returns the number moved."""
+    vmax``). ``cell`` (:func:`row_cells`) follows the moves. Returns the number moved."""
     edge, s, v, w, vmax = F.edge, F.s, F.v, F.w, F.vmax
     b_edge, b_start, b_len = F.bin_edge, F.bin_start, F.bin_len
-    m = relocation(i, F, own, fused, victims, new_e)
+    m = relocation(i, F, own, fused, victims, new_e, cell)
     for r in range(m):
         edge[i, victims[r]] = b_edge[new_e[r]]
         w[i, victims[r]] = 1.0
     for r in range(m):
         s[i, victims[r]] = b_start[new_e[r]] + gen.random() * b_len[new_e[r]]
+    if F.bin_on:  # (with whole edges ``cell`` is the row of F.edge, moved already)
+        for r in range(m):
+            k = victims[r]
+            cell[k] = bin_of(F, edge[i, k], s[i, k])
     for r in range(m):
         v[i, victims[r]] = gen.random() * vmax
     return m
@@ -523,8 +545,9 @@ def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
     moved[i] = 0
     ok[i] = True
     if got[i]:
-        moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i])
-        ok[i] = scale_to_pmf(i, F, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0))
+        cell = row_cells(F, i, np.empty(F.edge.shape[1], dtype=F.edge.dtype))
+        moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i], cell)
+        ok[i] = scale_to_pmf(i, F, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0), cell)
 
 
 @numba.njit(cache=True)
@@ -595,6 +618,7 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
     edge, s, w, threshold = F.edge, F.s, F.w, F.threshold
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
+    cells = np.empty(N, dtype=edge.dtype)
     predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, net)
     done = False
     if observe:
@@ -605,11 +629,12 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
             for e in range(hist.shape[1]):
                 hist[i, e] = 0.0
             sq = 0.0
+            cell = row_cells(F, i, cells)
             for k in range(N):
                 ww = w[i, k] / tot
                 w[i, k] = ww
                 sq += ww * ww
-                hist[i, bin_of(F, edge[i, k], s[i, k])] += ww
+                hist[i, cell[k]] += ww
             done = True
             if 1.0 / sq < threshold * N:
                 systematic_row(i, gen.random(), F, who, np.empty(N, dtype=edge.dtype), np.empty(N), np.empty(N))
@@ -621,8 +646,9 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
     if not done:
         for e in range(hist.shape[1]):
             hist[i, e] = 0.0
+        cell = row_cells(F, i, cells)
         for k in range(N):
-            hist[i, bin_of(F, edge[i, k], s[i, k])] += w[i, k]
+            hist[i, cell[k]] += w[i, k]
 
 
 @numba.njit(cache=True)
@@ -941,11 +967,12 @@ class ParticleBank:
         own = np.ascontiguousarray(self.histogram_one(i) if own is None else own, dtype=np.float64)
         fused = np.ascontiguousarray(fused, dtype=np.float64)
         hist = np.empty(self.n_bins) if out is None else out
+        cell = row_cells(self.arrays, int(i), np.empty(self.N, dtype=self.edge.dtype))
         moved = relocate_row(self.rngs[i], int(i), self.arrays, own, fused, self._who,
-                             np.empty(self.N, dtype=self.edge.dtype))
+                             np.empty(self.N, dtype=self.edge.dtype), cell)
         # scale each edge's particles to sum to fused(e); within an edge the weights keep their ratios
         # (the histogram passed in is the row's when no particle moved)
-        if not scale_to_pmf(i, self.arrays, fused, hist, _EMPTY if moved else own):  # nothing left
+        if not scale_to_pmf(i, self.arrays, fused, hist, _EMPTY if moved else own, cell):  # nothing left
             self.collapses[i] += 1
             self.uniform_prior(i)
             hist[:] = self.histogram_one(i)
