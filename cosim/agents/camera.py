@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.agents.sensor import DEFAULT_ALPHA, DEFAULT_BETA, BinarySensor, detect_nb, factors_nb, likelihood_factors
 from cosim.common.arrays import frozen as _frozen
 

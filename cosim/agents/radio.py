@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.world.buildings import crossing
 
 HEADER_BYTES = 32

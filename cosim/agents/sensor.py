@@ -23,6 +23,8 @@ from functools import cached_property
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+
 #: false-positive rate P(z=1 | target outside the footprint) of the paper's lab camera (§5.3)
 DEFAULT_ALPHA = 0.0247
 #: false-negative rate P(z=0 | target inside the footprint) of the paper's lab camera (§5.3)

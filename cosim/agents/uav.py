@@ -23,6 +23,7 @@ import math
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.world.network import RoadNetwork, lut_point
 
 ALTITUDE_TAU_S = 1.0

@@ -16,6 +16,8 @@ import math
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+
 
 def hellinger(p: np.ndarray, q: np.ndarray) -> float:
     """Hellinger distance H(p, q) of eq. 8 (in [0, 1])."""

@@ -46,6 +46,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.belief.bins import Bins
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fold_row, joint_row, sqrt_senders  # noqa: F401
 from cosim.common.structs import KernelStruct, Proxy, declare

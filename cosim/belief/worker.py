@@ -33,6 +33,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.belief.particles import (FILTER_FIELDS, FOLD, FUSE_FIELDS, JOINT, LOOK_FIELDS, ParticleBank, frame_row,
                                     fuse_row)
 from cosim.common.structs import KernelStruct, Proxy, declare

@@ -46,6 +46,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb
 from cosim.belief.particles import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.agents.sensor import binary_mi, c_opt  # noqa: F401 - eq. 35-36 and the sensor's MI, re-exported
 from cosim.planning.base import Planner, PlannerContext, PlanView
 from cosim.world.network import RoadNetwork

@@ -32,6 +32,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.planning.base import TeamPlan
 from cosim.world.network import RoadNetwork
 

@@ -21,6 +21,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+
 CELL_M = 1.0
 #: height of a building without ``height`` or ``building:levels`` (scenario ``network.building_height_m``)
 DEFAULT_HEIGHT_M = 10.0

@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.common.errors import UserError
 from cosim.common.structs import KernelStruct, Proxy, declare
 
