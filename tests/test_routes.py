@@ -127,7 +127,7 @@ def test_turn_model_filter_takes_the_turns_the_model_gives(fork_net, fork_turns)
 
 def test_trips_target_and_turn_model_filter_in_a_trial(tmp_path):
     """``target.behaviour = "trips"`` and ``filter.motion = "turn_model"`` run from ``cosim run``: the summary
-    counts the target's trips; the same seeds give the same summary; ``destinations`` is refused, naming the key."""
+    counts the target's trips; the same seeds give the same summary; an unknown model is refused, naming the key."""
     import cosim
 
     over = ["target.behaviour=trips", "filter.motion=turn_model", "filter.turn_model_routes=200",
@@ -144,4 +144,95 @@ def test_trips_target_and_turn_model_filter_in_a_trial(tmp_path):
     with cosim.Simulation(cosim.load_scenario(None, ["sim.max_time_s=1"]), 3) as sim:
         assert "target" not in sim.run()  # the default summary is unchanged
     with pytest.raises(cosim.UserError, match="filter.motion"):
-        cosim.load_scenario(None, ["filter.motion=destinations"])
+        cosim.load_scenario(None, ["filter.motion=destination"])
+
+
+def test_destinations_particle_drives_the_routers_route_and_draws_anew_on_arrival(fork_net):
+    """``filter.motion = "destinations"``: a particle bound for ``east`` from ``in`` drives SUMO's own route
+    there (in, fast1, fast2, east); at the end of ``east`` it draws another destination and goes on by that
+    one's route."""
+    from cosim.belief.particles import ParticleBank
+
+    net = fork_net
+    tbl = routes.destinations(net)
+    bank = ParticleBank(net, 1, 1, max_speed_mps=10.0, speed_noise_mps=0.0, rng=np.random.default_rng(4),
+                        next_hop=tbl)
+    assert bank.dest.shape == (1, 1)
+    bank.edge, bank.s, bank.v = net.index["in"], 0.0, 10.0
+    bank.dest = tbl.dest_index[net.index["east"]]
+    seen, dests = [net.index["in"]], []
+    for _ in range(1200):  # 5 m per step: 6 km
+        bank.predict(0.5)
+        e = int(bank.edge[0, 0])
+        if e != seen[-1]:
+            assert e in net.successors(seen[-1])
+            seen.append(e)
+            dests.append(int(bank.dest[0, 0]))
+    sumo = router_routes(net.path, [("in", "east")])[0][0]
+    assert [net.edge_ids[e] for e in seen[:4]] == sumo == ["in", "fast1", "fast2", "east"]
+    after = dests[3:]  # destinations held after arriving at east
+    assert after and after[0] != tbl.dest_index[net.index["east"]]
+    assert len(seen) > 10
+    for a, b, j in zip(seen, seen[1:], dests):  # every hop is the next hop to the destination held after it
+        assert tbl.next_edge[a, j] == b
+
+
+def test_destinations_without_a_route_are_drawn_again_never_a_hang(fork_net):
+    """Particles bound for ``spur`` (no connection into it is open to cars: no route from anywhere) draw other
+    destinations at the next junction and never drive onto ``spur``; the prior draws destinations with their
+    weights; resampling carries each particle's destination with it, and eq. 28's relocated particles draw
+    one."""
+    from cosim.belief.particles import ParticleBank
+
+    net = fork_net
+    tbl = routes.destinations(net)
+    N = 20_000
+    bank = ParticleBank(net, 1, N, max_speed_mps=4.0, speed_noise_mps=0.0, rng=np.random.default_rng(8),
+                        next_hop=tbl)
+    p = np.diff(tbl.dest_cum, prepend=0.0)
+    share = np.bincount(bank.dest[0], minlength=len(p)) / N
+    np.testing.assert_array_less(np.abs(share - p), 4 * np.sqrt(p * (1 - p) / N) + 1e-12)
+    spur = tbl.dest_index[net.index["spur"]]
+    bank.edge, bank.s, bank.v = net.index["in"], net.length[net.index["in"]] - 0.5, 1.0
+    bank.dest = spur
+    bank.predict(1.0)
+    assert np.all(bank.dest[0] != spur) and not np.any(bank.edge[0] == net.index["spur"])
+    assert set(np.unique(bank.edge[0])) <= set(net.successors(net.index["in"]))
+    # resampling: each particle's (edge, s, destination) is one of the originals
+    bank.uniform_prior()
+    before = set(zip(bank.edge[0].tolist(), bank.s[0].tolist(), bank.dest[0].tolist()))
+    bank.w = np.random.default_rng(1).pareto(1.0, N)[None, :]
+    bank.w /= bank.w.sum()
+    assert bank.resample_if_needed()[0]
+    after = list(zip(bank.edge[0].tolist(), bank.s[0].tolist(), bank.dest[0].tolist()))
+    assert set(after) <= before and len(set(after)) < N
+    # eq. 28: mass on an edge with no particle moves particles there, each with a destination drawn
+    bank.uniform_prior()
+    empty = net.index["spur_back"]
+    bank.edge[0][bank.edge[0] == empty] = net.index["in"]
+    fused = bank.histogram_one(0) * 0.5
+    fused[empty] += 0.5
+    dest0 = bank.dest[0].copy()
+    moved = bank.apply_pmf(0, fused)
+    on = bank.edge[0] == empty
+    assert moved == on.sum() > 0 and np.all((bank.dest[0] >= 0) & (bank.dest[0] < len(tbl.dest)))
+    assert (bank.dest[0][on] != dest0[on]).any()
+
+
+def test_destinations_filter_in_a_trial_every_rule(tmp_path):
+    """The destinations model from the API with a trips target: the same seeds give the same summary, and the
+    centralized rule's team filter follows the same model."""
+    import cosim
+
+    over = ["target.behaviour=trips", "filter.motion=destinations", "sim.max_time_s=30", "agents.count=2"]
+    runs = []
+    for fusion in ("hellinger", "hellinger", "centralized"):
+        with cosim.Simulation(cosim.load_scenario(None, over + [f"comms.fusion={fusion}"]), 5) as sim:
+            sim.reset()
+            assert sim.parts.backend.bank.next_hop is not None
+            if fusion == "centralized":
+                assert sim.parts.rule.team.next_hop is sim.parts.backend.bank.next_hop
+            s = sim.run()
+        s.pop("timing")
+        runs.append(s)
+    assert runs[0] == runs[1] and runs[0]["target"]["behaviour"] == "trips"

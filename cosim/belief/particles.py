@@ -66,7 +66,7 @@ def _per_uav(x, U: int) -> np.ndarray:
 #: the fields of :class:`FilterArrays`, in order
 FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
                  "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden", "bin_on", "bin_ptr",
-                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum")
+                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum", "dest", "nh_next", "nh_cum")
 
 
 class FilterArraysType(KernelStruct):
@@ -80,7 +80,10 @@ class FilterArrays(Proxy):
     camera occlusion (``sight_on``, the height grid ``sight_h``, ``sight_x0``, ``sight_y0``, ``sight_inv``,
     tunnel edges ``hidden``); the cells of its pmfs (:class:`cosim.belief.bins.Bins`: ``bin_on``, ``bin_ptr``,
     ``bin_inv``, ``bin_last``, ``bin_edge``, ``bin_start``, ``bin_len``; read with :func:`bin_of`); the turn
-    model's cumulative P(next | edge) per successor slot ``turn_cum`` (empty: uniform turns)."""
+    model's cumulative P(next | edge) per successor slot ``turn_cum`` (empty: uniform turns); the destinations
+    model (:func:`cosim.world.routes.destinations`): each particle's destination index ``dest`` int32 (U, N),
+    the next-hop table ``nh_next`` int32 (E, D) and the destinations' cumulative weights ``nh_cum`` (D,)
+    (``nh_next`` of shape (0, 0) and ``dest`` (U, 0): the model is off)."""
 
 
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
@@ -176,9 +179,23 @@ def uniform_point(gen, cum_len, length):  # pragma: no cover
     return e, min(max(ss, 0.0), length[e])
 
 
+#: the destinations model: a particle with no route to its destination draws again at most this often, then
+#: takes a uniform turn (cosim.world.routes: a net where some destinations cannot be reached from some edges)
+MAX_DEST_DRAWS = 64
+
+
+@numba.njit(cache=True, inline="always")
+def draw_dest(gen, nh_cum):  # pragma: no cover
+    """A destination index drawn with the destinations' weights: one ``random()``, the first j with
+    ``u < nh_cum[j]``."""
+    j = np.searchsorted(nh_cum, gen.random(), side="right")
+    return min(j, nh_cum.shape[0] - 1)
+
+
 @numba.njit(cache=True)
 def prior_row(gen, i, F):  # pragma: no cover
-    """Row i to the uniform prior: ``random(N)`` positions, then ``random(N)`` speeds, weights 1/N."""
+    """Row i to the uniform prior: ``random(N)`` positions, then ``random(N)`` speeds (then with the
+    destinations model ``random(N)`` destinations, :func:`draw_dest`), weights 1/N."""
     edge, s, v, w, cum, lens, vmax = F.edge, F.s, F.v, F.w, F.prior_cum, F.prior_len, F.vmax
     N = edge.shape[1]
     for k in range(N):
@@ -187,13 +204,18 @@ def prior_row(gen, i, F):  # pragma: no cover
         s[i, k] = ss
     for k in range(N):
         v[i, k] = gen.random() * vmax
+    if F.nh_next.shape[0] > 0:
+        for k in range(N):
+            F.dest[i, k] = draw_dest(gen, F.nh_cum)
     for k in range(N):
         w[i, k] = 1.0 / N
 
 
 @numba.njit(cache=True)
-def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, turn_cum, net):  # pragma: no cover
-    """Road-graph motion of row i of ``edge, s, v`` in place (see :meth:`ParticleBank.predict` for the draws).
+def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, turn_cum, dest, nh_next, nh_cum,
+                net):  # pragma: no cover
+    """Road-graph motion of row i of ``edge, s, v`` (and with the destinations model, ``nh_next`` not empty,
+    ``dest``) in place (see :meth:`ParticleBank.predict` for the draws).
 
     ``who`` is scratch of N int64: first the particles past their edge's end, then the ones that re-appear.
     """
@@ -201,6 +223,7 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, tur
     N = edge.shape[1]
     m = 0
     turn = turn_cum.shape[0] > 0
+    to_dest = nh_next.shape[0] > 0
     noise = sigma_sqrt_dt > 0.0
     for k in range(N):
         vv = v[i, k]
@@ -219,6 +242,25 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, tur
         k = who[r]
         e = edge[i, k]
         ss = s[i, k]
+        if to_dest:  # the fastest route to its destination; a new one on arrival or without a route
+            j = dest[i, k]
+            while ss > length[e]:
+                ss -= length[e]
+                nx = nh_next[e, j]
+                tries = 0
+                while nx < 0 and tries < MAX_DEST_DRAWS:
+                    j = draw_dest(gen, nh_cum)
+                    nx = nh_next[e, j]
+                    tries += 1
+                if nx < 0:  # no destination it drew can be reached from here: a uniform turn
+                    d = deg[e]
+                    q = int(gen.random() * d)
+                    nx = succ[succ_ptr[e] + min(q, d - 1)]
+                e = nx
+            dest[i, k] = j
+            edge[i, k] = e
+            s[i, k] = ss
+            continue
         u = gen.random()
         while ss > length[e]:
             ss -= length[e]
@@ -255,6 +297,9 @@ def predict_row(gen, i, edge, s, v, who, dt, vmax, sigma_sqrt_dt, refresh_p, tur
             s[i, who[r]] = ss
         for r in range(m):
             v[i, who[r]] = gen.random() * vmax
+        if to_dest:
+            for r in range(m):
+                dest[i, who[r]] = draw_dest(gen, nh_cum)
 
 
 @numba.njit(cache=True)
@@ -338,6 +383,12 @@ def systematic_row(i, u0, F, idx, e2, s2, v2):  # pragma: no cover
         s[i, k] = s2[k]
         v[i, k] = v2[k]
         w[i, k] = 1.0 / N
+    if F.nh_next.shape[0] > 0:  # the destinations go with their particles (e2 as scratch: both int32)
+        dest = F.dest
+        for k in range(N):
+            e2[k] = dest[i, idx[k]]
+        for k in range(N):
+            dest[i, k] = e2[k]
 
 
 @numba.njit(cache=True)
@@ -508,7 +559,7 @@ def relocate_row(gen, i, F, own, fused, victims, new_e, cell):  # pragma: no cov
     """:func:`relocation` for row i, then the moves themselves: each victim goes to its new cell's edge with
     weight 1, then ``random()`` per victim for its place, uniform along the cell (the whole edge, or its bin),
     then ``random()`` per victim for its speed (the draws of ``gen.random(m) * length``, ``gen.random(m) *
-    vmax``). ``cell`` (:func:`row_cells`) follows the moves. Returns the number moved."""
+    vmax``), then with the destinations model ``random()`` per victim for its destination. ``cell`` (:func:`row_cells`) follows the moves. Returns the number moved."""
     edge, s, v, w, vmax = F.edge, F.s, F.v, F.w, F.vmax
     b_edge, b_start, b_len = F.bin_edge, F.bin_start, F.bin_len
     m = relocation(i, F, own, fused, victims, new_e, cell)
@@ -523,6 +574,9 @@ def relocate_row(gen, i, F, own, fused, victims, new_e, cell):  # pragma: no cov
             cell[k] = bin_of(F, edge[i, k], s[i, k])
     for r in range(m):
         v[i, victims[r]] = gen.random() * vmax
+    if F.nh_next.shape[0] > 0:
+        for r in range(m):
+            F.dest[i, victims[r]] = draw_dest(gen, F.nh_cum)
     return m
 
 
@@ -609,7 +663,8 @@ def sum_sq(w):  # pragma: no cover
 @numba.njit(cache=True)
 def predict(gens, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
     for i in range(F.edge.shape[0]):
-        predict_row(gens[i], i, F.edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, net)
+        predict_row(gens[i], i, F.edge, F.s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, F.dest,
+                    F.nh_next, F.nh_cum, net)
 
 
 @numba.njit(cache=True)
@@ -620,7 +675,8 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
     N = edge.shape[1]
     who = np.empty(N, dtype=np.int64)
     cells = np.empty(N, dtype=edge.dtype)
-    predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, net)
+    predict_row(gen, i, edge, s, F.v, who, dt, F.vmax, sigma_sqrt_dt, F.refresh_p, F.turn_cum, F.dest, F.nh_next,
+                F.nh_cum, net)
     done = False
     if observe:
         near = np.empty(net.bbox.shape[0], dtype=np.bool_)
@@ -689,12 +745,24 @@ class ParticleBank:
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
                  rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None,
-                 turn_cum: np.ndarray | None = None):
+                 turn_cum: np.ndarray | None = None, next_hop=None):
         self.net = net
         #: the motion model's turns: None uniform (the paper), else a turn model's ``cum`` (slots of net.succ)
         self.turn_cum = np.zeros(0) if turn_cum is None else np.ascontiguousarray(turn_cum, dtype=np.float64)
         if self.turn_cum.shape[0] not in (0, net.succ.shape[0]):
             raise ValueError(f"turn_cum: {self.turn_cum.shape[0]} slots, the network has {net.succ.shape[0]} turns")
+        #: the destinations model: a :class:`cosim.world.routes.NextHopTable` of ``net``, or None
+        self.next_hop = next_hop
+        if next_hop is not None:
+            if self.turn_cum.shape[0]:
+                raise ValueError("turn_cum and next_hop: one motion model at a time")
+            if next_hop.next_edge.shape[0] != net.n_edges:
+                raise ValueError(f"next_hop: made for {next_hop.next_edge.shape[0]} edges, the network has "
+                                 f"{net.n_edges}")
+            self._nh_next = np.ascontiguousarray(next_hop.next_edge, dtype=np.int32)
+            self._nh_cum = np.ascontiguousarray(next_hop.dest_cum, dtype=np.float64)
+        else:
+            self._nh_next, self._nh_cum = np.zeros((0, 0), dtype=np.int32), np.zeros(0)
         self.bins = Bins(net) if bins is None else bins  #: the pmfs' cells
         if self.bins.n_edges != net.n_edges:
             raise ValueError(f"bins: made for {self.bins.n_edges} edges, the network has {net.n_edges}")
@@ -712,7 +780,8 @@ class ParticleBank:
         self._prior_cum = np.cumsum(self._prior_len)
         self._state = {"edge": np.empty((self.U, self.N), dtype=np.int32), "s": np.empty((self.U, self.N)),
                        "v": np.empty((self.U, self.N)), "w": np.full((self.U, self.N), 1.0 / self.N),
-                       "resamples": np.zeros(self.U, dtype=np.int64), "collapses": np.zeros(self.U, dtype=np.int64)}
+                       "resamples": np.zeros(self.U, dtype=np.int64), "collapses": np.zeros(self.U, dtype=np.int64),
+                       "dest": np.zeros((self.U, self.N if next_hop is not None else 0), dtype=np.int32)}
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         #: run the rows of the comms ticks' kernels (and of :meth:`frame` by default) in parallel threads: None
         #: for :func:`parallel_rows`; the belief backend sets it (the result is the same either way)
@@ -737,6 +806,9 @@ class ParticleBank:
 
     edge, s, v, w = _get("edge"), _get("s"), _get("v"), _get("w")
     resamples, collapses = _get("resamples"), _get("collapses")
+    #: with the destinations model each particle's destination: an index into ``next_hop.dest`` (U, N); (U, 0)
+    #: without the model
+    dest = _get("dest")
     del _get
 
     def set_sight(self, grid=None, hidden: np.ndarray | None = None, default_z_m: float = 0.0) -> None:
@@ -754,7 +826,7 @@ class ParticleBank:
         #: the fields of :attr:`arrays` (to build another struct over the same arrays: the belief worker's own)
         self.arrays_fields = (self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
                               self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight,
-                              *self.bins.fields, self.turn_cum)
+                              *self.bins.fields, self.turn_cum, self.dest, self._nh_next, self._nh_cum)
         self.arrays = make_filter_arrays(self.arrays_fields)
 
     def _parallel(self) -> bool:
@@ -798,6 +870,9 @@ class ParticleBank:
             gen = self.rngs[i]  # ``random(N)`` positions, then ``random(N)`` speeds (as a collapsed frame does)
             self.edge[i], self.s[i] = self._uniform_positions(gen, self.N)
             self.v[i] = gen.random(self.N) * self.vmax
+            if self.next_hop is not None:  # then ``random(N)`` destinations (:func:`draw_dest`)
+                j = np.searchsorted(self._nh_cum, gen.random(self.N), side="right")
+                self.dest[i] = np.minimum(j, self._nh_cum.shape[0] - 1)
             self.w[i] = 1.0 / self.N
 
     # -------------------------------------------------------------- predict
@@ -812,6 +887,12 @@ class ParticleBank:
         re-appear: ``geometric(p)`` gaps between them (each particle independently with probability p;
         the draw that passes the row's end is the last), ``random()`` for each one's position, then
         ``random()`` for each one's speed.
+
+        With the destinations model (``next_hop``) a particle past its edge's end draws no uniform for its
+        turn: it takes the next hop towards its destination; on arriving there, or where the table has no
+        route, it draws a new destination (``random()``, :func:`draw_dest`) until one has a route (at most
+        :data:`MAX_DEST_DRAWS` times, then ``random()`` for a uniform turn). Re-appearing particles draw a
+        destination after their speeds.
         """
         predict(self.gens, self.arrays, self._who, float(dt), self._sigma_sqrt(dt), self.net.arrays)
 

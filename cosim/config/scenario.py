@@ -395,9 +395,6 @@ def validate(sc: Scenario) -> None:
         bad("filter.speed_noise_mps", f"must be >= 0, got {f.speed_noise_mps:g}")
     if f.motion not in MOTION_MODELS:
         bad("filter.motion", f"must be one of {', '.join(MOTION_MODELS)}; got {f.motion!r}")
-    if f.motion == "destinations":  # the next-hop table exists (cosim.world.routes.destinations); the kernels not yet
-        bad("filter.motion", "'destinations' is not run by the filters yet (issue 26): use 'random_turns' or "
-            "'turn_model'")
     if f.turn_model_routes < 1:
         bad("filter.turn_model_routes", f"must be at least 1, got {f.turn_model_routes}")
     if f.destinations_max < 1:

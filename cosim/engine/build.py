@@ -28,7 +28,7 @@ from cosim.engine.seeds import Streams, make_streams
 from cosim.planning import Planner, make_planner
 from cosim.world.buildings import Buildings, HeightGrid, buildings_and_grid, buildings_path
 from cosim.world.network import RoadNetwork
-from cosim.world.routes import turn_model
+from cosim.world.routes import destinations, turn_model
 from cosim.world.traffic import TargetPose, Traffic
 
 
@@ -179,7 +179,8 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters,
-                            bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net))
+                            bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net),
+                            next_hop=motion_next_hop(sc, net))
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms
@@ -204,4 +205,12 @@ def motion_turns(sc, net) -> np.ndarray | None:
     cached beside it)."""
     if sc.filter.motion == "turn_model":
         return turn_model(net, sc.filter.turn_model_routes).cum
+    return None
+
+
+def motion_next_hop(sc, net):
+    """The filters' destinations (``filter.motion = "destinations"``): the network's next-hop table
+    (:func:`cosim.world.routes.destinations`, built once per network and cached beside it), else None."""
+    if sc.filter.motion == "destinations":
+        return destinations(net, sc.filter.destinations_max)
     return None

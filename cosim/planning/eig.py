@@ -95,7 +95,8 @@ def systematic_sample(w: np.ndarray, m: int, u0: float) -> np.ndarray:
     return np.minimum(idx, len(c) - 1)
 
 
-#: the look-ahead's turns: uniform, the paper's model (``filter.motion = "turn_model"`` is not yet passed here)
+#: the look-ahead's turns: uniform, the paper's model (``filter.motion = "turn_model"`` or ``"destinations"`` is
+#: not passed here: docs/method.md)
 NO_TURN_MODEL = np.zeros(0)
 
 
@@ -104,11 +105,13 @@ def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax
                         py):  # pragma: no cover
     """Propagate the sample (row 0 of ``edge, s, v``) to each frame time; positions into ``px, py (M, K)``."""
     M = edge.shape[1]
+    no_dest, no_next_hop = np.zeros((1, 0), dtype=np.int32), np.zeros((0, 0), dtype=np.int32)  # (not globals: writable)
     for k in range(n_frames):
         dt = first_dt if k == 0 else frame_dt
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
-            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, NO_TURN_MODEL, net)
+            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, NO_TURN_MODEL, no_dest, no_next_hop,
+                        NO_TURN_MODEL, net)
         for m in range(M):
             px[m, k], py[m, k] = lut_point(net, edge[0, m], s[0, m])
 
