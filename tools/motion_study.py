@@ -1,8 +1,9 @@
 """A target that drives like a car, and filters that know where cars go (docs/results.md; issue 26, in part):
 the trials of a sweep file (sweeps/motion_trips.toml) re-run with a tracing observer. Per configuration: the
 acquisition time (censored at sim.max_time_s), the mass the filters put on the target's true edge (× the uniform
-value, mean over frames and UAVs) and the share of trials localised before capture; then the paired comparisons
-fixed in the sweep file.
+value, mean over frames and UAVs), the share of trials localised before capture and the filters' calibration (on
+every 4th frame, each UAV's belief mass inside its footprint, C(S), against the share of those frames with the target
+in that footprint: equal means for calibrated beliefs); then the paired comparisons fixed in the sweep file.
 
     python tools/motion_study.py sweeps/motion_trips.toml [--set network.name=monaco] [--trials 120] [--workers 2]
 
@@ -28,18 +29,42 @@ from cosim.study.sweep import agent_seed, load_sweep, world_seed
 #: (A, B, what it asks): A faster than B, one-sided signed-rank
 PAIRS = (("TripsTM_mi", "TripsRT_mi", "turn model vs uniform turns, trips target, mi"),
          ("TripsTM_eig", "TripsRT_eig", "turn model vs uniform turns, trips target, eig"),
+         ("TripsDM_mi", "TripsRT_mi", "destinations vs uniform turns, trips target, mi"),
+         ("TripsDM_eig", "TripsRT_eig", "destinations vs uniform turns, trips target, eig"),
+         ("TripsDM_mi", "TripsTM_mi", "destinations vs turn model, trips target, mi"),
+         ("TripsDM_eig", "TripsTM_eig", "destinations vs turn model, trips target, eig"),
          ("TurnsTM_mi", "TurnsRT_mi", "turn model vs uniform turns, random-turns target (the wrong model), mi"),
+         ("TurnsDM_mi", "TurnsRT_mi", "destinations vs uniform turns, random-turns target (the wrong model), mi"),
          ("TripsRT_mi", "TurnsRT_mi", "trips vs random-turns target, uniform-turn filters, mi"))
+
+#: the calibration probe looks at every CALIBRATION_EVERY-th camera frame (both of its columns on the same frames)
+CALIBRATION_EVERY = 4
 
 
 class Belief(cosim.Observer):
+    """Per camera frame: the filters' mass on the target's edge (× uniform); on every CALIBRATION_EVERY-th frame
+    the calibration probe of docs/results.md: each UAV's belief mass inside its own footprint (C(S)) and whether
+    the target is in that footprint."""
+
     def __init__(self):
-        self.mass = []
+        self.mass, self.c, self.inside, self.n = [], [], [], 0
 
     def on_camera(self, sim, fr):
         st = sim.state
         if st.pmf is not None:
             self.mass.append(float(st.pmf[:, st.target_edge].mean()) * int(sim.net.in_area.sum()))
+        self.n += 1
+        p = st.particles
+        if p is None or self.n % CALIBRATION_EVERY:
+            return
+        pts = sim.net.positions(np.asarray(p.edge), np.asarray(p.s))
+        cos, sin = np.cos(fr.yaw), np.sin(fr.yaw)
+        dx, dy = pts[..., 0] - np.asarray(fr.xy)[:, None, 0], pts[..., 1] - np.asarray(fr.xy)[:, None, 1]
+        u, v = dx * cos[:, None] + dy * sin[:, None], -dx * sin[:, None] + dy * cos[:, None]
+        ins = (np.abs(u) <= np.asarray(fr.half_along).reshape(-1, 1)) & \
+              (np.abs(v) <= np.asarray(fr.half_across).reshape(-1, 1))
+        self.c.append(float((np.asarray(p.w) * ins).sum(axis=1).mean()))
+        self.inside.append(float(np.mean(st.in_footprint)))
 
 
 def _config(job):
@@ -47,7 +72,7 @@ def _config(job):
     sw = load_sweep(path, overrides)
     sc = sw.scenario(cfg)
     T = sc.sim.max_time_s
-    times, mass, loc = [], [], []
+    times, mass, loc, cal_c, cal_in = [], [], [], [], []
     with cosim.Runner() as r:
         for k in range(n):
             ob = Belief()
@@ -57,7 +82,9 @@ def _config(job):
             times.append(s["acquisition_time_s"] if s["captured"] else T)
             mass.append(np.mean(ob.mass) if ob.mass else np.nan)
             loc.append(s["localized_time_s"] is not None and (not s["captured"] or s["localized_time_s"] <= s["acquisition_time_s"]))
-    return cfg, np.array(times), np.array(mass), np.array(loc)
+            cal_c += ob.c
+            cal_in += ob.inside
+    return cfg, np.array(times), np.array(mass), np.array(loc), (float(np.mean(cal_c)), float(np.mean(cal_in)))
 
 
 def main(argv=None) -> int:
@@ -74,11 +101,12 @@ def main(argv=None) -> int:
     if a.workers > 1:  # the workers fill the cores: one thread each, as in cosim sweep
         os.environ["COSIM_THREADS"] = "1"
     with ProcessPoolExecutor(a.workers) as ex:
-        res = {cfg: (t, m, l) for cfg, t, m, l in ex.map(_config, jobs)}
-    rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %"]
-            for cfg, (t, m, l) in res.items()]
-    print(markdown(["configuration", "trials", "median s", "mass on the true edge (× uniform)", "localised before capture"],
-                   rows, right=range(1, 5)))
+        res = {cfg: (t, m, l, cal) for cfg, t, m, l, cal in ex.map(_config, jobs)}
+    rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %", f"{cal[0]:.5f}",
+             f"{cal[1]:.5f}", f"{cal[0] / cal[1]:.2f}" if cal[1] > 0 else "-"]
+            for cfg, (t, m, l, cal) in res.items()]
+    print(markdown(["configuration", "trials", "median s", "mass on the true edge (× uniform)", "localised before capture",
+                    "C(S) per frame", "target in the footprint", "C(S) / actual"], rows, right=range(1, 8)))
     print()
     out = []
     for A, B, what in PAIRS:
