@@ -375,3 +375,34 @@ def test_a_trips_target_draws_its_route_and_destination(net, tmp_path, rerun_cli
     assert {"/world/target_route", "/world/target_destination"} <= trips
     assert not {"/world/target_route", "/world/target_destination"} & turns
     assert summaries["trips"]["target"]["behaviour"] == "trips"
+
+
+def _first_particle_colours(cli: str, path: Path) -> list[int]:
+    """The packed RGBA colours of UAV 0's first logged particles (as ``rerun rrd print -vvv`` shows them)."""
+    out = _run(cli, "rrd", "print", "-vvv", str(path))
+    assert out.returncode == 0, out.stderr
+    chunk = out.stdout[out.stdout.index(" - /world/uav/0/particles - "):]
+    row = re.search(r"^│ │ row_\S+\s+┆ \S+\s+┆ \[([0-9, ]+)", chunk, flags=re.M)
+    return [int(x) for x in row.group(1).split(",") if x.strip()][:-1]  # (the print cuts the last one short)
+
+
+def test_destinations_particles_are_coloured_by_where_they_go(tmp_path, rerun_cli):
+    """Under filter.motion = "destinations" the particles are drawn in the colour of their destination's
+    bearing sector (issue 26); otherwise by weight. Recording changes nothing."""
+    import cosim
+    from cosim.viz.recorder import HEADING_SECTORS, _HEADING_RGB, heading_sector
+
+    assert [HEADING_SECTORS[k] for k in heading_sector(np.radians([0, 20, 25, 90, 180, 270, 359, -90]))] == \
+        ["E", "E", "NE", "N", "W", "S", "E", "S"]
+    packed = {int(r) << 24 | int(g) << 16 | int(b) << 8 | 255 for r, g, b in _HEADING_RGB}
+    colours = {}
+    for motion in ("destinations", "random_turns"):
+        sc = cosim.load_scenario(None, ['target.behaviour="trips"', f'filter.motion="{motion}"', "sim.max_time_s=5"])
+        path = tmp_path / f"{motion}.rrd"
+        rec = cosim.run_trial(sc, 5, 1005, rrd=str(path))
+        plain = cosim.run_trial(sc, 5, 1005)
+        assert {k: v for k, v in plain.items() if k != "timing"} == {k: v for k, v in rec.items() if k != "timing"}
+        colours[motion] = _first_particle_colours(rerun_cli, path)
+    assert len(colours["destinations"]) >= 4 and set(colours["destinations"]) <= packed
+    assert len(set(colours["destinations"])) >= 3  # particles bound in several directions
+    assert not set(colours["random_turns"]) <= packed

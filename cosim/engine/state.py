@@ -30,12 +30,14 @@ class Event:
 
 
 class Particles(NamedTuple):
-    """Every UAV's particles, ``(U, N)`` each: edge index, metres along the edge, speed m/s, weight."""
+    """Every UAV's particles, ``(U, N)`` each: edge index, metres along the edge, speed m/s, weight; with
+    ``filter.motion = "destinations"`` also each particle's destination edge (else None)."""
 
     edge: np.ndarray
     s: np.ndarray
     v: np.ndarray
     w: np.ndarray
+    dest: np.ndarray | None = None
 
 
 class State:
@@ -147,7 +149,8 @@ class State:
         b = self._sim.parts.backend.bank
         if b is None:
             return None
-        return Particles(readonly(b.edge), readonly(b.s), readonly(b.v), readonly(b.w))
+        dest = None if b.next_hop is None else readonly(b.next_hop.dest[b.dest])  # (index -> edge: a copy)
+        return Particles(readonly(b.edge), readonly(b.s), readonly(b.v), readonly(b.w), dest)
 
     @property
     def buildings(self) -> "Buildings | None":

@@ -48,6 +48,7 @@ class RecorderObserver(Observer):
         self.recorder.log_map()
         self._route_key = None  # (destination, first edge, length) of the target's route when last drawn (trips)
         self._trips = sc.target.behaviour == "trips"
+        self._mid = None  # (E, 2) the edges' midpoints: the particles' destinations (filter.motion = destinations)
         if sim.state.buildings is not None:
             self.recorder.log_buildings(sim.state.buildings)
 
@@ -88,8 +89,14 @@ class RecorderObserver(Observer):
             # only the logged subsample is located (the recorder would pick the same particles)
             idx = self._idx
             pos = sim.net.positions(parts.edge[:, idx], parts.s[:, idx])
+            dest = None
+            if parts.dest is not None:  # destinations: coloured by where each particle is going
+                if self._mid is None:
+                    net = sim.net
+                    self._mid = net.positions(np.arange(net.n_edges), net.length / 2)
+                dest = self._mid[parts.dest[:, idx]]
             for u in range(st.n_uavs):
-                rec.log_particles(t, u, pos[u], parts.w[u, idx])
+                rec.log_particles(t, u, pos[u], parts.w[u, idx], None if dest is None else dest[u])
         pmf = st.pmf
         if pmf is not None and tick % per["pmf"] == 0:
             for u in range(st.n_uavs):

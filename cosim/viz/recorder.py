@@ -13,7 +13,9 @@ Entities (all times on the ``sim_time`` duration timeline, seconds)::
     world/uav/{i}               Boxes3D (the UAV's position)                     log_tick
     world/uav/{i}/footprint     LineStrips3D, the closed ground rectangle        log_tick
     world/uav/{i}/path          LineStrips3D, the planned path at altitude       log_paths
-    world/uav/{i}/particles     Points3D, a strided subsample coloured by weight log_particles
+    world/uav/{i}/particles     Points3D, a strided subsample coloured by weight, log_particles
+                                or (filter.motion = destinations) by the sector of
+                                its destination's bearing (heading_colors)
     world/uav/{i}/pmf           LineStrips3D, one strip per edge: geometry static,
                                 colours (edge pmf) per call                      log_pmf
     world/comms                 LineStrips3D, one segment per linked UAV pair    log_tick
@@ -107,6 +109,24 @@ def weight_colors(w: np.ndarray) -> np.ndarray:
     v = w / top if top > 0 and np.isfinite(top) else np.ones_like(w)
     idx = np.clip(np.nan_to_num(v, nan=0.0) * 255.0, 0, 255).astype(np.intp)
     return _LUT256[idx]
+
+
+#: the eight bearing sectors of :func:`heading_colors`, from east counter-clockwise (E, NE, N, NW, W, SW, S, SE):
+#: a hue wheel, so neighbouring sectors have neighbouring hues
+HEADING_SECTORS = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
+_HEADING_RGB = np.array([[230, 60, 60], [230, 160, 40], [200, 210, 40], [60, 190, 80],
+                         [40, 190, 200], [60, 110, 230], [150, 80, 220], [220, 70, 170]], dtype=np.uint8)
+
+
+def heading_sector(bearing: np.ndarray) -> np.ndarray:
+    """The sector index (0..7, :data:`HEADING_SECTORS`) of bearings in radians (counter-clockwise from east)."""
+    b = np.mod(np.asarray(bearing, dtype=np.float64), 2 * np.pi)
+    return (np.floor(b / (np.pi / 4) + 0.5).astype(np.intp)) % 8
+
+
+def heading_colors(bearing: np.ndarray) -> np.ndarray:
+    """RGB ``uint8[N, 3]`` for bearings in radians: the colour of each one's sector (:func:`heading_sector`)."""
+    return _HEADING_RGB[heading_sector(bearing)]
 
 
 def pmf_colors(pmf: np.ndarray) -> np.ndarray:
@@ -601,10 +621,13 @@ class Recorder:
                                                                   radii=rr.Radius.ui_points(10.0),
                                                                   labels=["destination"]))
 
-    def log_particles(self, t: float, uav: int, xy, w) -> None:
-        """A deterministic subsample of UAV ``uav``'s particles, coloured by weight.
+    def log_particles(self, t: float, uav: int, xy, w, dest_xy=None) -> None:
+        """A deterministic subsample of UAV ``uav``'s particles, coloured by weight, or with ``dest_xy`` by where
+        each one is going.
 
-        ``xy`` is ``(N, 2)`` metres, ``w`` ``(N,)`` weights. At most ``particle_subsample`` points,
+        ``xy`` is ``(N, 2)`` metres, ``w`` ``(N,)`` weights; ``dest_xy`` ``(N, 2)``: each particle's destination
+        (the middle of its destination edge, ``filter.motion = "destinations"``), drawn as the colour of the
+        bearing's sector from the particle (:func:`heading_colors`). At most ``particle_subsample`` points,
         evenly strided over the particle index (no random numbers).
         """
         xy = np.asarray(xy)
@@ -613,7 +636,12 @@ class Recorder:
         pts = np.empty((len(idx), 3), dtype=np.float32)
         pts[:, :2] = xy[idx]
         pts[:, 2] = 0.5
-        self._row(f"world/uav/{uav}/particles", rr.Points3D, t, len(idx), positions=pts, colors=weight_colors(w[idx]))
+        if dest_xy is None:
+            colors = weight_colors(w[idx])
+        else:
+            d = np.asarray(dest_xy)[idx] - xy[idx]
+            colors = heading_colors(np.arctan2(d[:, 1], d[:, 0]))
+        self._row(f"world/uav/{uav}/particles", rr.Points3D, t, len(idx), positions=pts, colors=colors)
 
     def log_pmf(self, t: float, uav: int, pmf) -> None:
         """UAV ``uav``'s edge pmf ``(E,)`` as the colours of its road strips (one batch).
