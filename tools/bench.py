@@ -25,8 +25,11 @@ rtf_planner               {net: {planner: {rtf, vs_mi}}}  A4D100P3 with mi, eig,
 rtf_team                  {net: {mode: {rtf, vs_independent}}}  A4D100P3 with each planner.team mode, and with sub-edge
                           bins (comms.bins_m = 25, independent); rows rtf_team_<mode>, rtf_bins_25
 rtf_motion                {net: {model: {rtf, vs_random_turns}}}  A4D100P3 with the target on SUMO-routed trips
-                          (target.behaviour = "trips") and each filter.motion model that runs (random_turns,
-                          turn_model), beside the paper's random-turns target; rows rtf_motion_<model>
+                          (target.behaviour = "trips") and each filter.motion model (random_turns, turn_model,
+                          destinations), beside the paper's random-turns target; rows rtf_motion_<model>
+next_hop                  {net: {build_s, load_s, table_mb, destinations, sampled, dest_mb_per_uav}}  the
+                          destinations model's next-hop table on aguascalientes_downtown and grid30: built afresh
+                          (SUMO's router included), read from its cache, its size, and each filter's destinations
 los_us                    {net: {sight_ray, radio_pair, visible_road}: us}  one camera ray (ground to 40 m), one
                           UAV pair's obstacle term, one footprint's visible road length, on monaco's buildings
 rtf_canyon                {net: {config: {rtf, vs_plain}}}  A4D100P3 of scenarios/monaco_canyon.toml: plain,
@@ -92,7 +95,7 @@ ReferenceFilter = _load_beside("reference_filter").ReferenceFilter
 
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
         "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "rtf_team", "rtf_motion",
-        "los_us", "rtf_canyon", "threads", "users")
+        "next_hop", "los_us", "rtf_canyon", "threads", "users")
 #: the maps of the users' rows (``users``): scenario file and network
 USER_MAPS = {"grid9": ("paper_sim_grid9.toml", "grid9"),
              "aguascalientes_downtown": ("aguascalientes_paper.toml", "aguascalientes_downtown"),
@@ -1006,11 +1009,34 @@ def main(argv=None) -> int:
     if "rtf_motion" in only:
         net = get_net(FUSION_NET)
         cfgs = {"random_turns": [], "trips_random_turns": ['target.behaviour="trips"'],
-                "trips_turn_model": ['target.behaviour="trips"', 'filter.motion="turn_model"']}
+                "trips_turn_model": ['target.behaviour="trips"', 'filter.motion="turn_model"'],
+                "trips_destinations": ['target.behaviour="trips"', 'filter.motion="destinations"']}
         res["rtf_motion"] = {FUSION_NET: None if net is None else rtf_rows(
             {label: scenario(FUSION_NET, "A4D100P3", T, over) for label, over in cfgs.items()},
-            "random_turns", scenario(FUSION_NET, "A2D100P3", 5.0, cfgs["trips_turn_model"]),
+            "random_turns", scenario(FUSION_NET, "A2D100P3", 5.0, cfgs["trips_destinations"]),
             seeds, 1 if q else 3, f"rtf_motion on {FUSION_NET}")}
+
+    if "next_hop" in only:
+        from cosim.world.routes import destinations
+
+        res["next_hop"] = {}
+        for name in (FUSION_NET, "grid30"):
+            net = get_net(name)
+            if net is None:
+                res["next_hop"][name] = None
+                continue
+            t0 = time.perf_counter()
+            tbl = destinations(net, cache=False)  # afresh: what a first trial on a new network waits for
+            build = time.perf_counter() - t0
+            destinations(net)  # (into the cache, if it is not there)
+            t0 = time.perf_counter()
+            destinations(net)
+            load = time.perf_counter() - t0
+            res["next_hop"][name] = {"build_s": build, "load_s": load, "table_mb": tbl.next_edge.nbytes / 1e6,
+                                     "destinations": int(len(tbl.dest)), "sampled": bool(tbl.sampled),
+                                     "edges": int(net.n_edges), "dest_mb_per_uav": 4 * 4000 / 1e6}
+            print(f"next_hop {name}: built in {build:.2f} s, read in {load:.3f} s, {tbl.next_edge.nbytes / 1e6:.2f} MB "
+                  f"({net.n_edges} edges x {len(tbl.dest)} destinations)", file=sys.stderr, flush=True)
 
     if only & {"los_us", "rtf_canyon"}:
         net = get_net(CANYON_NET)
@@ -1121,6 +1147,11 @@ def report(out: dict, extra: dict) -> None:
             rows.append((f"rtf_motion_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x the random-turns target" + ("" if label == "random_turns" else
                                                                    f" (target >= 300x: {'met' if row['rtf'] >= 300 else 'NOT met'})")))
+    for net, d in (out.get("next_hop") or {}).items():
+        if d:
+            rows.append(("next_hop", net, fmt(d["build_s"], " s"),
+                         f"build (target <= 10 s downtown); read {d['load_s'] * 1e3:.0f} ms; {d['table_mb']:.2f} MB, "
+                         f"{d['edges']} edges x {d['destinations']} destinations{' (a sample)' if d['sampled'] else ''}"))
     for net, d in (out.get("los_us") or {}).items():
         if d:
             rows.append(("los_us", net, "  ".join(f"{k} {fmt(v, ' us')}" for k, v in d.items()), ""))
