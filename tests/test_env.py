@@ -50,6 +50,16 @@ def test_mi_policy_reproduces_cosim_run(seed):
         assert total == pytest.approx(100.0 - s["acquisition_time_s"])
 
 
+def test_a_trips_target_and_the_destinations_filter_run_in_the_env_as_in_cosim_run():
+    """Issue 26 from the env: a SUMO-routed target and filters that carry destinations give cosim run's trial."""
+    over = ["sim.max_time_s=60", 'target.behaviour="trips"', 'filter.motion="destinations"']
+    s = _episode(parallel_env(None, overrides=over), MIPolicy, 6)[0]
+    ref = cosim.run_trial(cosim.load_scenario(None, over), 6)
+    assert s["sim_time_s"] == ref["sim_time_s"] and s["acquisition_time_s"] == ref["acquisition_time_s"]
+    assert [a["distance_m"] for a in s["agents"]] == [a["distance_m"] for a in ref["agents"]]
+    assert s["target"] == ref["target"] and s["target"]["behaviour"] == "trips"
+
+
 @pytest.mark.parametrize("team", ["sequential", "partition"])
 def test_mi_policy_follows_the_team_mode_as_cosim_run_does(team):
     """Under sequential each UAV plans on the plans its lower-id mates made at the same tick and hears its mates'
