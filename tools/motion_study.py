@@ -6,6 +6,12 @@ every 4th frame, each UAV's belief mass inside its footprint, C(S), against the 
 in that footprint: equal means for calibrated beliefs); then the paired comparisons fixed in the sweep file.
 
     python tools/motion_study.py sweeps/motion_trips.toml [--set network.name=monaco] [--trials 120] [--workers 2]
+    python tools/motion_study.py sweeps/motion_trips.toml --oracle-destination --configs TripsDM_mi TripsDM_eig
+
+``--oracle-destination`` is a probe, not a filter: after every tick it sets every particle's destination to
+the target's true current destination (filter.motion = destinations, trips target), so the belief knows where
+the car is going and only its position and speed are uncertain. It bounds what direction can add to the mass on
+the true edge.
 
 The observer changes nothing in the trials it watches: the times equal those of `cosim sweep` on the same file.
 """
@@ -67,8 +73,28 @@ class Belief(cosim.Observer):
         self.inside.append(float(np.mean(st.in_footprint)))
 
 
+class OracleDestination(cosim.Observer):
+    """The probe of ``--oracle-destination``: every particle's destination is the target's own, and with
+    ``speed`` (``--oracle-speed``) its speed the target's too (it changes the trial it watches, on purpose)."""
+
+    def __init__(self, speed: bool = False):
+        self.speed = speed
+
+    def on_tick(self, sim):
+        bank = sim.parts.backend.bank
+        d = sim.state.target_destination
+        if bank is None or bank.next_hop is None or d < 0:
+            return
+        j = int(bank.next_hop.dest_index[d])
+        if j >= 0:
+            sim.parts.backend.sync()  # (the worker's jobs done: the arrays are the loop's to write)
+            bank.dest[...] = j
+            if self.speed:
+                bank.v[...] = min(sim.state.target.speed, bank.vmax)
+
+
 def _config(job):
-    path, overrides, cfg, n = job
+    path, overrides, cfg, n, oracle, oracle_speed = job
     sw = load_sweep(path, overrides)
     sc = sw.scenario(cfg)
     T = sc.sim.max_time_s
@@ -76,7 +102,8 @@ def _config(job):
     with cosim.Runner() as r:
         for k in range(n):
             ob = Belief()
-            s = r.run(sc, world_seed(sw.seed, k), agent_seed(sw.seed, k, cfg), observers=[ob])
+            obs = [OracleDestination(oracle_speed), ob] if oracle else [ob]
+            s = r.run(sc, world_seed(sw.seed, k), agent_seed(sw.seed, k, cfg), observers=obs)
             if s["status"] == "failed":
                 raise RuntimeError(f"{cfg} trial {k} failed: {s.get('error')}")
             times.append(s["acquisition_time_s"] if s["captured"] else T)
@@ -93,11 +120,15 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--trials", type=int)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--configs", nargs="*", help="only these configurations of the sweep file")
+    ap.add_argument("--oracle-destination", action="store_true",
+                    help="probe: the particles' destinations set to the target's own (module docstring)")
+    ap.add_argument("--oracle-speed", action="store_true", help="with --oracle-destination: their speeds too")
     a = ap.parse_args(argv)
     sw = load_sweep(a.sweep, a.set)
     n = a.trials or sw.trials
     t0 = time.perf_counter()
-    jobs = [(a.sweep, a.set, c.name, n) for c in sw.configs]
+    jobs = [(a.sweep, a.set, c.name, n, a.oracle_destination, a.oracle_speed) for c in sw.configs if not a.configs or c.name in a.configs]
     if a.workers > 1:  # the workers fill the cores: one thread each, as in cosim sweep
         os.environ["COSIM_THREADS"] = "1"
     with ProcessPoolExecutor(a.workers) as ex:
