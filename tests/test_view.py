@@ -281,8 +281,9 @@ def test_serve_web_stopped_by_sigint_at_any_stage_leaves_nothing_running():
         watch.stop()
 
     def allowed(stage: str, r: dict) -> set:
-        # on a loaded machine the 0.3 s sleep may end after the server is up: judged then as the stage it hit
-        if stage == "start-up" and "the web viewer is at" in r["stderr"]:
+        # on a loaded machine the 0.3 s sleep, or the 2 ms poll for the server process, may end after the server
+        # is up: judged then as the stage it hit (the URL line was printed before the SIGINT came)
+        if stage in ("start-up", "server starting") and "the web viewer is at" in r["stderr"]:
             return SERVE_WEB_STAGES["server up"][1]
         return SERVE_WEB_STAGES[stage][1]
 
