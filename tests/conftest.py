@@ -7,6 +7,19 @@ import os
 
 import pytest
 
+
+def pytest_configure(config):
+    """Ctrl-C tests need SIGINT to be deliverable. A shell without job control starts a background command
+    (``cmd &``, ``nohup cmd &`` in a script) with SIGINT ignored, Python then keeps it ignored, and every process
+    the tests start inherits that: the SIGINT tests would wait out their timeouts (a CI run launched that way
+    spent a minute per trial of test_repeated_sigint_during_trials_never_crashes). Give such a run Python's
+    default handler; its children then start with SIGINT at its default action."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 # pytest-xdist already runs one worker per core: a worker's trials use one thread each, as sweep workers do
 # (with two workers of two threads on two cores, the idle threads' spinning slowed some tests 7x). Tests of
 # the thread count set it themselves (COSIM_THREADS, numba.set_num_threads).
