@@ -48,24 +48,6 @@ def lab_net(cosim_cache):
     return load_network(resolve_network("lab_grid"))
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _split_the_first_compile(lab_net):
-    """On a fresh clone both pytest-xdist workers compile every kernel at their first trial, the same kernels in
-    the same order, side by side (about a minute each). The second worker starts at the other end: the
-    engine's compile steps in reverse order, before its first test. Each then finds in numba's cache what the
-    other compiled, and the first compile costs about half. With a warm cache this only loads the kernels."""
-    if os.environ.get("PYTEST_XDIST_WORKER") != "gw1":
-        return
-    from cosim.agents import camera, radio, uav
-    from cosim.belief import fusion, particles
-    from cosim.planning import eig, team
-
-    for step in (fusion.compile_kernels, radio.compile_kernels, camera.compile_kernels, lambda: uav.compile_kernels(lab_net),
-                 lambda: eig.compile_kernels(lab_net), lambda: team.compile_kernels(lab_net),
-                 lambda: particles.compile_kernels(lab_net)):
-        step()
-
-
 @pytest.fixture(scope="session")
 def aguascalientes_centro(cosim_cache):
     """The Aguascalientes stand-in imported once per session from ../shared/osm (skips without it)."""
