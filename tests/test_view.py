@@ -105,7 +105,7 @@ def test_served_viewer_idles_without_a_browser_and_leaves_nothing(recording, tmp
             assert len(started[view.pid]) == 1  # its server
         procs = {pid: [pid, *kids] for pid, kids in started.items()}
         t0, c0 = time.monotonic(), {pid: cpu_seconds(ps) for pid, ps in procs.items()}
-        time.sleep(10.0)
+        time.sleep(5.0)  # (CPU time counts in 10 ms ticks: 5 s resolve 0.2 % of a core)
         shares = [(cpu_seconds(ps) - c0[pid]) / (time.monotonic() - t0) for pid, ps in procs.items()]
         assert max(shares) <= 0.10, f"{[f'{100 * x:.1f} %' for x in shares]} of a core while idle"
     finally:
