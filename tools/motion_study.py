@@ -22,10 +22,11 @@ import argparse
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 from scipy.stats import wilcoxon
+from tqdm import tqdm
 
 import cosim
 from cosim.report import hl_interval, hodges_lehmann
@@ -93,14 +94,16 @@ class OracleDestination(cosim.Observer):
                 bank.v[...] = min(sim.state.target.speed, bank.vmax)
 
 
-def _config(job):
-    path, overrides, cfg, n, oracle, oracle_speed = job
+def _chunk(job):
+    """Trials ``k0 .. k1 - 1`` of one configuration: their times, masses and localisations in trial order, and the
+    calibration probe's sums (C(S), target inside, frames)."""
+    path, overrides, cfg, k0, k1, oracle, oracle_speed = job
     sw = load_sweep(path, overrides)
     sc = sw.scenario(cfg)
     T = sc.sim.max_time_s
-    times, mass, loc, cal_c, cal_in = [], [], [], [], []
+    times, mass, loc, cal = [], [], [], np.zeros(3)
     with cosim.Runner() as r:
-        for k in range(n):
+        for k in range(k0, k1):
             ob = Belief()
             obs = [OracleDestination(oracle_speed), ob] if oracle else [ob]
             s = r.run(sc, world_seed(sw.seed, k), agent_seed(sw.seed, k, cfg), observers=obs)
@@ -109,9 +112,8 @@ def _config(job):
             times.append(s["acquisition_time_s"] if s["captured"] else T)
             mass.append(np.mean(ob.mass) if ob.mass else np.nan)
             loc.append(s["localized_time_s"] is not None and (not s["captured"] or s["localized_time_s"] <= s["acquisition_time_s"]))
-            cal_c += ob.c
-            cal_in += ob.inside
-    return cfg, np.array(times), np.array(mass), np.array(loc), (float(np.mean(cal_c)), float(np.mean(cal_in)))
+            cal += (sum(ob.c), sum(ob.inside), len(ob.c))
+    return cfg, k0, times, mass, loc, cal
 
 
 def main(argv=None) -> int:
@@ -120,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--trials", type=int)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--chunk", type=int, default=20, help="trials per job (the workers take jobs in turn)")
     ap.add_argument("--configs", nargs="*", help="only these configurations of the sweep file")
     ap.add_argument("--oracle-destination", action="store_true",
                     help="probe: the particles' destinations set to the target's own (module docstring)")
@@ -127,12 +130,30 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     sw = load_sweep(a.sweep, a.set)
     n = a.trials or sw.trials
+    if n < 1 or a.chunk < 1 or a.workers < 1:
+        ap.error("--trials, --chunk and --workers must be at least 1")
     t0 = time.perf_counter()
-    jobs = [(a.sweep, a.set, c.name, n, a.oracle_destination, a.oracle_speed) for c in sw.configs if not a.configs or c.name in a.configs]
+    cfgs = [c.name for c in sw.configs if not a.configs or c.name in a.configs]
+    if a.configs and set(a.configs) - set(cfgs):
+        ap.error(f"no such configuration in {a.sweep}: {', '.join(sorted(set(a.configs) - set(cfgs)))}")
+    jobs = [(a.sweep, a.set, c, k0, min(n, k0 + a.chunk), a.oracle_destination, a.oracle_speed)
+            for c in cfgs for k0 in range(0, n, a.chunk)]
     if a.workers > 1:  # the workers fill the cores: one thread each, as in cosim sweep
         os.environ["COSIM_THREADS"] = "1"
+    parts = {}
     with ProcessPoolExecutor(a.workers) as ex:
-        res = {cfg: (t, m, l, cal) for cfg, t, m, l, cal in ex.map(_config, jobs)}
+        futures = [ex.submit(_chunk, j) for j in jobs]
+        with tqdm(total=len(cfgs) * n, unit="trial", file=sys.stderr, disable=None) as bar:
+            for f in as_completed(futures):
+                cfg, k0, *rest = f.result()
+                parts[cfg, k0] = rest
+                bar.update(len(rest[0]))
+    res = {}
+    for cfg in cfgs:  # each configuration's trials in trial order, whichever worker ran them
+        got = [parts[cfg, k0] for k0 in range(0, n, a.chunk)]
+        t, m, l = (np.concatenate([g[i] for g in got]) for i in range(3))
+        c = sum(g[3] for g in got)
+        res[cfg] = (t, m, l.astype(bool), (c[0] / c[2], c[1] / c[2]) if c[2] else (np.nan, np.nan))
     rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %", f"{cal[0]:.5f}",
              f"{cal[1]:.5f}", f"{cal[0] / cal[1]:.2f}" if cal[1] > 0 else "-"]
             for cfg, (t, m, l, cal) in res.items()]
@@ -153,7 +174,7 @@ def main(argv=None) -> int:
                     f"{np.nanmean(res[A][1]):.2f} vs {np.nanmean(res[B][1]):.2f}× (p {pm:.2g})"])
     print(markdown(["question", "A − B", "HL shift [95 %]", "% of B's median", "p (A faster)", "true-edge mass (two-sided p)"],
                    out, right=range(2, 6)))
-    print(f"\n{len(jobs)} configurations × {n} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(f"\n{len(cfgs)} configurations × {n} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 
 
