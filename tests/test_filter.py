@@ -297,9 +297,10 @@ def test_bank_fuse_inboxes_equals_fuse_inboxes_then_apply_pmfs(lab_net, joint, t
 
 
 def test_kth_smallest_equals_numpy_partition():
-    """The relocation's threshold (the heap for small k, np.partition otherwise) is np.partition's value,
-    with ties, infinities (the protected first particle of each edge) and every k."""
-    from cosim.belief.particles import kth_smallest
+    """The relocation's threshold (the heap for small k, the quickselect otherwise) is np.partition's value,
+    with ties, infinities (the protected first particle of each edge), sorted and constant inputs and every k;
+    the input is left as it was."""
+    from cosim.belief.particles import kth_smallest, quickselect
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 7, 300, 4000):
@@ -308,3 +309,12 @@ def test_kth_smallest_equals_numpy_partition():
         for k in sorted({0, 1, n // 3, n - 1, min(63, n - 1), min(64, n - 1)}):
             if k < n:
                 assert kth_smallest(x, k) == np.partition(x, k)[k], (n, k)
+        for y in (x, np.sort(x), np.sort(x)[::-1].copy(), np.ones(n), rng.random(n)):
+            before = y.copy()
+            for k in sorted({0, n // 2, n - 1, min(64, n - 1)}):
+                assert quickselect(y, k) == np.partition(y, k)[k], (n, k)
+            assert np.array_equal(y, before)
+    for n in range(1, 40):  # every k of small inputs with ties
+        x = np.round(rng.random(n) * 4)
+        x[rng.random(n) < 0.3] = np.inf
+        assert [quickselect(x, k) for k in range(n)] == list(np.sort(x)), n

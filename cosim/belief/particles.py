@@ -441,12 +441,46 @@ def scale_to_pmf(i, F, fused, hist, own, cell):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def quickselect(x, k):  # pragma: no cover
+    """The k-th smallest value of ``x`` (0-based), ``np.partition(x, k)[k]``: Hoare's selection on a copy, the
+    pivot the median of the range's first, middle and last values. Numba's ``np.partition`` computes the same
+    value as fast, but its compilation took 7 s of the filters' 35 s cold compile (docs/benchmarks.md)."""
+    a = x.copy()
+    lo, hi = 0, a.shape[0] - 1
+    while lo < hi:
+        p, q, r = a[lo], a[(lo + hi) >> 1], a[hi]
+        if p > q:
+            p, q = q, p
+        if q > r:  # q = median(p, q, r)
+            q = r
+            if p > q:
+                q = p
+        i, j = lo, hi
+        while i <= j:  # a[lo:i] <= q, a[j + 1:hi + 1] >= q
+            while a[i] < q:
+                i += 1
+            while a[j] > q:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:  # j < k < i: a[k] == q
+            break
+    return a[k]
+
+
+@numba.njit(cache=True)
 def kth_smallest(x, k):  # pragma: no cover
     """The k-th smallest value of ``x`` (0-based; ``np.partition(x, k)[k]``). For small k one pass with a
     bounded max-heap of the k + 1 smallest values seen (most values are rejected by one comparison), else
-    ``np.partition``."""
+    :func:`quickselect`."""
     if k >= 64:
-        return np.partition(x, k)[k]
+        return quickselect(x, k)
     m = k + 1
     heap = np.empty(m)
     n = 0
@@ -1118,13 +1152,18 @@ _NO_PAYLOAD = _read_only(np.zeros((0, 0), dtype=np.float32))  # what the kernels
 _NO_DELIVERY = _read_only(np.zeros((0, 0), dtype=np.bool_))
 
 
-def compile_kernels(net: RoadNetwork) -> None:
+def compile_kernels(net: RoadNetwork, parallel: bool | None = None) -> None:
     """Compile (or load from numba's cache) the filter kernels on a two-particle bank over ``net``;
-    draws nothing from any generator the caller owns."""
+    draws nothing from any generator the caller owns. ``parallel``: the row-parallel variants too (None: when
+    this process may use more than one thread now, the only case in which :func:`parallel_rows` picks them;
+    they take about a quarter of the filters' cold compile, which a one-thread sweep or test worker skips)."""
+    if parallel is None:
+        parallel = numba.get_num_threads() > 1
+    variants = (False, True) if parallel else (False,)
     bank = ParticleBank(net, 1, 2, max_speed_mps=1.0, refresh_prob=0.5, rng=np.random.default_rng(0))
     one = np.ones(1)
     lk = (np.full(1, 0.9), np.full(1, 0.1))
-    for par in (False, True):  # both, whatever the thread count now
+    for par in variants:
         bank.frame(0.1, lk, np.zeros((1, 2)), np.zeros(1), one, one, parallel=par)
         bank.frame(0.1, parallel=par)
     bank.predict(0.1)
@@ -1137,11 +1176,10 @@ def compile_kernels(net: RoadNetwork) -> None:
     B = bank.n_bins
     bank.apply_pmf(0, np.full(B, 1.0 / B), own, np.empty(B))
     bank.apply_pmfs(np.full((1, B), 1.0 / B), np.ones(1, dtype=bool), bank.histogram())
-    # a two-UAV bank: the reweighting kernels, rows one after another and in parallel threads (the belief
-    # backend picks either whatever the thread count), and the Hellinger rules' comms tick with read-only
-    # messages as the engine passes them
+    # a two-UAV bank: the reweighting kernels, rows one after another (and in parallel threads with
+    # ``parallel``), and the Hellinger rules' comms tick with read-only messages as the engine passes them
     two = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
-    for par in (False, True):
+    for par in variants:
         two.parallel = par
         two.apply_pmfs(np.full((2, B), 1.0 / B), np.ones(2, dtype=bool), two.histogram())
         two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))

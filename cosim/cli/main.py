@@ -172,7 +172,7 @@ def _cmd_warmup(args) -> int:
         from cosim.world.network import load_network
 
         net = load_network(resolve_network("lab_grid"))
-        compile_kernels(net, belief_worker=True)
+        compile_kernels(net, belief_worker=True, parallel=True)
         compile_eig(net)
         compile_buildings(net)
     finally:

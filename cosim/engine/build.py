@@ -62,16 +62,18 @@ def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | Non
                             f"y {y0:.0f}..{y1:.0f} m)", file=source, key="agents.start")
 
 
-def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None:
+def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None, parallel: bool | None = None) -> None:
     """Compile (or load from numba's cache) every kernel of the loop: the first run after an install
-    pays it as start-up, not loop time. The belief worker's (8-9 s cold) with ``belief_worker``, or if None
-    when this process runs more than one thread. Draws nothing from any trial's generators.
+    pays it as start-up, not loop time. The belief worker's with ``belief_worker``, and the filters'
+    row-parallel variants with ``parallel``; either if None when this process runs more than one thread now
+    (:func:`build` calls this after it sets the trial's threads, so a later trial with more threads compiles
+    what it adds at its start). Draws nothing from any trial's generators.
 
     A numba cache written by another version of cosim can name a type this version no longer has (numba
     unpickles a cache's index before it checks the source's stamp, and fails): the cache is then cleared
     (:func:`clear_kernel_cache`, with a warning) and the kernels compiled afresh."""
     try:
-        _compile_kernels(net, belief_worker)
+        _compile_kernels(net, belief_worker, parallel)
     except (AttributeError, ImportError) as exc:
         if "cosim" not in str(exc):
             raise
@@ -80,15 +82,15 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None) -> None
         n = clear_kernel_cache()
         warnings.warn(f"cosim: numba's cache of another cosim version could not be read ({exc}); cleared its "
                       f"{n} files, compiling the kernels afresh", RuntimeWarning, stacklevel=2)
-        _compile_kernels(net, belief_worker)
+        _compile_kernels(net, belief_worker, parallel)
 
 
-def _compile_kernels(net: RoadNetwork, belief_worker: bool | None) -> None:
+def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: bool | None) -> None:
     from cosim.agents import camera, radio, uav
     from cosim.belief import fusion, particles, worker
     from cosim.planning import team
 
-    particles.compile_kernels(net)
+    particles.compile_kernels(net, parallel)
     team.compile_kernels(net)
     if belief_worker or (belief_worker is None and threads_now() > 1):
         worker.compile_kernels(net)
