@@ -135,9 +135,12 @@ def test_the_filter_matters(runner):
     fusion, on the imported city, see tests/test_city.py::test_mi_planner_with_fusion_beats_random_search_on_the_city.
     """
     extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
-             "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=900"]
+             "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=600"]
     # 48 seeds: with 24 the test was at the mercy of the random streams (p = 0.0002 before the filter's
-    # draws were reordered in the one-pass kernel, 0.07 after, with the same model)
+    # draws were reordered in the one-pass kernel, 0.07 after, with the same model). Censored at 600 s rather
+    # than the default 900 s: every trial is the same up to 600 s, both medians lie below it (so they are the
+    # same), 12 and 20 trials are censored instead of 5 and 16, p is 0.0015 instead of 0.0005, and the test
+    # takes 28 s instead of 39 s
     seeds = range(1000, 1048)
     mi = acquisition_times(runner, "mi", seeds, extra)
     rnd = acquisition_times(runner, "random", seeds, extra)
@@ -146,7 +149,7 @@ def test_the_filter_matters(runner):
     assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
     assert np.median(mi) < np.median(rnd)
     # the numbers docs/results.md quotes (exact for these seeds until a change of random streams)
-    assert (np.median(mi), np.median(rnd)) == (296.375, 517.375) and res.pvalue == pytest.approx(0.00050924, rel=1e-4), (np.median(mi), np.median(rnd), res.pvalue)
+    assert (np.median(mi), np.median(rnd)) == (296.375, 517.375) and res.pvalue == pytest.approx(0.00151599, rel=1e-4), (np.median(mi), np.median(rnd), res.pvalue)
 
 
 def test_background_traffic_from_random_trips(runner):
