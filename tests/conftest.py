@@ -48,6 +48,26 @@ def lab_net(cosim_cache):
     return load_network(resolve_network("lab_grid"))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _split_the_first_compile(lab_net):
+    """On a fresh clone (numba's cache empty) both pytest-xdist workers begin with the engine's start-up compile, the
+    same kernels side by side (about 28 s each at one thread), and later one of them compiles, alone, the kernels
+    the start-up leaves out: the belief worker's, the eig planner's and the buildings' (about 45 s,
+    test_warmup_compiles_the_kernels). The second worker compiles those first, before its first test, while the
+    first compiles the start-up's; each then finds in numba's cache what the other compiled. (Compiling the
+    start-up's kernels in the reverse order there, 3a99b95, did not help: both workers still met in the filters'
+    kernels, which are most of it.) With a warm cache this only loads the kernels, in about a second."""
+    if os.environ.get("PYTEST_XDIST_WORKER") != "gw1":
+        return
+    from cosim.belief import worker
+    from cosim.planning import eig
+    from cosim.world import buildings
+
+    worker.compile_kernels(lab_net)
+    eig.compile_kernels(lab_net)
+    buildings.compile_kernels(lab_net)
+
+
 @pytest.fixture(scope="session")
 def aguascalientes_centro(cosim_cache):
     """The Aguascalientes stand-in imported once per session from ../shared/osm (skips without it)."""
