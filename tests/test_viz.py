@@ -381,9 +381,15 @@ def _first_particle_colours(cli: str, path: Path) -> list[int]:
     """The packed RGBA colours of UAV 0's first logged particles (as ``rerun rrd print -vvv`` shows them)."""
     out = _run(cli, "rrd", "print", "-vvv", str(path))
     assert out.returncode == 0, out.stderr
-    chunk = out.stdout[out.stdout.index(" - /world/uav/0/particles - "):]
-    row = re.search(r"^│ │ row_\S+\s+┆ \S+\s+┆ \[([0-9, ]+)", chunk, flags=re.M)
-    return [int(x) for x in row.group(1).split(",") if x.strip()][:-1]  # (the print cuts the last one short)
+    # every row of UAV 0's particle chunks, in the file's order: the first that the print shows with several
+    # colours (how Rerun batches rows into chunks depends on timing, and a narrow column can cut a row to one)
+    for part in out.stdout.split(" - /world/uav/0/particles - ")[1:]:
+        chunk = part.split("\nChunk(", 1)[0]
+        for row in re.finditer(r"^│ │ row_\S+\s+┆ \S+\s+┆ \[([0-9, ]+)", chunk, flags=re.M):
+            colours = [int(x) for x in row.group(1).split(",") if x.strip()][:-1]  # (the print cuts the last short)
+            if len(colours) >= 4:
+                return colours
+    return []
 
 
 def test_destinations_particles_are_coloured_by_where_they_go(tmp_path, rerun_cli):

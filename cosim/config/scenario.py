@@ -116,10 +116,16 @@ class TrafficConfig:
     background_vehicles: int = 0
 
 
+#: what a trial is for (``sim.mission``; the end conditions are :mod:`cosim.engine.mission`'s): "search" ends at the
+#: acquisition (the paper's), "track" runs to ``sim.max_time_s`` and keeps custody of the car
+MISSIONS = ("search", "track")
+
+
 @dataclass
 class SimConfig:
     dt: float = 0.05
     max_time_s: float = 900.0
+    mission: str = "search"  # "search" (ends at the acquisition) | "track" (runs to max_time_s)
 
 
 @dataclass
@@ -350,6 +356,8 @@ def validate(sc: Scenario) -> None:
             path = Path(sc.base_dir) / path
         if not path.exists():
             bad("network.file", f"network file does not exist: {path}")
+    if s.mission not in MISSIONS:
+        bad("sim.mission", f"must be one of {', '.join(MISSIONS)}; got {s.mission!r}")
     if a.count < 1:
         bad("agents.count", f"must be at least 1, got {a.count}")
     for key, v in (("agents.speed_mps", a.speed_mps), ("agents.altitude_m", a.altitude_m),

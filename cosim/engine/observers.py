@@ -18,7 +18,10 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
     from cosim.belief.rules import CameraFrame, Messages
-    from cosim.engine.simulation import Simulation
+
+#: the :class:`~cosim.engine.simulation.Simulation` an observer watches (named here without importing it: the
+#: engine's modules import in one direction, down from the simulation)
+Simulation = Any
 
 STAGES = ("sumo", "flight", "planning", "filters", "fusion")
 

@@ -1,18 +1,24 @@
-"""The trial's record: what happened (detections, fusions, the acquisition, the urban canyon's counts) and the
-summary made from it (the fields of the README's "Summary JSON")."""
+"""The trial's record: what happened (detections, fusions, the acquisition, the urban canyon's counts), the
+events, and the per-UAV counters of the summary."""
 
 from __future__ import annotations
 
-import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cosim.engine.state import Event
-from cosim.engine.summary import failed_summary, outcome, versions
-
 if TYPE_CHECKING:  # pragma: no cover
-    from cosim.engine.simulation import Simulation
+    from cosim.engine.build import TrialParts
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened: ``kind`` is "detection" (a true positive), "false_positive" or "acquisition"."""
+
+    t: float
+    kind: str
+    uav: int
 
 
 class TrialRecord:
@@ -81,39 +87,13 @@ class TrialRecord:
                 "link_uptime": c["pairs_linked"] / c["pairs_in_range"] if c["pairs_in_range"] else None}
 
 
-def agent_counters(sim: "Simulation") -> list[dict[str, Any]]:
-    """Per-UAV counters of a simulation: distance flown, radio traffic, fusions, detections, filter events."""
-    p, rec = sim.parts, sim.record
-    team, radio, bank = p.team, p.radio, p.backend.bank
+def agent_counters(parts: "TrialParts", rec: TrialRecord) -> list[dict[str, Any]]:
+    """Per-UAV counters of a trial: distance flown, radio traffic, fusions, detections, filter events."""
+    team, radio, bank = parts.team, parts.radio, parts.backend.bank
     return [{"id": i, "distance_m": float(team.distance_m[i]), "messages_sent": int(radio.messages_sent[i]),
              "bytes_sent": int(radio.bytes_sent[i]), "messages_lost": int(radio.messages_lost[i]),
              "fusions": int(rec.fusions[i]),
              "detections": int(rec.detections[i]), "false_positives": int(rec.false_positives[i]),
              "resamples": int(bank.resamples[i]) if bank is not None else 0,
              "filter_collapses": int(bank.collapses[i]) if bank is not None else 0}
-            for i in range(sim.U)]
-
-
-def summary(sim: "Simulation") -> dict[str, Any]:
-    """The summary of ``sim`` now (set up, running or ended)."""
-    sc = sim.scenario
-    if sim.status == "failed":
-        s = failed_summary(sc, sim.seed, sim.agent_seed, sim.error, time.perf_counter() - sim.t_start)
-    else:
-        wall_loop = sim.loop_wall_time_s
-        t = sim.tick * sim.dt
-        rec = sim.record
-        s = outcome(sc, sim.seed, sim.agent_seed, status=sim.status, acquisition=rec.acquisition,
-                    localized=rec.localized, captured_by=rec.captured_by, t=t, steps=sim.tick,
-                    reinsertions=int(sim.parts.traffic.reinsertions), map_size_m=float(sim.net.area_size_m),
-                    comm_radius_m=float(sim.parts.comm_radius), agents=agent_counters(sim),
-                    timing={"wall_time_s": time.perf_counter() - sim.t_start, "startup_s": sim.startup_s,
-                            "loop_wall_time_s": wall_loop,
-                            "real_time_factor": (t / wall_loop) if wall_loop > 0 else None})
-    if sc.target.behaviour != "random_turns" and sim.parts is not None:  # trips: what the router did
-        s["target"] = sim.parts.traffic.trip_counters()
-    if sc.camera.occlusion or sc.comms.model == "obstacle":
-        s["canyon"] = sim.record.canyon_summary() if sim.record is not None else TrialRecord(0).canyon_summary()
-    s["versions"] = versions()
-    s["config"] = sc.to_dict()
-    return s
+            for i in range(len(rec.fusions))]

@@ -1,32 +1,29 @@
 """What a running trial shows: read-only views of its state, valid until the next step, for users, observers
-and planners (:func:`plan_view`: what one UAV knows when it plans)."""
+and planners (:func:`plan_view`: what one UAV knows when it plans).
+
+:class:`State` views the :class:`~cosim.engine.trial.Trial` of a simulation (``sim.state``); :func:`plan_view`,
+:func:`team_plan` and :func:`known_to` read a trial directly (the loop calls them).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from cosim.common.arrays import frozen, readonly  # noqa: F401 - re-exported
 
 from cosim.agents.camera import footprint_corners
+from cosim.engine.record import Event  # noqa: F401 - re-exported
 from cosim.planning.base import ParticleView, PlanView, TeamPlan
 
 if TYPE_CHECKING:  # pragma: no cover
     from cosim.belief.rules import CameraFrame, Messages
-    from cosim.engine.simulation import Simulation
     from cosim.world.buildings import Buildings
     from cosim.world.traffic import TargetPose
 
-
-@dataclass(frozen=True)
-class Event:
-    """Something that happened: ``kind`` is "detection" (a true positive), "false_positive" or "acquisition"."""
-
-    t: float
-    kind: str
-    uav: int
+#: the :class:`~cosim.engine.trial.Trial` these views read (named without importing it: the trial imports this)
+Trial = Any
 
 
 class Particles(NamedTuple):
@@ -41,31 +38,35 @@ class Particles(NamedTuple):
 
 
 class State:
-    """Read-only views of a :class:`~cosim.engine.simulation.Simulation` (``sim.state``).
+    """Read-only views of a :class:`~cosim.engine.simulation.Simulation`'s trial (``sim.state``).
 
     Arrays are views of the engine's own (``writeable=False``): valid until the next ``step``; copy what
     you keep.
     """
 
-    def __init__(self, sim: "Simulation"):
-        self._sim = sim
+    def __init__(self, sim: Any):
+        self._owner = sim  # the Simulation: its trial exists once it is set up
+
+    @property
+    def _sim(self) -> "Trial":
+        return self._owner.trial
 
     @property
     def status(self) -> str | None:
-        return self._sim.status
+        return self._owner.status
 
     @property
     def tick(self) -> int:
-        return self._sim.tick
+        return self._owner.tick
 
     @property
     def n_uavs(self) -> int:
-        return self._sim.U
+        return self._owner.scenario.agents.count
 
     @property
     def t(self) -> float:
         """Simulated time, s."""
-        return self.tick * self._sim.scenario.sim.dt
+        return self.tick * self._owner.scenario.sim.dt
 
     @property
     def target(self) -> "TargetPose":
@@ -183,7 +184,7 @@ class State:
         return tuple(self._sim.record.events)
 
 
-def known_to(sim: "Simulation", i: int) -> np.ndarray:
+def known_to(sim: "Trial", i: int) -> np.ndarray:
     """bool (U,): the team mates UAV ``i`` knows of now: within the comm radius, or within r_c (seen)."""
     team = sim.parts.team
     xy = team.xy
@@ -193,14 +194,14 @@ def known_to(sim: "Simulation", i: int) -> np.ndarray:
     return known
 
 
-def team_plan(sim: "Simulation", j: int) -> TeamPlan:
+def team_plan(sim: "Trial", j: int) -> TeamPlan:
     """UAV ``j``'s plan as its message carries it now."""
     team = sim.parts.team
     edges = readonly(np.asarray(team.planned_edges(j), dtype=np.int64))
     return TeamPlan(j, sim.tick * sim.dt, edges, float(team.s[j]) if team.edge[j] >= 0 else 0.0)
 
 
-def plan_view(sim: "Simulation", i: int) -> PlanView:
+def plan_view(sim: "Trial", i: int) -> PlanView:
     """What UAV ``i`` knows now (read-only views; κ, team mates' paths and particles on first access)."""
     p = sim.parts
     team, bank, net = p.team, p.backend.bank, sim.net
