@@ -1,4 +1,4 @@
-"""Where a tick goes on one thread (docs/benchmarks.md, "Faster on one thread"): the engine's own stage timers
+"""Where a tick goes on one thread (docs/benchmarks.md, "Where a tick goes on one thread"): the engine's own stage timers
 (cosim.engine.StageTimes, which keep the kernels on the loop's thread) over the paper's A4D100P3 on the downtown
 city and grid9, µs of wall time per tick of sim.dt.
 
