@@ -95,8 +95,8 @@ def rtf_rows(b: Bench, scenarios: dict, ref: str, warmup, seeds, repeats: int, w
 
 
 # ------------------------------------------------------------ where a trial's time goes
-#: stage entry points of the engine's loop (cosim/engine/loop.py unless a file is named) -> group
-ENGINE = "cosim/engine/loop.py"
+#: stage entry points of the engine's loop (cosim/engine/trial.py unless a file is named) -> group
+ENGINE = "cosim/engine/trial.py"
 STAGES = {("cosim/world/traffic.py", "advance"): "sumo", (ENGINE, "camera_frame"): "filters",
           (ENGINE, "comms"): "fusion", (ENGINE, "plan"): "planning"}
 
@@ -104,10 +104,10 @@ STAGES = {("cosim/world/traffic.py", "advance"): "sumo", (ENGINE, "camera_frame"
 def attribute(stats: pstats.Stats, ticks: int) -> tuple[dict, dict, list]:
     """Shares of the loop's time per stage, from the cumulative times of the stage entry points.
 
-    sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``loop.camera_frame``
-    (cosim.belief.particles, cosim.agents.camera); fusion = ``loop.comms`` (cosim.agents.radio, the
-    fusion rule, ParticleBank.fuse_inboxes or apply_pmfs); planning = ``loop.plan`` (cosim.planning and the kappa
-    mask, RoadNetwork.edges_near); other = the rest of ``loop.advance`` (UAV kinematics in
+    sumo = ``Traffic.advance`` (cosim.world.traffic + libsumo); filters = ``Trial.camera_frame``
+    (cosim.belief.particles, cosim.agents.camera); fusion = ``Trial.comms`` (cosim.agents.radio, the
+    fusion rule, ParticleBank.fuse_inboxes or apply_pmfs); planning = ``Trial.plan`` (cosim.planning and the kappa
+    mask, RoadNetwork.edges_near); other = the rest of ``Trial.advance`` (UAV kinematics in
     cosim.agents.uav, the loop itself). These stages do not nest, so the shares add up to 1 (a timed trial keeps
     the belief kernels on the loop's thread).
     """
