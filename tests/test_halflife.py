@@ -1,10 +1,10 @@
-"""The information half-life of a look (cosim.belief.halflife) on a real grid network."""
+"""The information half-life of a look (cosim.study.halflife) on a real grid network."""
 
 import numpy as np
 import pytest
 
 import cosim
-from cosim.belief.halflife import information_half_life, streets
+from cosim.study.halflife import information_half_life, streets
 from cosim.world.cache import scenario_network
 from cosim.world.network import load_network
 

@@ -1,5 +1,5 @@
 """The information half-life of a look (docs/results.md, "When cooperation pays"): how long a street a UAV has
-seen stays empty of target mass in the true posterior, per map and target speed (cosim.belief.halflife).
+seen stays empty of target mass in the true posterior, per map and target speed (cosim.study.halflife).
 
     python tools/half_life.py --network grid9 --network aguascalientes_downtown --speeds 0.2 1 2 4
 
@@ -14,7 +14,7 @@ import json
 import time
 
 import cosim
-from cosim.belief.halflife import information_half_life
+from cosim.study.halflife import information_half_life
 from cosim.report.tables import markdown
 from cosim.world.cache import scenario_network
 from cosim.world.network import load_network

@@ -7,21 +7,25 @@ default ``fov_deg = [64, 50]`` it is 25.0 m across by 18.7 m along, a little und
 the city scenarios' 40 m, 50.0 x 37.3 m. The footprint size decides every result.
 
 Detector (eq. 30-33): α is the false-positive rate, β the false-negative rate:
-``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``. The detector is the
-binary sensor of :mod:`cosim.agents.sensor`, the one place its likelihood, information and C_opt are
-written and α and β have defaults (re-exported here as :data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`).
+``P(z=1 | target in footprint) = 1 - β`` and ``P(z=1 | target outside) = α``. The detector is a
+:class:`~cosim.agents.sensor.Sensor` (the trial's ``camera.sensor``; the paper's constant-rate
+:class:`~cosim.agents.sensor.BinarySensor` by default), the one place its likelihood, information and C_opt are
+written and α and β have defaults (re-exported here as :data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`): each frame
+asks it for every camera's rates at its height and draws and weighs the readings with them.
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
-from cosim.agents.sensor import DEFAULT_ALPHA, DEFAULT_BETA, BinarySensor, detect_nb, factors_nb, likelihood_factors
+from cosim.agents.sensor import (DEFAULT_ALPHA, DEFAULT_BETA, BinarySensor, Sensor, detect_nb, factors_nb,
+                                 likelihood_factors)
 from cosim.common.arrays import frozen as _frozen
 
 __all__ = ["DEFAULT_ALPHA", "DEFAULT_BETA", "Cameras", "CameraFrame", "likelihood_factors", "footprint_half_sizes",
@@ -127,18 +131,27 @@ def _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside):  # prag
         inside[i] = _in_rect(x, y, xyz[i, 0], xyz[i, 1], yaw[i], along[i], across[i])
 
 
+#: a frame's camera constants and rates, per camera: the half-size factors (height × tan of half the field of
+#: view) and the sensor's α, β at each camera's height (arrays (U,))
+TakeArgs = namedtuple("TakeArgs", ("tan_along", "tan_across", "alpha", "beta"))
+#: a frame's outputs, per camera (U,): footprint centre (U, 2), heading, height, half sizes, the target inside,
+#: the readings z and their likelihood factors
+FrameOut = namedtuple("FrameOut", ("xy", "yaw", "alt", "along", "across", "inside", "z", "lk_in", "lk_out"))
+
+
 @numba.njit(cache=True)
-def _take(x, y, xyz, yaw, tan_along, tan_across, gens, alpha, beta, enabled, xy, yaw_out, alt, along, across, inside, z,
-          lk_in, lk_out):  # pragma: no cover
+def _take(x, y, xyz, yaw, gens, enabled, cam, out):  # pragma: no cover
     """A frame without occlusion in one pass: :func:`_look`, then the readings of :func:`_detect` (or, with the
-    cameras off, z = 0 without a draw), and the frame's copies of the UAVs' positions, headings and heights."""
-    _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside)
+    cameras off, z = 0 without a draw), and the frame's copies of the UAVs' positions, headings and heights
+    (``cam``: :data:`TakeArgs`, ``out``: :data:`FrameOut`)."""
+    _look(x, y, xyz, yaw, cam.tan_along, cam.tan_across, out.along, out.across, out.inside)
     if enabled:
-        _detect(gens, inside, alpha, beta, z, lk_in, lk_out)
+        _detect(gens, out.inside, cam.alpha, cam.beta, out.z, out.lk_in, out.lk_out)
     else:
-        for i in range(inside.shape[0]):
-            z[i] = 0
-            lk_in[i], lk_out[i] = factors_nb(False, alpha, beta)
+        for i in range(out.inside.shape[0]):
+            out.z[i] = 0
+            out.lk_in[i], out.lk_out[i] = factors_nb(False, cam.alpha[i], cam.beta[i])
+    xy, yaw_out, alt = out.xy, out.yaw, out.alt
     for i in range(xyz.shape[0]):
         xy[i, 0] = xyz[i, 0]
         xy[i, 1] = xyz[i, 1]
@@ -149,12 +162,12 @@ def _take(x, y, xyz, yaw, tan_along, tan_across, gens, alpha, beta, enabled, xy,
 @numba.njit(cache=True)
 def _detect(gens, inside, alpha, beta, z, lk_in, lk_out):  # pragma: no cover
     """:meth:`Cameras.observe` then :meth:`Cameras.factors`: one ``random()`` per camera from ``gens[0]``, in
-    camera order (the draws of ``rng.random(U)``)."""
+    camera order (the draws of ``rng.random(U)``), camera i with the rates ``alpha[i]``, ``beta[i]``."""
     gen = gens[0]
     for i in range(inside.shape[0]):
-        hit = detect_nb(gen, inside[i], alpha, beta)
+        hit = detect_nb(gen, inside[i], alpha[i], beta[i])
         z[i] = 1 if hit else 0
-        lk_in[i], lk_out[i] = factors_nb(hit, alpha, beta)
+        lk_in[i], lk_out[i] = factors_nb(hit, alpha[i], beta[i])
 
 
 def _per_uav(x, U: int) -> np.ndarray:
@@ -165,16 +178,19 @@ def _per_uav(x, U: int) -> np.ndarray:
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the run loop's camera kernels."""
     cams = Cameras(0.1, 0.1, (60.0, 50.0), np.random.default_rng(0))
-    cams.detect(cams.look(0.0, 0.0, np.zeros((1, 3)), np.zeros(1))[2])
+    cams.detect(cams.look(0.0, 0.0, np.zeros((1, 3)), np.zeros(1))[2], np.zeros(1))
     for on in (True, False):
         cams.take(0.0, 0.0, 0.0, 0, np.zeros((1, 3)), np.zeros(1), enabled=on)
 
 
 class Cameras:
-    """The team's cameras: one Bernoulli draw per UAV per frame from the trial's camera generator."""
+    """The team's cameras: one Bernoulli draw per UAV per frame from the trial's camera generator, with the rates the
+    detector (``sensor``, default :class:`~cosim.agents.sensor.BinarySensor` of ``alpha``, ``beta``) gives each
+    camera at its height."""
 
-    def __init__(self, alpha: float, beta: float, fov_deg: tuple[float, float], rng: np.random.Generator):
-        self.sensor = BinarySensor(float(alpha), float(beta))
+    def __init__(self, alpha: float, beta: float, fov_deg: tuple[float, float], rng: np.random.Generator, *,
+                 sensor: Sensor | None = None):
+        self.sensor = BinarySensor(float(alpha), float(beta)) if sensor is None else sensor
         self.alpha = self.sensor.alpha
         self.beta = self.sensor.beta
         self.fov_deg = (float(fov_deg[0]), float(fov_deg[1]))
@@ -204,46 +220,57 @@ class Cameras:
         if occlusion is not None or not (xyz.flags.c_contiguous and xyz.dtype == np.float64):
             along, across, inside = self.look(x, y, xyz, yaw)
             seen = None if occlusion is None else occlusion.apply(x, y, edge, inside, xyz, yaw, along, across)
+            alt = xyz[:, 2].copy()
             if enabled:
-                z, lk_in, lk_out = self.detect(inside)
+                z, lk_in, lk_out = self.detect(inside, alt)
             else:
                 z = np.zeros(len(xyz), dtype=np.int8)
-                lk_in, lk_out = self.factors(z)
-            xy, yaw_c, alt = xyz[:, :2].copy(), yaw.copy(), xyz[:, 2].copy()
+                lk_in, lk_out = self.factors(z, alt)
+            xy, yaw_c = xyz[:, :2].copy(), yaw.copy()
         else:
             if self._gens is None:
                 self._gens = numba.typed.List([self.rng])
             U = xyz.shape[0]
-            xy, yaw_c, alt, along, across = np.empty((U, 2)), np.empty(U), np.empty(U), np.empty(U), np.empty(U)
-            inside, z, lk_in, lk_out = np.empty(U, dtype=np.bool_), np.empty(U, dtype=np.int8), np.empty(U), np.empty(U)
-            _take(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._tan[0], self._tan[1],
-                  self._gens, self.alpha, self.beta, bool(enabled), xy, yaw_c, alt, along, across, inside, z, lk_in,
-                  lk_out)
+            alpha, beta = self.sensor.rates(xyz[:, 2])
+            out = FrameOut(np.empty((U, 2)), np.empty(U), np.empty(U), np.empty(U), np.empty(U),
+                           np.empty(U, dtype=np.bool_), np.empty(U, dtype=np.int8), np.empty(U), np.empty(U))
+            _take(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._gens, bool(enabled),
+                  TakeArgs(self._tan[0], self._tan[1], alpha, beta), out)
+            xy, yaw_c, alt, along, across, inside, z, lk_in, lk_out = out
             seen = None
         fr = CameraFrame(t, _frozen(z), _frozen(xy), _frozen(yaw_c), _frozen(along), _frozen(across), _frozen(lk_in),
                          _frozen(lk_out), _frozen(alt))
         return fr, inside, seen
 
-    def detect(self, target_inside: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`observe` then :meth:`factors` in one compiled pass, draw for draw: ``(z, lk_in, lk_out)``."""
+    def _alt(self, alt_m, U: int) -> np.ndarray:
+        return np.zeros(U) if alt_m is None else np.ascontiguousarray(alt_m, dtype=np.float64).reshape(U)
+
+    def detect(self, target_inside: np.ndarray, alt_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray,
+                                                                                           np.ndarray]:
+        """:meth:`observe` then :meth:`factors` in one compiled pass, draw for draw: ``(z, lk_in, lk_out)``;
+        ``alt_m``: the cameras' heights (None: 0 m, which only a height-dependent sensor tells apart)."""
         if self._gens is None:
             self._gens = numba.typed.List([self.rng])
         inside = np.ascontiguousarray(target_inside, dtype=np.bool_)
         U = inside.shape[0]
+        alpha, beta = self.sensor.rates(self._alt(alt_m, U))
         z, lk_in, lk_out = np.empty(U, dtype=np.int8), np.empty(U), np.empty(U)
-        _detect(self._gens, inside, self.alpha, self.beta, z, lk_in, lk_out)
+        _detect(self._gens, inside, np.ascontiguousarray(alpha, dtype=np.float64),
+                np.ascontiguousarray(beta, dtype=np.float64), z, lk_in, lk_out)
         return z, lk_in, lk_out
 
-    def observe(self, target_inside: np.ndarray) -> np.ndarray:
+    def observe(self, target_inside: np.ndarray, alt_m: np.ndarray | None = None) -> np.ndarray:
         """Detections ``z (U,)`` in {0, 1} given whether the target is inside each footprint (eq. 30-33)."""
-        p1 = self.sensor.p_detect(target_inside)
-        return (self.rng.random(target_inside.shape[0]) < p1).astype(np.int8)
+        inside = np.asarray(target_inside)
+        p1 = self.sensor.p_detect(inside, self._alt(alt_m, inside.shape[0]))
+        return (self.rng.random(inside.shape[0]) < p1).astype(np.int8)
 
-    def factors(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`likelihood_factors` of this camera for detections ``z (U,)``."""
-        return self.sensor.factors(z)
+    def factors(self, z: np.ndarray, alt_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The likelihood factors of this camera's detections ``z (U,)`` (:meth:`Sensor.factors`)."""
+        z = np.asarray(z)
+        return self.sensor.factors(z, self._alt(alt_m, z.shape[0]))
 
-    def likelihood(self, z: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    def likelihood(self, z: np.ndarray, inside: np.ndarray, alt_m: np.ndarray | None = None) -> np.ndarray:
         """``p(z | particle)`` for particles ``inside (U, N)`` the footprints, given detections ``z (U,)``."""
-        lk_in, lk_out = self.factors(z)
+        lk_in, lk_out = self.factors(z, alt_m)
         return np.where(inside, lk_in[:, None], lk_out[:, None])

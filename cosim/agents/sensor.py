@@ -1,4 +1,5 @@
-"""The binary sensor of the paper (eq. 30-36): one place for the camera's likelihood, its information and C_opt.
+"""The camera's target detector (eq. 30-36), as one injected object: :class:`Sensor` and the paper's
+:class:`BinarySensor`.
 
 A downward camera reports z in {0, 1} about whether the target is in its footprint S, with a
 false-positive rate α and a false-negative rate β (eq. 30-33):
@@ -6,24 +7,31 @@ false-positive rate α and a false-negative rate β (eq. 30-33):
     P(z = 1 | θ ∈ S) = 1 − β,   P(z = 0 | θ ∈ S) = β,
     P(z = 1 | θ ∉ S) = α,       P(z = 0 | θ ∉ S) = 1 − α.
 
-Everything that uses this model reads it here: the cameras' detection draw (:mod:`cosim.agents.camera`),
-the filters' likelihood factors (:func:`likelihood_factors`, applied in :mod:`cosim.belief.particles`), the
-paper's planner (C_opt of eq. 35-36, :mod:`cosim.planning.mi`) and the ``eig`` planner (the mutual
-information of a look with footprint mass C, and the z = 0 update of a look, :mod:`cosim.planning.eig`).
-The compiled helpers (``*_nb``) are the same formulas for the kernels; :class:`BinarySensor` bundles a
-sensor's rates, and this module holds the only defaults of α and β (the paper's lab camera, §5.3).
+A :class:`Sensor` gives each camera's rates from its state (:meth:`Sensor.rates`: α and β at the cameras'
+heights); everything else is derived from them here, once: the likelihood factors (:meth:`Sensor.factors`),
+P(z = 1) of a look whose footprint holds mass C (:meth:`Sensor.p_one`), C_opt (eq. 35-36,
+:meth:`Sensor.c_opt`), the expected information of a look (:meth:`Sensor.information`) and the z = 0
+reweighting of the mass inside a footprint (:meth:`Sensor.miss_ratio`). The trial builds one sensor
+(``camera.sensor``: :data:`SENSORS`, default ``"binary"``) and hands it to the cameras' detection draw
+(:mod:`cosim.agents.camera`), whose frames carry the filters' likelihood factors (:mod:`cosim.belief`), to the
+planners (:class:`cosim.planning.base.PlannerContext` ``sensor``; ``PlanView.c_opt`` at the UAV's height) and to
+the information half-life (:mod:`cosim.study.halflife`). The compiled helpers (``*_nb``) are the same formulas
+for the kernels, which take per-camera rates. :class:`BinarySensor` has constant rates (the paper's camera); a
+sensor of your own subclasses :class:`Sensor`, overrides :meth:`~Sensor.rates` (and may declare ``Settings``,
+keys of ``[camera]``), and every component follows it. This module holds the only defaults of α and β (the
+paper's lab camera, §5.3).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property
+from typing import Any
 
 import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.common.registry import Registry
 
 #: false-positive rate P(z=1 | target outside the footprint) of the paper's lab camera (§5.3)
 DEFAULT_ALPHA = 0.0247
@@ -133,35 +141,135 @@ def miss_nb(C, alpha, beta):  # pragma: no cover
     return C * beta + (1.0 - C) * (1.0 - alpha)
 
 
-@dataclass(frozen=True)
-class BinarySensor:
-    """A binary sensor's rates (α false positives, β false negatives) and what follows from them."""
+@numba.njit(cache=True, inline="always")
+def true_hit_nb(C, beta):  # pragma: no cover
+    """P(z = 1 and the target in the footprint) of a look whose footprint holds mass ``C``: C (1 − β)."""
+    return C * (1.0 - beta)
 
-    alpha: float = DEFAULT_ALPHA
-    beta: float = DEFAULT_BETA
 
-    def __post_init__(self) -> None:
-        check_rates(self.alpha, self.beta)
+@numba.njit(cache=True, inline="always")
+def miss_ratio_nb(alpha, beta):  # pragma: no cover
+    """β / (1 − α): the z = 0 likelihood inside a footprint relative to outside (the z = 0 update reweights the
+    mass inside by it)."""
+    return beta / (1.0 - alpha)
 
-    @cached_property
-    def c_opt(self) -> float:
-        """:func:`c_opt` (eq. 35–36)."""
-        return c_opt(self.alpha, self.beta)
 
-    @property
-    def miss_ratio(self) -> float:
-        """β / (1 − α): a z = 0 reading's likelihood inside the footprint relative to outside (the z = 0
-        update of a look reweights the mass inside by it)."""
-        return self.beta / (1.0 - self.alpha)
+class Sensor:
+    """A camera's binary target detector whose rates may depend on the camera's state (module docstring).
 
-    def factors(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`likelihood_factors` of readings ``z (U,)``."""
+    Subclasses override :meth:`rates`; every other method derives from it. ``alpha``, ``beta``: the scenario's
+    ``camera.alpha`` and ``camera.beta`` (the rates at the reference state, for a sensor that varies them);
+    ``settings``: the sensor's own ``Settings`` (keys of ``[camera]``), or None. Arrays are per camera; a
+    scalar height gives scalars.
+    """
+
+    #: the sensor's own ``[camera]`` keys, a dataclass validated at load (:mod:`cosim.common.settings`), or None
+    Settings: type | None = None
+
+    def __init__(self, alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None):
+        check_rates(alpha, beta)
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self.settings = settings
+
+    def rates(self, alt_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(α, β) of cameras at heights ``alt_m`` (m): float64 arrays of its shape, each rate in [0, 1) with
+        α + β < 1."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------ derived from the rates
+    def rates_at(self, alt_m: float) -> tuple[float, float]:
+        """(α, β) of one camera at height ``alt_m``, floats."""
+        a, b = self.rates(np.full(1, float(alt_m)))
+        return float(a[0]), float(b[0])
+
+    def factors(self, z: np.ndarray, alt_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`likelihood_factors` of readings ``z (U,)`` by cameras at heights ``alt_m (U,)``."""
+        a, b = self.rates(np.asarray(alt_m, dtype=np.float64))
+        z1 = np.asarray(z) == 1
+        return np.where(z1, 1.0 - b, b).astype(np.float64), np.where(z1, a, 1.0 - a).astype(np.float64)
+
+    def p_detect(self, inside: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
+        """P(z = 1) for each footprint: 1 − β where the target is inside, α elsewhere."""
+        a, b = self.rates(np.asarray(alt_m, dtype=np.float64))
+        return np.where(inside, 1.0 - b, a)
+
+    def p_one(self, c, alt_m: float) -> float | np.ndarray:
+        """P(z = 1) of a look whose footprint holds mass ``c`` (C(S), eq. 34): c (1 − β) + (1 − c) α."""
+        a, b = self.rates_at(alt_m)
+        return np.asarray(c) * (1.0 - b) + (1.0 - np.asarray(c)) * a
+
+    def c_opt(self, alt_m: float) -> float:
+        """C_opt (eq. 35-36) of a camera at height ``alt_m``."""
+        return c_opt(*self.rates_at(alt_m))
+
+    def information(self, c, alt_m: float) -> float | np.ndarray:
+        """The expected information (nats) of a look with footprint mass ``c`` (:func:`binary_mi`)."""
+        return binary_mi(c, *self.rates_at(alt_m))
+
+    def miss_ratio(self, alt_m: float) -> float:
+        """β / (1 − α) at height ``alt_m``: a z = 0 reading's likelihood inside the footprint relative to outside."""
+        a, b = self.rates_at(alt_m)
+        return b / (1.0 - a)
+
+
+class BinarySensor(Sensor):
+    """The paper's camera: the same α, β at every height (eq. 30-33)."""
+
+    def __init__(self, alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None):
+        super().__init__(alpha, beta, settings)
+        self._arrays: tuple[np.ndarray, np.ndarray] | None = None  # rates() of the last shape asked for
+        self._c_opt = c_opt(self.alpha, self.beta)
+
+    def rates(self, alt_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        shape = np.shape(alt_m)
+        cached = self._arrays
+        if cached is None or cached[0].shape != shape:
+            self._arrays = cached = (np.full(shape, self.alpha), np.full(shape, self.beta))  # (kept: read them only)
+        return cached
+
+    def rates_at(self, alt_m: float) -> tuple[float, float]:
+        return self.alpha, self.beta
+
+    def c_opt(self, alt_m: float = 0.0) -> float:
+        return self._c_opt
+
+    def factors(self, z: np.ndarray, alt_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         return likelihood_factors(z, self.alpha, self.beta)
+
+    def p_detect(self, inside: np.ndarray, alt_m: np.ndarray | None = None) -> np.ndarray:
+        return np.where(inside, 1.0 - self.beta, self.alpha)
 
     def mi(self, c: float | np.ndarray) -> float | np.ndarray:
         """:func:`binary_mi` of footprint mass ``c``."""
         return binary_mi(c, self.alpha, self.beta)
 
-    def p_detect(self, inside: np.ndarray) -> np.ndarray:
-        """P(z = 1) for each footprint: 1 − β where the target is inside, α elsewhere."""
-        return np.where(inside, 1.0 - self.beta, self.alpha)
+    def __repr__(self) -> str:
+        return f"BinarySensor(alpha={self.alpha!r}, beta={self.beta!r})"
+
+    def __eq__(self, other) -> bool:
+        return type(other) is BinarySensor and (other.alpha, other.beta) == (self.alpha, self.beta)
+
+    def __hash__(self) -> int:
+        return hash((self.alpha, self.beta))
+
+
+def _check_sensor(obj) -> None:
+    if not (isinstance(obj, type) and issubclass(obj, Sensor)) and not callable(obj):
+        raise TypeError("expected a Sensor subclass (or a callable taking alpha, beta, settings)")
+
+
+#: sensors by name (``camera.sensor``)
+SENSORS: Registry[type[Sensor]] = Registry("sensor", "camera.sensor", _check_sensor)
+SENSORS.register("binary", BinarySensor)
+
+
+def make_sensor(spec: str = "binary", alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None,
+                *, base_dir: str | None = None, file: str | None = None) -> Sensor:
+    """The sensor ``spec`` names (a registered name or ``"module:attr"``) with the camera's rates and its settings."""
+    sensor = SENSORS.resolve(spec, base_dir=base_dir, file=file)(alpha, beta, settings)
+    if not isinstance(sensor, Sensor):
+        from cosim.common.errors import UserError
+
+        raise UserError(f"{spec!r} built a {type(sensor).__name__}, not a Sensor", file=file, key="camera.sensor")
+    return sensor

@@ -58,6 +58,11 @@ class CameraConfig:
     fov_deg: list = field(default_factory=lambda: [64.0, 50.0])  # horizontal, vertical
     rate_hz: float = 4.0
     occlusion: bool = False  # buildings block the view; roads in tunnels are never seen (needs buildings)
+    sensor: str = "binary"  # the detector (cosim.agents.sensor.SENSORS: "binary", the paper's) or "module:attr"
+    #: the sensor's own settings (its ``Settings``), set at load; not a key
+    settings: Any = field(default=None, metadata={"key": False})
+    #: every component key given in [camera], the chosen sensor's and others' (kept for to_dict); not a key
+    options: dict = field(default_factory=dict, metadata={"key": False})
 
 
 @dataclass
@@ -174,8 +179,8 @@ class Scenario:
         return float(self.comms.radius_m or 0.0)
 
     def to_dict(self) -> dict[str, Any]:
-        """Every key with its value (the summary's ``config``): the sections' keys, and in ``planner`` and
-        ``comms`` the chosen component's settings with any other component keys the scenario gave."""
+        """Every key with its value (the summary's ``config``): the sections' keys, and in ``planner``, ``comms``
+        and ``camera`` the chosen component's settings with any other component keys the scenario gave."""
         d: dict[str, Any] = {"name": self.name, "description": self.description}
         for sec in _SECTIONS:
             obj = getattr(self, sec)
@@ -207,8 +212,9 @@ def _field_types(section: str) -> dict[str, Any]:
     return {f.name: f.type for f in dataclasses.fields(_section_class(section)) if f.metadata.get("key", True)}
 
 
-#: the sections whose component (``planner.kind``, ``comms.fusion``) owns keys of them, and its registry
-_COMPONENT_SECTIONS = {"planner": "kind", "comms": "fusion"}
+#: the sections whose component (``planner.kind``, ``comms.fusion``, ``camera.sensor``) owns keys of them, and its
+#: registry
+_COMPONENT_SECTIONS = {"planner": "kind", "comms": "fusion", "camera": "sensor"}
 
 
 def _registry(section: str):
@@ -216,6 +222,10 @@ def _registry(section: str):
         from cosim.planning import PLANNERS
 
         return PLANNERS
+    if section == "camera":
+        from cosim.agents.sensor import SENSORS
+
+        return SENSORS
     from cosim.belief.rules import FUSION_RULES
 
     return FUSION_RULES

@@ -10,7 +10,7 @@ The modules import in one direction: ``simulation`` (the face) → ``trial`` (th
 """
 
 from cosim.common.errors import ComponentError
-from cosim.engine.build import TrialParts, build, check_start_positions, compile_kernels, planner_args
+from cosim.engine.build import TrialParts, build, check_start_positions, compile_kernels, planner_args, scenario_sensor
 from cosim.engine.control import Interruptible, LiveSimulationError
 from cosim.engine.decide import Decider, ExternalDecider, PlannerDecider
 from cosim.engine.mission import MISSIONS, Mission, Search, Track
@@ -28,4 +28,4 @@ __all__ = ["Simulation", "Trial", "Runner", "Resources", "TrialRunner", "TrialPa
            "Particles", "Observer", "Progress", "StageTimes", "STAGES", "STATUSES", "CHECK_TICKS", "ComponentError",
            "Interruptible", "LiveSimulationError", "Streams", "make_streams", "build", "check_start_positions",
            "compile_kernels", "format_result", "versions", "readonly", "plan_view", "planner_args", "Decider",
-           "PlannerDecider", "ExternalDecider", "Mission", "Search", "Track", "MISSIONS"]
+           "PlannerDecider", "ExternalDecider", "Mission", "Search", "Track", "MISSIONS", "scenario_sensor"]

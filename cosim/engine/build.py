@@ -16,6 +16,7 @@ import numpy as np
 from cosim.agents.camera import Cameras, footprint_half_sizes
 from cosim.agents.occlusion import Occlusion
 from cosim.agents.radio import Radio
+from cosim.agents.sensor import Sensor, make_sensor
 from cosim.agents.uav import UAVTeam
 from cosim.belief.backend import BeliefBackend, threads_now
 from cosim.belief.bins import Bins
@@ -42,7 +43,7 @@ class TrialParts:
     team: UAVTeam  #: the UAVs' flight
     cameras: Cameras  #: footprints and detections
     planners: list[Planner]  #: one per UAV
-    c_opt: float  #: eq. 35-36 for the cameras' α, β
+    c_opt: float  #: eq. 35-36 for the cameras at cruise altitude (the sensor's :meth:`~Sensor.c_opt` there)
     comm_radius: float  #: r_d, m
     radio: Radio
     rule: FusionRule
@@ -50,6 +51,7 @@ class TrialParts:
     buildings: Buildings | None = None  #: with camera occlusion or the obstacle radio
     height_grid: HeightGrid | None = None
     occlusion: Occlusion | None = None  #: with ``camera.occlusion``
+    sensor: Sensor | None = None  #: the cameras' detector (``camera.sensor``), which planners and filters follow
 
 
 def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | None = None) -> None:
@@ -112,12 +114,21 @@ def clear_kernel_cache() -> int:
     return n
 
 
-def planner_args(sc: Scenario, comm_radius_m: float) -> dict:
+def scenario_sensor(sc: Scenario) -> Sensor:
+    """The cameras' detector a scenario names (``camera.sensor`` with ``camera.alpha``, ``camera.beta`` and the
+    sensor's own settings)."""
+    c = sc.camera
+    return make_sensor(c.sensor, c.alpha, c.beta, c.settings, base_dir=sc.base_dir, file=sc.source)
+
+
+def planner_args(sc: Scenario, comm_radius_m: float, sensor: Sensor | None = None) -> dict:
     """What :func:`cosim.planning.make_planner` takes from a scenario besides the kind, the network, the UAV and
-    its stream: the camera, the team, the planner's settings, the target's and the filters' speeds."""
+    its stream: the camera and its detector (``sensor``; default: the scenario's), the team, the planner's
+    settings, the target's and the filters' speeds."""
     a, p = sc.agents, sc.planner
     along, across = footprint_half_sizes(a.altitude_m, tuple(sc.camera.fov_deg))
-    return dict(alpha=sc.camera.alpha, beta=sc.camera.beta, horizon_edges=p.horizon_edges, settings=p.settings,
+    return dict(alpha=sc.camera.alpha, beta=sc.camera.beta, sensor=scenario_sensor(sc) if sensor is None else sensor,
+                altitude_m=a.altitude_m, horizon_edges=p.horizon_edges, settings=p.settings,
                 n_uavs=a.count, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius_m,
                 speed_mps=a.speed_mps, frame_period_s=sc.ticks(sc.camera.rate_hz) * sc.sim.dt,
                 half_along_m=float(along), half_across_m=float(across), target_max_speed_mps=sc.target.max_speed_mps,
@@ -165,10 +176,11 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         check_start_positions(net, start, sc.source)
     team = UAVTeam(net, U, speed_mps=a.speed_mps, altitude_m=a.altitude_m, collision_radius_m=a.collision_radius_m,
                    avoidance_step_m=a.avoidance_step_m, climb_rate_mps=a.climb_rate_mps, start_xy=start)
-    cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera)
+    sensor = scenario_sensor(sc)
+    cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera, sensor=sensor)
     comm_radius = sc.comm_radius(net.area_size_m)  # comms.radius_frac: of the search area's size
     frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
-    planners = [make_planner(sc.planner.kind, net, rng=st.planners[i], uav=i, **planner_args(sc, comm_radius))
+    planners = [make_planner(sc.planner.kind, net, rng=st.planners[i], uav=i, **planner_args(sc, comm_radius, sensor))
                 for i in range(U)]
     buildings = grid = occlusion = None
     if sc.camera.occlusion or sc.comms.model == "obstacle":
@@ -198,7 +210,7 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                             rule_name=m.fusion)
     return TrialParts(traffic=traffic, pose=pose, streams=st, team=team, cameras=cameras, planners=planners,
                       c_opt=planners[0].ctx.c_opt, comm_radius=comm_radius, radio=radio, rule=rule, backend=backend,
-                      buildings=buildings, height_grid=grid, occlusion=occlusion)
+                      buildings=buildings, height_grid=grid, occlusion=occlusion, sensor=sensor)
 
 
 def motion_turns(sc, net) -> np.ndarray | None:

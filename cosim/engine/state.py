@@ -215,7 +215,8 @@ def plan_view(sim: "Trial", i: int) -> PlanView:
     particles = (lambda: None) if bank is None else (lambda: ParticleView(
         readonly(bank.edge[i]), readonly(bank.s[i]), readonly(bank.v[i]), readonly(bank.w[i])))
     pmf = p.backend.edge_pmf
-    return PlanView(uav=i, t=sim.tick * sim.dt, node=int(team.node[i]), net=net, c_opt=p.c_opt,
+    return PlanView(uav=i, t=sim.tick * sim.dt, node=int(team.node[i]), net=net,
+                    c_opt=p.c_opt if p.sensor is None else p.sensor.c_opt(float(team.xyz[i, 2])),
                     pmf=None if pmf is None else readonly(pmf[i]), xyz=readonly(team.xyz[i]), yaw=float(team.yaw[i]),
                     team_xyz=readonly(team.xyz), known=readonly(known), kappa=kappa,
                     team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))

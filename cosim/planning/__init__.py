@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.agents.sensor import binary_mi, c_opt
+from cosim.agents.sensor import BinarySensor, Sensor, binary_mi, c_opt
 from cosim.planning.base import PLANNERS, ParticleView, Planner, PlannerContext, PlanView, TeamPlan
 from cosim.planning.baselines import RandomGoalPlanner, RandomWalkPlanner
 from cosim.planning.eig import EIGPlanner
@@ -25,11 +25,14 @@ PLANNERS.register("random_goal", RandomGoalPlanner)
 
 def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng: np.random.Generator,
                  horizon_edges: int = 3, settings=None, uav: int = 0, n_uavs: int = 1, collision_radius_m: float = 0.0,
-                 comm_radius_m: float = 0.0, scenario=None, base_dir: str | None = None, **context) -> Planner:
+                 comm_radius_m: float = 0.0, scenario=None, base_dir: str | None = None, sensor: Sensor | None = None,
+                 **context) -> Planner:
     """Build the planner ``kind`` (a registered name or ``"module:attr"``) for one UAV.
 
     The engine builds its planners this way (:mod:`cosim.engine.build`); α and β are the camera's (no default
-    here: :mod:`cosim.agents.sensor` holds the only defaults). ``settings``: the planner's ``Settings`` (an
+    here: :mod:`cosim.agents.sensor` holds the only defaults), ``sensor`` its detector (default: the constant-rate
+    :class:`~cosim.agents.sensor.BinarySensor` of α and β; the context's α, β and C_opt are then the sensor's at
+    ``altitude_m``, a context field). ``settings``: the planner's ``Settings`` (an
     instance, or a mapping of its keys, checked here; None: its defaults); ``context``: further
     :class:`PlannerContext` fields (``speed_mps``, ``frame_period_s``, ``half_along_m``...) or, for
     convenience, keys of the planner's settings (``edge_target="path"``).
@@ -55,8 +58,12 @@ def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng:
                         f"of planner {kind!r})")
     if settings is None or isinstance(settings, dict):
         settings = make_settings(factory, {**(settings or {}), **own}, section="planner", file=file)
+    if sensor is None:
+        sensor = BinarySensor(float(alpha), float(beta))
+    alt = float(context.get("altitude_m", PlannerContext.altitude_m))
+    alpha, beta = sensor.rates_at(alt)
     ctx = PlannerContext(net=net, uav=int(uav), n_uavs=int(n_uavs), rng=rng, alpha=float(alpha), beta=float(beta),
-                         c_opt=c_opt(alpha, beta), horizon_edges=int(horizon_edges),
+                         c_opt=sensor.c_opt(alt), sensor=sensor, horizon_edges=int(horizon_edges),
                          collision_radius_m=float(collision_radius_m), comm_radius_m=float(comm_radius_m),
                          settings=settings, scenario=scenario, **context)
     planner = factory(ctx)

@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from cosim.agents.sensor import Sensor
 from cosim.common.registry import Registry
 from cosim.world.network import RoadNetwork
 
@@ -26,14 +27,17 @@ from cosim.world.network import RoadNetwork
 @dataclass(frozen=True)
 class PlannerContext:
     """What a planner is built with: fixed for the trial. Its own settings (the keys its ``Settings`` dataclass
-    declares in ``[planner]``) come as ``settings``."""
+    declares in ``[planner]``) come as ``settings``. ``sensor`` is the cameras' detector
+    (:class:`~cosim.agents.sensor.Sensor`): a planner that weighs looks asks it for the rates, C_opt or the
+    expected information at the camera's height (``view.xyz[2]``; ``view.c_opt`` is its C_opt there);
+    ``alpha``, ``beta`` and ``c_opt`` are its values at the cruise altitude ``altitude_m``."""
 
     net: RoadNetwork
     uav: int  #: this planner's UAV id
     n_uavs: int
     rng: np.random.Generator  #: this UAV's planner stream (its own, independent of every other)
-    alpha: float  #: camera false-positive rate
-    beta: float  #: camera false-negative rate
+    alpha: float  #: camera false-positive rate (the sensor's at cruise altitude)
+    beta: float  #: camera false-negative rate (the sensor's at cruise altitude)
     c_opt: float  #: eq. 35-36 for (alpha, beta)
     horizon_edges: int  #: planner.horizon_edges
     collision_radius_m: float  #: r_c
@@ -47,6 +51,8 @@ class PlannerContext:
     speed_noise_mps: float = 1.0  #: the filters' speed random walk (filter.speed_noise_mps)
     team: str = "independent"  #: planner.team (:mod:`cosim.planning.team`)
     scenario: Any = None  #: the whole (validated) Scenario; a planner should not need it
+    sensor: Sensor | None = None  #: the cameras' detector (None only for a context made by hand: then α, β constant)
+    altitude_m: float = 20.0  #: the UAVs' cruise altitude (agents.altitude_m)
 
     @property
     def coordinate(self) -> bool:
@@ -101,7 +107,7 @@ class PlanView:
         self.t = t
         self.node = node
         self.net = net
-        self.c_opt = c_opt
+        self.c_opt = c_opt  #: C_opt (eq. 35-36) of the UAV's camera at its height now (the sensor's)
         self.pmf = pmf  #: float (E,) the UAV's own edge pmf, or None when no filter runs
         self.xyz = xyz  #: (3,) the UAV's position
         self.yaw = yaw  #: heading, rad

@@ -47,7 +47,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
-from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb
+from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb, miss_ratio_nb, true_hit_nb
 from cosim.belief.particles import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView
 from cosim.world.network import RoadNetwork, lut_point, lut_segment
@@ -64,8 +64,8 @@ _compiled = False
 
 
 class SweepCamera(NamedTuple):
-    """The camera as the sweeps see it, fixed per planner: frame period (s), flight speed (m/s), footprint half
-    sizes (m), the sensor's rates and the target's top speed (m/s)."""
+    """The camera as the sweeps see it: frame period (s), flight speed (m/s), footprint half sizes (m), the sensor's
+    rates (at the UAV's height: :meth:`EIGPlanner.camera_at`) and the target's top speed (m/s)."""
 
     frame_dt: float
     speed: float
@@ -152,7 +152,7 @@ def sweep_edge(e, d0, s0, w, W, pnd, score, mode, fr, cam, net, cand):  # pragma
         if gx * gx + gy * gy <= r * r:
             cand[nc] = m
             nc += 1
-    ratio = beta / (1.0 - alpha)
+    ratio = miss_ratio_nb(alpha, beta)
     hb = entropy_nb(beta)
     ha = entropy_nb(alpha)
     lut_x, lut_y = net.lut_x, net.lut_y
@@ -183,7 +183,7 @@ def sweep_edge(e, d0, s0, w, W, pnd, score, mode, fr, cam, net, cand):  # pragma
         if mode == 0:
             score += pnd * mi_nb(C, alpha, beta, ha, hb)
         elif mode == 1:
-            score += pnd * C * (1.0 - beta)
+            score += pnd * true_hit_nb(C, beta)
         if mode != 2:
             pnd *= miss_nb(C, alpha, beta)
         for j in range(nc):
@@ -379,6 +379,17 @@ class EIGPlanner(Planner):
             _compiled = True
 
     # -------------------------------------------------------------- pieces
+    def camera_at(self, alt_m: float) -> SweepCamera:
+        """The sweeps' camera with the sensor's rates at height ``alt_m`` (the UAV's now)."""
+        sensor = self.ctx.sensor
+        if sensor is None:
+            return self.camera
+        alpha, beta = sensor.rates_at(float(alt_m))
+        if (alpha, beta) != (self.camera.alpha, self.camera.beta):
+            self.camera = self.camera._replace(alpha=float(alpha), beta=float(beta))
+            self.alpha, self.beta = self.camera.alpha, self.camera.beta
+        return self.camera
+
     def lookahead(self, view: PlanView) -> Lookahead:
         """Draw and propagate the look-ahead sample; apply the team mates' planned looks (coordination)."""
         part = view.particles
@@ -441,6 +452,7 @@ class EIGPlanner(Planner):
 
     # ---------------------------------------------------------------- plan
     def plan(self, view: PlanView) -> np.ndarray:
+        self.camera_at(view.xyz[2])  # the sensor's rates where the UAV flies now
         la = self.lookahead(view)
         kappa = view.kappa if self.ctx.collision_radius_m > 0 else np.zeros(self.net.n_edges, dtype=bool)
         paths, lens, scores, nk = self.candidates(view.node, la, kappa)

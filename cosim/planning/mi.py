@@ -253,12 +253,19 @@ class MIPlanner(Planner):
         self.c_opt = ctx.c_opt
         self.target = self.c_opt if self.edge_target == "edge" else self.c_opt / self.horizon
 
-    def costs(self, pmf: np.ndarray, kappa_mask: np.ndarray) -> np.ndarray:
-        return edge_costs(pmf, self.target, kappa_mask, self.collision_cost)
+    def target_for(self, c_opt: float) -> float:
+        """The mass each edge aims at for a camera whose C_opt is ``c_opt``: C_opt (eq. 37), or C_opt / P."""
+        return c_opt if self.edge_target == "edge" else c_opt / self.horizon
 
-    def path(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray) -> np.ndarray:
+    def costs(self, pmf: np.ndarray, kappa_mask: np.ndarray, c_opt: float | None = None) -> np.ndarray:
+        """I_e + κ_e (eq. 37-38) for the camera's ``c_opt`` (default: at cruise altitude)."""
+        target = self.target if c_opt is None else self.target_for(c_opt)
+        return edge_costs(pmf, target, kappa_mask, self.collision_cost)
+
+    def path(self, node: int, pmf: np.ndarray | None, kappa_mask: np.ndarray, c_opt: float | None = None) -> np.ndarray:
         """The plan from junction ``node`` for edge pmf ``pmf`` and collision mask ``kappa_mask``:
-        :func:`best_path` over :meth:`costs`, in one compiled call."""
+        :func:`best_path` over :meth:`costs` (for the camera's ``c_opt``, default: at cruise altitude), in one
+        compiled call."""
         if pmf is None:
             raise ValueError("the 'mi' planner needs the UAV's edge pmf")
         net = self.net
@@ -268,7 +275,8 @@ class MIPlanner(Planner):
             raise ValueError(f"pmf {mass.shape} and kappa_mask {kappa.shape} must both be ({net.n_edges},)")
         if not np.isfinite(mass).all():
             raise ValueError("the pmf holds a value that is not finite")
-        return _pick(_best_paths(int(node), net.node_out_ptr, net.node_out, net.to_node, mass, kappa, self.target,
+        target = self.target if c_opt is None else self.target_for(c_opt)
+        return _pick(_best_paths(int(node), net.node_out_ptr, net.node_out, net.to_node, mass, kappa, target,
                                  self.collision_cost, self.horizon), self.rng)
 
     def plan(self, view: PlanView) -> np.ndarray:
@@ -276,13 +284,14 @@ class MIPlanner(Planner):
         pmf = view.pmf
         if team is not None and team.mode != "independent" and pmf is not None:
             pmf = self.team_masses(view, pmf)
-        return self.path(view.node, pmf, view.kappa)
+        return self.path(view.node, pmf, view.kappa, view.c_opt)
 
     def team_masses(self, view: PlanView, pmf: np.ndarray) -> np.ndarray:
         """The edge masses this UAV plans on under team coordination (docs/method.md, "Team coordination"):
         ``sequential``: its team mates' planned edges (what is left of each received plan now) as looks that
-        come back negative, the z = 0 update of eq. 3 with eq. 30-33 (β on the planned edges, 1 − α elsewhere,
-        renormalised); ``partition``: the masses outside its own cell times ``planner.partition_weight``."""
+        come back negative, the z = 0 update of eq. 3 with eq. 30-33 (β on the planned edges, 1 − α elsewhere, the
+        sensor's rates at this UAV's height: the team's cameras are alike; renormalised); ``partition``: the
+        masses outside its own cell times ``planner.partition_weight``."""
         team, ctx = view.team, self.ctx
         m = np.array(pmf, dtype=np.float64)
         if team.mode == "sequential":
@@ -291,7 +300,8 @@ class MIPlanner(Planner):
                 edges, _ = plan.now(view.t, ctx.speed_mps, self.net)
                 planned[edges] = True
             if planned.any():
-                m *= np.where(planned, ctx.beta, 1.0 - ctx.alpha)
+                alpha, beta = (ctx.alpha, ctx.beta) if ctx.sensor is None else ctx.sensor.rates_at(float(view.xyz[2]))
+                m *= np.where(planned, beta, 1.0 - alpha)
                 tot = m.sum()
                 if tot > 0:
                     m /= tot

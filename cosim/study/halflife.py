@@ -9,7 +9,8 @@ measures it in the posterior of the target's own motion model (the filters' mode
 1. ``probes`` streets (an edge of the search area drawn in proportion to length, with its reverse edge if the
    street is two-way: one look covers both directions), one filter row each, every row from the uniform prior
    over the search area with ``particles`` particles;
-2. the look: each row's weights times β on its street and (1 − α) elsewhere (eq. 3 with z = 0), normalised;
+2. the look: each row's weights times the sensor's z = 0 likelihood, β on its street and (1 − α) elsewhere (eq. 3
+   with z = 0; the sensor's rates at the camera's height), normalised;
 3. predict ``dt`` at a time (random turns, speed random walk, ``refresh_prob = 0``; no resampling: the weighted
    particles carry the posterior exactly) and read the street's mass m(τ).
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim.agents.sensor import BinarySensor, Sensor
 from cosim.belief.particles import ParticleBank
 from cosim.world.network import RoadNetwork
 
@@ -42,8 +44,9 @@ def streets(net: RoadNetwork, edges: np.ndarray) -> list[np.ndarray]:
 def information_half_life(net: RoadNetwork, max_speed_mps: float, *, alpha: float = 0.01, beta: float = 0.05,
                           speed_noise_mps: float = 1.0, probes: int = 16, particles: int = 50_000,
                           dt: float = 0.5, check_s: float = 2.0, horizon_s: float = 3600.0,
-                          seed: int = 0) -> dict:
-    """The half-life of a look on ``net`` for a target of ``max_speed_mps`` (module docstring): a dict with
+                          seed: int = 0, sensor: Sensor | None = None, altitude_m: float = 40.0) -> dict:
+    """The half-life of a look on ``net`` for a target of ``max_speed_mps`` (module docstring), seen by ``sensor``
+    (default: the constant-rate camera of ``alpha``, ``beta``) at ``altitude_m``: a dict with
     ``half_life_s``, ``t90_s`` (None if censored at ``horizon_s``), the per-probe ``probe_half_life_s``
     (median, q25, q75), the start deficit ``deficit0`` and the ``curve`` (τ, mean deficit) sampled. The
     deficit is read every ``check_s`` (the times' resolution); the particles move ``dt`` at a time."""
@@ -64,7 +67,9 @@ def information_half_life(net: RoadNetwork, max_speed_mps: float, *, alpha: floa
         return (bank.w * street[rows, bank.edge]).sum(axis=1)
 
     m0 = mass()
-    w = np.where(street[rows, bank.edge] > 0, beta, 1.0 - alpha) * bank.w
+    sensor = BinarySensor(alpha, beta) if sensor is None else sensor
+    lk_in, lk_out = sensor.factors(np.zeros(probes, dtype=np.int8), np.full(probes, float(altitude_m)))  # z = 0
+    w = np.where(street[rows, bank.edge] > 0, lk_in[:, None], lk_out[:, None]) * bank.w
     bank.w = w / w.sum(axis=1, keepdims=True)
     d0 = float((1.0 - mass() / m0).mean())
     first_half = np.full(probes, np.nan)
