@@ -37,5 +37,5 @@ class Occlusion:
             if inside[i]:
                 inside[i] = not hidden and sight_clear(target_x, target_y, xyz[i, 0], xyz[i, 1], xyz[i, 2], *g)
             vis[i], tot[i] = visible_road(xyz[i, 0], xyz[i, 1], xyz[i, 2], math.cos(yaw[i]), math.sin(yaw[i]),
-                                          float(al[i]), float(ac[i]), self.hidden, self.net.arrays, *g)
+                                          float(al[i]), float(ac[i]), self.hidden, self.net.arrays, g)
         return vis, tot

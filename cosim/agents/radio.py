@@ -98,11 +98,10 @@ def _account(reach, delivered, pmfs, counts, payload_bytes, header, sent, nbytes
 
 
 @numba.njit(cache=True)
-def _deliver_disk(xy, r, pmfs, counts, payload_bytes, header, sent, nbytes, received, lost, delivered,
-                  payload):  # pragma: no cover
+def _deliver_disk(xy, r, pmfs, counts, payload_bytes, header, acct, delivered, payload):  # pragma: no cover
     """:meth:`Radio.deliver` of the disk model without message loss, in one pass: the pairs within ``r``
     (:func:`in_range`'s test), the float32 payload, and the accounting of :func:`_account` when any pair is
-    in range."""
+    in range (``acct``: the counters sent, bytes, received, lost)."""
     U, E = pmfs.shape
     anyone = False
     if r > 0:
@@ -116,7 +115,7 @@ def _deliver_disk(xy, r, pmfs, counts, payload_bytes, header, sent, nbytes, rece
         for e in range(E):
             payload[j, e] = np.float32(pmfs[j, e])
     if anyone:
-        _account(delivered, delivered, pmfs, counts, payload_bytes, header, sent, nbytes, received, lost)
+        _account(delivered, delivered, pmfs, counts, payload_bytes, header, acct[0], acct[1], acct[2], acct[3])
     return anyone
 
 
@@ -202,7 +201,7 @@ class Radio:
             _deliver_disk(np.ascontiguousarray(xyz[:, :2], dtype=np.float64), self.radius_m, pmfs,
                           self._per_sender(1 if counts is None else counts),
                           self._per_sender(-1 if payload_bytes is None else payload_bytes), HEADER_BYTES,
-                          self.messages_sent, self.bytes_sent, self.received, self.messages_lost, delivered, payload)
+                          (self.messages_sent, self.bytes_sent, self.received, self.messages_lost), delivered, payload)
             return delivered, payload
         reach, delivered = self.links_now(xyz)
         return delivered, self.account(reach, delivered, pmfs, counts, payload_bytes)

@@ -37,7 +37,8 @@ import numpy as np
 
 from cosim.agents.camera import CameraFrame
 from cosim.agents.radio import Radio
-from cosim.belief.particles import JOINT, ParticleBank
+from cosim.belief.bank import ParticleBank
+from cosim.belief.frames import JOINT
 from cosim.belief.rules import FusionRule, Messages
 from cosim.belief.worker import WORKER_MAX_UAVS, BeliefWorker
 from cosim.common.arrays import frozen

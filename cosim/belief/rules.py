@@ -40,7 +40,8 @@ import numpy as np
 
 from cosim.agents.camera import CameraFrame
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fuse_inboxes
-from cosim.belief.particles import FOLD, JOINT, ParticleBank
+from cosim.belief.bank import ParticleBank
+from cosim.belief.frames import FOLD, JOINT
 from cosim.common.registry import Registry
 
 

@@ -34,8 +34,9 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
-from cosim.belief.particles import (FILTER_FIELDS, FOLD, FUSE_FIELDS, JOINT, LOOK_FIELDS, ParticleBank, frame_row,
-                                    fuse_row)
+from cosim.belief.bank import ParticleBank
+from cosim.belief.frames import FOLD, JOINT, frame_row, fuse_row
+from cosim.belief.structs import FILTER_FIELDS, FUSE_FIELDS, LOOK_FIELDS
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.network import NET_FIELDS
 
@@ -428,7 +429,7 @@ class BeliefWorker:
         self.job = (FilterByValue(*bank.arrays_fields), NetByValue(*bank.net.arrays_fields),
                     LookByValue(*bank.look_arrays), self.hist, self.hist_pre, payload,
                     FuseByValue(*bank.scratch_arrays), self.delivered, JOINT if joint else FOLD, float(frame_dt),
-                    bank._sigma_sqrt(frame_dt), bool(observe))
+                    bank.sigma_sqrt(frame_dt), bool(observe))
         self._args = (bank.gens, self.job)
         self._box = make_job_box(bank.gens, self.job)  # (the same, for the waits: see JobBox)
         self._ctrl = np.zeros(8, dtype=np.int64)

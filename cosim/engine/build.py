@@ -20,7 +20,7 @@ from cosim.agents.sensor import Sensor, make_sensor
 from cosim.agents.uav import UAVTeam
 from cosim.belief.backend import BeliefBackend, threads_now
 from cosim.belief.bins import Bins
-from cosim.belief.particles import ParticleBank
+from cosim.belief.bank import ParticleBank
 from cosim.belief.rules import FusionContext, FusionRule, make_fusion_rule
 from cosim.common.errors import UserError
 from cosim.common.threads import CoreMonitor, set_threads
@@ -89,10 +89,10 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None, paralle
 
 def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: bool | None) -> None:
     from cosim.agents import camera, radio, uav
-    from cosim.belief import fusion, particles, worker
+    from cosim.belief import bank, fusion, worker
     from cosim.planning import team
 
-    particles.compile_kernels(net, parallel)
+    bank.compile_kernels(net, parallel)
     team.compile_kernels(net)
     if belief_worker or (belief_worker is None and threads_now() > 1):
         worker.compile_kernels(net)

@@ -48,7 +48,7 @@ import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.agents.sensor import entropy_nb, mi_nb, miss_nb, miss_ratio_nb, true_hit_nb
-from cosim.belief.particles import predict_row
+from cosim.belief.motion import predict_row
 from cosim.planning.base import Planner, PlannerContext, PlanView
 from cosim.world.network import RoadNetwork, lut_point, lut_segment
 
@@ -76,6 +76,16 @@ class SweepCamera(NamedTuple):
     vmax: float
 
 
+class SearchLimits(NamedTuple):
+    """What bounds a plan's candidates: the most edges (``planner.horizon_edges``), the most distance flown (m), the
+    most partial paths kept per level (``planner.beam``), and the score's mode (0 eig, 1 detect)."""
+
+    max_edges: int
+    max_dist: float
+    beam: int
+    mode: int
+
+
 class Frames(NamedTuple):
     """A plan's look-ahead in the kernels: sample positions ``px, py (M, K)`` at the K frame times, and the
     time from now to the first frame (s)."""
@@ -100,30 +110,51 @@ def systematic_sample(w: np.ndarray, m: int, u0: float) -> np.ndarray:
 NO_TURN_MODEL = np.zeros(0)
 
 
+class Sample(NamedTuple):
+    """The look-ahead sample as the filters' motion model takes it (:func:`cosim.belief.motion.predict_row`, row 0):
+    the particles ``edge`` int32 (1, M), ``s``, ``v`` (1, M), no destinations, the target's top speed, no
+    re-appearance and the paper's uniform turns."""
+
+    edge: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    dest: np.ndarray
+    vmax: float
+    refresh_p: float
+    turn_cum: np.ndarray
+    nh_next: np.ndarray
+    nh_cum: np.ndarray
+
+
+def make_sample(edge: np.ndarray, s: np.ndarray, v: np.ndarray, vmax: float) -> Sample:
+    """A :class:`Sample` of the look-ahead particles ``edge, s, v`` (1, M) for a target of top speed ``vmax``."""
+    return Sample(edge, s, v, np.zeros((1, 0), dtype=np.int32), float(vmax), 0.0, NO_TURN_MODEL,
+                  np.zeros((0, 0), dtype=np.int32), NO_TURN_MODEL)
+
+
 @numba.njit(cache=True)
-def lookahead_positions(gen, edge, s, v, who, n_frames, first_dt, frame_dt, vmax, sigma, net, px,
-                        py):  # pragma: no cover
-    """Propagate the sample (row 0 of ``edge, s, v``) to each frame time; positions into ``px, py (M, K)``."""
+def lookahead_positions(gen, P, who, n_frames, first_dt, frame_dt, sigma, net, px, py):  # pragma: no cover
+    """Propagate the sample ``P`` (:class:`Sample`) to each frame time; positions into ``px, py (M, K)``."""
+    edge, s = P.edge, P.s
     M = edge.shape[1]
-    no_dest, no_next_hop = np.zeros((1, 0), dtype=np.int32), np.zeros((0, 0), dtype=np.int32)  # (not globals: writable)
     for k in range(n_frames):
         dt = first_dt if k == 0 else frame_dt
         if dt > 0.0:
             ssd = sigma * math.sqrt(dt) if sigma > 0.0 else 0.0
-            predict_row(gen, 0, edge, s, v, who, dt, vmax, ssd, 0.0, NO_TURN_MODEL, no_dest, no_next_hop,
-                        NO_TURN_MODEL, net)
+            predict_row(gen, 0, P, who, dt, ssd, net)
         for m in range(M):
             px[m, k], py[m, k] = lut_point(net, edge[0, m], s[0, m])
 
 
 # ------------------------------------------------------------------------------------ frame sweep
 @numba.njit(cache=True)
-def sweep_edge(e, d0, s0, w, W, pnd, score, mode, fr, cam, net, cand):  # pragma: no cover
+def sweep_edge(e, d0, s0, w, sums, mode, fr, cam, net, cand):  # pragma: no cover
     """The frames taken while flying edge ``e`` from ``s0`` metres along it, the path having flown ``d0``
-    metres before (frame k at path distance ``speed (first_off + k frame_dt)``). Updates ``w`` in place (the
-    z = 0 correction) and returns (W, pnd, score, frames): with ``mode`` 0 the eig terms are added, 1 the
-    detect terms, 2 nothing (a team mate's looks). ``fr`` are the look-ahead's :class:`Frames`, ``cam`` the
-    :class:`SweepCamera`; ``cand`` is scratch of M int64."""
+    metres before (frame k at path distance ``speed (first_off + k frame_dt)``), given the path's ``sums`` so far
+    (W, pnd, score). Updates ``w`` in place (the z = 0 correction) and returns (W, pnd, score, frames): with
+    ``mode`` 0 the eig terms are added, 1 the detect terms, 2 nothing (a team mate's looks). ``fr`` are the
+    look-ahead's :class:`Frames`, ``cam`` the :class:`SweepCamera`; ``cand`` is scratch of M int64."""
+    W, pnd, score = sums
     px, py, n_frames, first_off = fr
     frame_dt, speed, along, across, alpha, beta, vmax = cam
     bbox = net.bbox
@@ -204,7 +235,7 @@ def sweep_chain(edges, s0, w, W, fr, cam, net, cand):  # pragma: no cover
     for i in range(edges.shape[0]):
         e = edges[i]
         start = s0 if i == 0 else 0.0
-        W, _, _, _ = sweep_edge(e, d, start, w, W, 1.0, 0.0, 2, fr, cam, net, cand)
+        W, _, _, _ = sweep_edge(e, d, start, w, (W, 1.0, 0.0), 2, fr, cam, net, cand)
         d += net.length[e] - start
         if d >= speed * (fr[3] + fr[2] * frame_dt):
             break
@@ -221,10 +252,11 @@ def _level(n, max_edges, M):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def search(start, net, kappa, max_edges, max_dist, beam, w0, W0, fr, cam, mode, out):  # pragma: no cover
+def search(start, net, kappa, lim, w0, W0, fr, cam, out):  # pragma: no cover
     """Level-by-level expansion of the candidate paths (module docstring, 5); the terminal paths go to
-    ``out`` = (paths, lengths, scores, κ counts) (their count is returned). ``beam``: the most partial paths
-    kept per level."""
+    ``out`` = (paths, lengths, scores, κ counts) (their count is returned). ``lim``: the :class:`SearchLimits`
+    (most edges, most distance, most partial paths kept per level, the score's mode)."""
+    max_edges, max_dist, beam, mode = lim
     node_out_ptr, node_out, to_node, length = net.node_out_ptr, net.node_out, net.to_node, net.length
     out_path, out_len, out_score, out_nk = out
     M = w0.shape[0]
@@ -261,7 +293,7 @@ def search(start, net, kappa, max_edges, max_dist, beam, w0, W0, fr, cam, mode, 
                 extended = True
                 r = n_next
                 n_w[r, :] = c_w[b, :]
-                W, pnd, score, _ = sweep_edge(e, c_dist[b], 0.0, n_w[r], c_W[b], c_pnd[b], c_score[b], mode, fr, cam,
+                W, pnd, score, _ = sweep_edge(e, c_dist[b], 0.0, n_w[r], (c_W[b], c_pnd[b], c_score[b]), mode, fr, cam,
                                               net, cand)
                 for i in range(depth):
                     n_path[r, i] = c_path[b, i]
@@ -426,7 +458,7 @@ class EIGPlanner(Planner):
         first_off = float(view.next_frame_s)
         px = np.empty((M, K))
         py = np.empty((M, K))
-        lookahead_positions(rng, edge, s, v, self._who, K, first_off, self.frame_dt, self.vmax, self.sigma,
+        lookahead_positions(rng, make_sample(edge, s, v, self.vmax), self._who, K, first_off, self.frame_dt, self.sigma,
                             net.arrays, px, py)
         if self.coordinate:
             cand = np.empty(M, dtype=np.int64)
@@ -442,9 +474,9 @@ class EIGPlanner(Planner):
         """Every terminal candidate from ``node``: (paths (n, P) padded with -1, lengths, scores, κ counts)."""
         net = self.net
         out_path, out_len, out_score, out_nk = self._out
-        n = search(int(node), net.arrays, np.ascontiguousarray(kappa, dtype=np.bool_), self.horizon_edges,
-                   self._max_dist, self.beam, la.w, la.W, Frames(la.px, la.py, la.n_frames, la.first_off), self.camera,
-                   self.mode, self._out)
+        lim = SearchLimits(int(self.horizon_edges), float(self._max_dist), int(self.beam), int(self.mode))
+        n = search(int(node), net.arrays, np.ascontiguousarray(kappa, dtype=np.bool_), lim, la.w, la.W,
+                   Frames(la.px, la.py, la.n_frames, la.first_off), self.camera, self._out)
         paths = out_path[:n].copy()
         for r in range(n):
             paths[r, out_len[r]:] = -1
@@ -485,11 +517,12 @@ def compile_kernels(net: RoadNetwork) -> None:
     px = np.zeros((M, 1))
     py = np.zeros((M, 1))
     arrays = net.arrays
-    lookahead_positions(rng, edge, z.copy(), z.copy(), np.empty(M, dtype=np.int64), 1, 0.1, 0.25, 1.0, 1.0, arrays,
-                        px, py)
+    lookahead_positions(rng, make_sample(edge, z.copy(), z.copy(), 1.0), np.empty(M, dtype=np.int64), 1, 0.1, 0.25, 1.0,
+                        arrays, px, py)
     w = np.full(M, 0.5)
     out = (np.empty((64, 1), dtype=np.int64), np.empty(64, dtype=np.int64), np.empty(64), np.empty(64, dtype=np.int64))
     cam = SweepCamera(0.25, 10.0, 1.0, 1.0, 0.01, 0.05, 1.0)
     fr = Frames(px, py, 1, 0.0)
-    search(int(net.from_node[0]), arrays, np.zeros(net.n_edges, dtype=np.bool_), 1, 1.0, 1, w, 1.0, fr, cam, 0, out)
+    search(int(net.from_node[0]), arrays, np.zeros(net.n_edges, dtype=np.bool_), SearchLimits(1, 1.0, 1, 0), w, 1.0, fr,
+           cam, out)
     sweep_chain(np.zeros(1, dtype=np.int64), 0.0, w.copy(), 1.0, fr, cam, arrays, np.empty(M, dtype=np.int64))

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from cosim.agents.sensor import BinarySensor, Sensor
-from cosim.belief.particles import ParticleBank
+from cosim.belief.bank import ParticleBank
 from cosim.world.network import RoadNetwork
 
 

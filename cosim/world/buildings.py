@@ -206,11 +206,12 @@ def visible_mask(px, py, cam_x, cam_y, cam_z, h, x0, y0, inv_cell):  # pragma: n
 
 
 @numba.njit(cache=True)
-def visible_road(cx, cy, cz, cos_yaw, sin_yaw, half_along, half_across, hidden, net, h, x0, y0,
-                 inv_cell):  # pragma: no cover
+def visible_road(cx, cy, cz, cos_yaw, sin_yaw, half_along, half_across, hidden, net, grid):  # pragma: no cover
     """(visible, total) metres of road in one footprint: the lookup table's samples inside it, each worth
     its sample spacing, and those of them a camera at (cx, cy, cz) sees (not in a tunnel, ray clear);
-    ``net`` is the :class:`~cosim.world.network.NetArrays`."""
+    ``net`` is the :class:`~cosim.world.network.NetArrays`, ``grid`` the height grid's (h, x0, y0, inv_cell)
+    (:meth:`HeightGrid.args`)."""
+    h, x0, y0, inv_cell = grid
     bbox, lut_ptr, lut_last, lut_inv_step, lut_x, lut_y = net.bbox, net.lut_ptr, net.lut_last, net.lut_inv_step, \
         net.lut_x, net.lut_y
     r = math.sqrt(half_along * half_along + half_across * half_across) + 1e-9
@@ -239,4 +240,4 @@ def compile_kernels(net) -> None:
     sight_clear(0.0, 0.0, 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
     crossing(0.0, 0.0, 10.0, 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
     visible_mask(np.zeros(1), np.zeros(1), 1.0, 1.0, 10.0, h, 0.0, 0.0, 1.0)
-    visible_road(0.0, 0.0, 10.0, 1.0, 0.0, 1.0, 1.0, np.zeros(net.n_edges, np.bool_), net.arrays, h, 0.0, 0.0, 1.0)
+    visible_road(0.0, 0.0, 10.0, 1.0, 0.0, 1.0, 1.0, np.zeros(net.n_edges, np.bool_), net.arrays, (h, 0.0, 0.0, 1.0))

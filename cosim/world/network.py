@@ -290,9 +290,7 @@ class RoadNetwork:
         mask = np.zeros(self.n_edges, dtype=bool)
         if len(xy) == 0:
             return mask
-        a, ab, l2s, seg_edge = self._segments
-        g0x, g0y, inv, nx, ny, ptr, idx = self._segment_grid
-        _edges_near(xy, float(radius_m), a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask)
+        _edges_near(xy, float(radius_m), self._segments, self._segment_grid, mask)
         return mask
 
     @cached_property
@@ -504,8 +502,12 @@ def load_network(path: str | Path) -> RoadNetwork:
 
 
 @numba.njit(cache=True)
-def _edges_near(xy, r, a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask):  # pragma: no cover
-    """Mark in ``mask`` the edges of the segments within ``r`` of any point (the grid's cells in reach)."""
+def _edges_near(xy, r, segments, grid, mask):  # pragma: no cover
+    """Mark in ``mask`` the edges of the segments within ``r`` of any point (the grid's cells in reach);
+    ``segments`` = (a, ab, l2s, seg_edge), ``grid`` = (g0x, g0y, inv, nx, ny, ptr, idx) (:attr:`RoadNetwork._segments`,
+    :attr:`RoadNetwork._segment_grid`)."""
+    a, ab, l2s, seg_edge = segments
+    g0x, g0y, inv, nx, ny, ptr, idx = grid
     r2 = r * r
     for k in range(xy.shape[0]):
         px, py = xy[k, 0], xy[k, 1]

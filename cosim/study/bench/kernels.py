@@ -176,7 +176,7 @@ def bench_los(net, calls: int) -> dict:
             ("sight_ray", lambda p: sight_clear(p[0], p[1], p[0] + 20.0, p[1] + 15.0, 40.0, *g.args())),
             ("radio_pair", lambda p: crossing(p[0], p[1], 40.0, p[0] + 300.0, p[1] + 200.0, 40.0, *g.args())),
             ("visible_road", lambda p: visible_road(p[0], p[1], 40.0, 1.0, 0.0, 18.7, 25.0, hidden, net.arrays,
-                                                    *g.args()))):
+                                                    g.args()))):
         fn(pts[0])
         samples = []
         for p in pts:
