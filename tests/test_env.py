@@ -120,3 +120,21 @@ def test_a_second_live_env_is_a_clear_error_and_bad_actions_are_named():
     finally:
         one.close()
         two.close()
+
+
+def test_a_policy_may_decide_for_some_agents_and_an_action_must_agree_with_its_plan():
+    env = parallel_env(None, overrides=SHORT)
+    try:
+        obs, infos = env.reset(seed=3)
+        assert infos["uav_0"]["deciding"] and infos["uav_1"]["deciding"]  # the first legs
+        start = infos["uav_1"]["node"]
+        acts = MIPolicy(env, agents=["uav_0"])(obs)
+        assert list(acts) == ["uav_0"]
+        n = int(obs["uav_0"]["action_mask"].sum())
+        assert n > 1  # (the lab grid's corner junctions have two out-edges)
+        with pytest.raises(ValueError, match="decided with its planner"):
+            env.step({"uav_0": (acts["uav_0"] + 1) % n, "uav_1": 0})
+        env.step({**acts, "uav_1": 0})
+        assert int(env.sim.state.paths[1][0]) == int(env.net.out_edges(start)[0])  # uav_1 flies the edge it was given
+    finally:
+        env.close()

@@ -228,3 +228,117 @@ def test_the_engine_imports_no_concrete_planner_or_fusion_rule():
         ["line 1: Hellinger from cosim.belief.rules"]
     assert concrete_components("from cosim.planning import MIPlanner, make_planner\n") == \
         ["line 1: MIPlanner from cosim.planning"]
+
+
+# ------------------------------------------------- underscore attributes, file sizes, the engine's imports
+#: underscore attributes that are the public API of their own library: a namedtuple's methods, ``os._exit``
+PUBLIC_UNDERSCORE = frozenset({"_asdict", "_replace", "_fields", "_make", "_field_defaults", "_exit"})
+#: a module that reaches into a library's internals on purpose, and why (in its own docstring)
+UNDERSCORE_EXCEPTIONS = {
+    "common/kernel_cache.py": frozenset({"_locator_classes", "_SourceFileBackedLocatorMixin"}),  # numba's locators
+}
+#: the most lines a module of the package may have
+MAX_LINES = 600
+
+
+def own_names(tree: ast.AST) -> set[str]:
+    """Every name a module defines: functions, classes, arguments, and names and attributes it assigns."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        elif isinstance(node, ast.arg):
+            out.add(node.arg)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            out.add(node.attr)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            out.add(node.id)
+    return out
+
+
+def foreign_underscore_reads(source: str, rel: str) -> list[str]:
+    """Where module ``rel`` reads ``obj._name`` of an object that is not its own: ``obj`` is not ``self`` or ``cls``
+    and the module defines no ``_name`` itself (so it belongs to another module's object)."""
+    tree = ast.parse(source)
+    own = own_names(tree) | UNDERSCORE_EXCEPTIONS.get(rel, frozenset())
+    found = []
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.endswith("__")):
+            continue
+        if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+            continue
+        if node.attr in own or node.attr in PUBLIC_UNDERSCORE:
+            continue
+        found.append(f"cosim/{rel}:{node.lineno} reads {ast.unparse(node)}")
+    return found
+
+
+def test_no_module_reads_another_modules_underscore_attributes():
+    found = []
+    for p in modules():
+        found += foreign_underscore_reads(p.read_text(encoding="utf-8"), p.relative_to(PKG).as_posix())
+    assert not found, "\n".join(found)
+
+
+@pytest.mark.parametrize("source, expect", [
+    ("def f(sim):\n    return sim._timers\n", "reads sim._timers"),
+    ("x = bank.parts._sigma_sqrt(1.0)\n", "reads bank.parts._sigma_sqrt"),
+    ("class A:\n    def f(self):\n        return self._x + other._y\n", "reads other._y"),
+    ("class A:\n    def __init__(self):\n        self._x = 1\n    def f(self, o):\n        return o._x\n", None),
+    ("p = t._replace(a=1)\nos._exit(2)\nv = a.__class__\n", None),
+])
+def test_the_underscore_check_catches_what_it_should(source, expect):
+    assert_catches(foreign_underscore_reads(source, "engine/x.py"), expect)
+
+
+def test_no_module_of_the_package_is_over_600_lines():
+    long = {p.relative_to(ROOT).as_posix(): n for p in modules()
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+def engine_imports() -> dict[str, set[str]]:
+    """module -> the engine modules it imports (every import: at module level, in functions, under TYPE_CHECKING)."""
+    graph = {}
+    for p in sorted((PKG / "engine").glob("*.py")):
+        if p.name == "__init__.py":
+            continue
+        mod = f"cosim.engine.{p.stem}"
+        graph[mod] = {name for _, name in imports_of(p.read_text(encoding="utf-8"), mod)
+                      if name.startswith("cosim.engine.") and name != mod}
+    return graph
+
+
+def circle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A circle of imports in ``graph`` (as the list of modules around it), or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == 1:
+                return path[path.index(n):] + [n]
+            if n in graph and state.get(n) is None:
+                found = visit(n)
+                if found:
+                    return found
+        state[m] = 2
+        path.pop()
+        return None
+
+    for m in sorted(graph):
+        if state.get(m) is None:
+            found = visit(m)
+            if found:
+                return found
+    return None
+
+
+def test_the_engine_imports_in_one_direction():
+    """No circle among cosim/engine's modules, counting type-only and function-level imports as arrows too."""
+    found = circle(engine_imports())
+    assert found is None, "engine modules import each other in a circle: " + " -> ".join(found)
+    assert circle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert circle({"a": {"b"}, "b": {"c"}, "c": set()}) is None

@@ -9,7 +9,7 @@ import pytest
 from cosim.common.errors import UserError
 from cosim.world import routes
 from cosim.world.network import load_network
-from cosim.world.traffic import router_routes
+from cosim.world.routes import router_routes
 
 ROUTES = 1000
 

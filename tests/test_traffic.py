@@ -8,7 +8,8 @@ import pytest
 from scipy import stats
 
 from cosim.world.network import load_network
-from cosim.world.traffic import Traffic, router_routes
+from cosim.world.routes import router_routes
+from cosim.world.traffic import Traffic
 
 
 @pytest.fixture(scope="module")

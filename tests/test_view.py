@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from cosim.viz.recorder import _TARGET_RGB
+from cosim.viz.colors import TARGET_RGB as _TARGET_RGB
 from cosim.viz.viewer import free_port
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

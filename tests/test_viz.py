@@ -309,7 +309,7 @@ def test_size_budget(net, tmp_path):
 
 def test_no_uav_is_drawn_in_the_target_red():
     """The target is red; no UAV colour is within a small distance of it (UAV 3 was (214, 39, 40))."""
-    from cosim.viz.recorder import _TARGET_RGB
+    from cosim.viz.colors import TARGET_RGB as _TARGET_RGB
 
     target = np.array(_TARGET_RGB, dtype=float)
     assert min(np.linalg.norm(uav_color(i).astype(float) - target) for i in range(20)) > 80
@@ -396,7 +396,7 @@ def test_destinations_particles_are_coloured_by_where_they_go(tmp_path, rerun_cl
     """Under filter.motion = "destinations" the particles are drawn in the colour of their destination's
     bearing sector (issue 26); otherwise by weight. Recording changes nothing."""
     import cosim
-    from cosim.viz.recorder import HEADING_SECTORS, _HEADING_RGB, heading_sector
+    from cosim.viz.colors import HEADING_RGB as _HEADING_RGB, HEADING_SECTORS, heading_sector
 
     assert [HEADING_SECTORS[k] for k in heading_sector(np.radians([0, 20, 25, 90, 180, 270, 359, -90]))] == \
         ["E", "E", "NE", "N", "W", "S", "E", "S"]

@@ -95,7 +95,8 @@ def describe(data: list[ConfigData], scenarios: dict[str, str]) -> tuple[list[De
     return out, varying
 
 
-def _check_key(key: str, described: list[Described], option: str) -> None:
+def check_key(key: str, described: list[Described], option: str) -> None:
+    """A :class:`UserError` naming ``option`` unless some configuration of the store sets scenario key ``key``."""
     if not any(key in d.values for d in described):
         known = sorted({k for d in described for k in d.values})
         raise UserError(f"no scenario key {key!r} in the store's configurations (keys look like comms.fusion; "
@@ -134,7 +135,7 @@ def baseline_rows(described: list[Described], varying: list[str], key: str, valu
                   B: int = 2000, unmatched: list | None = None) -> list[dict[str, Any]]:
     """Every configuration against its group's baseline (module docstring); Holm over the table. The names of
     configurations whose group has no baseline are appended to ``unmatched``."""
-    _check_key(key, described, "--baseline")
+    check_key(key, described, "--baseline")
     group_keys_ = group_keys(described, varying, key)
     base = {tuple(_value(d, k) for k in group_keys_): d for d in described if same(d.values.get(key), value)}
     if not base:
@@ -168,7 +169,7 @@ def best_rows(described: list[Described], key: str, value: Any, by: list[str], *
     """Per context (the values of ``by``): the best "with" candidate against the best "without" configuration,
     and both against ``reference`` (module docstring)."""
     for k in by:
-        _check_key(k, described, "--best-by")
+        check_key(k, described, "--best-by")
     contexts: dict[tuple, list[Described]] = {}
     for d in described:
         contexts.setdefault(tuple(json.dumps(d.values.get(k), default=str) for k in by), []).append(d)

@@ -94,7 +94,7 @@ def _baseline_parts(db, data, baseline, across, best_by, exclude, reference, B: 
     described, varying = bl.describe(data, scenarios)
     key, value = bl.parse_pair(baseline, "--baseline")
     if across:
-        bl._check_key(across, described, "--across")
+        bl.check_key(across, described, "--across")
     unmatched: list[str] = []
     rows = bl.baseline_rows(described, varying, key, value, unmatched=unmatched, B=B)
     groups = bl.group_keys(described, varying, key)

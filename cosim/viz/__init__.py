@@ -2,6 +2,7 @@
 observer that feeds it (:class:`RecorderObserver`)."""
 
 from cosim.viz.observer import RecorderObserver
-from cosim.viz.recorder import Recorder, pmf_colors, subsample_indices, uav_color, weight_colors
+from cosim.viz.colors import pmf_colors, subsample_indices, uav_color, weight_colors
+from cosim.viz.recorder import Recorder
 
 __all__ = ["Recorder", "RecorderObserver", "pmf_colors", "subsample_indices", "uav_color", "weight_colors"]

@@ -16,7 +16,8 @@ import numpy as np
 
 from cosim.belief.fusion import disagreement, entropy
 from cosim.engine.observers import Observer
-from cosim.viz.recorder import Recorder, subsample_indices
+from cosim.viz.colors import subsample_indices
+from cosim.viz.recorder import Recorder
 
 
 class RecorderObserver(Observer):

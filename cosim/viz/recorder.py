@@ -62,107 +62,14 @@ import rerun.blueprint as rrb
 
 from cosim.common.atomic import commit, discard, reserve_temp
 from cosim.common.errors import UserError
+from cosim.viz.colors import (ROAD_RGB, TARGET_RGB, heading_colors, margin_colors, pmf_colors,  # noqa: F401 - re-exported
+                              subsample_indices, uav_color, weight_colors)
 from cosim.world.cache import on_world_map
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0
 VIEWER_PORT = 9876  # rerun's default gRPC port
 _log = logging.getLogger(__name__)
-
-# tab10 without its red (the target's colour), one colour per UAV (cycled)
-_PALETTE = np.array([
-    [31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189],
-    [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207],
-], dtype=np.uint8)
-_TARGET_RGB = (230, 30, 30)
-_ROAD_RGB = (90, 90, 90)
-
-# viridis anchors; a 256-entry lookup table is interpolated from them
-_VIRIDIS = np.array([
-    [68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
-    [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37],
-], dtype=np.float64)
-_N_LEVELS = 32  # pmf colours are quantized to this many levels (small palette, compresses well)
-_PMF_DECADES = 3.0  # pmf colour scale: log10(p / max p) from -_PMF_DECADES (dark) to 0 (bright)
-
-
-def _lut(n: int) -> np.ndarray:
-    """``uint8[n, 3]`` viridis-like colour table (no matplotlib needed)."""
-    x = np.linspace(0.0, 1.0, len(_VIRIDIS))
-    q = np.linspace(0.0, 1.0, n)
-    return np.stack([np.interp(q, x, _VIRIDIS[:, c]) for c in range(3)], axis=1).round().astype(np.uint8)
-
-
-_LUT256 = _lut(256)
-_LUT_PMF = _lut(_N_LEVELS)
-
-
-def uav_color(i: int) -> np.ndarray:
-    """RGB ``uint8[3]`` of UAV ``i``."""
-    return _PALETTE[i % len(_PALETTE)]
-
-
-def weight_colors(w: np.ndarray) -> np.ndarray:
-    """RGB ``uint8[N, 3]`` for particle weights: linear in ``w / max(w)`` (all equal -> one colour)."""
-    w = np.asarray(w, dtype=np.float64)
-    top = float(np.max(w)) if w.size else 0.0
-    v = w / top if top > 0 and np.isfinite(top) else np.ones_like(w)
-    idx = np.clip(np.nan_to_num(v, nan=0.0) * 255.0, 0, 255).astype(np.intp)
-    return _LUT256[idx]
-
-
-#: the eight bearing sectors of :func:`heading_colors`, from east counter-clockwise (E, NE, N, NW, W, SW, S, SE):
-#: a hue wheel, so neighbouring sectors have neighbouring hues
-HEADING_SECTORS = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
-_HEADING_RGB = np.array([[230, 60, 60], [230, 160, 40], [200, 210, 40], [60, 190, 80],
-                         [40, 190, 200], [60, 110, 230], [150, 80, 220], [220, 70, 170]], dtype=np.uint8)
-
-
-def heading_sector(bearing: np.ndarray) -> np.ndarray:
-    """The sector index (0..7, :data:`HEADING_SECTORS`) of bearings in radians (counter-clockwise from east)."""
-    b = np.mod(np.asarray(bearing, dtype=np.float64), 2 * np.pi)
-    return (np.floor(b / (np.pi / 4) + 0.5).astype(np.intp)) % 8
-
-
-def heading_colors(bearing: np.ndarray) -> np.ndarray:
-    """RGB ``uint8[N, 3]`` for bearings in radians: the colour of each one's sector (:func:`heading_sector`)."""
-    return _HEADING_RGB[heading_sector(bearing)]
-
-
-def pmf_colors(pmf: np.ndarray) -> np.ndarray:
-    """RGBA ``uint8[E, 4]`` for an edge pmf: log scale over ``_PMF_DECADES`` below the top edge.
-
-    Edges below that range are drawn faint (alpha 40) so the high-mass part of the belief stands out.
-    """
-    p = np.nan_to_num(np.asarray(pmf, dtype=np.float64), nan=0.0)
-    top = float(p.max()) if p.size else 0.0
-    out = np.empty((p.size, 4), dtype=np.uint8)
-    if top <= 0:
-        out[:, :3] = _LUT_PMF[0]
-        out[:, 3] = 40
-        return out
-    with np.errstate(divide="ignore"):
-        v = 1.0 + np.log10(np.maximum(p / top, 1e-300)) / _PMF_DECADES
-    level = np.clip(np.floor(v * (_N_LEVELS - 1) + 0.5), 0, _N_LEVELS - 1).astype(np.intp)
-    out[:, :3] = _LUT_PMF[level]
-    out[:, 3] = np.where(v > 0, 255, 40).astype(np.uint8)
-    return out
-
-
-def margin_colors(margin_db: np.ndarray) -> np.ndarray:
-    """RGB uint8 per link from its margin over the radio threshold: red at 0 dB, yellow at 15, green at 30+."""
-    f = np.clip(np.asarray(margin_db, dtype=float) / 30.0, 0.0, 1.0)[:, None]
-    red, yellow, green = np.array([220, 40, 40.0]), np.array([230, 200, 30.0]), np.array([40, 170, 60.0])
-    c = np.where(f < 0.5, red + (yellow - red) * (2 * f), yellow + (green - yellow) * (2 * f - 1))
-    return c.astype(np.uint8)
-
-
-def subsample_indices(n: int, k: int) -> np.ndarray:
-    """``k`` evenly strided indices of ``range(n)`` (all of them when ``n <= k``); deterministic."""
-    if n <= k:
-        return np.arange(n, dtype=np.intp)
-    return (np.arange(k, dtype=np.int64) * n // k).astype(np.intp)
-
 
 def _map_zoom(size_m: float, lat_deg: float) -> float:
     """Web-map zoom level that shows about ``size_m`` metres across a ~800 px view."""
@@ -444,7 +351,7 @@ class Recorder:
         U = self.n_uavs
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         # the target has no label (it is the one red box): its label sat under the label of the UAV above it
-        rec.log("world/target", rr.Boxes3D(half_sizes=[[2.3, 1.0, 0.8]], colors=[_TARGET_RGB],
+        rec.log("world/target", rr.Boxes3D(half_sizes=[[2.3, 1.0, 0.8]], colors=[TARGET_RGB],
                                            fill_mode=rr.components.FillMode.Solid), static=True)
         rec.log("world/comms", rr.LineStrips3D.from_fields(colors=[(0, 200, 255)],
                                                            radii=rr.Radius.ui_points(1.5)), static=True)
@@ -469,11 +376,11 @@ class Recorder:
             # the map view draws no text: class ids name the points (the viewer shows them on hover and in the
             # selection panel), and the target is drawn larger than any UAV
             rec.log("map", rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="target",
-                                                                                           color=_TARGET_RGB))]
+                                                                                           color=TARGET_RGB))]
                                                 + [rr.ClassDescription(info=rr.AnnotationInfo(id=i + 1, label=f"uav {i}",
                                                                                             color=colors[i]))
                                                    for i in range(U)]), static=True)
-            rec.log("map/target", rr.GeoPoints.from_fields(colors=[_TARGET_RGB], radii=rr.Radius.ui_points(9.0),
+            rec.log("map/target", rr.GeoPoints.from_fields(colors=[TARGET_RGB], radii=rr.Radius.ui_points(9.0),
                                                            class_ids=[0]), static=True)
             rec.log("map/uavs", rr.GeoPoints.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0),
                                                          class_ids=list(range(1, U + 1))), static=True)
@@ -489,7 +396,7 @@ class Recorder:
         if self._closed:
             raise RuntimeError("Recorder is closed")
         rec = self.rec
-        rec.log("world/map/roads", rr.LineStrips3D(self._strips(), colors=[_ROAD_RGB],
+        rec.log("world/map/roads", rr.LineStrips3D(self._strips(), colors=[ROAD_RGB],
                                                     radii=rr.Radius.ui_points(1.0)), static=True)
         for i in range(self.n_uavs):
             # each UAV's belief a little higher than the previous one's, above the roads
@@ -497,7 +404,7 @@ class Recorder:
                                                           radii=rr.Radius.ui_points(3.0)), static=True)
         if self.geo:
             ll = self._lat_lon(self.net.shape_xy)
-            rec.log("map/roads", rr.GeoLineStrings(lat_lon=np.split(ll, self._split), colors=[_ROAD_RGB],
+            rec.log("map/roads", rr.GeoLineStrings(lat_lon=np.split(ll, self._split), colors=[ROAD_RGB],
                                                    radii=rr.Radius.ui_points(1.5)), static=True)
         self._map_logged = True
 
@@ -611,13 +518,13 @@ class Recorder:
         if pts is not None:
             pts[:, 2] = 0.3  # just above the roads
         self.rec.log("world/target_route", rr.LineStrips3D.from_fields(strips=[] if pts is None else [pts],
-                                                                       colors=[_TARGET_RGB],
+                                                                       colors=[TARGET_RGB],
                                                                        radii=rr.Radius.ui_points(2.5)))
         if destination >= 0:
             pts = self._route_points([destination])
             mid = pts[len(pts) // 2].copy()
             mid[2] = 0.5
-            self.rec.log("world/target_destination", rr.Points3D([mid], colors=[_TARGET_RGB],
+            self.rec.log("world/target_destination", rr.Points3D([mid], colors=[TARGET_RGB],
                                                                   radii=rr.Radius.ui_points(10.0),
                                                                   labels=["destination"]))
 

@@ -375,6 +375,21 @@ def area_mask(net: "RoadNetwork", box) -> np.ndarray:
     return (mid[:, 0] >= x0) & (mid[:, 0] <= x1) & (mid[:, 1] >= y0) & (mid[:, 1] <= y1)
 
 
+def net_location(path: Path) -> dict[str, str]:
+    """The attributes of a SUMO net file's ``<location>`` element (its projection, offset and boundaries), read
+    without loading the net (it comes first); empty if it has none."""
+    import gzip
+
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "rb") as f:
+        for _, el in ET.iterparse(f, events=("start",)):
+            if el.tag == "location":
+                return dict(el.attrib)
+            if el.tag in ("edge", "junction"):  # past the header
+                break
+    return {}
+
+
 def _read_meta(path: Path) -> dict:
     meta = path.with_name(path.name.replace(".net.xml", ".meta.json"))
     if meta.exists():
@@ -483,7 +498,7 @@ def load_network(path: str | Path) -> RoadNetwork:
     offset = (0.0, 0.0)
     meta = _read_meta(path)
     if net.hasGeoProj():
-        proj = net._location.get("projParameter")  # sumolib keeps the <location> attributes here
+        proj = net_location(path).get("projParameter")
         off = net.getLocationOffset()
         offset = (float(off[0]), float(off[1]))
     elif meta.get("proj"):

@@ -8,7 +8,7 @@ Routing weights
 ---------------
 Those of the ``trips`` target (:mod:`cosim.world.traffic`): SUMO's travel times on free-flow speeds
 for SUMO's default passenger type with speed factor 1. All SUMO queries go through
-:func:`cosim.world.traffic.router_routes` (a child process; only ``traffic.py`` imports libsumo).
+:func:`router_routes` (a child process; only ``traffic.py`` imports libsumo).
 
 Turn model (``filter.motion = "turn_model"``)
 ---------------------------------------------
@@ -87,6 +87,10 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import NamedTuple
@@ -97,6 +101,47 @@ from cosim.common.atomic import temp_path
 from cosim.common.errors import UserError
 from cosim.world.cache import cache_dir, networks_dir
 from cosim.world.network import RoadNetwork
+
+
+def router_routes(net_path: str | Path, pairs: list[tuple[str, str]],
+                  timeout_s: float = 900.0) -> list[tuple[list[str], float] | None]:
+    """SUMO's fastest routes for ``pairs`` of edge ids on the net file ``net_path``, computed in a child process.
+
+    Each answer is ``(edge ids from a to b, SUMO's travel time in seconds)`` or None (no route). The child
+    runs its own SUMO (libsumo allows one simulation per process, and a trial's may be running here) with
+    the routing weights of the ``trips`` target (:data:`cosim.world.traffic.ROUTER_TYPE`), so these are
+    the routes that target drives.
+    """
+    with tempfile.TemporaryDirectory(prefix="cosim-router-") as work:
+        job, out = Path(work) / "job.json", Path(work) / "routes.json"
+        job.write_text(json.dumps({"net": str(net_path), "pairs": [[a, b] for a, b in pairs]}), encoding="utf-8")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])  # the folder holding the cosim package
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        code = "from cosim.world.routes import router_child; router_child()"
+        proc = subprocess.run([sys.executable, "-c", code, str(job), str(out)], capture_output=True, text=True,
+                              timeout=timeout_s, env=env, cwd=work)
+        if proc.returncode != 0 or not out.exists():
+            raise RuntimeError(f"SUMO's router (child process) failed for {net_path}: {proc.stderr.strip()[-600:]}")
+        answers = json.loads(out.read_text(encoding="utf-8"))
+    return [None if r is None else (r[0], float(r[1])) for r in answers]
+
+
+def router_child() -> None:
+    """The child of :func:`router_routes`: ``argv[1]`` the job (net, pairs), ``argv[2]`` where the answers go."""
+    from cosim.world.traffic import add_router_type, find_route, import_libsumo
+
+    job = json.loads(Path(sys.argv[1]).read_text(encoding="utf-8"))
+    ls = import_libsumo()
+    ls.start(["sumo", "-n", job["net"], "--no-step-log", "true", "--no-warnings", "true",
+              "--duration-log.disable", "true", "--begin", "0"])
+    try:
+        add_router_type(ls)
+        answers = [find_route(ls, a, b) for a, b in job["pairs"]]
+    finally:
+        ls.close()
+    Path(sys.argv[2]).write_text(json.dumps(answers), encoding="utf-8")
+
 
 # scipy and cosim.world.traffic (traci) are imported where they are used: the scenario module imports the
 # names below, and loading a scenario should not cost those imports
@@ -276,8 +321,6 @@ def _block_cumsum(prob: np.ndarray, ptr: np.ndarray) -> np.ndarray:
 def turn_model(net: RoadNetwork, routes: int = DEFAULT_TURN_MODEL_ROUTES, *, cache: bool = True) -> TurnModel:
     """The turn model of ``net`` from ``routes`` SUMO routes (module docstring), from its cache or built
     (and cached). Raises :class:`UserError` naming the cache file if it is from another network or version."""
-    from cosim.world.traffic import router_routes
-
     routes = _at_least_one("routes", routes)
     path, stamp, found = _cached(net, "turn_model", f"r{routes}", {"routes": routes, "prior": TURN_PRIOR,
                                  "seed": ROUTES_SEED}, TurnModel, cache, ptr=net.succ_ptr, succ=net.succ)
@@ -371,7 +414,7 @@ def destinations(net: RoadNetwork, max_destinations: int = DEFAULT_MAX_DESTINATI
     another network or version."""
     import time
 
-    from cosim.world.traffic import destination_weights, router_routes
+    from cosim.world.traffic import destination_weights
 
     D_max = _at_least_one("max_destinations", max_destinations)
     path, stamp, found = _cached(net, "next_hop", f"d{D_max}", {"max_destinations": D_max, "seed": ROUTES_SEED,

@@ -44,7 +44,8 @@ libsumo runs one simulation per process and a second ``start()`` silently reload
 :class:`Traffic` makes that explicit (a second live instance raises) and closes SUMO on exit. The
 first start of a process costs a few hundred milliseconds; :meth:`Traffic.reset` reloads SUMO with
 ``simulation.load`` for the next trial, which is much cheaper (sweeps reuse it). Route tables ask
-SUMO's router in a child process (:func:`router_routes`), so they never touch a running trial.
+SUMO's router in a child process (:func:`cosim.world.routes.router_routes`), so they never touch a running
+trial.
 
 Only this module imports libsumo.
 """
@@ -53,7 +54,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import logging
 import math
 import os
@@ -84,7 +84,7 @@ _VAR_SPEED, _VAR_LANE, _VAR_LANEPOS = tc.VAR_SPEED, tc.VAR_LANE_ID, tc.VAR_LANEP
 _VAR_ROUTE_INDEX = tc.VAR_ROUTE_INDEX
 
 
-def _import_libsumo():
+def import_libsumo():
     """Import libsumo, turning its pyarrow version notice (printed on stdout) into a debug log line.
 
     libsumo prints a warning when the installed pyarrow (pulled by rerun-sdk) differs from the one it
@@ -123,7 +123,7 @@ def draw_destination(cum: np.ndarray, rng: np.random.Generator) -> int:
     return min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), len(cum) - 1)
 
 
-def _add_router_type(ls) -> None:
+def add_router_type(ls) -> None:
     """Define ``ROUTER_TYPE`` in the loaded simulation (types vanish on every load)."""
     if ROUTER_TYPE not in ls.vehicletype.getIDList():
         ls.vehicletype.copy("DEFAULT_VEHTYPE", ROUTER_TYPE)
@@ -131,7 +131,7 @@ def _add_router_type(ls) -> None:
         ls.vehicletype.setSpeedDeviation(ROUTER_TYPE, 0.0)
 
 
-def _find_route(ls, a: str, b: str) -> tuple[list[str], float] | None:
+def find_route(ls, a: str, b: str) -> tuple[list[str], float] | None:
     """SUMO's fastest route from edge ``a`` to edge ``b`` for ``ROUTER_TYPE``: (edge ids, travel time s), or
     None when there is none (SUMO answers with an empty route; an unknown edge raises)."""
     try:
@@ -141,44 +141,6 @@ def _find_route(ls, a: str, b: str) -> tuple[list[str], float] | None:
     if not stage.edges:
         return None
     return list(stage.edges), float(stage.travelTime)
-
-
-def router_routes(net_path: str | Path, pairs: list[tuple[str, str]],
-                  timeout_s: float = 900.0) -> list[tuple[list[str], float] | None]:
-    """SUMO's fastest routes for ``pairs`` of edge ids on the net file ``net_path``, computed in a child process.
-
-    Each answer is ``(edge ids from a to b, SUMO's travel time in seconds)`` or None (no route). The child
-    runs its own SUMO (libsumo allows one simulation per process, and a trial's may be running here) with
-    the routing weights of the ``trips`` target (``ROUTER_TYPE``; see the module docstring), so these are
-    the routes that target drives.
-    """
-    with tempfile.TemporaryDirectory(prefix="cosim-router-") as work:
-        job, out = Path(work) / "job.json", Path(work) / "routes.json"
-        job.write_text(json.dumps({"net": str(net_path), "pairs": [[a, b] for a, b in pairs]}), encoding="utf-8")
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])  # the folder holding the cosim package
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        code = "from cosim.world.traffic import _router_child; _router_child()"
-        proc = subprocess.run([sys.executable, "-c", code, str(job), str(out)], capture_output=True, text=True,
-                              timeout=timeout_s, env=env, cwd=work)
-        if proc.returncode != 0 or not out.exists():
-            raise RuntimeError(f"SUMO's router (child process) failed for {net_path}: {proc.stderr.strip()[-600:]}")
-        answers = json.loads(out.read_text(encoding="utf-8"))
-    return [None if r is None else (r[0], float(r[1])) for r in answers]
-
-
-def _router_child() -> None:
-    """The child of :func:`router_routes`: ``argv[1]`` the job (net, pairs), ``argv[2]`` where the answers go."""
-    job = json.loads(Path(sys.argv[1]).read_text(encoding="utf-8"))
-    ls = _import_libsumo()
-    ls.start(["sumo", "-n", job["net"], "--no-step-log", "true", "--no-warnings", "true",
-              "--duration-log.disable", "true", "--begin", "0"])
-    try:
-        _add_router_type(ls)
-        answers = [_find_route(ls, a, b) for a, b in job["pairs"]]
-    finally:
-        ls.close()
-    Path(sys.argv[2]).write_text(json.dumps(answers), encoding="utf-8")
 
 
 @dataclass
@@ -292,7 +254,7 @@ class Traffic:
         if Traffic._live is not None and Traffic._live is not self:
             raise RuntimeError("a SUMO simulation is already running in this process (libsumo allows one); "
                                "close it first or reuse it with Traffic.reset()")
-        libsumo = _import_libsumo()
+        libsumo = import_libsumo()
         self._lane_len = {}
         args = self._args(seed, background_vehicles, max_time_s)
         if self._libsumo is None:
@@ -334,7 +296,7 @@ class Traffic:
         self._plan = []
         self._route_dirty = False
         if self.behaviour == "trips":
-            _add_router_type(ls)
+            add_router_type(ls)
             self._dest_cum = np.cumsum(destination_weights(self.net))
         if TARGET_TYPE not in ls.vehicletype.getIDList():
             ls.vehicletype.copy("DEFAULT_VEHTYPE", TARGET_TYPE)
@@ -565,7 +527,7 @@ class Traffic:
         # nothing reachable from here: one random turn (among those SUMO drives), then draw again from there
         ids = self.net.edge_ids
         succ = [int(b) for b in self.net.successors(origin)
-                if (_find_route(self._libsumo, ids[origin], ids[b]) or ([],))[0] == [ids[origin], ids[b]]]
+                if (find_route(self._libsumo, ids[origin], ids[b]) or ([],))[0] == [ids[origin], ids[b]]]
         if not succ:
             raise RuntimeError(f"the target on edge {ids[origin]} can drive onto none of its successors in SUMO")
         route.append(succ[int(self._rng.integers(len(succ)))])
@@ -576,7 +538,7 @@ class Traffic:
         if route[-1] == d:
             self._plan.append((len(route) - 1, d))
             return True
-        found = _find_route(self._libsumo, self.net.edge_ids[route[-1]], self.net.edge_ids[d])
+        found = find_route(self._libsumo, self.net.edge_ids[route[-1]], self.net.edge_ids[d])
         leg = [self.net.index.get(eid, -1) for eid in found[0]] if found else []
         if len(leg) < 2 or min(leg) < 0 or leg[0] != route[-1] or leg[-1] != d:
             return False  # no route, or one through edges outside our network
