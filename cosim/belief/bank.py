@@ -150,6 +150,12 @@ class ParticleBank:
                               *self.bins.fields, self.turn_cum, self.dest, self._nh_next, self._nh_cum)
         self.arrays = make_filter_arrays(self.arrays_fields)
 
+    @property
+    def prior_mass(self) -> np.ndarray:
+        """(U,) each row's mass inside its footprint before the last camera frame's update: C(S) of eq. 34 as the
+        filter predicted it (the array the kernels write; copy what you keep)."""
+        return self.look_arrays[LOOK_FIELDS.index("c_in")]
+
     def _parallel(self) -> bool:
         return parallel_rows(self.U) if self.parallel is None else bool(self.parallel)
 
@@ -161,7 +167,7 @@ class ParticleBank:
     def fill_look(self, likelihood, uav_xy, yaw, half_along, half_across, uav_z) -> None:
         """Write a frame's footprints and likelihood factors into :attr:`look` (``likelihood`` None: the cameras
         are off and only ``uav_z`` matters)."""
-        xy, yaw_, ha, hc, lk_in, lk_out, cz = self.look_arrays
+        xy, yaw_, ha, hc, lk_in, lk_out, cz, _ = self.look_arrays
         U = self.U
         if likelihood is None:
             for a in (xy, yaw_, ha, hc, lk_in, lk_out):
@@ -282,7 +288,7 @@ class ParticleBank:
             cap = max(K, 2 * self.U)
             arrays = tuple(np.zeros((cap, 2)) if f == "xy" else np.zeros(cap) for f in LOOK_FIELDS)
             self._items = (cap, arrays, make_look(arrays))
-        _, (bxy, byaw, bha, bhc, bin_, bout, bcz), look = self._items
+        _, (bxy, byaw, bha, bhc, bin_, bout, bcz, _), look = self._items
         yaw = np.asarray(yaw, dtype=np.float64)
         bxy[:K] = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         bha[:K], bhc[:K] = half_along, half_across

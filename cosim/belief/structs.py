@@ -35,7 +35,7 @@ class FilterArrays(Proxy):
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
 
 #: the fields of :class:`Look`, in order: per UAV (or per item), float64
-LOOK_FIELDS = ("xy", "yaw", "half_along", "half_across", "lk_in", "lk_out", "cz")
+LOOK_FIELDS = ("xy", "yaw", "half_along", "half_across", "lk_in", "lk_out", "cz", "c_in")
 
 
 class LookType(KernelStruct):
@@ -45,7 +45,9 @@ class LookType(KernelStruct):
 class Look(Proxy):
     """One camera frame's footprints and likelihood factors, per UAV: centre ``xy`` (U, 2), ``yaw``, half sizes
     ``half_along``, ``half_across``, ``lk_in`` / ``lk_out`` (:func:`cosim.agents.sensor.likelihood_factors`) and
-    the camera heights ``cz`` (for occlusion). A bank owns one and fills it per frame."""
+    the camera heights ``cz`` (for occlusion); and what the update found, ``c_in``: each row's mass inside its
+    footprint *before* the update, C(S) of eq. 34 as the filter predicted it (the calibration measure reads it).
+    A bank owns one and fills it per frame."""
 
 
 declare(LookType, Look, LOOK_FIELDS)

@@ -13,18 +13,20 @@ from cosim.world.buildings import sight_clear
 from cosim.world.network import lut_point
 
 @numba.njit(cache=True)
-def observe_row(i, F, near, net, look, k, cos_yaw, sin_yaw):  # pragma: no cover
-    """Multiply row i's weights by the likelihood of footprint ``k`` of ``look`` (a
+def observe_row(i, F, near, net, look, k_look, cos_yaw, sin_yaw):  # pragma: no cover
+    """Multiply row i's weights by the likelihood of footprint ``k_look`` of ``look`` (a
     :class:`~cosim.belief.structs.Look`: its centre, half sizes, likelihood factors and camera height; its heading's
-    ``cos_yaw``, ``sin_yaw``) in place; returns their new sum.
+    ``cos_yaw``, ``sin_yaw``) in place; returns their new sum. The row's mass inside the footprint before the update
+    (C(S), eq. 34) goes to ``look.c_in[k_look]``.
 
     Only particles on edges whose lookup-table box comes within the footprint's circumradius of its
     centre are located (``near``, scratch of E booleans); the others are outside for certain. With
     camera occlusion (``F.sight_on``) a particle in the footprint counts as inside only when its edge is not
     in a tunnel (``F.hidden``) and the ray to the camera at height ``cz`` clears the buildings.
     """
-    cx, cy, half_along, half_across = look.xy[k, 0], look.xy[k, 1], look.half_along[k], look.half_across[k]
-    lk_in, lk_out, cz = look.lk_in[k], look.lk_out[k], look.cz[k]
+    q = k_look
+    cx, cy, half_along, half_across = look.xy[q, 0], look.xy[q, 1], look.half_along[q], look.half_across[q]
+    lk_in, lk_out, cz = look.lk_in[q], look.lk_out[q], look.cz[q]
     edge, s, w, bbox = F.edge, F.s, F.w, net.bbox
     sight_on, hidden, sh, sx0, sy0, sinv = F.sight_on, F.hidden, F.sight_h, F.sight_x0, F.sight_y0, F.sight_inv
     N = edge.shape[1]
@@ -34,6 +36,8 @@ def observe_row(i, F, near, net, look, k, cos_yaw, sin_yaw):  # pragma: no cover
         gy = max(bbox[e, 1] - cy, 0.0, cy - bbox[e, 3])
         near[e] = gx * gx + gy * gy <= r * r
     acc = 0.0
+    m_in = 0.0  # the weight inside the footprint before the update, and all of it
+    m_all = 0.0
     for k in range(N):
         e = edge[i, k]
         inside = False
@@ -46,9 +50,14 @@ def observe_row(i, F, near, net, look, k, cos_yaw, sin_yaw):  # pragma: no cover
             inside = abs(a) <= half_along and abs(b) <= half_across
             if inside and sight_on:
                 inside = not hidden[e] and sight_clear(x, y, cx, cy, cz, sh, sx0, sy0, sinv)
-        ww = w[i, k] * (lk_in if inside else lk_out)
+        w0 = w[i, k]
+        m_all += w0
+        if inside:
+            m_in += w0
+        ww = w0 * (lk_in if inside else lk_out)
         w[i, k] = ww
         acc += ww
+    look.c_in[k_look] = m_in / m_all if m_all > 0.0 else 0.0
     return acc
 
 

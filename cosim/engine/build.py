@@ -89,7 +89,7 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None, paralle
 
 def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: bool | None) -> None:
     from cosim.agents import camera, radio, uav
-    from cosim.belief import bank, fusion, worker
+    from cosim.belief import bank, calibration, fusion, worker
     from cosim.planning import team
 
     bank.compile_kernels(net, parallel)
@@ -100,6 +100,7 @@ def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: boo
     camera.compile_kernels()
     radio.compile_kernels()
     fusion.compile_kernels()
+    calibration.compile_kernels()
 
 
 def clear_kernel_cache() -> int:

@@ -22,6 +22,8 @@ class Mission:
     """Base class: the trial loop's end condition."""
 
     name: str = ""
+    #: the calibration measure stops each UAV's sum at its first positive (a search), else at the fixed end
+    calibration_stops_at_positive: bool = False
 
     def end(self, trial: Any, acquired: bool) -> str | None:
         """After an event tick (``acquired``: that tick's camera frame was the trial's first acquisition): the final
@@ -37,6 +39,7 @@ class Search(Mission):
     """End at the acquisition (the paper's search)."""
 
     name = "search"
+    calibration_stops_at_positive = True
 
     def end(self, trial: Any, acquired: bool) -> str | None:
         return "captured" if acquired else None

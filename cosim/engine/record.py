@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cosim.belief.calibration import Calibration
+
 if TYPE_CHECKING:  # pragma: no cover
     from cosim.engine.build import TrialParts
 
@@ -36,15 +38,20 @@ class TrialRecord:
         #: camera frames, UAV pairs within the radius and linked, over the comms ticks
         self.canyon = {"visible_m": 0.0, "road_m": 0.0, "frames": 0, "pairs_in_range": 0, "pairs_linked": 0}
         self.visible_now = np.zeros(n_uavs)  #: visible road under each footprint at the last frame (occlusion), m
+        #: the filters' calibration measure (:class:`cosim.belief.calibration.Calibration`), when filters run and look
+        self.calibration: Calibration | None = None
 
     def camera(self, t: float, z: np.ndarray, inside: np.ndarray) -> bool:
-        """A camera frame's detections ``z`` (truth: ``inside``); True at the acquisition (a true positive)."""
+        """A camera frame's detections ``z`` (truth: ``inside``); True at the acquisition (the trial's first true
+        positive: a track-mode trial goes on after it)."""
         if not z.any():
             return False
         self.detections += z
         self.false_positives += (z == 1) & ~inside
         for i in np.flatnonzero(z == 1):
             self.events.append(Event(t, "detection" if inside[i] else "false_positive", int(i)))
+        if self.acquisition is not None:
+            return False
         hits = np.flatnonzero((z == 1) & inside)
         if not hits.size:
             return False

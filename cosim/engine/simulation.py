@@ -342,6 +342,8 @@ class Simulation:
                                 "real_time_factor": (t / wall_loop) if wall_loop > 0 else None})
         if sc.target.behaviour != "random_turns" and trial is not None:  # trips: what the router did
             s["target"] = trial.parts.traffic.trip_counters()
+        if trial is not None and trial.record.calibration is not None:
+            s["belief"] = {"calibration": trial.record.calibration.summary()}
         if sc.camera.occlusion or sc.comms.model == "obstacle":
             s["canyon"] = trial.record.canyon_summary() if trial is not None else TrialRecord(0).canyon_summary()
         s["versions"] = versions()

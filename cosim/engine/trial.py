@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cosim.agents.radio import in_range
+from cosim.belief.calibration import Calibration
 from cosim.common.errors import ComponentError
 from cosim.engine.decide import Decider, PlannerDecider
 from cosim.engine.mission import Mission
@@ -76,6 +77,8 @@ class Trial:
         self.tick = 0
         self.pose = parts.pose  #: the target's pose at the last event tick
         self.record = TrialRecord(self.U)  #: what happened so far
+        if parts.backend.bank is not None and sc.camera.enabled:  # the filters look: their calibration is measured
+            self.record.calibration = Calibration(self.U, mission.calibration_stops_at_positive)
         self.frame: "CameraFrame | None" = None  #: the last camera frame
         self.frames: list = []  #: the camera frames since the last comms tick, for rules that use them
         self.messages: "Messages | None" = None  #: the messages of the last comms tick that delivered any
@@ -207,7 +210,17 @@ class Trial:
         if seen is not None:
             self.record.seen(*seen)
         self.frame, edge = fr, int(pose.edge)
-        p.backend.frame(fr, lambda pmf: self.record.localize(t, pmf, edge))
+        rec, cal = self.record, self.record.calibration
+        if cal is None:
+            p.backend.frame(fr, lambda pmf: rec.localize(t, pmf, edge))
+        else:  # (the frame's prior masses, truth and readings: the completion may run at the next sync)
+            bank, inside, z = p.backend.bank, self.in_footprint, fr.z
+
+            def done(pmf) -> None:
+                rec.localize(t, pmf, edge)
+                cal.add(t, bank.prior_mass, inside, z)
+
+            p.backend.frame(fr, done)
         if p.rule.uses_frames:
             self.frames.append(fr)
         hit = self.record.camera(t, fr.z, self.in_footprint)
