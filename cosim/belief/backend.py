@@ -162,18 +162,24 @@ class BeliefBackend:
         return self._worker is not None
 
     # ------------------------------------------------------------ the loop's calls
-    def frame(self, fr: CameraFrame, then: Callable[[np.ndarray], Any] | None = None) -> None:
+    def frame(self, fr: CameraFrame, then: Callable[[np.ndarray], Any] | None = None,
+              measure: tuple[float, float, float] | None = None) -> None:
         """One camera frame of every filter (``fr``: the team's frame; its likelihood factors apply when the
-        cameras are on); ``then(pmf)`` (the edge pmfs) once the pmfs are the frame's."""
+        cameras are on); ``then(pmf)`` (the edge pmfs) once the pmfs are the frame's. ``measure``: (x, y, r) of
+        the car, for the frame to estimate where the beliefs put it (:meth:`ParticleBank.set_measure`)."""
         if self.bank is None:
             return
         lk = (fr.lk_in, fr.lk_out) if self.observe else None
         if self._worker is not None:
             self.sync()
+            if measure is not None:
+                self.bank.set_measure(*measure)
             self._worker.post_frame(lk, fr.xy, fr.yaw, fr.half_along, fr.half_across, fr.alt)
             self._posted_frame = True
             self._pending.append((self._frame_done, (then,)))
             return
+        if measure is not None:
+            self.bank.set_measure(*measure)
         self.pmf = self.bank.frame(self.frame_dt, lk, fr.xy, fr.yaw, fr.half_along, fr.half_across, fr.alt,
                                    parallel=self.mode == "rows")
         self._edge_pmf = None

@@ -18,6 +18,7 @@ import numpy as np
 from cosim.belief.bins import Bins
 from cosim.belief.frames import (FOLD, GIVEN, JOINT, frame, frame_par, fuse_rows, fuse_rows_par, parallel_rows,
                                  predict)
+from cosim.belief.motion import NO_STREET, StreetSpeeds
 from cosim.belief.relocate import relocate_row, scale_to_pmf
 from cosim.belief.resample import sum_sq, systematic
 from cosim.belief.structs import LOOK_FIELDS, FuseScratch, make_filter_arrays, make_fuse_scratch, make_look, row_cells
@@ -66,8 +67,12 @@ class ParticleBank:
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
                  rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None,
-                 turn_cum: np.ndarray | None = None, next_hop=None):
+                 turn_cum: np.ndarray | None = None, next_hop=None, street: StreetSpeeds | None = None):
         self.net = net
+        #: the street speeds (``filter.speed = "street"``, :func:`cosim.belief.motion.street_speeds`), or None
+        self.street = street
+        if street is not None and street.u_edge.shape[0] != net.n_edges:
+            raise ValueError(f"street: made for {street.u_edge.shape[0]} edges, the network has {net.n_edges}")
         #: the motion model's turns: None uniform (the paper), else a turn model's ``cum`` (slots of net.succ)
         self.turn_cum = np.zeros(0) if turn_cum is None else np.ascontiguousarray(turn_cum, dtype=np.float64)
         if self.turn_cum.shape[0] not in (0, net.succ.shape[0]):
@@ -102,7 +107,8 @@ class ParticleBank:
         self._state = {"edge": np.empty((self.U, self.N), dtype=np.int32), "s": np.empty((self.U, self.N)),
                        "v": np.empty((self.U, self.N)), "w": np.full((self.U, self.N), 1.0 / self.N),
                        "resamples": np.zeros(self.U, dtype=np.int64), "collapses": np.zeros(self.U, dtype=np.int64),
-                       "dest": np.zeros((self.U, self.N if next_hop is not None else 0), dtype=np.int32)}
+                       "dest": np.zeros((self.U, self.N if next_hop is not None else 0), dtype=np.int32),
+                       "wait": np.zeros((self.U, self.N if street is not None else 0))}
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         #: run the rows of the comms ticks' kernels (and of :meth:`frame` by default) in parallel threads: None
         #: for :func:`parallel_rows`; the belief backend sets it (the result is the same either way)
@@ -130,6 +136,8 @@ class ParticleBank:
     #: with the destinations model each particle's destination: an index into ``next_hop.dest`` (U, N); (U, 0)
     #: without the model
     dest = _get("dest")
+    #: with the street speeds each particle's remaining wait at a junction, s (U, N); (U, 0) without them
+    wait = _get("wait")
     del _get
 
     def set_sight(self, grid=None, hidden: np.ndarray | None = None, default_z_m: float = 0.0) -> None:
@@ -147,8 +155,22 @@ class ParticleBank:
         #: the fields of :attr:`arrays` (to build another struct over the same arrays: the belief worker's own)
         self.arrays_fields = (self.edge, self.s, self.v, self.w, self.resamples, self.collapses, self.vmax,
                               self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight,
-                              *self.bins.fields, self.turn_cum, self.dest, self._nh_next, self._nh_cum)
+                              *self.bins.fields, self.turn_cum, self.dest, self._nh_next, self._nh_cum,
+                              *((*NO_STREET[:3], self.wait, *NO_STREET[4:]) if self.street is None
+                                else self.street.fields(self.wait)))
         self.arrays = make_filter_arrays(self.arrays_fields)
+
+    def set_measure(self, x: float, y: float, r_m: float) -> None:
+        """The next frames also estimate where the car is and the mass within ``r_m`` of (``x``, ``y``), the car
+        (the track measures; ``r_m`` = 0: not). Read them with :meth:`estimates`."""
+        f = LOOK_FIELDS
+        a = self.look_arrays
+        a[f.index("tx")][:], a[f.index("ty")][:], a[f.index("near_r")][:] = x, y, r_m
+
+    def estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(est_x, est_y, mass_near), (U,) each, of the last frame that measured (:meth:`set_measure`)."""
+        f, a = LOOK_FIELDS, self.look_arrays
+        return a[f.index("est_x")], a[f.index("est_y")], a[f.index("mass_near")]
 
     @property
     def prior_mass(self) -> np.ndarray:
@@ -167,7 +189,7 @@ class ParticleBank:
     def fill_look(self, likelihood, uav_xy, yaw, half_along, half_across, uav_z) -> None:
         """Write a frame's footprints and likelihood factors into :attr:`look` (``likelihood`` None: the cameras
         are off and only ``uav_z`` matters)."""
-        xy, yaw_, ha, hc, lk_in, lk_out, cz, _ = self.look_arrays
+        xy, yaw_, ha, hc, lk_in, lk_out, cz = self.look_arrays[:7]
         U = self.U
         if likelihood is None:
             for a in (xy, yaw_, ha, hc, lk_in, lk_out):
@@ -200,6 +222,7 @@ class ParticleBank:
             if self.next_hop is not None:  # then ``random(N)`` destinations (:func:`draw_dest`)
                 j = np.searchsorted(self._nh_cum, gen.random(self.N), side="right")
                 self.dest[i] = np.minimum(j, self._nh_cum.shape[0] - 1)
+            self.wait[i] = 0.0
             self.w[i] = 1.0 / self.N
 
     # -------------------------------------------------------------- predict
@@ -288,7 +311,8 @@ class ParticleBank:
             cap = max(K, 2 * self.U)
             arrays = tuple(np.zeros((cap, 2)) if f == "xy" else np.zeros(cap) for f in LOOK_FIELDS)
             self._items = (cap, arrays, make_look(arrays))
-        _, (bxy, byaw, bha, bhc, bin_, bout, bcz, _), look = self._items
+        _, arrays, look = self._items
+        bxy, byaw, bha, bhc, bin_, bout, bcz = arrays[:7]
         yaw = np.asarray(yaw, dtype=np.float64)
         bxy[:K] = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         bha[:K], bhc[:K] = half_along, half_across

@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.estimate import estimate_row
 from cosim.belief.fusion import fold_row, joint_row, sqrt_senders
 from cosim.belief.motion import predict_row, prior_row
 from cosim.belief.relocate import relocate_row, scale_to_pmf
@@ -121,6 +122,8 @@ def frame_row(gen, i, F, hist, net, look, dt, sigma_sqrt_dt, observe):  # pragma
         cell = row_cells(F, i, cells)
         for k in range(N):
             hist[i, cell[k]] += w[i, k]
+    if look.near_r[i] > 0.0:  # the track measures: where the belief says the car is (cosim.belief.estimate)
+        estimate_row(i, F, hist, net, look, cells)
 
 
 @numba.njit(cache=True)

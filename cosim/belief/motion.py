@@ -8,10 +8,57 @@ uniform prior of a row (:func:`prior_row`). Kernels of one row; the draws each m
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+
+#: the speed models of the filters (``filter.speed``)
+SPEED_MODELS = ("paper", "street")
+#: the street speeds' relaxation time towards a street's speed, s (a car accelerating from a stop: u / TAU m/s²)
+STREET_TAU_S = 2.0
+#: the street speeds' spread about a street's speed, as a share of it (measured: SUMO's car capped at 8 m/s drives
+#: at 7.64 m/s on average downtown, its 10th percentile 6.99: about 0.1 of the speed)
+STREET_SPEED_SD = 0.1
+
+
+class StreetSpeeds(NamedTuple):
+    """The street speed model (``filter.speed = "street"``; :func:`street_speeds`): per edge its street speed
+    ``u_edge`` (m/s), and at its end junction the probability ``stop_p`` that a car stops there and the mean
+    ``stop_mean`` (s) of its wait; ``tau`` the speed's relaxation time (s)."""
+
+    u_edge: np.ndarray
+    stop_p: np.ndarray
+    stop_mean: np.ndarray
+    tau: float
+    speed_sd: float
+
+    def fields(self, wait: np.ndarray) -> tuple:
+        """The :data:`~cosim.belief.structs.FILTER_FIELDS` of the model, with the particles' ``wait`` array."""
+        return (self.u_edge, self.stop_p, self.stop_mean, wait, float(self.tau), float(self.speed_sd))
+
+
+#: the FILTER_FIELDS of the paper's speeds: the street model's arrays empty
+NO_STREET = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((1, 0)), 1.0, 0.0)
+
+
+def street_speeds(net, max_speed_mps: float, stop_prob: float, wait_s: float,
+                  red_prob: float = 0.5) -> StreetSpeeds:
+    """The street model of ``net`` for a car of top speed ``max_speed_mps`` (docs/method.md, "Street speeds"): a
+    car drives each edge at ``min(speed limit, max_speed_mps)`` and at the junction at its end stops with
+    probability ``stop_prob`` for an exponential wait of mean ``wait_s`` (yielding, turning); at a junction with
+    traffic lights (:attr:`RoadNetwork.signals`) it stops with ``red_prob`` (the red share of the cycle) for a wait
+    of mean a quarter of the light's cycle (uniform over the half cycle it is red)."""
+    u = np.minimum(np.asarray(net.speed_limit, dtype=np.float64), float(max_speed_mps))
+    lit, cycle = net.signals
+    end = np.asarray(net.to_node)
+    p = np.where(lit[end], float(red_prob), float(stop_prob))
+    mean = np.where(lit[end], cycle[end] / 4.0, float(wait_s))
+    return StreetSpeeds(np.ascontiguousarray(u), np.ascontiguousarray(p, dtype=np.float64),
+                        np.ascontiguousarray(mean, dtype=np.float64), STREET_TAU_S, STREET_SPEED_SD)
 
 @numba.njit(cache=True, inline="always")
 def uniform_point(gen, cum_len, length):  # pragma: no cover
@@ -52,6 +99,8 @@ def prior_row(gen, i, F):  # pragma: no cover
     if F.nh_next.shape[0] > 0:
         for k in range(N):
             F.dest[i, k] = draw_dest(gen, F.nh_cum)
+    for k in range(F.wait.shape[1]):
+        F.wait[i, k] = 0.0
     for k in range(N):
         w[i, k] = 1.0 / N
 
@@ -74,9 +123,23 @@ def predict_row(gen, i, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
     turn = turn_cum.shape[0] > 0
     to_dest = nh_next.shape[0] > 0
     noise = sigma_sqrt_dt > 0.0
+    street = F.u_edge.shape[0] > 0  # filter.speed = "street" (module docstring)
+    u_edge, stop_p, stop_mean, wait, relax = F.u_edge, F.stop_p, F.stop_mean, F.wait, dt / F.tau
+    sd_dt = F.speed_sd * math.sqrt(2.0 * dt / F.tau) if street else 0.0  # (the OU noise per frame, per m/s of u)
     for k in range(N):
         vv = v[i, k]
-        if noise:
+        if street:
+            wt = wait[i, k]
+            if wt > 0.0:  # stopped at its edge's end (a red light, a yield)
+                wt -= dt
+                if wt > 0.0:
+                    wait[i, k] = wt
+                    continue
+                wait[i, k] = -1.0  # released: it crosses at its next arrival without stopping again
+            u = u_edge[edge[i, k]]  # towards the street's speed, spread sd = speed_sd * u (Ornstein-Uhlenbeck)
+            vv = min(max(vv + (u - vv) * relax + gen.standard_normal() * sd_dt * u, 0.0), vmax)
+            v[i, k] = vv
+        elif noise:
             vv = abs(vv + gen.standard_normal() * sigma_sqrt_dt)  # reflect at 0
             if vv > vmax:
                 vv = 2.0 * vmax - vv  # reflect at v_max
@@ -91,6 +154,14 @@ def predict_row(gen, i, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
         k = who[r]
         e = edge[i, k]
         ss = s[i, k]
+        if street:  # at the junction: stop with the junction's probability (one uniform), then wait
+            if wait[i, k] < 0.0:
+                wait[i, k] = 0.0
+            elif gen.random() < stop_p[e]:
+                s[i, k] = length[e]
+                v[i, k] = 0.0
+                wait[i, k] = gen.standard_exponential() * stop_mean[e]
+                continue
         if to_dest:  # the fastest route to its destination; a new one on arrival or without a route
             j = dest[i, k]
             while ss > length[e]:
@@ -146,6 +217,9 @@ def predict_row(gen, i, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
             s[i, who[r]] = ss
         for r in range(m):
             v[i, who[r]] = gen.random() * vmax
+        if street:
+            for r in range(m):
+                wait[i, who[r]] = 0.0
         if to_dest:
             for r in range(m):
                 dest[i, who[r]] = draw_dest(gen, nh_cum)

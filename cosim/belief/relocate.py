@@ -220,4 +220,7 @@ def relocate_row(gen, i, F, own, fused, victims, new_e, cell):  # pragma: no cov
     if F.nh_next.shape[0] > 0:
         for r in range(m):
             F.dest[i, victims[r]] = draw_dest(gen, F.nh_cum)
+    if F.wait.shape[1] > 0:
+        for r in range(m):
+            F.wait[i, victims[r]] = 0.0
     return m

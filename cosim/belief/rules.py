@@ -273,7 +273,7 @@ class Centralized(FusionRule):
         b = ctx.bank
         self.team = ParticleBank(ctx.net, 1, b.N, max_speed_mps=b.vmax, speed_noise_mps=b.sigma,
                                  refresh_prob=b.refresh_prob, resample_threshold=b.resample_threshold, rng=ctx.rng,
-                                 bins=b.bins, turn_cum=b.turn_cum, next_hop=b.next_hop)
+                                 bins=b.bins, turn_cum=b.turn_cum, next_hop=b.next_hop, street=b.street)
         self.team.set_sight(*b.sight)  # camera occlusion: the team filter sees what the UAVs' filters see
         self.t = 0.0
 

@@ -12,7 +12,8 @@ from cosim.common.structs import KernelStruct, Proxy, declare
 #: the fields of :class:`FilterArrays`, in order
 FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
                  "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden", "bin_on", "bin_ptr",
-                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum", "dest", "nh_next", "nh_cum")
+                 "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum", "dest", "nh_next", "nh_cum",
+                 "u_edge", "stop_p", "stop_mean", "wait", "tau", "speed_sd")
 
 
 class FilterArraysType(KernelStruct):
@@ -29,13 +30,18 @@ class FilterArrays(Proxy):
     model's cumulative P(next | edge) per successor slot ``turn_cum`` (empty: uniform turns); the destinations
     model (:func:`cosim.world.routes.destinations`): each particle's destination index ``dest`` int32 (U, N),
     the next-hop table ``nh_next`` int32 (E, D) and the destinations' cumulative weights ``nh_cum`` (D,)
-    (``nh_next`` of shape (0, 0) and ``dest`` (U, 0): the model is off)."""
+    (``nh_next`` of shape (0, 0) and ``dest`` (U, 0): the model is off); the street speeds
+    (``filter.speed = "street"``, :mod:`cosim.belief.motion`): each edge's street speed ``u_edge``, the stop
+    probability ``stop_p`` and mean wait ``stop_mean`` at its end junction (E,) each, each particle's remaining
+    wait ``wait`` (U, N), the speed's relaxation time ``tau`` and spread ``speed_sd`` (a share of the street's
+    speed) (``u_edge`` empty and ``wait`` (U, 0): the paper's speeds)."""
 
 
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
 
 #: the fields of :class:`Look`, in order: per UAV (or per item), float64
-LOOK_FIELDS = ("xy", "yaw", "half_along", "half_across", "lk_in", "lk_out", "cz", "c_in")
+LOOK_FIELDS = ("xy", "yaw", "half_along", "half_across", "lk_in", "lk_out", "cz", "c_in", "tx", "ty", "near_r", "est_x",
+               "est_y", "mass_near")
 
 
 class LookType(KernelStruct):
@@ -47,7 +53,9 @@ class Look(Proxy):
     ``half_along``, ``half_across``, ``lk_in`` / ``lk_out`` (:func:`cosim.agents.sensor.likelihood_factors`) and
     the camera heights ``cz`` (for occlusion); and what the update found, ``c_in``: each row's mass inside its
     footprint *before* the update, C(S) of eq. 34 as the filter predicted it (the calibration measure reads it).
-    A bank owns one and fills it per frame."""
+    With ``near_r`` > 0 (the track measures) the frame also writes each row's point estimate ``est_x``, ``est_y``
+    and its mass within ``near_r`` of the car at ``tx``, ``ty`` (:mod:`cosim.belief.estimate`). A bank owns one
+    and fills it per frame."""
 
 
 declare(LookType, Look, LOOK_FIELDS)

@@ -23,6 +23,7 @@ from typing import Any
 
 from cosim.agents.camera import DEFAULT_ALPHA, DEFAULT_BETA
 from cosim.agents.radio import OBSTACLE_DEFAULTS
+from cosim.belief.motion import SPEED_MODELS
 from cosim.common.errors import UserError
 from cosim.common.settings import check_type, make_settings, setting_names, settings_class, settings_dict
 from cosim.config.toml import parse_override, read_toml
@@ -74,6 +75,9 @@ class FilterConfig:
     motion: str = "random_turns"  # "random_turns" (the paper's) | "turn_model" | "destinations" (cosim.world.routes)
     turn_model_routes: int = DEFAULT_TURN_MODEL_ROUTES  # turn_model: SUMO routes it is estimated from
     destinations_max: int = DEFAULT_MAX_DESTINATIONS  # destinations: most destination edges (a sample beyond)
+    speed: str = "paper"  # the particles' speeds: "paper" (random walk over [0, v_max]) | "street" (cosim.belief.motion)
+    junction_stop_prob: float = 0.0  # street: a car stops at a junction without lights with this probability (measured 0)
+    junction_wait_s: float = 2.0  # street: ... for an exponential wait of this mean, s
 
 
 @dataclass
@@ -134,6 +138,12 @@ class SimConfig:
 
 
 @dataclass
+class TrackConfig:
+    loss_s: float = 10.0  # a custody gap longer than this is a loss (sim.mission = "track")
+    near_m: float = 50.0  # the belief's mass within this distance of the car is measured
+
+
+@dataclass
 class VizConfig:
     particle_rate_hz: float = 1.0
     pmf_rate_hz: float = 1.0
@@ -154,6 +164,7 @@ class Scenario:
     target: TargetConfig = field(default_factory=TargetConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
     viz: VizConfig = field(default_factory=VizConfig)
     source: str | None = None  # the scenario file, if any (not a key)
     base_dir: str | None = None  # folder that relative paths are resolved against (not a key)
@@ -200,7 +211,7 @@ _PAIRS = {("network", "file"): ("network", "name"), ("network", "name"): ("netwo
 def _section_class(name: str):
     return {"network": NetworkConfig, "agents": AgentsConfig, "camera": CameraConfig, "filter": FilterConfig,
             "comms": CommsConfig, "planner": PlannerConfig, "target": TargetConfig, "traffic": TrafficConfig,
-            "sim": SimConfig, "viz": VizConfig}[name]
+            "sim": SimConfig, "track": TrackConfig, "viz": VizConfig}[name]
 
 
 def _keys(section: str) -> list[str]:
@@ -368,6 +379,9 @@ def validate(sc: Scenario) -> None:
             bad("network.file", f"network file does not exist: {path}")
     if s.mission not in MISSIONS:
         bad("sim.mission", f"must be one of {', '.join(MISSIONS)}; got {s.mission!r}")
+    for key, v in (("track.loss_s", sc.track.loss_s), ("track.near_m", sc.track.near_m)):
+        if not (v > 0 and math.isfinite(v)):
+            bad(key, f"must be a positive number, got {v!r}")
     if a.count < 1:
         bad("agents.count", f"must be at least 1, got {a.count}")
     for key, v in (("agents.speed_mps", a.speed_mps), ("agents.altitude_m", a.altitude_m),
@@ -411,6 +425,12 @@ def validate(sc: Scenario) -> None:
         bad("filter.refresh_prob", f"must be in [0, 1), got {f.refresh_prob:g}")
     if f.speed_noise_mps < 0:
         bad("filter.speed_noise_mps", f"must be >= 0, got {f.speed_noise_mps:g}")
+    if f.speed not in SPEED_MODELS:
+        bad("filter.speed", f"must be one of {', '.join(SPEED_MODELS)}; got {f.speed!r}")
+    if not 0.0 <= f.junction_stop_prob <= 1.0:
+        bad("filter.junction_stop_prob", f"must be in [0, 1], got {f.junction_stop_prob:g}")
+    if not (f.junction_wait_s >= 0.0 and math.isfinite(f.junction_wait_s)):
+        bad("filter.junction_wait_s", f"must be a time >= 0 s, got {f.junction_wait_s!r}")
     if f.motion not in MOTION_MODELS:
         bad("filter.motion", f"must be one of {', '.join(MOTION_MODELS)}; got {f.motion!r}")
     if f.turn_model_routes < 1:

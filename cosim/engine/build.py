@@ -20,6 +20,7 @@ from cosim.agents.sensor import Sensor, make_sensor
 from cosim.agents.uav import UAVTeam
 from cosim.belief.backend import BeliefBackend, threads_now
 from cosim.belief.bins import Bins
+from cosim.belief.motion import street_speeds
 from cosim.belief.bank import ParticleBank
 from cosim.belief.rules import FusionContext, FusionRule, make_fusion_rule
 from cosim.common.errors import UserError
@@ -195,7 +196,7 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters,
                             bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net),
-                            next_hop=motion_next_hop(sc, net))
+                            next_hop=motion_next_hop(sc, net), street=motion_street(sc, net))
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms
@@ -228,4 +229,13 @@ def motion_next_hop(sc, net):
     (:func:`cosim.world.routes.destinations`, built once per network and cached beside it), else None."""
     if sc.filter.motion == "destinations":
         return destinations(net, sc.filter.destinations_max)
+    return None
+
+
+def motion_street(sc, net):
+    """The filters' street speeds (``filter.speed = "street"``: :func:`cosim.belief.motion.street_speeds`), else
+    None (the paper's random walk)."""
+    if sc.filter.speed == "street":
+        f = sc.filter
+        return street_speeds(net, sc.target.max_speed_mps, f.junction_stop_prob, f.junction_wait_s)
     return None

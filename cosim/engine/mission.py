@@ -24,6 +24,8 @@ class Mission:
     name: str = ""
     #: the calibration measure stops each UAV's sum at its first positive (a search), else at the fixed end
     calibration_stops_at_positive: bool = False
+    #: the trial measures custody after the acquisition (:mod:`cosim.engine.custody`: the summary's ``track``)
+    measures_custody: bool = False
 
     def end(self, trial: Any, acquired: bool) -> str | None:
         """After an event tick (``acquired``: that tick's camera frame was the trial's first acquisition): the final
@@ -49,6 +51,7 @@ class Track(Mission):
     """Run to ``sim.max_time_s``: find the car, then keep it in view."""
 
     name = "track"
+    measures_custody = True
 
     def at_limit(self, trial: Any) -> str:
         return "captured" if trial.record.acquisition is not None else "censored"

@@ -344,6 +344,8 @@ class Simulation:
             s["target"] = trial.parts.traffic.trip_counters()
         if trial is not None and trial.record.calibration is not None:
             s["belief"] = {"calibration": trial.record.calibration.summary()}
+        if trial is not None and trial.custody is not None:
+            s["track"] = trial.custody.summary()
         if sc.camera.occlusion or sc.comms.model == "obstacle":
             s["canyon"] = trial.record.canyon_summary() if trial is not None else TrialRecord(0).canyon_summary()
         s["versions"] = versions()

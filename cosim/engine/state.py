@@ -222,4 +222,5 @@ def plan_view(sim: "Trial", i: int) -> PlanView:
                     team_paths=lambda: {int(j): readonly(np.asarray(team.planned_edges(int(j)), dtype=np.int64))
                                         for j in np.flatnonzero(known)},
                     particles=particles, team_plans=lambda: sim.team_state.received(i), team=lambda: sim.team_state.view(i, net, team.xyz[i]),
-                    next_frame_s=(-sim.tick % sim.cam_period) * sim.dt)
+                    next_frame_s=(-sim.tick % sim.cam_period) * sim.dt, edge=int(team.edge[i]), s=float(team.s[i]),
+                    at_junction=team.at_junction(i))

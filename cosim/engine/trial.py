@@ -28,10 +28,12 @@ import numpy as np
 from cosim.agents.radio import in_range
 from cosim.belief.calibration import Calibration
 from cosim.common.errors import ComponentError
+from cosim.engine.custody import Custody
 from cosim.engine.decide import Decider, PlannerDecider
 from cosim.engine.mission import Mission
 from cosim.engine.record import TrialRecord
 from cosim.engine.state import plan_view, team_plan
+from cosim.planning.base import Plan
 from cosim.planning.team import TeamState
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -79,6 +81,9 @@ class Trial:
         self.record = TrialRecord(self.U)  #: what happened so far
         if parts.backend.bank is not None and sc.camera.enabled:  # the filters look: their calibration is measured
             self.record.calibration = Calibration(self.U, mission.calibration_stops_at_positive)
+        #: the track measures after the acquisition (a track-mode trial), else None
+        self.custody = (Custody(self.U, self.cam_period * self.dt, sc.track.loss_s, sc.track.near_m)
+                        if mission.measures_custody else None)
         self.frame: "CameraFrame | None" = None  #: the last camera frame
         self.frames: list = []  #: the camera frames since the last comms tick, for rules that use them
         self.messages: "Messages | None" = None  #: the messages of the last comms tick that delivered any
@@ -190,7 +195,11 @@ class Trial:
                 self.team_state.before_plan(i, self.tick, team.xy, p.comm_radius, lambda j: team_plan(self, j))
                 view = plan_view(self, i)
             path = dec.path(self, i, view)
-            team.set_path(i, path)
+            if isinstance(path, Plan):  # edges with a speed, a hold point, a time to decide again
+                team.set_path(i, path.edges, speed_mps=path.speed_mps, hold_s=path.hold_s, replan_s=path.replan_s,
+                              fly_to=path.fly_to, over=path.over, plan=True)
+            else:
+                team.set_path(i, path)
             self.team_state.planned(i, self.tick)
         except Exception as exc:
             raise ComponentError(f"{dec.who(self, i)} of UAV {i} at t = {self.tick * self.dt:.2f} s: "
@@ -210,20 +219,30 @@ class Trial:
         if seen is not None:
             self.record.seen(*seen)
         self.frame, edge = fr, int(pose.edge)
-        rec, cal = self.record, self.record.calibration
-        if cal is None:
+        rec, cal, cus = self.record, self.record.calibration, self.custody
+        tracking = cus is not None and cus.t0 is not None  # after the acquisition of a track-mode trial
+        bank = p.backend.bank
+        if cal is None and not tracking:
             p.backend.frame(fr, lambda pmf: rec.localize(t, pmf, edge))
-        else:  # (the frame's prior masses, truth and readings: the completion may run at the next sync)
-            bank, inside, z = p.backend.bank, self.in_footprint, fr.z
+        else:  # (the frame's masses, truth and readings: the completion may run at the next sync)
+            inside, z, cx, cy = self.in_footprint, fr.z, float(pose.x), float(pose.y)
 
             def done(pmf) -> None:
                 rec.localize(t, pmf, edge)
-                cal.add(t, bank.prior_mass, inside, z)
+                if cal is not None:
+                    cal.add(t, bank.prior_mass, inside, z)
+                if tracking and bank is not None:
+                    ex, ey, mass = bank.estimates()
+                    cus.frame(t, inside, z, ex.copy(), ey.copy(), mass.copy(), cx, cy)
 
-            p.backend.frame(fr, done)
+            p.backend.frame(fr, done, (cx, cy, cus.near_m) if tracking else None)
+            if tracking and bank is None:  # (no filter: custody without estimates)
+                cus.frame(t, inside, z, None, None, None, cx, cy)
         if p.rule.uses_frames:
             self.frames.append(fr)
         hit = self.record.camera(t, fr.z, self.in_footprint)
+        if hit and cus is not None:
+            cus.start(t)
         if self.timers:
             self.stage("filters", t0)
         self.notify("on_camera", fr)

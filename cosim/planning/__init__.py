@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from cosim.agents.sensor import BinarySensor, Sensor, binary_mi, c_opt
-from cosim.planning.base import PLANNERS, ParticleView, Planner, PlannerContext, PlanView, TeamPlan
+from cosim.planning.base import PLANNERS, ParticleView, Plan, Planner, PlannerContext, PlanView, TeamPlan
 from cosim.planning.baselines import RandomGoalPlanner, RandomWalkPlanner
 from cosim.planning.eig import EIGPlanner
+from cosim.planning.follow import FollowPlanner
 from cosim.planning.mi import EDGE_TARGETS, MIPlanner, best_path, edge_costs
 from cosim.world.network import RoadNetwork
 
@@ -21,6 +22,7 @@ PLANNERS.register("mi", MIPlanner)
 PLANNERS.register("eig", EIGPlanner)
 PLANNERS.register("random", RandomWalkPlanner)
 PLANNERS.register("random_goal", RandomGoalPlanner)
+PLANNERS.register("follow", FollowPlanner)
 
 
 def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng: np.random.Generator,
@@ -72,5 +74,5 @@ def make_planner(kind: str, net: RoadNetwork, *, alpha: float, beta: float, rng:
     return planner
 
 
-__all__ = ["PLANNERS", "Planner", "PlannerContext", "PlanView", "ParticleView", "TeamPlan", "MIPlanner", "EIGPlanner", "RandomWalkPlanner",
+__all__ = ["PLANNERS", "Planner", "PlannerContext", "PlanView", "ParticleView", "Plan", "TeamPlan", "MIPlanner", "EIGPlanner", "FollowPlanner", "RandomWalkPlanner",
            "RandomGoalPlanner", "make_planner", "c_opt", "binary_mi", "edge_costs", "best_path", "EDGE_TARGETS"]

@@ -60,6 +60,28 @@ class PlannerContext:
         return self.team == "sequential"
 
 
+class Plan(NamedTuple):
+    """A planner's answer with more than edges (a planner may also return the edges alone, an int array).
+
+    ``edges``: the chain to fly. At a junction it starts there, as a plain path does; it may also start with the
+    UAV's current edge (it goes on along it: at a junction, to hover at its end), or on a two-way street with
+    that edge's reverse (it turns round where it is), or, in the middle of an edge, at the junction ahead (it
+    finishes the edge first). ``speed_mps``: the UAV's speed along it (at most ``agents.speed_mps``, the default;
+    0 hovers). ``hold_s``: hover over the point this many metres along ``edges[0]`` once there, never flying past
+    it. ``replan_s``: ask this planner again after that long, also in the middle of an edge (``view.at_junction``
+    is then False); None: at the next junction, as always. A plan that holds must give ``replan_s``.
+    ``fly_to``: instead of edges (give none), fly straight to this junction, over the roofs, and decide there;
+    ``over``: instead of edges, fly straight to the point (x, y), m, and hover over it (needs ``replan_s``). Off the
+    road graph a UAV's view has ``edge`` -1, ``at_junction`` False and ``node`` the junction nearest its goal."""
+
+    edges: np.ndarray
+    speed_mps: float | None = None
+    hold_s: float | None = None
+    replan_s: float | None = None
+    fly_to: int | None = None
+    over: tuple[float, float] | None = None
+
+
 class ParticleView(NamedTuple):
     """One UAV's particles (read-only views): edge, s (m along it), v (m/s), normalised weight w."""
 
@@ -102,10 +124,14 @@ class PlanView:
                  kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]],
                  particles: Callable[[], ParticleView | None] = lambda: None,
                  team_plans: Callable[[], dict[int, TeamPlan]] = dict, next_frame_s: float = 0.0,
-                 team: Callable[[], Any] = lambda: None):
+                 team: Callable[[], Any] = lambda: None, edge: int = -1, s: float = 0.0, at_junction: bool = True):
         self.uav = uav
         self.t = t
-        self.node = node
+        self.node = node  #: the junction the UAV is at, or (``at_junction`` False) the one at the end of its edge
+        self.edge = edge  #: the edge the UAV is on (-1 before its first), and how far along it, m
+        self.s = s
+        #: the UAV reached the end of its edge (a junction decision); False: its plan's ``replan_s`` ran out mid-edge
+        self.at_junction = at_junction
         self.net = net
         self.c_opt = c_opt  #: C_opt (eq. 35-36) of the UAV's camera at its height now (the sensor's)
         self.pmf = pmf  #: float (E,) the UAV's own edge pmf, or None when no filter runs

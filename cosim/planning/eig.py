@@ -113,7 +113,7 @@ NO_TURN_MODEL = np.zeros(0)
 class Sample(NamedTuple):
     """The look-ahead sample as the filters' motion model takes it (:func:`cosim.belief.motion.predict_row`, row 0):
     the particles ``edge`` int32 (1, M), ``s``, ``v`` (1, M), no destinations, the target's top speed, no
-    re-appearance and the paper's uniform turns."""
+    re-appearance, the paper's uniform turns and its speeds."""
 
     edge: np.ndarray
     s: np.ndarray
@@ -124,12 +124,19 @@ class Sample(NamedTuple):
     turn_cum: np.ndarray
     nh_next: np.ndarray
     nh_cum: np.ndarray
+    u_edge: np.ndarray
+    stop_p: np.ndarray
+    stop_mean: np.ndarray
+    wait: np.ndarray
+    tau: float
+    speed_sd: float
 
 
 def make_sample(edge: np.ndarray, s: np.ndarray, v: np.ndarray, vmax: float) -> Sample:
     """A :class:`Sample` of the look-ahead particles ``edge, s, v`` (1, M) for a target of top speed ``vmax``."""
     return Sample(edge, s, v, np.zeros((1, 0), dtype=np.int32), float(vmax), 0.0, NO_TURN_MODEL,
-                  np.zeros((0, 0), dtype=np.int32), NO_TURN_MODEL)
+                  np.zeros((0, 0), dtype=np.int32), NO_TURN_MODEL, NO_TURN_MODEL, NO_TURN_MODEL, NO_TURN_MODEL,
+                  np.zeros((1, 0)), 1.0, 0.0)
 
 
 @numba.njit(cache=True)

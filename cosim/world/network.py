@@ -259,6 +259,51 @@ class RoadNetwork:
     def successors(self, e: int) -> np.ndarray:
         return self.succ[self.succ_ptr[e]:self.succ_ptr[e + 1]]
 
+    @cached_property
+    def signals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Traffic lights: (bool (V,) the junctions with one, float (V,) its cycle, s), read from the net file's
+        ``<junction type="traffic_light">`` and ``<tlLogic>`` elements on first use (imported cities keep lights
+        only with ``--keep-tls`` or a guess: docs/import.md). A junction's light is the program named by its id
+        (SUMO's default); a light without a program has a 90 s cycle."""
+        lit = np.zeros(self.n_nodes, dtype=bool)
+        cycle = np.zeros(self.n_nodes)
+        index = {nid: i for i, nid in enumerate(self.node_ids)}
+        programs: dict[str, float] = {}
+        import gzip
+
+        opener = gzip.open if str(self.path).endswith(".gz") else open
+        with opener(self.path, "rb") as f:
+            tl, total = None, 0.0
+            for ev, el in ET.iterparse(f, events=("start", "end")):
+                if ev == "start" and el.tag == "tlLogic":
+                    tl, total = el.get("id"), 0.0
+                elif ev == "end" and el.tag == "phase" and tl is not None:
+                    total += float(el.get("duration", 0.0))
+                elif ev == "end" and el.tag == "tlLogic":
+                    programs.setdefault(tl, total)
+                    tl = None
+                elif ev == "end" and el.tag == "junction" and el.get("type") in ("traffic_light",
+                                                                                 "traffic_light_right_on_red"):
+                    i = index.get(el.get("id"))
+                    if i is not None:
+                        lit[i] = True
+                if ev == "end" and el.tag in ("edge", "junction", "connection"):
+                    el.clear()
+        for nid, i in index.items():
+            if lit[i]:
+                cycle[i] = programs.get(nid, 90.0) or 90.0
+        return lit, cycle
+
+    @cached_property
+    def reverse_edge(self) -> np.ndarray:
+        """int64 (E,): each edge's reverse, the edge from its end junction back to its start (a two-way street's
+        other direction; the shortest if there are several), or -1 (a one-way street)."""
+        best: dict[tuple[int, int], int] = {}
+        for e in np.argsort(self.length, kind="stable"):
+            best.setdefault((int(self.from_node[e]), int(self.to_node[e])), int(e))
+        return np.array([best.get((int(b), int(a)), -1) if a != b else -1
+                         for a, b in zip(self.from_node, self.to_node)], dtype=np.int64)
+
     def out_edges(self, v: int) -> np.ndarray:
         return self.node_out[self.node_out_ptr[v]:self.node_out_ptr[v + 1]]
 

@@ -1,0 +1,226 @@
+"""The ``follow`` planner: search until the belief has the car, then fly to where it predicts the car and keep it in
+view (docs/method.md, "Planners that track").
+
+Per decision (at a junction, and every ``planner.follow_replan_s`` in the middle of an edge):
+
+1. **Estimate.** The belief's mode edge ê (the edge of highest mass), the particles' weighted mean distance ŝ and
+   speed v̂ along it; the prediction ``planner.follow_horizon_s`` = h ahead: ŝ + v̂ h along ê, carried onto ê's most
+   likely successor (the one of highest mass) past its end — the point (e*, s*).
+2. **Has it the car?** The mass of the edges within ``planner.follow_radius_m`` of the estimate point (by their
+   midpoints and ends) is at least ``planner.follow_mass``. If not, the UAV searches with
+   ``planner.follow_search`` (``mi`` or ``eig``, their default settings), deciding again every
+   ``follow_replan_s`` so that it turns to follow as soon as its belief has the car.
+3. **Follow.** On e* behind s*: along e* at the speed that closes the gap in h, at most ``agents.speed_mps``,
+   holding over s* (never past it); ahead of s* on e*: hover; on the reverse of e* (a two-way street): turn round;
+   elsewhere: the shortest flight path (junction graph, edge lengths) to e*, at full speed.
+4. **Cover** (``planner.follow_cover = true``, a team mode for tracking): the UAV nearest to the estimate point
+   among itself and the team mates it knows of follows; the others, in id order, fly to the car's likely next
+   junctions — the end of e*, then the ends of its successors in order of mass — and hover there, so that a car
+   that turns where the follower did not expect it drives under a team mate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.planning.base import Plan, Planner, PlannerContext, PlanView
+from cosim.world.network import RoadNetwork
+
+SEARCHERS = ("mi", "eig")
+#: networks with more junctions than this route by one Dijkstra per decision instead of a table of all pairs
+ALL_PAIRS_MAX_NODES = 3000
+
+
+class FlightRoutes:
+    """Shortest flight paths between junctions (directed edges, their lengths; parallel edges: the shortest),
+    from one all-pairs table per network (scipy's Dijkstra)."""
+
+    _tables: dict[int, "FlightRoutes"] = {}
+
+    def __init__(self, net: RoadNetwork):
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import shortest_path
+
+        self.net = net
+        V = len(net.node_xy)
+        best: dict[tuple[int, int], int] = {}
+        for e in np.argsort(net.length, kind="stable"):
+            best.setdefault((int(net.from_node[e]), int(net.to_node[e])), int(e))
+        pairs = np.array(list(best), dtype=np.int64).reshape(-1, 2)
+        self.edge_of = best
+        graph = csr_matrix((net.length[list(best.values())], (pairs[:, 0], pairs[:, 1])), shape=(V, V))
+        self.dist, self.pred = shortest_path(graph, method="D", directed=True, return_predecessors=True)
+
+    @classmethod
+    def of(cls, net: RoadNetwork) -> "FlightRoutes":
+        """The table of ``net`` (built once per network and process)."""
+        t = cls._tables.get(id(net))
+        if t is None or t.net is not net:
+            t = cls._tables[id(net)] = cls(net)
+        return t
+
+    def path(self, a: int, b: int) -> np.ndarray | None:
+        """The edges of a shortest flight path from junction ``a`` to junction ``b`` (empty if a == b; None if b
+        cannot be reached)."""
+        if a == b:
+            return np.zeros(0, dtype=np.int64)
+        if not math.isfinite(self.dist[a, b]):
+            return None
+        nodes = [b]
+        while nodes[-1] != a:
+            nodes.append(int(self.pred[a, nodes[-1]]))
+        nodes.reverse()
+        return np.array([self.edge_of[(u, v)] for u, v in zip(nodes[:-1], nodes[1:])], dtype=np.int64)
+
+
+class FollowPlanner(Planner):
+    """Search, then follow the car the belief has found (module docstring)."""
+
+    uses_belief = True
+
+    @dataclass(frozen=True)
+    class Settings:
+        """``[planner]`` keys of the follow planner."""
+
+        follow_search: str = "mi"  #: the planner that searches until the belief has the car: "mi" | "eig"
+        follow_horizon_s: float = 1.0  #: fly to where the belief predicts the car this long ahead, s
+        follow_replan_s: float = 0.5  #: decide again this often, also in the middle of an edge, s
+        follow_radius_m: float = 40.0  #: the belief has the car: this much mass within this distance of its estimate
+        follow_mass: float = 0.5
+        follow_cover: bool = False  #: one UAV follows, the others cover the car's likely next junctions
+
+        def problems(self):
+            if self.follow_search not in SEARCHERS:
+                yield "follow_search", f"must be one of {', '.join(SEARCHERS)}; got {self.follow_search!r}"
+            for k in ("follow_horizon_s", "follow_replan_s", "follow_radius_m"):
+                v = getattr(self, k)
+                if not (v > 0 and math.isfinite(v)):
+                    yield k, f"must be positive, got {v!r}"
+            if not 0.0 < self.follow_mass <= 1.0:
+                yield "follow_mass", f"must be in (0, 1], got {self.follow_mass!r}"
+
+    def __init__(self, ctx: PlannerContext):
+        super().__init__(ctx)
+        st = ctx.settings if ctx.settings is not None else self.Settings()
+        self.st = st
+        self.horizon = float(st.follow_horizon_s)
+        self.replan = float(st.follow_replan_s)
+        self.speed = float(ctx.speed_mps)
+        #: the car will be under the UAV: it stays (a third of the footprint's smaller half size)
+        self.hover_m = min(float(ctx.half_along_m), float(ctx.half_across_m)) / 3.0
+        from cosim.planning.eig import EIGPlanner
+        from cosim.planning.mi import MIPlanner
+
+        import dataclasses
+        sub = dataclasses.replace(ctx, settings=None)  # (the searcher's own defaults; the same stream)
+        self.searcher = (MIPlanner if st.follow_search == "mi" else EIGPlanner)(sub)
+        self.routes = FlightRoutes.of(self.net)
+        net = self.net
+        # each edge's midpoint and ends, for the belief's mass near a point
+        mid = net.positions(np.arange(net.n_edges)[None, :], (net.length / 2)[None, :])[0]
+        self._pts = np.stack([net.node_xy[net.from_node], mid, net.node_xy[net.to_node]], axis=1)  # (E, 3, 2)
+        self._search_rest: list[int] = []  #: the rest of the last search path (to go on with mid-edge)
+        self.following = False  #: the last decision followed the car (else it searched)
+
+    # ------------------------------------------------------------------ the estimate
+    def locate(self, view: PlanView) -> tuple[float, float, float, float, float, int]:
+        """Where the belief puts the car: (mass, x, y, px, py, ê). ê is the mode edge and (x, y) the point at its
+        particles' weighted mean distance along it; ``mass`` is the belief's weight within ``follow_radius_m``
+        of (x, y) (straight line), and (px, py) those particles' weighted mean position ``follow_horizon_s``
+        ahead, each moved along its edge at its speed (so particles on both directions of a street, which a
+        camera cannot tell apart, pull the prediction to the street, not along one of its directions)."""
+        net, pmf, part = self.net, view.pmf, view.particles
+        e = int(np.argmax(pmf))
+        edge, s, v, w = np.asarray(part.edge), np.asarray(part.s), np.asarray(part.v), np.asarray(part.w)
+        on = edge == e
+        tot = float(w[on].sum())
+        s0 = float(np.dot(w[on], s[on]) / tot) if tot > 0 else float(net.length[e]) / 2
+        x, y = (float(c) for c in net.positions(np.array([[e]]), np.array([[s0]]))[0, 0])
+        r = self.st.follow_radius_m
+        bb = net.lut_bbox
+        gx = np.maximum(np.maximum(bb[:, 0] - x, 0.0), x - bb[:, 2])
+        gy = np.maximum(np.maximum(bb[:, 1] - y, 0.0), y - bb[:, 3])
+        m = np.flatnonzero((gx * gx + gy * gy <= r * r)[edge])
+        if m.size == 0:
+            return 0.0, x, y, x, y, e
+        em, sm, wm = edge[m], s[m], w[m]
+        now = net.positions(em[None, :], sm[None, :])[0]
+        near = ((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= r * r
+        mass = float(wm[near].sum())
+        if mass <= 0:
+            return 0.0, x, y, x, y, e
+        later = net.positions(em[None, near], np.minimum(sm[near] + v[m][near] * self.horizon, net.length[em[near]])[None, :])[0]
+        px, py = (float(c) for c in (wm[near] @ later) / mass)
+        return mass, x, y, px, py, e
+
+    # -------------------------------------------------------------------- the plan
+    def plan(self, view: PlanView):
+        pmf = view.pmf
+        if pmf is None or view.particles is None:
+            raise ValueError("the 'follow' planner needs the UAV's belief")
+        mass, x, y, px, py, e_hat = self.locate(view)
+        # start following when the belief has the car; go on while it keeps half that mass near its estimate
+        keep = self.st.follow_mass * (0.5 if self.following else 1.0)
+        if mass < keep:
+            self.following = False
+            return self.search(view)
+        self.following = True
+        if self.st.follow_cover:
+            goal = self.cover_goal(view, self.car_route(pmf, e_hat), x, y, pmf)
+            if goal is not None:  # a team mate follows: wait over the car's next junction
+                return Plan(np.zeros(0, dtype=np.int64), over=tuple(self.net.node_xy[goal]), replan_s=self.replan)
+        d = math.hypot(px - float(view.xyz[0]), py - float(view.xyz[1]))  # (there by the next decision)
+        return Plan(np.zeros(0, dtype=np.int64), over=(px, py), speed_mps=min(self.speed, d / self.replan),
+                    replan_s=self.replan)
+
+    def search(self, view: PlanView):
+        """A search decision: the searcher's path at a junction; in the middle of an edge, on along the last one;
+        off the edges (after following), first to the nearest junction."""
+        if view.edge < 0 and not view.at_junction:
+            return Plan(np.zeros(0, dtype=np.int64), fly_to=int(view.node), replan_s=self.replan)
+        if view.at_junction:
+            path = np.asarray(self.searcher.plan(view), dtype=np.int64)
+            self._search_rest = path[1:].tolist()
+            return Plan(path, replan_s=self.replan)
+        rest, net = self._search_rest, self.net
+        if rest and int(net.from_node[rest[0]]) != int(net.to_node[view.edge]):
+            rest = []  # (the last search path was not along this edge)
+        return Plan(np.array([view.edge] + rest, dtype=np.int64), replan_s=self.replan)
+
+    def car_route(self, pmf: np.ndarray, e: int, n: int = 4) -> list[int]:
+        """The car's likely way on: its edge, then at each junction the successor of highest mass (up to ``n``
+        edges, never one twice)."""
+        net = self.net
+        route = [int(e)]
+        while len(route) < n:
+            nxt = net.successors(route[-1])
+            if len(nxt) == 0:
+                break
+            e = int(nxt[int(np.argmax(pmf[nxt]))])
+            if e in route:
+                break
+            route.append(e)
+        return route
+
+    def cover_goal(self, view: PlanView, route: list[int], x: float, y: float, pmf: np.ndarray) -> int | None:
+        """Under ``follow_cover``: the junction this UAV covers, or None if it is the one that follows (the
+        nearest to the estimate among itself and the team mates it knows of; ties to the lower id)."""
+        team = [int(view.uav)] + [int(j) for j in np.flatnonzero(view.known)]
+        xyz = view.team_xyz
+        d = {j: math.hypot(float(xyz[j, 0]) - x, float(xyz[j, 1]) - y) for j in team}
+        follower = min(team, key=lambda j: (d[j], j))
+        if follower == view.uav:
+            return None
+        rank = sorted(j for j in team if j != follower).index(int(view.uav))
+        net = self.net
+        e_car = route[0]
+        goals = [int(net.to_node[e_car])]
+        nxt = net.successors(e_car)
+        for k in np.argsort(-pmf[nxt], kind="stable"):
+            g = int(net.to_node[int(nxt[k])])
+            if g not in goals:
+                goals.append(g)
+        return goals[min(rank, len(goals) - 1)]
