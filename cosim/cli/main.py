@@ -36,6 +36,9 @@ def _add_run(sub) -> None:
                                    "into this .npz, for cosim plot")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop the trial after this much wall-clock time")
+    p.add_argument("--observer", action="append", default=[], metavar="MODULE:ATTR",
+                   help="an Observer of your own watching the trial (imported as planner.kind = 'module:attr' is: the "
+                        "scenario's folder, the current folder, sys.path; repeatable; docs/api.md)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--sandbox", action="store_true",
                    help="refuse scenario paths outside the scenario's folder and the cache folder")
@@ -98,6 +101,9 @@ def _add_sweep(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
                    help="stop a trial after this much wall-clock time (stored with status timeout)")
+    p.add_argument("--observer", action="append", default=[], metavar="MODULE:ATTR",
+                   help="an Observer of your own, one per trial in the workers (the sweep file's folder, the current "
+                        "folder, sys.path; repeatable); it cannot change the results, so the store does not record it")
     p.add_argument("--show", nargs=2, metavar=("CONFIG", "K"),
                    help="print the cosim run command of configuration CONFIG's trial K (needs the sweep file)")
     p.add_argument("--export", metavar="FILE", help="write the store to a .csv or .parquet file")

@@ -13,7 +13,7 @@ from cosim.common.atomic import check_writable, write_text
 from cosim.common.errors import UserError
 from cosim.config.scenario import check_sandbox, load_scenario
 from cosim.engine import Runner, format_result
-from cosim.study.trial import run_trial
+from cosim.study.trial import make_observers, run_trial
 from cosim.world.cache import scenario_network
 
 
@@ -69,6 +69,7 @@ def main_run(args) -> int:
     sc = load_scenario(args.scenario, args.overrides)
     if getattr(args, "sandbox", False):
         check_sandbox(sc)
+    own = make_observers(getattr(args, "observer", None) or (), base_dir=sc.base_dir)  # a bad one: exit 2 now
     if args.summary:
         check_writable(args.summary, key="--summary")
     if args.rrd:
@@ -107,14 +108,16 @@ def main_run(args) -> int:
                 stop_on_sigterm()
                 web = serve_web(None, web_port=args.port, grpc_port=args.grpc_port, debug=args.debug)
                 print(f"cosim run: the web viewer is at {web.url} (Ctrl-C stops it)", file=sys.stderr, flush=True)
-            return _trial(args, sc, runner, net_file, figure, trace_file, web)
+            return _trial(args, sc, runner, net_file, figure, trace_file, web, own)
         finally:  # whatever ends the command (Ctrl-C at any stage, an error), the server ends with it
             if web is not None:
                 web.stop()
 
 
-def _trial(args, sc, runner: Runner, net_file: Path, figure: str | None, trace_file: str | None, web) -> int:
-    """Run the trial, write its outputs and, with a web viewer, serve it until Ctrl-C; the exit code."""
+def _trial(args, sc, runner: Runner, net_file: Path, figure: str | None, trace_file: str | None, web,
+           own=()) -> int:
+    """Run the trial, write its outputs and, with a web viewer, serve it until Ctrl-C; the exit code. ``own``: the
+    user's observers (``--observer``), after cosim's."""
     rrd = args.rrd
     observers = []
     if web is not None:
@@ -129,6 +132,7 @@ def _trial(args, sc, runner: Runner, net_file: Path, figure: str | None, trace_f
 
         trace = TrajectoryTrace()
         observers.append(trace)
+    observers += list(own)
     try:
         summary = run_trial(sc, args.seed, args.agent_seed, rrd=rrd, spawn=args.spawn, progress=not args.quiet,
                             trial_timeout_s=args.trial_timeout, observers=observers, runner=runner)

@@ -18,6 +18,7 @@ from cosim.common.errors import UserError
 from cosim.study.executors import run_dask, run_local
 from cosim.study.store import ResultsStore, export, make_row
 from cosim.study.sweep import Sweep, agent_seed, load_sweep, scenario_hash, show_command, world_seed
+from cosim.study.trial import observer_class
 
 #: Status values; "interrupted" records are never stored (the trial did not finish).
 FINISHED_STATUSES = ("captured", "censored", "failed", "timeout")
@@ -89,6 +90,10 @@ def main_sweep(args) -> int:
     timeout = getattr(args, "trial_timeout", None)
     if timeout is not None and timeout <= 0:
         raise UserError(f"must be positive, got {timeout:g}", key="--trial-timeout")
+    observers = tuple(getattr(args, "observer", None) or ())
+    observers_dir = str(sw.path.resolve().parent)
+    for spec in observers:  # imported here first: a bad one is exit 2 before any trial (workers build them)
+        observer_class(spec, base_dir=observers_dir)
 
     with ResultsStore(args.db) as store:
         _check_store(store, sw, force)
@@ -124,7 +129,7 @@ def main_sweep(args) -> int:
             for name, k in todo:
                 yield {"config": name, "trial": k, "master_seed": sw.seed, "world_seed": world_seed(sw.seed, k),
                        "agent_seed": agent_seed(sw.seed, k, name), "scenario": sw.scenario(name),
-                       "trial_timeout_s": timeout}
+                       "trial_timeout_s": timeout, "observers": observers, "observers_dir": observers_dir}
 
         from tqdm import tqdm
 

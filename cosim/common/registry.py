@@ -5,7 +5,14 @@ A scenario names an implementation either by a registered name (``planner.kind =
 scenario's folder first, then from the current folder, then from ``sys.path`` (the ``cosim`` command's
 ``sys.path`` holds its own folder, not the one it runs in, so ``cosim run --set planner.kind=mine:Planner``
 from the folder of ``mine.py`` would not find it otherwise). Every failure is a
-:class:`~cosim.common.errors.UserError` that names the key and the known names.
+:class:`~cosim.common.errors.UserError` that names the key and the known names; a module that cannot be
+imported is a :class:`PluginImportError` (a sweep's worker that meets one stops the sweep).
+
+Worker processes must import the same modules: a spawned sweep worker, or a Dask worker that unpickles a
+scenario whose planner settings are an instance of the plug-in's own ``Settings`` class.
+:func:`plugin_sources` says where a loaded plug-in's top-level module came from when cosim found it in one of
+its own folders (the scenario's folder or the current folder), so that the executors can hand it on
+(:mod:`cosim.study.executors`).
 """
 
 from __future__ import annotations
@@ -13,13 +20,39 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from cosim.common.errors import UserError
 
 T = TypeVar("T")
+
+
+class PluginImportError(UserError):
+    """The module of a ``"module:attr"`` plug-in cannot be imported (not found, or it raised while importing).
+
+    ``module`` is the module named by the spec, ``spec`` the spec, ``reason`` the import's own error
+    (``ModuleNotFoundError: No module named 'x'``), ``looked_in`` the folders searched besides ``sys.path``.
+    """
+
+    def __init__(self, message: str, *, module: str, spec: str, reason: str, looked_in: tuple[str, ...] = (),
+                 file: str | None = None, key: str | None = None):
+        self.module = module
+        self.spec = spec
+        self.reason = reason
+        self.looked_in = tuple(looked_in)
+        super().__init__(message, file=file, key=key)
+
+    def __reduce__(self):  # picklable (a worker process may send it back)
+        return _plugin_import_error, (self.message, self.module, self.spec, self.reason, self.looked_in,
+                                      self.file, self.key)
+
+
+def _plugin_import_error(message, module, spec, reason, looked_in, file, key) -> PluginImportError:
+    return PluginImportError(message, module=module, spec=spec, reason=reason, looked_in=looked_in, file=file,
+                             key=key)
 
 
 class Registry(Generic[T]):
@@ -101,8 +134,10 @@ def load_attr(spec: str, *, base_dir: str | None = None, file: str | None = None
         module = importlib.import_module(mod_name)
     except Exception as exc:  # noqa: BLE001 - not found, or the user's module failed while importing
         where = ", ".join(folders + ["sys.path"])
-        raise UserError(f"cannot import module {mod_name!r} for the {what} {spec!r} (looked in {where}): "
-                        f"{type(exc).__name__}: {exc}", file=file, key=key) from None
+        reason = f"{type(exc).__name__}: {exc}"
+        raise PluginImportError(f"cannot import module {mod_name!r} for the {what} {spec!r} (looked in {where}): "
+                                f"{reason}", module=mod_name, spec=spec, reason=reason, looked_in=tuple(folders),
+                                file=file, key=key) from None
     finally:
         for d in folders:
             sys.path.remove(d)  # the first one: ours
@@ -113,3 +148,45 @@ def load_attr(spec: str, *, base_dir: str | None = None, file: str | None = None
                             file=file, key=key)
         obj = getattr(obj, part)
     return obj
+
+
+@dataclass(frozen=True)
+class PluginSource:
+    """Where the top-level module of a loaded plug-in lives, when cosim found it in one of its own folders.
+
+    ``module``: the top-level module or package (the first part of the spec's dotted module name); ``path``: its
+    file (``name.py``) or its package folder; ``folder``: the folder holding it (the scenario's or the current
+    folder, where :func:`load_attr` found it).
+    """
+
+    module: str
+    path: str
+    folder: str
+
+    @property
+    def is_package(self) -> bool:
+        return Path(self.path).is_dir()
+
+
+def plugin_sources(specs: Iterable[str], *, base_dir: str | None = None) -> list[PluginSource]:
+    """For each ``"module:attr"`` among ``specs`` (registered names are skipped), where its top-level module
+    came from, if :func:`load_attr` found it in ``base_dir`` or the current folder; modules found on ``sys.path``
+    (installed, or on ``PYTHONPATH``) are not listed: a worker finds them the way this process did, when its
+    environment is the same. The modules are imported here if they are not yet (a :class:`PluginImportError`
+    if they cannot be)."""
+    ours = {Path(d).resolve() for d in (base_dir, os.getcwd()) if d}
+    out: dict[str, PluginSource] = {}
+    for spec in specs:
+        if not isinstance(spec, str) or ":" not in spec:
+            continue
+        top = spec.partition(":")[0].split(".")[0]
+        if top not in sys.modules:
+            load_attr(spec, base_dir=base_dir)
+        f = getattr(sys.modules.get(top), "__file__", None)
+        if not f:  # a namespace package or a built-in module: nothing to hand on
+            continue
+        p = Path(f).resolve()
+        path = p.parent if p.name == "__init__.py" else p
+        if path.parent in ours:
+            out.setdefault(top, PluginSource(top, str(path), str(path.parent)))
+    return list(out.values())

@@ -6,6 +6,19 @@ process keeps one :class:`cosim.engine.Runner` in the module variable ``_RUNNER`
 network loading are paid once per worker. Workers return plain record dicts (:func:`run_task`); only
 the client writes the store. The functions a worker runs (:func:`run_task`, :func:`_worker_init`,
 :func:`_dask_run`) live at module level here, so a spawned process or a Dask worker can import them.
+
+Plug-ins (``"module:attr"`` planners, fusion rules and observers). The client sends each trial's scenario
+pickled (:class:`PackedScenario`) with its plug-in specs and its folder. A worker first imports every plug-in
+the way ``cosim run`` does (:func:`cosim.common.registry.load_attr`: the scenario's folder, the current folder,
+``sys.path``), and only then unpickles the scenario, which may hold an instance of a plug-in's ``Settings``
+class (unpickling it needs the plug-in's module: a spawned worker that unpickled it first died with
+``ModuleNotFoundError`` before it could say so). Local workers run in the client's folder with its
+``sys.path``, so they find what the client found. A Dask worker may run on another machine: the client sends it
+the plug-in modules that cosim found in the scenario's or the current folder (:func:`_upload_plugins`, Dask's
+``UploadFile`` worker plug-in: workers that join later get them too); modules found on ``sys.path`` (installed,
+or on ``PYTHONPATH``), and what a plug-in imports, must be importable on the workers as they are here. A worker
+that cannot import a plug-in returns a ``fatal`` record and the executor stops the sweep with one line naming
+the module and the fix (a :class:`~cosim.common.errors.UserError`); no row is stored for it.
 """
 
 from __future__ import annotations
@@ -23,6 +36,125 @@ from dataclasses import dataclass
 from typing import Any, Iterator
 
 from cosim.common.errors import UserError
+from cosim.common.registry import PluginImportError, PluginSource, load_attr, plugin_sources
+
+
+# ====================================================================== what a worker is sent
+@dataclass(frozen=True)
+class PackedScenario:
+    """A trial's scenario as the client sends it to a worker: pickled, with what the worker must import first.
+
+    ``plugins``: ``(key, kind, spec)`` of each ``"module:attr"`` plug-in of the scenario (``planner.kind``,
+    ``comms.fusion``); ``base_dir``: the scenario's folder, where the client looked for them first; ``sources``:
+    the plug-in modules that cosim found in its own folders (the scenario's, the current one), for Dask workers.
+    """
+
+    data: bytes
+    base_dir: str | None
+    plugins: tuple[tuple[str, str, str], ...]
+    sources: tuple[PluginSource, ...]
+    name: str
+    max_time_s: float
+
+
+def scenario_plugins(sc) -> tuple[tuple[str, str, str], ...]:
+    """``(key, kind, spec)`` of the ``"module:attr"`` plug-ins a scenario names."""
+    out = []
+    for key, kind, spec in (("planner.kind", "planner", sc.planner.kind), ("comms.fusion", "fusion rule",
+                                                                           sc.comms.fusion)):
+        if isinstance(spec, str) and ":" in spec:
+            out.append((key, kind, spec))
+    return tuple(out)
+
+
+def pack_scenario(sc) -> PackedScenario:
+    """``sc`` as a worker is sent it (see :class:`PackedScenario`)."""
+    import pickle
+
+    plugins = scenario_plugins(sc)
+    return PackedScenario(data=pickle.dumps(sc, protocol=pickle.HIGHEST_PROTOCOL), base_dir=sc.base_dir,
+                          plugins=plugins, sources=tuple(plugin_sources([p[2] for p in plugins], base_dir=sc.base_dir)),
+                          name=sc.name, max_time_s=float(sc.sim.max_time_s))
+
+
+class _Packer:
+    """Packs each distinct Scenario object of a sweep once (a sweep builds one per configuration)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[int, tuple[Any, PackedScenario]] = {}
+
+    def __call__(self, task: dict[str, Any]) -> dict[str, Any]:
+        sc = task.get("scenario")
+        if sc is None or isinstance(sc, PackedScenario):
+            return task
+        hit = self._cache.get(id(sc))
+        if hit is None or hit[0] is not sc:
+            hit = self._cache[id(sc)] = (sc, pack_scenario(sc))  # keeps sc alive: its id is not reused
+        return dict(task, scenario=hit[1])
+
+
+def _max_time(task: dict[str, Any]) -> float:
+    sc = task["scenario"]
+    return float(sc.max_time_s if isinstance(sc, PackedScenario) else sc.sim.max_time_s)
+
+
+def observer_sources(task: dict[str, Any]) -> list[PluginSource]:
+    """The modules of a task's observers (``observers``: specs, ``observers_dir``: where the client looked first)
+    that cosim found in its own folders."""
+    return plugin_sources(task.get("observers") or (), base_dir=task.get("observers_dir"))
+
+
+class WorkerImportError(Exception):
+    """Raised in a worker that cannot import a plug-in (see :func:`run_task`): ``key`` the scenario key (or
+    ``--observer``) that names it, ``message`` which module, where and why."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        self.message = message
+        super().__init__(f"{key}: {message}")
+
+
+def _import_plugins(task: dict[str, Any]):
+    """The task's scenario, after its plug-ins were imported here as ``cosim run`` imports them, and its
+    observers (built from their specs); :class:`WorkerImportError` when a plug-in cannot be imported."""
+    import pickle
+
+    sc = task["scenario"]
+    specs = list(sc.plugins) if isinstance(sc, PackedScenario) else []
+    specs += [("--observer", "observer", o) for o in task.get("observers") or ()]
+    for key, kind, spec in specs:
+        base = task.get("observers_dir") if key == "--observer" else sc.base_dir
+        try:
+            load_attr(spec, base_dir=base, key=key, what=kind)
+        except PluginImportError as exc:
+            raise WorkerImportError(key, _import_message(exc.module, spec, kind, exc.reason, exc.looked_in)) from None
+    if isinstance(sc, PackedScenario):
+        try:
+            sc = pickle.loads(sc.data)
+        except Exception as exc:  # noqa: BLE001 - a module the scenario's pickle needs (a plug-in's import)
+            what = ", ".join(f"{k} = {s!r}" for k, _, s in specs if k != "--observer") or "none"
+            raise WorkerImportError("scenario", _import_message(
+                getattr(exc, "name", None) or "?", None, "scenario's",
+                f"{type(exc).__name__}: {exc} (while reading the scenario; its plug-ins: {what})")) from None
+    from cosim.study.trial import make_observers
+
+    return sc, make_observers(task.get("observers") or (), base_dir=task.get("observers_dir"))
+
+
+def _import_message(module: str, spec: str | None, kind: str, reason: str, looked_in: tuple[str, ...] = ()) -> str:
+    """What a worker could not import, where and why (the executor adds the fix)."""
+    what = f"the {kind} module {module!r} ({spec!r})" if spec else f"the {kind} module {module!r}"
+    where = f" (looked in {', '.join([*looked_in, 'sys.path'])})" if spec else ""
+    return f"a worker ({socket.gethostname()}:{os.getpid()}) cannot import {what}{where}: {reason}"
+
+
+#: how a user makes a plug-in importable, per executor (the end of a sweep's one-line error)
+FIX_LOCAL = ("the worker processes import plug-ins as cosim run does (the scenario's folder, the folder the sweep "
+             "runs in, then sys.path): keep the module there, or install it (pip install -e) or put its folder on "
+             "PYTHONPATH")
+FIX_DASK = ("cosim sweep sends the plug-in modules it finds in the scenario's or the current folder to the Dask "
+            "workers; anything else they import must be installed in the workers' Python environment (pip install "
+            "it there, or start the workers with its folder on PYTHONPATH)")
 
 
 # ====================================================================== workers
@@ -55,27 +187,37 @@ def _worker_init(parent_pid: int) -> None:
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Run one trial in this process with the process's :class:`TrialRunner`; never raises.
 
-    ``task`` holds config, trial, master_seed, world_seed, agent_seed, scenario (a Scenario), and
-    trial_timeout_s. Returns a record: the task's identity plus status, summary (dict or None), error.
+    ``task`` holds config, trial, master_seed, world_seed, agent_seed, scenario (a :class:`PackedScenario` or a
+    Scenario), trial_timeout_s, and optionally observers (``"module:attr"`` specs of Observer classes, built for
+    each trial) with observers_dir (where to look for them first). Returns a record: the task's identity plus
+    status, summary (dict or None), error; or, when this worker cannot import a plug-in, the identity and
+    ``fatal`` (what it could not import): the executor then stops the sweep.
     """
     global _RUNNER
     record = {k: task[k] for k in ("config", "trial", "master_seed", "world_seed", "agent_seed")}
-    record["max_time_s"] = float(task["scenario"].sim.max_time_s)
+    record["max_time_s"] = _max_time(task)
     record["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     record["attempts"] = task.get("attempts", 1)
     t0 = time.perf_counter()
     with _RUNNER_LOCK:
         try:
+            try:
+                scenario, observers = _import_plugins(task)
+            except WorkerImportError as exc:
+                return dict(record, fatal=exc.message, fatal_key=exc.key)
             if _RUNNER is None:
                 from cosim.engine import Runner
 
                 _RUNNER = Runner()
                 atexit.register(_close_runner)  # closes SUMO and removes its temporary files
-            summary = _RUNNER.run(task["scenario"], seed=task["world_seed"], agent_seed=task["agent_seed"],
-                                  trial_timeout_s=task.get("trial_timeout_s"))
+            summary = _RUNNER.run(scenario, seed=task["world_seed"], agent_seed=task["agent_seed"],
+                                  observers=observers, trial_timeout_s=task.get("trial_timeout_s"))
             record["summary"] = summary
             record["status"] = str(summary.get("status", "failed"))
             record["error"] = summary.get("error")
+        except PluginImportError as exc:  # a plug-in the trial imports on its own (the engine's resolution)
+            return dict(record, fatal=_import_message(exc.module, exc.spec, "plug-in", exc.reason, exc.looked_in),
+                        fatal_key=exc.key or "plug-in")
         except BaseException as exc:  # noqa: BLE001 - a trial that raises is data, not a crash
             if isinstance(exc, KeyboardInterrupt):
                 record["status"] = "interrupted"
@@ -105,7 +247,14 @@ class _Task:
 def _failed_record(task: dict[str, Any], error: str, attempts: int) -> dict[str, Any]:
     rec = {k: task[k] for k in ("config", "trial", "master_seed", "world_seed", "agent_seed")}
     rec.update(status="failed", summary=None, error=error, attempts=attempts, worker=None,
-               max_time_s=float(task["scenario"].sim.max_time_s))
+               max_time_s=_max_time(task))
+    return rec
+
+
+def _check_fatal(rec: dict[str, Any], fix: str) -> dict[str, Any]:
+    """``rec``, or the sweep stops here: a worker could not import a plug-in (one line: which, where, the fix)."""
+    if rec.get("fatal"):
+        raise UserError(f"{rec['fatal']}; {fix}", key=rec.get("fatal_key"))
     return rec
 
 
@@ -149,6 +298,8 @@ def run_local(tasks: Iterator[dict[str, Any]], on_record, *, workers: int, fn=No
 
     ctx = multiprocessing.get_context("spawn")
     fn = fn or run_task
+    pack = _Packer()
+    tasks = map(pack, tasks)
 
     def new_pool():
         return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
@@ -191,15 +342,17 @@ def run_local(tasks: Iterator[dict[str, Any]], on_record, *, workers: int, fn=No
                     else:
                         suspects.append(t)
                     continue
-                on_record(rec)
+                on_record(_check_fatal(rec, FIX_LOCAL))
             if broken:
                 # every other future of a broken pool fails too: collect them, then start a new pool
                 for f in list(in_flight):
                     t = in_flight.pop(f)
                     try:
-                        on_record(f.result())
+                        rec = f.result()
                     except BrokenProcessPool:
                         suspects.append(t)
+                        continue
+                    on_record(_check_fatal(rec, FIX_LOCAL))
                 _kill_pool(pool)
                 pool = new_pool()
     except BaseException:
@@ -238,8 +391,9 @@ def run_dask(tasks: Iterator[dict[str, Any]], on_record, *, address: str) -> Non
 
         ac = as_completed(loop=client.loop)
         owner: dict[Any, dict[str, Any]] = {}
-        tasks = iter(tasks)
+        tasks = map(_Packer(), tasks)
         exhausted = False
+        sent: dict[str, str] = {}  # plug-in modules sent to the workers: name -> path
 
         def refill():
             nonlocal exhausted
@@ -247,21 +401,73 @@ def run_dask(tasks: Iterator[dict[str, Any]], on_record, *, address: str) -> Non
                 return
             new, exhausted = _take(tasks, capacity() - len(owner))
             for spec in new:
+                sc = spec["scenario"]
+                _upload_plugins(client, [*(sc.sources if isinstance(sc, PackedScenario) else ()),
+                                         *observer_sources(spec)], sent)
                 fut = client.submit(_dask_run, spec, pure=False,
                                     key=f"cosim-trial-{spec['config']}-{spec['trial']}-{os.urandom(4).hex()}")
                 owner[fut] = spec
                 ac.add(fut)
 
-        refill()
-        while owner:
-            fut = next(ac)
-            spec = owner.pop(fut)
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker or a lost connection
-                rec = _failed_record(spec, f"{type(exc).__name__}: {exc}", 1)
-            fut.release()
-            on_record(rec)
+        try:
             refill()
+            while owner:
+                fut = next(ac)
+                spec = owner.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - KilledWorker or a lost connection
+                    rec = _failed_record(spec, f"{type(exc).__name__}: {exc}", 1)
+                fut.release()
+                on_record(_check_fatal(rec, FIX_DASK))
+                refill()
+        except BaseException:  # a fatal record, Ctrl-C: the trials still queued are not wanted any more
+            try:
+                client.cancel(list(owner))
+            except Exception:  # noqa: BLE001
+                pass
+            raise
     finally:
         client.close()
+
+
+def _upload_plugins(client, sources: list[PluginSource], sent: dict[str, str]) -> None:
+    """Send the plug-in modules ``sources`` to every worker of ``client``'s cluster, now and as they join (Dask's
+    ``UploadFile`` worker plug-in: written into each worker's folder, which is on its ``sys.path``, and imported
+    there, replacing an older copy); a package is sent as a zip of its ``.py`` files. ``sent`` records what was
+    sent (each module once per sweep). A worker that cannot import one stops the sweep (a UserError)."""
+    import tempfile
+    import zipfile
+
+    from distributed.diagnostics.plugin import UploadFile
+
+    for src in sources:
+        if sent.get(src.module) == src.path:
+            continue
+        if sent.get(src.module) is not None:
+            raise UserError(f"two plug-in modules named {src.module!r}: {sent[src.module]} and {src.path}; a "
+                            "worker process can import only one of them", key="--scheduler")
+        with tempfile.TemporaryDirectory(prefix="cosim-upload-") as tmp:
+            path = src.path
+            if src.is_package:  # zipimport reads a package from a zip on sys.path
+                path = os.path.join(tmp, f"{src.module}.zip")
+                with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+                    root = os.path.dirname(src.path)
+                    for dirpath, dirs, files in os.walk(src.path):
+                        dirs[:] = [d for d in dirs if d != "__pycache__"]
+                        for fn in files:
+                            if fn.endswith(".py"):
+                                full = os.path.join(dirpath, fn)
+                                z.write(full, os.path.relpath(full, root))
+            name = f"cosim-plugin-{src.module}"  # one per module: sending it again replaces (and reloads) it
+            try:
+                client.register_plugin(UploadFile(path, load=True), name=name)
+            except Exception as exc:  # noqa: BLE001 - the module failed to import on a worker
+                try:  # workers that join later would fail on it too
+                    client.unregister_worker_plugin(name)
+                except Exception:  # noqa: BLE001
+                    pass
+                raise UserError(f"the Dask workers cannot import the plug-in module {src.module!r} ({src.path}) "
+                                f"that cosim sent them: {type(exc).__name__}: {exc}; {FIX_DASK}",
+                                key="--scheduler") from None
+        sent[src.module] = src.path
