@@ -146,33 +146,66 @@ def test_web_viewer_shows_the_recording_in_chromium(chromium, recording, tmp_pat
             stop(view, ports)
 
 
-def test_view_errors_are_one_line_naming_the_input(tmp_path, capsys, monkeypatch):
+def test_view_errors_are_one_line_naming_the_input(recording, tmp_path, capfd, monkeypatch):
+    """Every bad input of cosim view is exit 2 and one line on the terminal naming the file (or the option) and
+    what is wrong, native or --web, and nothing is served: a missing file, a folder, no file, a file not named
+    .rrd, a file that is not a recording, an empty one, a truncated one (a real recording cut in half: no
+    footer, its last message short), one with a file header only; and a whole recording without a display.
+    Rerun's own log lines (its reader warns on a file without a footer) never reach the terminal (``capfd``:
+    file descriptor 2 itself)."""
     from cosim.cli.main import main
 
     bad = tmp_path / "notes.txt"
     bad.write_text("x")
-    rec = tmp_path / "x.rrd"
-    rec.write_bytes(b"RRF2")
+    data = recording.read_bytes()
+    files = {"garbage.rrd": b"this is not a recording\n", "empty.rrd": b"", "half.rrd": data[:len(data) // 2],
+             "header.rrd": data[:12]}
+    for name, body in files.items():
+        (tmp_path / name).write_bytes(body)
     monkeypatch.delenv("DISPLAY", raising=False)  # the native viewer needs one
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # cosim view sets its own
+    port, grpc = free_port(), free_port()
+    web = ["--web", "--port", str(port), "--grpc-port", str(grpc)]
+    cases = [(["view", str(tmp_path / "missing.rrd"), *web], "missing.rrd: no such recording"),
+             (["view", str(tmp_path), *web], "no such recording (a folder)"),
+             (["view"], "give a recording"),
+             (["view", str(bad), *web], "notes.txt: expected a Rerun recording (.rrd)"),
+             (["view", str(recording)], f"{recording}: a live viewer needs a display")]
+    for web_or_not in ([], web):
+        cases += [(["view", str(tmp_path / "garbage.rrd"), *web_or_not], "garbage.rrd: not a Rerun recording"),
+                  (["view", str(tmp_path / "empty.rrd"), *web_or_not], "empty.rrd: an empty file (0 bytes)"),
+                  (["view", str(tmp_path / "half.rrd"), *web_or_not], "half.rrd: truncated"),
+                  (["view", str(tmp_path / "header.rrd"), *web_or_not], "header.rrd: holds no recording")]
     try:
-        for args, needle in ((["view", str(tmp_path / "missing.rrd"), "--web"], "no such recording"),
-                             (["view", str(tmp_path), "--web"], "no such recording"),
-                             (["view"], "give a recording"),
-                             (["view", str(bad), "--web"], "expected a Rerun recording (.rrd)"),
-                             (["view", str(rec)], "needs a display")):
+        for args, needle in cases:
             assert main(args) == 2, args
-            err = capsys.readouterr().err
-            assert needle in err and err.count("\n") == 1, err
-        assert "--web" in err  # the native viewer's error points to the web viewer
+            out, err = capfd.readouterr()
+            assert needle in err and err.startswith("cosim: error: ") and err.count("\n") == 1 and not out, \
+                (args, err)
+            assert not _listening(port) and not _listening(grpc)
+        assert main(["view", str(recording)]) == 2
+        assert "cosim view " in capfd.readouterr().err  # the native viewer's error points to the web viewer
         monkeypatch.setenv("RERUN_CLI_PATH", str(tmp_path / "no-rerun"))
-        assert main(["view", "--web", "--port", str(free_port()), "--grpc-port", str(free_port())]) == 2
-        err = capsys.readouterr().err
+        assert main(["view", *web]) == 2
+        err = capfd.readouterr().err
         assert "cannot start the Rerun CLI" in err and "RERUN_CLI_PATH" in err and err.count("\n") == 1, err
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
+    # what keeps Rerun's log lines off the terminal: its reader logs a WARN on file descriptor 2 for a truncated
+    # file (cosim's check never lets one reach it), once per process and message: two cuts, two messages; hidden,
+    # nothing arrives there; with --debug it does
+    from rerun.chunk import RrdReader
+
+    from cosim.viz.viewer import rerun_logs_hidden
+
+    for debug, cut in ((False, 2), (True, 3)):
+        (tmp_path / f"cut{cut}.rrd").write_bytes(data[:len(data) // cut])
+        with rerun_logs_hidden(debug):
+            RrdReader(str(tmp_path / f"cut{cut}.rrd")).recordings()
+        err = capfd.readouterr().err
+        assert ("truncated" in err) == debug, err
 
 
 SERVE_WEB_STAGES = {  # stage -> (what triggers the SIGINT, exit codes the command may end with)

@@ -22,6 +22,11 @@ Choices, measured with rerun-sdk 0.46.1 (README, "Looking at a run on a machine 
   the process that started it dies, even by SIGKILL (``PR_SET_PDEATHSIG``). Its log lines go to an anonymous
   temporary file (nothing is left in the temporary folder, even after a crash) unless ``debug``.
 
+- A recording is checked before anything is served or opened (:func:`check_recording`, a few milliseconds: its
+  header, its footer, or without a footer the message lengths, and the recordings Rerun's ``RrdReader`` lists):
+  a file that is not a recording, is empty or truncated is one line naming the file and what is wrong. Rerun's
+  own log lines of this process (its importer, its reader) go to an anonymous temporary file unless ``debug``.
+
 From another machine, forward both ports over ssh, then open the URL there::
 
     ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 user@server
@@ -141,6 +146,96 @@ def analytics_off_config() -> Path:
         pass
     write_text(path, json.dumps(config) + "\n")
     return home
+
+
+#: the first bytes of an .rrd file (Rerun's "RRF2" encoding, since Rerun 0.16) and the last of one with a footer
+RRD_MAGIC = b"RRF2"
+RRD_FOOTER_MAGIC = b"RRF2FOOT"
+
+
+@contextlib.contextmanager
+def rerun_logs_hidden(debug: bool = False) -> Iterator[None]:
+    """Keep what Rerun's native code logs in this process (to file descriptor 2) and its Python warnings off the
+    terminal while the block runs: into an anonymous temporary file (``debug``: shown as they come)."""
+    if debug:
+        yield
+        return
+    import warnings
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with tempfile.TemporaryFile() as sink, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
+
+
+def _truncation(path: Path, size: int) -> str | None:
+    """For an .rrd file without a footer: where it is cut, if its last message runs past its end (the file is a
+    stream header, then messages of a 16-byte header — kind, length: little-endian u64 — and a body; streams may
+    follow each other), else None."""
+    with open(path, "rb") as f:
+        i = 12
+        while i + 16 <= size:
+            f.seek(i)
+            head = f.read(16)
+            if head[:4] == RRD_MAGIC:  # the header of a stream that follows
+                i += 12
+                continue
+            n = int.from_bytes(head[8:16], "little")
+            if i + 16 + n > size:
+                return f"its last message (at byte {i}) needs {i + 16 + n - size} bytes more than the file holds"
+            i += 16 + n
+        if i != size:
+            return f"it ends {size - i} bytes into a message header"
+    return None
+
+
+def check_recording(path: str | os.PathLike, *, key: str | None = None, debug: bool = False) -> Path:
+    """``path`` if it is a Rerun recording the viewer can show, else a :class:`UserError` naming the file and what
+    is wrong with it: missing, not a recording, empty, truncated (no footer and a last message cut short), or
+    holding no recording (a header only, or only a blueprint). Reads the header, the footer (or, without one,
+    the 16-byte message headers) and the list of recordings that Rerun's ``RrdReader`` gives (from the footer's
+    manifest): milliseconds, whatever the file's size. Rerun's own messages go nowhere unless ``debug``."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError("no such recording" + (" (a folder)" if p.is_dir() else ""), file=str(p), key=key)
+    size = p.stat().st_size
+    if size == 0:
+        raise UserError("an empty file (0 bytes), not a recording", file=str(p), key=key)
+    with open(p, "rb") as f:
+        head = f.read(12)
+        f.seek(max(0, size - 12))
+        tail = f.read(12)
+    if head[:4] != RRD_MAGIC:
+        raise UserError(f"not a Rerun recording: an .rrd file starts with the bytes RRF2, this one with {head[:4]!r}",
+                        file=str(p), key=key)
+    if len(head) < 12:
+        raise UserError(f"truncated: {size} bytes, not even a Rerun file header (12 bytes)", file=str(p), key=key)
+    has_footer = tail[:8] == RRD_FOOTER_MAGIC
+    if not has_footer:
+        cut = _truncation(p, size)
+        if cut is not None:
+            raise UserError(f"truncated ({size} bytes, no footer): {cut} (an interrupted copy or write?)",
+                            file=str(p), key=key)
+    try:
+        from rerun.chunk import RrdReader
+
+        with rerun_logs_hidden(debug):
+            recordings = RrdReader(str(p)).recordings()
+    except Exception as exc:  # noqa: BLE001 - Rerun's reader says why it cannot read the file
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise UserError(f"not a readable Rerun recording: {first}", file=str(p), key=key) from None
+    if not recordings:
+        raise UserError(f"holds no recording ({size} bytes: a file header{' and a blueprint' if size > 12 else ''} "
+                        "only)", file=str(p), key=key)
+    return p
 
 
 def _store_of(path: Path) -> tuple[str, str] | None:
@@ -280,7 +375,7 @@ class WebViewer:
 
 
 def serve_web(path: str | os.PathLike | None = None, *, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT,
-              debug: bool = False, key: str = "FILE") -> WebViewer:
+              debug: bool = False) -> WebViewer:
     """Serve Rerun's web viewer and the recording ``path`` (or an empty server for a live run) on 127.0.0.1.
 
     Call it from the main thread: on Linux the server dies with the thread that started it.
@@ -288,15 +383,15 @@ def serve_web(path: str | os.PathLike | None = None, *, web_port: int = WEB_PORT
     Raises
     ------
     UserError
-        For a missing or non-.rrd ``path``, a port in use, or a server that does not come up.
+        For a ``path`` that is missing, not named .rrd or not a whole recording (:func:`check_recording`), a port
+        in use, or a server that does not come up.
     """
     p = None
     if path is not None:
         p = Path(path)
-        if not p.is_file():
-            raise UserError(f"no such recording: {p}", key=key)
-        if p.suffix != ".rrd":
-            raise UserError(f"expected a Rerun recording (.rrd), got {p}", key=key)
+        if p.is_file() and p.suffix != ".rrd":
+            raise UserError("expected a Rerun recording (.rrd)", file=str(p))
+        p = check_recording(p, debug=debug)
     for flag, port in (("--port", web_port), ("--grpc-port", grpc_port)):
         if not _port_free(port):
             raise UserError(f"port {port} on {HOST} is in use (another viewer?); pick another with {flag}", key=flag)
@@ -325,7 +420,8 @@ def serve_web(path: str | os.PathLike | None = None, *, web_port: int = WEB_PORT
                                 f"{'' if debug else ' (--debug shows its log)'}", key="--web")
             time.sleep(0.05)
         if p is not None:
-            viewer.load(p.resolve())
+            with rerun_logs_hidden(debug):  # Rerun's importer logs in this process
+                viewer.load(p.resolve())
         return viewer
     except BaseException:
         if viewer is not None:
@@ -349,11 +445,12 @@ def view_native(path: str | os.PathLike, *, debug: bool = False) -> int:
     """Open ``path`` in Rerun's native viewer (needs a display); returns its exit code."""
     from cosim.viz.recorder import check_display
 
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"no such recording: {p}", key="FILE")
-    check_display("FILE", f"serve it to a browser instead: cosim view {p} --web (on 127.0.0.1; ssh -L the two "
-                          f"ports to look from another machine)")
+    p = check_recording(path, debug=debug)
+    try:
+        check_display(None, f"serve it to a browser instead: cosim view {p} --web (on 127.0.0.1; ssh -L the two "
+                            f"ports to look from another machine)")
+    except UserError as exc:
+        raise UserError(exc.message, file=str(p)) from None
     out = None if debug else subprocess.DEVNULL
     with deferred_interrupts():
         proc = subprocess.Popen([rerun_binary(), str(p)], stdout=out, stderr=out, start_new_session=True,
