@@ -350,3 +350,37 @@ def test_help_has_a_description_and_a_line_for_every_option(capsys, tmp_path):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith("cosim: error: ") and not re.search(r"(--[\w-]+): \1\b", err), err
+
+
+def test_the_result_line_says_what_each_time_and_the_factor_are(tmp_path, capsys):
+    """The result line splits the wall time into start-up and loop and says what the real-time factor measures
+    (simulated seconds per wall second of the loop, the summary's own numbers); a start-up that compiled kernels
+    says so; a failed trial has no factor."""
+    from cosim.engine import format_result
+
+    s_file = tmp_path / "s.json"
+    assert main(["run", "--set", "sim.max_time_s=5", "--quiet", "--summary", str(s_file)]) == 0
+    line = capsys.readouterr().out.strip()
+    s = json.loads(s_file.read_text())
+    tm = s["timing"]
+    assert f"in {tm['wall_time_s']:.2f} s wall: start-up {tm['startup_s']:.2f} s" in line, line
+    assert (f"the loop {tm['loop_wall_time_s']:.2f} s at {tm['real_time_factor']:,.0f}x real time (simulated "
+            "seconds per wall second of the loop)") in line, line
+    assert "compiling" not in format_result(s, compiled_kernels=0)
+    assert "start-up" in format_result(s) and ", including compiling 3 kernels (cached" in format_result(s, compiled_kernels=3)
+    assert "compiling 1 kernel (" in format_result(s, compiled_kernels=1)
+    failed = dict(s, status="failed", error="ValueError: x", timing={"wall_time_s": 0.5, "startup_s": None,
+                                                                      "real_time_factor": None})
+    assert "real time" not in format_result(failed) and format_result(failed).endswith("in 0.50 s wall.")
+
+
+def test_an_unknown_option_is_said_by_its_command(capsys):
+    """``cosim run --sed 7``: run's usage and the option it resembles, not the top-level usage."""
+    for argv, usage, near in ((["run", "--sed", "7"], "usage: cosim run", "--seed"),
+                              (["plot", "x.npz", "--out", "x.png", "--legnd", "right"], "usage: cosim plot", "--legend")):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and err.startswith(usage), err
+        assert f"unrecognized arguments: {argv[-2] if near == '--legend' else '--sed'}" in err
+        assert f"(did you mean {near}?)" in err and "usage: cosim [-h]" not in err

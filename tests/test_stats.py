@@ -128,6 +128,16 @@ def test_report_marks_exactly_the_faster_pairs(tmp_path):
     md = (out / "report.md").read_text()
     assert "censored" in md and "fig8_wilcoxon.png" in md and "| SlowB |" in md
     assert (out / "ks.csv").exists() and (out / "summary.csv").exists()
+    # the two medians are told apart, and H1 is written with subscripts (in markdown, t_i would turn italic)
+    assert "Two medians, two estimators" in md and "`KM median` is the time at which the Kaplan-Meier" in md
+    assert "t<sub>i</sub> > t<sub>j</sub>" in md and "t_i" not in md
+    # Fig. 8's two versions have one size, whatever their test's name, and their labels use mathtext subscripts
+    sizes = {stem: (out / f"{stem}.png").read_bytes()[16:24] for stem in ("fig8_wilcoxon", "fig8_wilcoxon_holm")}
+    assert len(set(sizes.values())) == 1, sizes
+    from cosim.report.figures import matrix_figure
+
+    fig = matrix_figure(names, res["reject"], "a test")
+    assert "$t_i > t_j$" in fig.axes[0].get_ylabel() and "_" not in fig.axes[0].get_ylabel().replace("$t_i > t_j$", "").replace("$H_1$", "")
 
 
 def test_report_fig7_layout_and_censored_quantiles(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import cosim
 from cosim.report.trajectory import TrajectoryTrace, belief_range, plot_trajectories, trajectory_figure
@@ -60,3 +61,71 @@ def test_footprints_at_the_map_edge_are_not_clipped_and_the_figure_has_no_captio
     assert not [t for t in fig.texts if t.get_text()]  # what a caption said is in the legend
     out = plot_trajectories(lab_net, tr, tmp_path / "corner.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _shared_street_trace(net):
+    """Two UAVs flying right after the target along the same four edges: the worst case for the tracks'
+    visibility."""
+    chain = [0]
+    while len(chain) < 4:
+        chain.append(int(net.successors(chain[-1])[0]))
+    pts = [net.positions_exact(np.array([e]), np.array([s]))[0] for e in chain
+           for s in np.linspace(0.0, net.length[e], 20)]
+    tr = TrajectoryTrace()
+    tr.t = list(np.arange(len(pts)) * 0.25)
+    tr.target = [tuple(p) for p in pts]
+    tr.uavs = [np.array([p, p]) for p in pts]
+    tr.summary = {"status": "censored", "sim_time_s": tr.t[-1], "name": "shared", "seed": 1}
+    return tr
+
+
+def test_the_legend_goes_below_by_default_or_right_inside_or_nowhere(lab_net, figure_layout):
+    """Below (the default) the map keeps the figure's width, as a single-column paper needs: the legend lies under
+    the axes and no wider than them; right of the map, inside it, or none on request; a bad placement is the
+    user's error naming --legend."""
+    from cosim.common.errors import UserError
+
+    tr = _shared_street_trace(lab_net)
+    for where in ("below", "right", "inside", "none"):
+        fig = trajectory_figure(lab_net, tr, legend=where)
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        ax, leg = fig.axes[0], fig.axes[0].get_legend()
+        if where == "none":
+            assert leg is None
+            continue
+        a, b = ax.get_window_extent(r), leg.get_window_extent(r)
+        if where == "below":
+            assert b.y1 < a.y0 and b.width <= a.width + 1, (a, b)
+            tight = fig.get_tightbbox(r)
+            assert a.width / (tight.width * fig.dpi) > 0.85  # the map spans the figure's width
+            assert figure_layout(fig, min_fill=(0.85, 0.55)) == []
+        elif where == "right":
+            assert b.x0 >= a.x1
+        else:
+            assert a.x0 <= b.x0 and b.x1 <= a.x1 and a.y0 <= b.y0 and b.y1 <= a.y1
+    with pytest.raises(UserError, match="--legend"):
+        from pathlib import Path
+
+        plot_trajectories(lab_net, tr, Path("x.png"), legend="left")
+
+
+def test_uav_tracks_stay_visible_on_the_target_s_street_and_on_each_other(lab_net):
+    """Both UAVs fly exactly where the target drove: in the drawn figure each UAV's colour still covers a stretch
+    of pixels (the target is a translucent band under them, the UAVs' tracks lie side by side), and the target's
+    band shows too."""
+    from cosim.report.trajectory import _TARGET, _UAV_COLOURS
+
+    fig = trajectory_figure(lab_net, _shared_street_trace(lab_net), legend="none")
+    fig.set_dpi(100)
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+
+    def pixels(hex_colour: str, tol: int = 40) -> int:
+        rgb = np.array([int(hex_colour[k:k + 2], 16) for k in (1, 3, 5)])
+        return int((np.abs(img - rgb).max(axis=-1) <= tol).sum())
+
+    for col in _UAV_COLOURS[:2]:  # (a UAV's start marker alone covers about 50 pixels)
+        assert pixels(col) > 200, col
+    red = (img[..., 0] > 200) & (img[..., 1] < 190) & (img[..., 2] < 190)
+    assert red.sum() > 300

@@ -7,6 +7,7 @@ traceback); anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import difflib
 import signal
 import sys
 import threading
@@ -14,6 +15,10 @@ from pathlib import Path
 
 from cosim import __version__
 from cosim.common.errors import UserError
+
+
+LEGEND_HELP = ("where the trajectory figure's legend goes: below the map (default: the map keeps the figure's width, "
+               "for a single-column paper), right of it, inside it, or none")
 
 
 def _add_run(sub) -> None:
@@ -32,6 +37,7 @@ def _add_run(sub) -> None:
     p.add_argument("--grpc-port", type=int, default=9876, help="with --serve-web: the data (gRPC) port (9876)")
     p.add_argument("--summary", help="write the summary JSON to this file")
     p.add_argument("--figure", help="draw the trajectories (map, target, UAVs, detections) into this .png/.svg/.pdf")
+    p.add_argument("--legend", choices=("below", "right", "inside", "none"), default="below", help=LEGEND_HELP)
     p.add_argument("--trace", help="write the trial's trace (positions per camera frame, detections, final belief) "
                                    "into this .npz, for cosim plot")
     p.add_argument("--trial-timeout", type=float, default=None, metavar="SECONDS",
@@ -132,6 +138,8 @@ def _add_report(sub) -> None:
     p.add_argument("--trajectories", type=int, default=0, metavar="K",
                    help="with --out: re-run the K slowest trials of each configuration from their stored seeds and "
                         "draw their trajectories into OUT/trajectories/")
+    p.add_argument("--legend", choices=("below", "right", "inside", "none"), default="below",
+                   help="with --trajectories: " + LEGEND_HELP)
     p.add_argument("--baseline", metavar="KEY=VALUE",
                    help="with --out: every configuration against the one of its group (equal in every other key "
                         "that varies) with KEY = VALUE, e.g. comms.fusion=none: paired HL shifts and Holm-corrected "
@@ -197,6 +205,7 @@ def _add_plot(sub) -> None:
     p.add_argument("trace", help="a trace file (.npz) from cosim run --trace")
     p.add_argument("--out", required=True, help="the figure: .png, .svg or .pdf")
     p.add_argument("--belief", action="store_true", help="colour the roads by the team's final belief")
+    p.add_argument("--legend", choices=("below", "right", "inside", "none"), default="below", help=LEGEND_HELP)
     p.set_defaults(func=_cmd_plot)
 
 
@@ -216,7 +225,7 @@ def _cmd_plot(args) -> int:
     if not Path(tr.net_path).is_file():
         raise UserError(f"the trace's network {tr.net_path} is not there any more (import it again)",
                         file=args.trace, key="TRACE")
-    out = plot_trajectories(load_network(tr.net_path), tr, args.out, belief=args.belief, key="--out")
+    out = plot_trajectories(load_network(tr.net_path), tr, args.out, belief=args.belief, key="--out", legend=args.legend)
     print(f"cosim plot: {out}")
     return 0
 
@@ -289,7 +298,13 @@ def main(argv: list[str] | None = None) -> int:
     # allow --debug after the sub-command too
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # said by the command's own parser (its usage), not the top level's
+        subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+        sub = subs[args.command]
+        known = [o for a in sub._actions for o in a.option_strings]
+        near = difflib.get_close_matches(extra[0].split("=")[0], known, n=1) if extra[0].startswith("-") else []
+        sub.error(f"unrecognized arguments: {' '.join(extra)}" + (f" (did you mean {near[0]}?)" if near else ""))
     args.debug = debug
     try:
         return int(args.func(args) or 0)

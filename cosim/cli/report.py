@@ -46,7 +46,7 @@ def main_report(args) -> int:
     if k:
         from cosim.report.trajectory import slowest_trajectories
 
-        figs = slowest_trajectories(db, Path(args.out) / "trajectories", k)
+        figs = slowest_trajectories(db, Path(args.out) / "trajectories", k, legend=getattr(args, "legend", "below"))
         print(f"report: {len(figs)} trajectory figures -> {Path(args.out) / 'trajectories'}")
     return 0
 

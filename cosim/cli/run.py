@@ -155,8 +155,9 @@ def _trial(args, sc, runner: Runner, net_file: Path, figure: str | None, trace_f
     if figure and trace is not None and trace.summary is not None:
         from cosim.report.trajectory import plot_trajectories
 
-        written.append((plot_trajectories(runner.network(net_file), trace, figure), "figure"))
-    print(format_result(summary))
+        written.append((plot_trajectories(runner.network(net_file), trace, figure,
+                                          legend=getattr(args, "legend", "below")), "figure"))
+    print(format_result(summary, compiled_kernels=kernel_counts()[0]))
     if written:
         print("cosim run: wrote " + ", ".join(f"{p} ({what})" for p, what in written), file=sys.stderr)
     code = 0 if summary["status"] in ("captured", "censored") else 1

@@ -52,8 +52,11 @@ def failed_summary(sc, seed: int, agent_seed: int, error: str, wall_time_s: floa
             "timing": {"wall_time_s": wall_time_s, "startup_s": None, "real_time_factor": None}, "agents": []}
 
 
-def format_result(s: dict[str, Any]) -> str:
-    """One paragraph for the terminal: the outcome, the seeds, the times and the speed."""
+def format_result(s: dict[str, Any], *, compiled_kernels: int | None = None) -> str:
+    """One paragraph for the terminal: the outcome, the seeds, the times and the speed, each named: the wall time
+    split into the start-up (SUMO, the network, the filters' priors; with ``compiled_kernels`` > 0 it says that
+    the kernels were compiled in it, a first run's cost) and the loop, whose speed is the real-time factor (simulated
+    seconds per wall second of the loop, ``timing.real_time_factor``)."""
     tm = s.get("timing") or {}
     rtf = tm.get("real_time_factor")
     if s["status"] == "captured":
@@ -68,9 +71,18 @@ def format_result(s: dict[str, Any]) -> str:
     loc_txt = f"first localized (>= 0.5 of a filter's mass on the target's edge) at {loc:.2f} s; " if loc is not None \
         else ""
     wall = tm.get("wall_time_s") or 0.0
-    rtf_txt = f"{rtf:,.0f}x real time" if rtf else "n/a"
+    startup = tm.get("startup_s")
     net = (s.get("config") or {}).get("network") or {}
     net_name = net.get("name") or Path(net.get("file") or "?").name
+    parts = []
+    if startup is not None:
+        n = compiled_kernels or 0
+        why = f", including compiling {n} kernel{'s' if n != 1 else ''} (cached for later runs)" if n else ""
+        parts.append(f"start-up {startup:.2f} s{why}")
+    loop_wall = tm.get("loop_wall_time_s")
+    if rtf:
+        loop_txt = f"the loop {loop_wall:.2f} s" if loop_wall is not None else "the loop"
+        parts.append(f"{loop_txt} at {rtf:,.0f}x real time (simulated seconds per wall second of the loop)")
     return (f"{head} ({s['scenario']} on {net_name}, seed {s['seed']}, agent seed {s['agent_seed']}). {loc_txt}"
-            f"{s['steps']} steps of simulated time {s['sim_time_s']:.2f} s in {wall:.2f} s wall "
-            f"(start-up {tm.get('startup_s') or 0.0:.2f} s, {rtf_txt}).")
+            f"{s['steps']} steps of simulated time {s['sim_time_s']:.2f} s in {wall:.2f} s wall"
+            + (f": {'; '.join(parts)}." if parts else "."))

@@ -200,15 +200,21 @@ def _markdown(db: str | os.PathLike, meta: dict[str, str], data: list[ConfigData
               f"`sim.max_time_s` = {T:g} s) count as `max_time_s` in the quantiles, box plots and rank tests "
               "(ties at >= max time); a quantile marked `>=` lies on censored trials. The mean is over "
               "captured trials only. Failed and wall-clock-timed-out trials are excluded from the samples.", ""]
-    lines += ["## Per configuration (`summary.csv`)", "", summary_table(summ)]
+    lines += ["## Per configuration (`summary.csv`)", "", summary_table(summ), "",
+              "Two medians, two estimators: `median` is the sample median, censored trials counted at "
+              "`max_time_s` (for an even n the mean of the two middle times); `KM median` is the time at which "
+              "the Kaplan-Meier estimate first has half the trials acquired: always an observed acquisition time "
+              "(for an even n the earlier of the two middle ones), with censored and timed-out trials leaving the "
+              "risk set at the time they ended instead of counting as `max_time_s`, and empty when fewer than half "
+              "were acquired. They are equal when more than half were acquired, n is odd and no trial timed out."]
     lines += ["", "## Figures", "",
               "* `fig7_boxes.png` / `.svg` — Fig. 7 style: a panel per team size, x = planning horizon "
               "(R = random search), colour = communication distance; boxes at the 0.25/0.5/0.75 quantiles, "
               "whiskers at the range.",
               "* `km.png` / `.svg` — Kaplan-Meier curves of the time to acquisition (censoring handled properly).",
               f"* `fig8_wilcoxon.png` — Fig. 8 style: at (row i, column j) an open circle when the {rt.name} "
-              "accepts H1: t_i > t_j at 5 % (column j is significantly faster), "
-              "a dot otherwise. `fig8_wilcoxon_holm.png` is the same with Holm's correction.", "",
+              "accepts H<sub>1</sub>: t<sub>i</sub> > t<sub>j</sub> at 5 % (column j is significantly faster), "
+              "a dot otherwise. `fig8_wilcoxon_holm.png` is the same with Holm's correction (both one size).", "",
               "![Fig. 7](fig7_boxes.png)", "", "![Kaplan-Meier](km.png)", "", "![Fig. 8](fig8_wilcoxon.png)", ""]
     how = ("`scipy.stats.wilcoxon(alternative=\"greater\")` on the trials both configurations finished, "
            "paired by trial index (common random numbers); zero differences dropped" if rt.paired else

@@ -43,15 +43,20 @@ def new_figure(figsize: tuple[float, float]):
     return fig
 
 
-def save_figure(fig, out: Path, stem: str) -> list[Path]:
-    """Write ``fig`` as ``out/stem.png`` and ``.svg``, atomically."""
+def save_figure(fig, out: Path, stem: str, *, tight: bool = True) -> list[Path]:
+    """Write ``fig`` as ``out/stem.png`` and ``.svg``, atomically: cropped to what is drawn (``tight``: captions
+    never clipped), or at the figure's own size (a figure laid out to hold everything, whose versions must have
+    one size)."""
     from cosim.common.atomic import temp_path
 
     paths = []
     for ext in ("png", "svg"):
         p = out / f"{stem}.{ext}"
         with temp_path(p) as tmp:
-            fig.savefig(tmp, format=ext, dpi=120, bbox_inches="tight", pad_inches=0.1)  # captions never clipped
+            if tight:
+                fig.savefig(tmp, format=ext, dpi=120, bbox_inches="tight", pad_inches=0.1)
+            else:
+                fig.savefig(tmp, format=ext, dpi=120)
         paths.append(p)
     return paths
 
@@ -206,18 +211,24 @@ def km_figure(data: list[ConfigData]):
 
 
 def plot_matrix(names: list[str], reject: np.ndarray, out: Path, stem: str, title: str) -> list[Path]:
-    """A Fig. 8-style matrix into ``out/stem.png`` and ``.svg``."""
-    return save_figure(matrix_figure(names, reject, title), out, stem)
+    """A Fig. 8-style matrix into ``out/stem.png`` and ``.svg``, at the figure's own size: the matrices of one
+    report (uncorrected, Holm) have one size whatever their test's name."""
+    return save_figure(matrix_figure(names, reject, title), out, stem, tight=False)
 
 
 def matrix_figure(names: list[str], reject: np.ndarray, title: str):
     """Fig. 8-style matrix: open circle where H1 (row slower than column) is accepted, a dot elsewhere.
-    The axes are titled and a legend under the matrix says what the symbols mean; ``title`` names the test."""
+    The axes are titled and a legend under the matrix says what the symbols mean; ``title`` names the test
+    (wrapped to the figure's width). The figure's size depends on the number of configurations and their
+    names' length only, and everything lies inside it (no crop when saved)."""
+    import textwrap
+
     from matplotlib.lines import Line2D
 
     n = len(names)
     size = max(4.6, 0.26 * n + 2.4)
-    fig = new_figure((size, size + 0.5))
+    label_in = 0.075 * max((len(nm) for nm in names), default=4)  # tick labels at 8 pt, rotated on top
+    fig = new_figure((size + label_in, size + 1.1 + label_in))
     ax = fig.subplots()
     ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     off = ii != jj
@@ -233,15 +244,19 @@ def matrix_figure(names: list[str], reject: np.ndarray, title: str):
     ax.set_yticklabels(names, fontsize=8)
     ax.xaxis.tick_top()
     ax.xaxis.set_label_position("top")
-    ax.set_xlabel("column j: the configuration compared with", fontsize=9)
-    ax.set_ylabel("row i: the configuration tested as slower (H1: t_i > t_j)", fontsize=9)
+    ax.set_xlabel("column $j$: the configuration compared with", fontsize=9)
+    ax.set_ylabel("row $i$: the configuration tested as slower ($H_1$: $t_i > t_j$)", fontsize=9)
     ax.set_aspect("equal")
-    handles = [Line2D([], [], ls="", marker="o", ms=7, mfc="none", mec="black", label="H1 accepted: row i slower "
-                      "than column j"),
+    handles = [Line2D([], [], ls="", marker="o", ms=7, mfc="none", mec="black",
+                      label="$H_1$ accepted: row $i$ slower than column $j$"),
                Line2D([], [], ls="", marker="o", ms=2, color="black", label="not rejected")]
-    fig.tight_layout(rect=(0, 0.09 * 5 / size, 1, 1))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.01), fontsize=8, frameon=False,
-              title=title, title_fontsize=8, alignment="left", ncol=1, borderaxespad=0.0)
+    w_in, h_in = fig.get_figwidth(), fig.get_figheight()
+    title = "\n".join(textwrap.wrap(title, width=max(30, int((w_in - 0.3) * 72 / (8 * 0.55)))))
+    lines = title.count("\n") + 3  # the test's name, then two entries
+    bottom_in = lines * 8 * 1.45 / 72 + 0.12
+    fig.tight_layout(rect=(0, bottom_in / h_in, 1, 1))
+    fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.02, 0.01), fontsize=8, frameon=False,
+               title=title, title_fontsize=8, alignment="left", ncol=1, borderaxespad=0.0)
     return fig
 
 

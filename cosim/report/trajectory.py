@@ -14,9 +14,13 @@ The trace file (``cosim run --trace trial.npz``) is a compressed NumPy archive, 
     buildings_path ()      the buildings file the trial used (camera occlusion or the obstacle radio), or ""
 
 The figure draws the roads (grey, or by the final belief on a grey scale), the buildings when the trial used
-them, and the tracks in colour with a white outline, so that they stand out on any road. The belief's colour
-range is the 2-98 % quantiles of the edges that hold mass (log scale; lower and higher values take the end
-colours), not a fixed 1e-6 floor that left most colours unused. Everything drawn is named in the legend.
+them, and the tracks in colour: the target's as a wide translucent band under the UAVs', the UAVs' as thin
+lines with a white outline on top of it, each drawn 1.8 points beside the next (along both axes, so on a street of
+any direction), so that a UAV flying after the target, or two UAVs on one street, stay visible side by side instead of one
+line hiding the other. The belief's colour range is the 2-98 % quantiles of the edges that hold mass (log scale;
+lower and higher values take the end colours), not a fixed 1e-6 floor that left most colours unused.
+Everything drawn is named in the legend, which goes below the map by default (``legend="below"``: the map keeps
+the figure's width, for a single-column paper), or to its right, inside it, or nowhere (:data:`LEGENDS`).
 """
 
 from __future__ import annotations
@@ -31,6 +35,11 @@ from cosim.engine.observers import Observer
 #: UAV colours (tab10 without its red, as in the recordings); the target is red
 _UAV_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"]
 _TARGET = "#e61e1e"
+#: where a trajectory figure's legend goes: below the map (the default), to its right, inside it (its emptiest
+#: corner), or nowhere
+LEGENDS = ("below", "right", "inside", "none")
+#: how far apart the UAVs' tracks are drawn, points (the target's band lies under them all)
+TRACK_SPACING_PT = 1.8
 
 
 class TrajectoryTrace(Observer):
@@ -131,9 +140,10 @@ class TrajectoryTrace(Observer):
 
 
 def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: str | None = None,
-                      belief: bool = False, key: str = "--figure") -> Path:
+                      belief: bool = False, key: str = "--figure", legend: str = "below") -> Path:
     """Draw ``trace`` on ``net`` into ``out`` (.png, .svg or .pdf), atomically; returns the path. ``belief``
-    colours the roads by the team's final mean edge pmf (when the trace has one)."""
+    colours the roads by the team's final mean edge pmf (when the trace has one); ``legend``: one of
+    :data:`LEGENDS`."""
     from cosim.common.atomic import temp_path
     from cosim.common.errors import UserError
 
@@ -141,7 +151,9 @@ def plot_trajectories(net, trace: TrajectoryTrace, out: str | Path, *, title: st
     suffix = out.suffix.lower().lstrip(".")
     if suffix not in ("png", "svg", "pdf"):
         raise UserError("the figure must end in .png, .svg or .pdf", file=str(out), key=key)
-    fig = trajectory_figure(net, trace, title=title, belief=belief)
+    if legend not in LEGENDS:
+        raise UserError(f"must be one of {', '.join(LEGENDS)}, got {legend!r}", key="--legend")
+    fig = trajectory_figure(net, trace, title=title, belief=belief, legend=legend)
     with temp_path(out, key=key) as tmp:
         fig.savefig(tmp, format=suffix, dpi=150, bbox_inches="tight")
     return out
@@ -155,9 +167,11 @@ def belief_range(pmf: np.ndarray) -> tuple[float, float]:
     return lo, hi if hi > lo else lo * 10.0
 
 
-def trajectory_figure(net, trace: TrajectoryTrace, *, title: str | None = None, belief: bool = False):
-    """The trajectory figure of :func:`plot_trajectories`, as a matplotlib Figure."""
+def trajectory_figure(net, trace: TrajectoryTrace, *, title: str | None = None, belief: bool = False,
+                      legend: str = "below"):
+    """The trajectory figure of :func:`plot_trajectories`, as a matplotlib Figure (``legend``: :data:`LEGENDS`)."""
     from matplotlib import patheffects
+    from matplotlib.transforms import offset_copy
     from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.colors import LinearSegmentedColormap, LogNorm
     from matplotlib.lines import Line2D
@@ -196,14 +210,20 @@ def trajectory_figure(net, trace: TrajectoryTrace, *, title: str | None = None, 
         a, b_, c, d = net.search_bbox
         ax.add_patch(Rectangle((a, b_), c - a, d - b_, fill=False, ls=":", lw=1.0, ec="#606060", zorder=1,
                                label="search area"))
-    outline = lambda lw: [patheffects.withStroke(linewidth=lw + 2.2, foreground="white")]  # noqa: E731
+    outline = lambda lw: [patheffects.withStroke(linewidth=lw + 1.0, foreground="white")]  # noqa: E731
     tgt = np.asarray(trace.target)
-    ax.plot(tgt[:, 0], tgt[:, 1], color=_TARGET, lw=2.0, zorder=3, label="target", path_effects=outline(2.0))
+    # the target: a wide translucent band under the UAVs' tracks (a UAV that follows it stays visible on it)
+    ax.plot(tgt[:, 0], tgt[:, 1], color=_TARGET, lw=5.0, alpha=0.45, zorder=2, label="target",
+            solid_capstyle="round", solid_joinstyle="round")
     ax.plot(*tgt[0], marker="s", color=_TARGET, mec="white", ms=7, zorder=4, ls="")
     uav = np.stack(trace.uavs)  # (frames, U, 2)
-    for i in range(uav.shape[1]):
+    U = uav.shape[1]
+    for i in range(U):
         col = _UAV_COLOURS[i % len(_UAV_COLOURS)]
-        ax.plot(uav[:, i, 0], uav[:, i, 1], color=col, lw=1.5, zorder=2, label=f"UAV {i}", path_effects=outline(1.5))
+        d = (i - (U - 1) / 2) * TRACK_SPACING_PT  # side by side on streets of any direction: along both axes
+        shifted = offset_copy(ax.transData, fig=fig, x=d, y=-d, units="points")
+        ax.plot(uav[:, i, 0], uav[:, i, 1], color=col, lw=1.2, zorder=3, label=f"UAV {i}",
+                path_effects=outline(1.2), transform=shifted)
         ax.plot(*uav[0, i], marker="o", color=col, mec="white", ms=6, zorder=4, ls="")
     handles += [Line2D([], [], marker="s", color=_TARGET, ls="", ms=7, label="target's start"),
                 Line2D([], [], marker="o", color="0.4", ls="", ms=6, label="UAVs' starts")]
@@ -242,12 +262,35 @@ def trajectory_figure(net, trace: TrajectoryTrace, *, title: str | None = None, 
     ax.set_title(title or f"{s.get('name', 'trial')}, seed {s.get('seed')}: {s.get('status')} at "
                           f"{s.get('sim_time_s', 0.0):.1f} s", fontsize=10)
     drawn, labels = ax.get_legend_handles_labels()
-    ax.legend(handles=drawn + handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
-              title="tracks: one point per camera frame", title_fontsize=8, alignment="left")
+    _place_legend(fig, ax, drawn + handles, legend)
     return fig
 
 
-def slowest_trajectories(db: str | Path, out_dir: str | Path, k: int) -> list[Path]:
+def _place_legend(fig, ax, handles: list, where: str) -> None:
+    """The legend of a trajectory figure (see :data:`LEGENDS`): below the map in as many columns as its width
+    holds, to its right, inside it where it covers least, or none."""
+    if where == "none" or not handles:
+        return
+    title = "tracks: one point per camera frame"
+    common = {"fontsize": 8, "title": title, "title_fontsize": 8, "handlelength": 1.8, "handletextpad": 0.5,
+              "borderaxespad": 0.2}
+    if where == "right":
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, alignment="left",
+                  **common)
+    elif where == "inside":
+        ax.legend(handles=handles, loc="best", frameon=True, framealpha=0.85, alignment="left", **common)
+    else:  # below: in as many columns as fit within the map's width (measured)
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        width = ax.get_window_extent(renderer).width
+        for ncol in range(min(4, len(handles)), 0, -1):
+            leg = ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.08), frameon=False,
+                            ncol=ncol, columnspacing=1.0, **common)
+            if ncol == 1 or leg.get_window_extent(renderer).width <= width:
+                break
+
+
+def slowest_trajectories(db: str | Path, out_dir: str | Path, k: int, *, legend: str = "below") -> list[Path]:
     """Re-run the ``k`` slowest trials of each configuration (censored ones first, then the longest
     acquisitions; failed and timed-out trials are skipped) from their stored seeds and scenario, and draw
     each one's trajectories into ``out_dir/CONFIG_trialN.png``. Progress on stderr."""
@@ -285,5 +328,5 @@ def slowest_trajectories(db: str | Path, out_dir: str | Path, k: int) -> list[Pa
                       f"not as stored (the code changed since the sweep?)", file=sys.stderr)
             figs.append(plot_trajectories(load_network(tr.net_path), tr, Path(out_dir) / f"{name}_trial{trial}.png",
                                           title=f"{name}, trial {trial}: {s['status']} at {s['sim_time_s']:.1f} s",
-                                          key="--trajectories"))
+                                          key="--trajectories", legend=legend))
     return figs
