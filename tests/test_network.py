@@ -165,3 +165,48 @@ def test_edges_near_through_the_segment_grid_is_the_exact_test(lab_net):
             want[seg_edge[((a + t[:, None] * ab - p) ** 2).sum(axis=1) < r * r]] = True
         assert (net.edges_near(xy, r) == want).all()
     assert not net.edges_near(np.zeros((0, 2)), 5.0).any()
+
+
+def test_shortest_path_matches_networkx_and_takes_the_shorter_of_parallel_edges(lab_net, tmp_path):
+    """On the lab grid, from four junctions to every junction: a chain from the one to the other whose length is
+    networkx's shortest path length (Dijkstra on ``digraph()``). On a hand-made net where two roads join the
+    same junctions (a straight one and a detour), the path takes the straight one, and the lengths agree."""
+    import networkx as nx
+
+    def check(net, sources):
+        g = net.digraph()
+        for a in sources:
+            ref = nx.single_source_dijkstra_path_length(g, a, weight="length")
+            lengths = net.shortest_path_lengths(a)
+            for b in range(net.n_nodes):
+                path = net.shortest_path(a, b)
+                assert path.dtype == np.int32
+                if a == b:
+                    assert path.size == 0
+                    continue
+                assert net.from_node[path[0]] == a and net.to_node[path[-1]] == b
+                assert (net.to_node[path[:-1]] == net.from_node[path[1:]]).all()
+                assert net.length[path].sum() == pytest.approx(ref[b], abs=1e-6)
+                assert lengths[b] == pytest.approx(ref[b], abs=1e-6)
+
+    check(lab_net, [0, 7, lab_net.n_nodes // 2, lab_net.n_nodes - 1])
+    nodes = {"A": (0, 0), "B": (200, 0), "C": (200, 200)}
+    (tmp_path / "n.nod.xml").write_text("<nodes>\n" + "".join(
+        f'  <node id="{n}" x="{x}" y="{y}"/>\n' for n, (x, y) in nodes.items()) + "</nodes>\n")
+    edges = [("straight", "A", "B", ""), ("detour", "A", "B", ' shape="0,0 100,-80 200,0"'), ("ba", "B", "A", ""),
+             ("bc", "B", "C", ""), ("cb", "C", "B", ""), ("ca", "C", "A", "")]
+    (tmp_path / "n.edg.xml").write_text("<edges>\n" + "".join(
+        f'  <edge id="{e}" from="{a}" to="{b}" numLanes="1" speed="13.9"{extra}/>\n' for e, a, b, extra in edges)
+        + "</edges>\n")
+    out = tmp_path / "par.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "-n", str(tmp_path / "n.nod.xml"), "-e", str(tmp_path / "n.edg.xml"),
+                    "-o", str(out)], check=True, capture_output=True)
+    net = load_network(out)
+    A, C = net.from_node[net.index["straight"]], net.to_node[net.index["bc"]]
+    assert net.from_node[net.index["detour"]] == A and net.to_node[net.index["detour"]] == net.to_node[net.index["straight"]]
+    assert net.length[net.index["detour"]] > net.length[net.index["straight"]] + 10
+    assert [net.edge_ids[e] for e in net.shortest_path(A, C)] == ["straight", "bc"]
+    check(net, range(net.n_nodes))
+    for bad in (-1, net.n_nodes, 1.5, True):
+        with pytest.raises(ValueError, match="not a junction"):
+            net.shortest_path(bad, 0)

@@ -355,6 +355,62 @@ class RoadNetwork:
         x, y = self._transformer(np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
         return np.asarray(x) + self.offset[0], np.asarray(y) + self.offset[1]
 
+    # -------------------------------------------------------------- shortest paths
+    @cached_property
+    def _junction_graph(self):
+        """The junction graph for shortest paths: a scipy CSR matrix of arc lengths (junction -> junction) and,
+        sorted by the arcs' key ``from * V + to``, the keys and the edge of each arc: where several edges join
+        the same two junctions, the shortest (the lowest index among equals)."""
+        from scipy.sparse import csr_matrix
+
+        V = self.n_nodes
+        key = self.from_node.astype(np.int64) * V + self.to_node.astype(np.int64)
+        order = np.lexsort((np.arange(self.n_edges), self.length, key))  # by key, then length, then index
+        keys, first = np.unique(key[order], return_index=True)
+        edge = order[first].astype(np.int32)
+        # csgraph reads an explicit 0 as "no arc": a zero-length edge weighs a nanometre instead
+        w = np.maximum(self.length[edge], 1e-9)
+        return csr_matrix((w, (keys // V, keys % V)), shape=(V, V)), keys, edge
+
+    def shortest_path_lengths(self, from_node: int) -> np.ndarray:
+        """The length of a shortest path from junction ``from_node`` to every junction (``float64[V]``, m; inf
+        where none leads), flown as :meth:`shortest_path` flies it."""
+        from scipy.sparse.csgraph import dijkstra
+
+        self._check_node(from_node)
+        return dijkstra(self._junction_graph[0], directed=True, indices=int(from_node))
+
+    def shortest_path(self, from_node: int, to_node: int) -> np.ndarray:
+        """The edges of a shortest path by length from junction ``from_node`` to junction ``to_node``: ``int32``, a
+        chain (each edge leaves the junction the one before it reaches; empty when the two are one junction).
+
+        As a UAV flies (:meth:`out_edges`: any edge leaving a junction, no turn restrictions; cars follow
+        :meth:`successors`). Where several edges join the same two junctions the path takes the shortest (the
+        lowest index among equals). scipy's Dijkstra from ``from_node`` on the junction graph (built on first use;
+        a call costs one search, about a millisecond on a few thousand edges). ``ValueError`` for a junction
+        that is not in the network or, off the largest strongly connected part, one no path reaches.
+        """
+        from scipy.sparse.csgraph import dijkstra
+
+        a, b = self._check_node(from_node), self._check_node(to_node)
+        if a == b:
+            return np.zeros(0, dtype=np.int32)
+        graph, keys, edge = self._junction_graph
+        dist, pred = dijkstra(graph, directed=True, indices=a, return_predecessors=True)
+        if not np.isfinite(dist[b]):
+            raise ValueError(f"no path from junction {a} to junction {b}")
+        nodes = [b]
+        while nodes[-1] != a:
+            nodes.append(int(pred[nodes[-1]]))
+        nodes.reverse()
+        arcs = np.asarray(nodes[:-1], dtype=np.int64) * self.n_nodes + np.asarray(nodes[1:], dtype=np.int64)
+        return edge[np.searchsorted(keys, arcs)]
+
+    def _check_node(self, v) -> int:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 0 <= v < self.n_nodes:
+            raise ValueError(f"not a junction of this network (0..{self.n_nodes - 1}): {v!r}")
+        return int(v)
+
     # -------------------------------------------------------------- networkx
     def digraph(self):
         """networkx ``DiGraph`` of junctions; arc attribute ``edge`` (index) and ``length``.
