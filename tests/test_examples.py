@@ -25,14 +25,23 @@ def test_step_and_look_prints_beliefs_as_the_trial_runs(tmp_path):
 
 
 def test_custom_planner_runs_in_cosim_run_and_cosim_sweep(tmp_path):
+    """examples/greedy_lab.toml with cosim run; examples/greedy_sweep.toml (GreedyMass, and PeakSeeker with
+    Settings of its own, against the MI planner) with cosim sweep on two spawned workers."""
     out = run("-m", "cosim.cli", "run", EX / "greedy_lab.toml", "--seed", "3", "--quiet", cwd=tmp_path)
     assert "greedy_lab" in out and ("Captured" in out or "Not captured" in out)
     db = tmp_path / "g.db"
     subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(EX / "greedy_sweep.toml"), "--db", str(db),
                     "--workers", "2", "--quiet"], check=True, timeout=300, cwd=tmp_path)
-    rows = sqlite3.connect(db).execute("SELECT config, status FROM trials ORDER BY config, trial").fetchall()
-    assert len(rows) == 8 and {c for c, _ in rows} == {"A2Greedy", "A2P3"}
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT config, status FROM trials ORDER BY config, trial").fetchall()
+    assert len(rows) == 12 and {c for c, _ in rows} == {"A2Greedy", "A2P3", "A2Peak"}
     assert all(s in ("captured", "censored") for _, s in rows), rows
+    # PeakSeeker's own setting (its Settings dataclass) reached the workers' trials
+    import json
+
+    conf = json.loads(con.execute("SELECT summary_json FROM trials WHERE config = 'A2Peak'").fetchone()[0])["config"]
+    assert conf["planner"]["kind"] == "my_planners:PeakSeeker" and conf["planner"]["horizon_m"] == 200.0
+    assert conf["planner"]["avoid_weight"] == 10.0
 
 
 def test_trace_observer_writes_a_csv(tmp_path):
