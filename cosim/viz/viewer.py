@@ -5,7 +5,8 @@ an HTTP server for the web viewer (``web_port``) and a gRPC server (``grpc_port`
 server is started *empty*; a recording file is then sent to it over gRPC by this process (a client that loads
 the file with Rerun's own importer), and a live run (``cosim run --serve-web``) sends to it the same way.
 
-Choices, measured with rerun-sdk 0.46.1 (README, "Looking at a run on a machine without a display"):
+Choices, measured with rerun-sdk 0.46.1, the CLI's spin seen again with 0.47.0 (README, "Looking at a run on a
+machine without a display"):
 
 - The CLI given the file itself (``rerun FILE --serve-web``, or the file on its stdin) keeps one of its threads
   spinning at 90-100 % of a core for as long as it serves, with no browser connected; the same server started
