@@ -204,11 +204,21 @@ def test_a_worker_that_cannot_import_a_plugin_stops_the_sweep_in_one_line(tmp_pa
     sc = cosim.load_scenario(None, ['planner.kind="t38_moved:PeakMass"', "sim.max_time_s=5"])
     monkeypatch.chdir(tmp_path)
     shutil.move(user, tmp_path / "elsewhere")
-    got = []
+    from procs import descendants, wait_gone
+
+    got, before = [], descendants(os.getpid())
     with pytest.raises(UserError) as exc:
         run_local(iter([{"config": "c", "trial": k, "master_seed": 0, "world_seed": k, "agent_seed": k,
                          "scenario": sc} for k in range(3)]), got.append, workers=1)
     line = str(exc.value)
     assert got == [] and "\n" not in line, (got, line)
+    def tracker(pid: int) -> bool:  # multiprocessing's resource tracker lives as long as this process
+        try:
+            return b"resource_tracker" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            return False
+
+    started = {pid: t for pid, t in descendants(os.getpid()).items() if pid not in before and not tracker(pid)}
+    assert not wait_gone(started), "the executor left worker processes running"
     assert line.startswith("planner.kind: a worker (") and "'t38_moved'" in line, line
     assert "No module named 't38_moved'" in line and "PYTHONPATH" in line
