@@ -86,8 +86,10 @@ def test_the_legend_goes_below_by_default_or_right_inside_or_nowhere(lab_net, fi
     from cosim.common.errors import UserError
 
     tr = _shared_street_trace(lab_net)
-    for where in ("below", "right", "inside", "none"):
-        fig = trajectory_figure(lab_net, tr, legend=where)
+    tr.final_pmf = np.full(lab_net.n_edges, 1.0 / lab_net.n_edges)
+    tr.final_pmf[:5] *= 20.0  # a belief to colour the roads by: its colour bar lies under the map too
+    for where, belief in (("below", False), ("below", True), ("right", False), ("inside", False), ("none", False)):
+        fig = trajectory_figure(lab_net, tr, legend=where, belief=belief)
         fig.canvas.draw()
         r = fig.canvas.get_renderer()
         ax, leg = fig.axes[0], fig.axes[0].get_legend()
@@ -95,8 +97,12 @@ def test_the_legend_goes_below_by_default_or_right_inside_or_nowhere(lab_net, fi
             assert leg is None
             continue
         a, b = ax.get_window_extent(r), leg.get_window_extent(r)
+        assert len(fig.axes) == (2 if belief else 1)
+        for other in fig.axes[1:]:  # the colour bar, with its label: the legend overlaps nothing
+            c = other.get_tightbbox(r)
+            assert b.y1 < c.y0 or b.y0 > c.y1 or b.x1 < c.x0 or b.x0 > c.x1, (b, c)
         if where == "below":
-            assert b.y1 < a.y0 and b.width <= a.width + 1, (a, b)
+            assert b.y1 < ax.xaxis.get_tightbbox(r).y0 and b.width <= a.width + 1, (a, b)  # under the x label
             tight = fig.get_tightbbox(r)
             assert a.width / (tight.width * fig.dpi) > 0.85  # the map spans the figure's width
             assert figure_layout(fig, min_fill=(0.85, 0.55)) == []

@@ -279,14 +279,16 @@ def _place_legend(fig, ax, handles: list, where: str) -> None:
                   **common)
     elif where == "inside":
         ax.legend(handles=handles, loc="best", frameon=True, framealpha=0.85, alignment="left", **common)
-    else:  # below: in as many columns as fit within the map's width (measured)
+    else:  # below everything else (the x label, a belief colour bar), in as many columns as fit the map's width
         fig.canvas.draw()
         renderer = fig.canvas.get_renderer()
-        width = ax.get_window_extent(renderer).width
+        box = ax.get_window_extent(renderer)
+        low = min(a.get_tightbbox(renderer).y0 for a in fig.axes)  # display units
+        anchor = ((box.x0 + box.x1) / 2 / fig.bbox.width, (low - 4) / fig.bbox.height)
         for ncol in range(min(4, len(handles)), 0, -1):
-            leg = ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.08), frameon=False,
-                            ncol=ncol, columnspacing=1.0, **common)
-            if ncol == 1 or leg.get_window_extent(renderer).width <= width:
+            leg = ax.legend(handles=handles, loc="upper center", bbox_to_anchor=anchor,
+                            bbox_transform=fig.transFigure, frameon=False, ncol=ncol, columnspacing=1.0, **common)
+            if ncol == 1 or leg.get_window_extent(renderer).width <= box.width:
                 break
 
 
