@@ -384,3 +384,17 @@ def test_an_unknown_option_is_said_by_its_command(capsys):
         assert exc.value.code == 2 and err.startswith(usage), err
         assert f"unrecognized arguments: {argv[-2] if near == '--legend' else '--sed'}" in err
         assert f"(did you mean {near}?)" in err and "usage: cosim [-h]" not in err
+
+
+def test_a_bad_observer_is_exit_2_naming_it(tmp_path, monkeypatch, capsys):
+    """``--observer`` of cosim run and cosim sweep: a module found nowhere, a class that is not an Observer, a
+    value that is not ``module:attr``: exit 2 and one line naming --observer, before any trial or store."""
+    monkeypatch.chdir(tmp_path)
+    for spec, needle in (("nomodule:X", "cannot import module 'nomodule'"),
+                         ("cosim:Planner", "not a cosim.Observer subclass"), ("justaword", "must be 'module:attr'")):
+        for argv in (["run", "--quiet", "--observer", spec],
+                     ["sweep", str(ROOT / "sweeps" / "smoke.toml"), "--db", "s.db", "--quiet", "--observer", spec]):
+            assert main(argv) == 2, argv
+            err = capsys.readouterr().err
+            assert err.startswith("cosim: error: --observer: ") and needle in err and err.count("\n") == 1, err
+    assert not (tmp_path / "s.db").exists()
