@@ -1,79 +1,39 @@
-"""The ``follow`` planner: search until the belief has the car, then fly to where it predicts the car and keep it in
-view (docs/method.md, "Planners that track").
+"""The ``follow`` planner: search until the belief has the car, then hover over where it predicts the car and keep
+it in view (docs/method.md, "Planners that track").
 
-Per decision (at a junction, and every ``planner.follow_replan_s`` in the middle of an edge):
+Per decision (at a junction, and every ``planner.follow_replan_s`` also in the middle of an edge or in the air):
 
-1. **Estimate.** The belief's mode edge ê (the edge of highest mass), the particles' weighted mean distance ŝ and
-   speed v̂ along it; the prediction ``planner.follow_horizon_s`` = h ahead: ŝ + v̂ h along ê, carried onto ê's most
-   likely successor (the one of highest mass) past its end — the point (e*, s*).
-2. **Has it the car?** The mass of the edges within ``planner.follow_radius_m`` of the estimate point (by their
-   midpoints and ends) is at least ``planner.follow_mass``. If not, the UAV searches with
-   ``planner.follow_search`` (``mi`` or ``eig``, their default settings), deciding again every
-   ``follow_replan_s`` so that it turns to follow as soon as its belief has the car.
-3. **Follow.** On e* behind s*: along e* at the speed that closes the gap in h, at most ``agents.speed_mps``,
-   holding over s* (never past it); ahead of s* on e*: hover; on the reverse of e* (a two-way street): turn round;
-   elsewhere: the shortest flight path (junction graph, edge lengths) to e*, at full speed.
-4. **Cover** (``planner.follow_cover = true``, a team mode for tracking): the UAV nearest to the estimate point
-   among itself and the team mates it knows of follows; the others, in id order, fly to the car's likely next
-   junctions — the end of e*, then the ends of its successors in order of mass — and hover there, so that a car
-   that turns where the follower did not expect it drives under a team mate.
+1. **Where is the car?** The belief's mode edge ê (the edge of highest mass) and the point (x, y) at its particles'
+   weighted mean distance along it; the belief's mass within ``planner.follow_radius_m`` of (x, y) (straight
+   line); and those particles' weighted mean position ``planner.follow_horizon_s`` ahead, each moved along its
+   edge at its speed (p_x, p_y). Particles on both directions of a street, which a camera cannot tell apart, pull
+   that point to the street rather than along one direction.
+2. **Has the belief got it?** The mass near (x, y) is at least ``planner.follow_mass`` (to go on following: half
+   of it). If not, the UAV searches with ``planner.follow_search`` (``mi`` or ``eig``, their default settings)
+   along the roads, deciding again every ``follow_replan_s`` so that it turns to follow as soon as its belief has
+   the car; a UAV in the air after following first flies to the junction nearest it.
+3. **Follow**: fly straight (over the roofs) to (p_x, p_y), at the speed that gets there by the next decision (at
+   most ``agents.speed_mps``), and hover over it.
+4. **Cover** (``planner.follow_cover = true``, a team mode for tracking): the UAV nearest to (x, y) among itself
+   and the team mates it knows of follows; the others, in id order, hover over the car's likely next junctions:
+   the end of ê, then the ends of ê's successors in order of their mass.
+
+The filters' speed model decides how well step 1 predicts the car: with ``filter.speed = "street"`` the particles
+drive near the street's speed, as the car does (docs/results.md, the track study).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from cosim.planning.base import Plan, Planner, PlannerContext, PlanView
-from cosim.world.network import RoadNetwork
 
 SEARCHERS = ("mi", "eig")
-#: networks with more junctions than this route by one Dijkstra per decision instead of a table of all pairs
-ALL_PAIRS_MAX_NODES = 3000
-
-
-class FlightRoutes:
-    """Shortest flight paths between junctions (directed edges, their lengths; parallel edges: the shortest),
-    from one all-pairs table per network (scipy's Dijkstra)."""
-
-    _tables: dict[int, "FlightRoutes"] = {}
-
-    def __init__(self, net: RoadNetwork):
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import shortest_path
-
-        self.net = net
-        V = len(net.node_xy)
-        best: dict[tuple[int, int], int] = {}
-        for e in np.argsort(net.length, kind="stable"):
-            best.setdefault((int(net.from_node[e]), int(net.to_node[e])), int(e))
-        pairs = np.array(list(best), dtype=np.int64).reshape(-1, 2)
-        self.edge_of = best
-        graph = csr_matrix((net.length[list(best.values())], (pairs[:, 0], pairs[:, 1])), shape=(V, V))
-        self.dist, self.pred = shortest_path(graph, method="D", directed=True, return_predecessors=True)
-
-    @classmethod
-    def of(cls, net: RoadNetwork) -> "FlightRoutes":
-        """The table of ``net`` (built once per network and process)."""
-        t = cls._tables.get(id(net))
-        if t is None or t.net is not net:
-            t = cls._tables[id(net)] = cls(net)
-        return t
-
-    def path(self, a: int, b: int) -> np.ndarray | None:
-        """The edges of a shortest flight path from junction ``a`` to junction ``b`` (empty if a == b; None if b
-        cannot be reached)."""
-        if a == b:
-            return np.zeros(0, dtype=np.int64)
-        if not math.isfinite(self.dist[a, b]):
-            return None
-        nodes = [b]
-        while nodes[-1] != a:
-            nodes.append(int(self.pred[a, nodes[-1]]))
-        nodes.reverse()
-        return np.array([self.edge_of[(u, v)] for u, v in zip(nodes[:-1], nodes[1:])], dtype=np.int64)
+NO_EDGES = np.zeros(0, dtype=np.int64)
 
 
 class FollowPlanner(Planner):
@@ -109,19 +69,11 @@ class FollowPlanner(Planner):
         self.horizon = float(st.follow_horizon_s)
         self.replan = float(st.follow_replan_s)
         self.speed = float(ctx.speed_mps)
-        #: the car will be under the UAV: it stays (a third of the footprint's smaller half size)
-        self.hover_m = min(float(ctx.half_along_m), float(ctx.half_across_m)) / 3.0
         from cosim.planning.eig import EIGPlanner
         from cosim.planning.mi import MIPlanner
 
-        import dataclasses
         sub = dataclasses.replace(ctx, settings=None)  # (the searcher's own defaults; the same stream)
         self.searcher = (MIPlanner if st.follow_search == "mi" else EIGPlanner)(sub)
-        self.routes = FlightRoutes.of(self.net)
-        net = self.net
-        # each edge's midpoint and ends, for the belief's mass near a point
-        mid = net.positions(np.arange(net.n_edges)[None, :], (net.length / 2)[None, :])[0]
-        self._pts = np.stack([net.node_xy[net.from_node], mid, net.node_xy[net.to_node]], axis=1)  # (E, 3, 2)
         self._search_rest: list[int] = []  #: the rest of the last search path (to go on with mid-edge)
         self.following = False  #: the last decision followed the car (else it searched)
 
@@ -171,16 +123,16 @@ class FollowPlanner(Planner):
         if self.st.follow_cover:
             goal = self.cover_goal(view, self.car_route(pmf, e_hat), x, y, pmf)
             if goal is not None:  # a team mate follows: wait over the car's next junction
-                return Plan(np.zeros(0, dtype=np.int64), over=tuple(self.net.node_xy[goal]), replan_s=self.replan)
+                return Plan(NO_EDGES, over=tuple(self.net.node_xy[goal]), replan_s=self.replan)
         d = math.hypot(px - float(view.xyz[0]), py - float(view.xyz[1]))  # (there by the next decision)
-        return Plan(np.zeros(0, dtype=np.int64), over=(px, py), speed_mps=min(self.speed, d / self.replan),
+        return Plan(NO_EDGES, over=(px, py), speed_mps=min(self.speed, d / self.replan),
                     replan_s=self.replan)
 
     def search(self, view: PlanView):
         """A search decision: the searcher's path at a junction; in the middle of an edge, on along the last one;
         off the edges (after following), first to the nearest junction."""
         if view.edge < 0 and not view.at_junction:
-            return Plan(np.zeros(0, dtype=np.int64), fly_to=int(view.node), replan_s=self.replan)
+            return Plan(NO_EDGES, fly_to=int(view.node), replan_s=self.replan)
         if view.at_junction:
             path = np.asarray(self.searcher.plan(view), dtype=np.int64)
             self._search_rest = path[1:].tolist()
