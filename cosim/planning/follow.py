@@ -50,12 +50,13 @@ class FollowPlanner(Planner):
         follow_replan_s: float = 0.5  #: decide again this often, also in the middle of an edge, s
         follow_radius_m: float = 40.0  #: the belief has the car: this much mass within this distance of its estimate
         follow_mass: float = 0.5
+        follow_target_m: float = 15.0  #: look at the particles within this distance of the estimate, m
         follow_cover: bool = False  #: one UAV follows, the others cover the car's likely next junctions
 
         def problems(self):
             if self.follow_search not in SEARCHERS:
                 yield "follow_search", f"must be one of {', '.join(SEARCHERS)}; got {self.follow_search!r}"
-            for k in ("follow_horizon_s", "follow_replan_s", "follow_radius_m"):
+            for k in ("follow_horizon_s", "follow_replan_s", "follow_radius_m", "follow_target_m"):
                 v = getattr(self, k)
                 if not (v > 0 and math.isfinite(v)):
                     yield k, f"must be positive, got {v!r}"
@@ -104,8 +105,17 @@ class FollowPlanner(Planner):
         mass = float(wm[near].sum())
         if mass <= 0:
             return 0.0, x, y, x, y, e
-        later = net.positions(em[None, near], np.minimum(sm[near] + v[m][near] * self.horizon, net.length[em[near]])[None, :])[0]
-        px, py = (float(c) for c in (wm[near] @ later) / mass)
+        # the point to look at: the particles within follow_target_m of (x, y), follow_horizon_s ahead (a tight
+        # cluster round the mode: where the belief splits at a junction the UAV looks down its likeliest branch, and
+        # a look that finds nothing there moves the mode to the next)
+        rt = self.st.follow_target_m
+        close = near & (((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= rt * rt)
+        if not close.any():
+            close = near
+        later = net.positions(em[None, close], np.minimum(sm[close] + v[m][close] * self.horizon,
+                                                          net.length[em[close]])[None, :])[0]
+        wc = wm[close]
+        px, py = (float(c) for c in (wc @ later) / float(wc.sum()))
         return mass, x, y, px, py, e
 
     # -------------------------------------------------------------------- the plan
