@@ -54,7 +54,7 @@ def test_climbs_to_avoidance_altitude_when_close(lab_net):
 
     assert (team.edge == -1).all()  # both waiting at their positions (step 0): only the altitude loop acts
     for _ in range(200):
-        fly(team.arrays, 0.0, 0.05, lab_net.arrays, team.r_c, team.cruise, team.climb, 1.0)
+        fly(team.arrays, 0.05, lab_net.arrays, team.r_c, team.cruise, team.climb, 1.0)
     assert team.avoiding.all()
     assert team.xyz[0, 2] == pytest.approx(23.0, abs=0.05)
     assert team.xyz[1, 2] == pytest.approx(26.0, abs=0.05)

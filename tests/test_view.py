@@ -118,6 +118,7 @@ def test_served_viewer_idles_without_a_browser_and_leaves_nothing(recording, tmp
 def test_web_viewer_shows_the_recording_in_chromium(chromium, recording, tmp_path):
     """The page shows the recording (pixels of the target's colour); as a control, the same viewer with no data
     source (its welcome screen) shows none."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     view, url, ports = start_view(str(recording))
@@ -128,16 +129,21 @@ def test_web_viewer_shows_the_recording_in_chromium(chromium, recording, tmp_pat
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(url)
             t0, seen, shot = time.monotonic(), 0, b""
-            while time.monotonic() - t0 < 60.0 and seen < 30:
+            # swiftshader renders WebGL on the CPU: with the other test worker busy a frame (and so a screenshot)
+            # can take tens of seconds, which is a slow machine, not a missing recording
+            while time.monotonic() - t0 < 150.0 and seen < 30:
                 page.wait_for_timeout(1000)
-                shot = page.screenshot()
+                try:
+                    shot = page.screenshot(timeout=90_000)
+                except PlaywrightTimeout:
+                    continue
                 seen = target_pixels(shot)
             (tmp_path / "viewer.png").write_bytes(shot)
             waited = time.monotonic() - t0
             assert seen >= 30, f"no target-coloured pixels after {waited:.0f} s (screenshot {tmp_path / 'viewer.png'})"
             page.goto(f"http://127.0.0.1:{ports[0]}/")  # the control: no ?url=, no data
             page.wait_for_timeout(2000)
-            shot = page.screenshot()
+            shot = page.screenshot(timeout=90_000)
             assert "rerun" in page.title().lower()  # the viewer did load
             assert target_pixels(shot) == 0
             browser.close()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import re
 import signal
 import sys
 import threading
@@ -284,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plot(sub)
     _add_view(sub)
     _add_warmup(sub)
+    parser.commands = sub.choices  # each command's own parser, by name (for its error messages)
     return parser
 
 
@@ -300,9 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = [a for a in argv if a != "--debug"]
     args, extra = parser.parse_known_args(argv)
     if extra:  # said by the command's own parser (its usage), not the top level's
-        subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-        sub = subs[args.command]
-        known = [o for a in sub._actions for o in a.option_strings]
+        sub = parser.commands[args.command]
+        known = sorted(set(re.findall(r"(?<![\w-])--?[A-Za-z][\w-]*", sub.format_help())))
         near = difflib.get_close_matches(extra[0].split("=")[0], known, n=1) if extra[0].startswith("-") else []
         sub.error(f"unrecognized arguments: {' '.join(extra)}" + (f" (did you mean {near[0]}?)" if near else ""))
     args.debug = debug
