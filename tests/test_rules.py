@@ -20,11 +20,11 @@ from cosim.belief.rules import (FUSION_RULES, CameraFrame, Centralized, FusionCo
 from cosim.engine.state import readonly
 
 REPO = Path(__file__).resolve().parents[1]
-RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
+RULES = ("hellinger", "hellinger_joint", "geometric", "channel", "measurements", "centralized", "none")
 
 
 def test_every_rule_is_registered():
-    assert [n for n in FUSION_RULES.names()] == list(RULES[:2]) + ["geometric", "measurements", "centralized", "none"]
+    assert list(FUSION_RULES.names()) == list(RULES)
 
 
 def test_geometric_pool_is_the_normalised_geometric_mean_of_the_floored_pmfs():
@@ -55,6 +55,43 @@ def _bank(net, U, seed=0):
     bank.v[:] = bank.v[0]
     bank.w[:] = bank.w[0]
     return bank
+
+
+def _footprint_mass(net, pmf, box):
+    mid = net.positions_exact(np.arange(net.n_edges), net.length / 2.0)
+    inside = (mid[:, 0] >= box[0]) & (mid[:, 0] <= box[2]) & (mid[:, 1] >= box[1]) & (mid[:, 1] <= box[3])
+    return pmf[..., inside].sum(axis=-1)
+
+
+@pytest.mark.parametrize("mode", ["channel", "fold"])
+def test_the_channel_rule_counts_a_look_once_however_often_it_is_exchanged(lab_net, mode):
+    """UAV 0 looks at half the city and sees nothing; UAV 1 has seen nothing. With the channel rule, one exchange
+    gives UAV 1 UAV 0's posterior, and four more exchanges (no new evidence) change neither belief: the look is
+    counted once. The paper's rule (the sequential Hellinger fold) as the control: UAV 1 gets a compromise and UAV 0
+    is pulled back towards the prior by what it hears (rumour), so the look's weight shrinks."""
+    from cosim.belief.frames import CHANNEL
+
+    bank = ParticleBank(lab_net, 2, 40_000, max_speed_mps=8.0, refresh_prob=0.0, resample_threshold=0.0,
+                        rng=np.random.default_rng(5), channels=True)
+    x0, y0, x1, y1 = lab_net.bbox
+    box = (x0 - 1.0, y0 - 1.0, (x0 + x1) / 2.0, y1 + 1.0)
+    cx, cy = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
+    lk = likelihood_factors(np.array([0, 0]), 0.01, 0.05)
+    bank.observe_items([0], (lk[0][:1], lk[1][:1]), np.array([[cx, cy]]), np.zeros(1),
+                       np.array([(box[2] - box[0]) / 2.0]), np.array([(box[3] - box[1]) / 2.0]))
+    pmf = bank.histogram()
+    posterior, prior = _footprint_mass(lab_net, pmf, box)
+    assert posterior < 0.5 * prior  # the look took mass out of the footprint
+    both = np.array([[False, True], [True, False]])
+    masses = []
+    for _ in range(5):
+        bank.fuse_inboxes(pmf, pmf.astype(np.float32), both, mode=CHANNEL if mode == "channel" else None)
+        masses.append(_footprint_mass(lab_net, pmf, box))
+    masses = np.array(masses)
+    if mode == "channel":
+        np.testing.assert_allclose(masses, posterior, atol=0.02)
+    else:
+        assert masses[0, 1] > posterior + 0.05 and masses[-1, 0] > posterior + 0.05
 
 
 def test_measurements_under_full_comms_match_the_centralised_update_on_a_replayed_log(lab_net):

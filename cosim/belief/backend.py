@@ -38,7 +38,6 @@ import numpy as np
 from cosim.agents.camera import CameraFrame
 from cosim.agents.radio import Radio
 from cosim.belief.bank import ParticleBank
-from cosim.belief.frames import JOINT
 from cosim.belief.rules import FusionRule, Messages
 from cosim.belief.worker import WORKER_MAX_UAVS, BeliefWorker
 from cosim.common.arrays import frozen
@@ -144,7 +143,7 @@ class BeliefBackend:
         if self.bank is not None:
             self.bank.parallel = mode == "rows"
         if mode == "worker":
-            self._worker = BeliefWorker(self.bank, self.frame_dt, self.observe, self._kernel == JOINT)
+            self._worker = BeliefWorker(self.bank, self.frame_dt, self.observe, mode=self._kernel)
         return mode
 
     @property

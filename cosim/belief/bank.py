@@ -16,8 +16,8 @@ import numba
 import numpy as np
 
 from cosim.belief.bins import Bins
-from cosim.belief.frames import (FOLD, GIVEN, JOINT, frame, frame_par, fuse_rows, fuse_rows_par, parallel_rows,
-                                 predict)
+from cosim.belief.frames import (CHANNEL, FOLD, GIVEN, JOINT, frame, frame_par, fuse_rows, fuse_rows_par,
+                                 parallel_rows, predict)
 from cosim.belief.motion import NO_STREET, StreetSpeeds
 from cosim.belief.relocate import relocate_row, scale_to_pmf
 from cosim.belief.resample import sum_sq, systematic
@@ -67,8 +67,12 @@ class ParticleBank:
     def __init__(self, net: RoadNetwork, n_uavs: int, n_particles: int, *, max_speed_mps: float,
                  speed_noise_mps: float = 1.0, refresh_prob: float = 0.0, resample_threshold: float = 0.5,
                  rng: np.random.Generator | Sequence[np.random.Generator], bins: Bins | None = None,
-                 turn_cum: np.ndarray | None = None, next_hop=None, street: StreetSpeeds | None = None):
+                 turn_cum: np.ndarray | None = None, next_hop=None, street: StreetSpeeds | None = None,
+                 channels: bool = False, channel_floor: float = 1e-3):
         self.net = net
+        #: the ``channel`` fusion rule's log factors are kept (:mod:`cosim.belief.channel`), with its floor ε
+        self.channels = bool(channels)
+        self.channel_floor = float(channel_floor)
         #: the street speeds (``filter.speed = "street"``, :func:`cosim.belief.motion.street_speeds`), or None
         self.street = street
         if street is not None and street.u_edge.shape[0] != net.n_edges:
@@ -108,7 +112,8 @@ class ParticleBank:
                        "v": np.empty((self.U, self.N)), "w": np.full((self.U, self.N), 1.0 / self.N),
                        "resamples": np.zeros(self.U, dtype=np.int64), "collapses": np.zeros(self.U, dtype=np.int64),
                        "dest": np.zeros((self.U, self.N if next_hop is not None else 0), dtype=np.int32),
-                       "wait": np.zeros((self.U, self.N if street is not None else 0))}
+                       "wait": np.zeros((self.U, self.N if street is not None else 0)),
+                       "lacc": np.zeros((self.U, self.U if channels else 0, self.N))}
         self._who = np.empty(self.N, dtype=np.int64)  # scratch of the kernels (particle indices of a row)
         #: run the rows of the comms ticks' kernels (and of :meth:`frame` by default) in parallel threads: None
         #: for :func:`parallel_rows`; the belief backend sets it (the result is the same either way)
@@ -138,6 +143,8 @@ class ParticleBank:
     dest = _get("dest")
     #: with the street speeds each particle's remaining wait at a junction, s (U, N); (U, 0) without them
     wait = _get("wait")
+    #: with ``channels`` each particle's log factors since the last exchange with each team mate (U, U, N)
+    lacc = _get("lacc")
     del _get
 
     def set_sight(self, grid=None, hidden: np.ndarray | None = None, default_z_m: float = 0.0) -> None:
@@ -157,7 +164,7 @@ class ParticleBank:
                               self.refresh_prob, self.resample_threshold, self._prior_cum, self._prior_len, *sight,
                               *self.bins.fields, self.turn_cum, self.dest, self._nh_next, self._nh_cum,
                               *((*NO_STREET[:3], self.wait, *NO_STREET[4:]) if self.street is None
-                                else self.street.fields(self.wait)))
+                                else self.street.fields(self.wait)), self.lacc)
         self.arrays = make_filter_arrays(self.arrays_fields)
 
     def set_measure(self, x: float, y: float, r_m: float) -> None:
@@ -374,9 +381,11 @@ class ParticleBank:
         """The comms ticks' working arrays (:class:`FuseScratch`; the belief worker shares them)."""
         if self._scratch is None:
             U, E, N = self.U, self.n_bins, self.N
+            length = np.asarray(self.bins.length, dtype=np.float64)  # the channel rule's floor: ε π by length
+            floor = self.channel_floor * length / length.sum()
             self._scratch_arrays = (np.empty((U, E)), np.empty((U, E)), np.empty((U, N), dtype=np.int64),
                                     np.empty((U, N), dtype=self.edge.dtype), np.zeros(U, dtype=np.int64),
-                                    np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_))
+                                    np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_), floor)
             self._scratch = make_fuse_scratch(self._scratch_arrays)
         return self._scratch
 
@@ -421,21 +430,25 @@ class ParticleBank:
         return self._post_fusion(GIVEN, pmf, _NO_PAYLOAD, _NO_DELIVERY)[0]
 
     def fuse_inboxes(self, pmf: np.ndarray, payload: np.ndarray, delivered: np.ndarray,
-                     joint: bool = False) -> np.ndarray:
+                     joint: bool = False, mode: int | None = None) -> np.ndarray:
         """A comms tick of the Hellinger rules in one compiled pass: every receiver's fused pmf
         (:func:`cosim.belief.fusion.fuse_inboxes`: the sequential fold of eq. 27, or with ``joint`` the
         barycentre of its own pmf and all its messages), then eq. 28 (:meth:`apply_pmfs`) for each receiver
         that got a message. ``pmf (U, E)`` holds the rows' histograms and receives the new ones; ``payload
         (U, E)`` the senders' pmfs, ``delivered[j, i]`` whether i got j's message. Draw for draw and bit for
         bit the two calls in turn (each receiver's row is independent, so the rows run in parallel threads
-        when :func:`parallel_rows`); returns bool (U,): which receivers got anything."""
+        when :func:`parallel_rows`); returns bool (U,): which receivers got anything. ``mode``
+        :data:`~cosim.belief.frames.CHANNEL`: the channel filter instead (:mod:`cosim.belief.channel`; the bank needs
+        ``channels``)."""
         U, E = self.U, self.n_bins
+        if mode == CHANNEL and not self.channels:
+            raise ValueError("the channel filter needs a bank made with channels=True")
         payload = _read_only(np.ascontiguousarray(payload, dtype=np.float32))
         delivered = _read_only(np.ascontiguousarray(delivered, dtype=np.bool_))
         if payload.shape != (U, E) or delivered.shape != (U, U):
             raise ValueError(f"payload: need ({U}, {E}), got {payload.shape}; delivered: need ({U}, {U}), "
                              f"got {delivered.shape}")
-        return self._post_fusion(JOINT if joint else FOLD, pmf, payload, delivered)[1]
+        return self._post_fusion((JOINT if joint else FOLD) if mode is None else mode, pmf, payload, delivered)[1]
 
     def _post_fusion(self, mode, pmf, payload, delivered) -> tuple[np.ndarray, np.ndarray]:
         U, E = self.U, self.n_bins
@@ -444,7 +457,7 @@ class ParticleBank:
         X = self.scratch
         (fuse_rows_par if self._parallel() else fuse_rows)(self.gens, mode, self.arrays, self.net.arrays, pmf,
                                                             payload, delivered, X)
-        _, _, _, _, moved, ok, got = self._scratch_arrays
+        moved, ok, got = self._scratch_arrays[4:7]
         self.restart_collapsed(pmf, ok)
         return moved.copy(), got.copy()
 
@@ -501,3 +514,9 @@ def compile_kernels(net: RoadNetwork, parallel: bool | None = None) -> None:
         two.parallel = par
         two.apply_pmfs(np.full((2, B), 1.0 / B), np.ones(2, dtype=bool), two.histogram())
         two.fuse_inboxes(two.histogram(), two.histogram(), ~np.eye(2, dtype=bool))
+    ch = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0), channels=True)
+    for par in variants:
+        ch.parallel = par
+        ch.frame(0.1, (np.full(2, 0.9), np.full(2, 0.1)), np.zeros((2, 2)), np.zeros(2), np.ones(2), np.ones(2),
+                 parallel=par)
+        ch.fuse_inboxes(ch.histogram(), ch.histogram(), ~np.eye(2, dtype=bool), mode=CHANNEL)

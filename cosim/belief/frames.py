@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.channel import channel_after, channel_row
 from cosim.belief.estimate import estimate_row
 from cosim.belief.fusion import fold_row, joint_row, sqrt_senders
 from cosim.belief.motion import predict_row, prior_row
@@ -19,9 +20,9 @@ from cosim.belief.resample import systematic_row
 from cosim.belief.structs import row_cells
 from cosim.belief.update import observe_row
 
-#: what :func:`fuse_row` does before eq. 28: the sequential fold, the joint barycentre, or nothing (the fused
-#: pmfs are given, :meth:`ParticleBank.apply_pmfs`)
-FOLD, JOINT, GIVEN = 0, 1, 2
+#: what :func:`fuse_row` does before eq. 28: the sequential fold, the joint barycentre, nothing (the fused
+#: pmfs are given, :meth:`ParticleBank.apply_pmfs`), or the channel filter (:mod:`cosim.belief.channel`)
+FOLD, JOINT, GIVEN, CHANNEL = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
@@ -32,23 +33,42 @@ def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
     (:func:`scale_to_pmf`, the new histogram into ``pmf[i]``). Reads ``pmf`` only in row i, so rows may run
     in any order; ``acc`` is scratch of E floats."""
     fused, got, moved, ok = X.fused, X.got, X.moved, X.ok
+    cells = np.empty(F.edge.shape[1], dtype=F.edge.dtype)
     if mode == FOLD:
         got[i] = fold_row(i, pmf, X.sqrt_payload, delivered, fused)
     elif mode == JOINT:
         got[i] = joint_row(i, pmf, X.sqrt_payload, delivered, fused, acc)
+    elif mode == CHANNEL:  # (X.sqrt_payload holds the senders' pmfs themselves)
+        got[i] = channel_row(i, F, pmf, X.sqrt_payload, delivered, fused, X.floor, row_cells(F, i, cells), acc)
     moved[i] = 0
     ok[i] = True
     if got[i]:
-        cell = row_cells(F, i, np.empty(F.edge.shape[1], dtype=F.edge.dtype))
+        w_before = F.w[i].copy() if mode == CHANNEL else F.w[i, :0]
+        cell = row_cells(F, i, cells)
         moved[i] = relocate_row(gen, i, F, pmf[i], fused[i], X.victims[i], X.new_e[i], cell)
         ok[i] = scale_to_pmf(i, F, fused[i], pmf[i], pmf[i] if moved[i] == 0 else np.zeros(0), cell)
+        if mode == CHANNEL:
+            channel_after(i, F, delivered, w_before)
+
+
+@numba.njit(cache=True)
+def senders_pmfs(mode, payload, delivered, X):  # pragma: no cover
+    """What the rows of a comms tick read of the senders into ``X.sqrt_payload``: their square roots (FOLD, JOINT),
+    their pmfs as float64 (CHANNEL), nothing (GIVEN)."""
+    if mode == FOLD or mode == JOINT:
+        sqrt_senders(payload, delivered, X.sqrt_payload)
+    elif mode == CHANNEL:
+        out = X.sqrt_payload
+        for j in range(payload.shape[0]):
+            for e in range(payload.shape[1]):
+                out[j, e] = np.float64(payload[j, e])
 
 
 @numba.njit(cache=True)
 def fuse_rows(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no cover
-    """:func:`fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT)."""
-    if mode != GIVEN:
-        sqrt_senders(payload, delivered, X.sqrt_payload)
+    """:func:`fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT; CHANNEL:
+    their pmfs)."""
+    senders_pmfs(mode, payload, delivered, X)
     acc = np.empty(pmf.shape[1])
     for i in range(F.edge.shape[0]):
         fuse_row(gens[i], i, mode, F, net, pmf, delivered, X, acc)
@@ -59,8 +79,7 @@ def fuse_rows_par(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no
     """:func:`fuse_rows` with rows in parallel threads: row i reads the shared square roots and its own row,
     writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
     count."""
-    if mode != GIVEN:
-        sqrt_senders(payload, delivered, X.sqrt_payload)
+    senders_pmfs(mode, payload, delivered, X)
     for q in numba.prange(F.edge.shape[0]):
         i = np.int64(q)
         acc = np.empty(pmf.shape[1])

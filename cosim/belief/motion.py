@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.channel import channel_reset
 
 #: the speed models of the filters (``filter.speed``)
 SPEED_MODELS = ("paper", "street")
@@ -101,6 +102,8 @@ def prior_row(gen, i, F):  # pragma: no cover
             F.dest[i, k] = draw_dest(gen, F.nh_cum)
     for k in range(F.wait.shape[1]):
         F.wait[i, k] = 0.0
+    for k in range(N):
+        channel_reset(i, k, F)
     for k in range(N):
         w[i, k] = 1.0 / N
 
@@ -220,6 +223,8 @@ def predict_row(gen, i, F, who, dt, sigma_sqrt_dt, net):  # pragma: no cover
         if street:
             for r in range(m):
                 wait[i, who[r]] = 0.0
+        for r in range(m):
+            channel_reset(i, who[r], F)
         if to_dest:
             for r in range(m):
                 dest[i, who[r]] = draw_dest(gen, nh_cum)

@@ -36,6 +36,12 @@ def systematic_row(i, u0, F, idx, e2, s2, v2):  # pragma: no cover
             e2[k] = dest[i, idx[k]]
         for k in range(N):
             dest[i, k] = e2[k]
+    lacc = F.lacc
+    for j in range(lacc.shape[1]):  # the channel rule's log factors go with their particles (s2 as scratch)
+        for k in range(N):
+            s2[k] = lacc[i, j, idx[k]]
+        for k in range(N):
+            lacc[i, j, k] = s2[k]
     if F.wait.shape[1] > 0:  # the street speeds' waits go with their particles (s2 as scratch)
         wait = F.wait
         for k in range(N):

@@ -23,6 +23,9 @@ Built-ins (each with its equation in docs/method.md):
 ``centralized``
     A reference, not a radio: one team filter fed by every UAV's camera frame, whose pmf every UAV
     takes (eq. 28) at every comms tick, whatever the radio delivers.
+``channel``
+    The channel filter of the paper's eq. 5, computed (:mod:`cosim.belief.channel`): the receiver's pmf times each
+    heard pmf divided by what the two already shared, carried by the receiver's particles; then eq. 28.
 ``none``
     No belief exchange; the radio still carries poses (κ and the avoidance altitudes use them).
 
@@ -41,7 +44,7 @@ import numpy as np
 from cosim.agents.camera import CameraFrame
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS, fuse_inboxes
 from cosim.belief.bank import ParticleBank
-from cosim.belief.frames import FOLD, JOINT
+from cosim.belief.frames import CHANNEL, FOLD, JOINT
 from cosim.common.registry import Registry
 
 
@@ -153,6 +156,32 @@ class HellingerJoint(Hellinger):
     """One n-way barycentre of the receiver's pmf and all received pmfs, then eq. 28."""
 
     joint = True
+
+
+class Channel(FusionRule):
+    """The channel filter (:mod:`cosim.belief.channel`): each receiver multiplies its belief by every heard team
+    mate's belief divided by what the two already share (carried by the receiver's particles since their last
+    exchange), then eq. 28. Beliefs, not camera frames: it keeps a team mate's history across broken links, and
+    divides out what came back from the receiver itself."""
+
+    #: the bank keeps each particle's log factors per team mate (ParticleBank(channels=True))
+    channels = True
+
+    @dataclass(frozen=True)
+    class Settings:
+        """``[comms]`` keys of the channel filter."""
+
+        channel_floor: float = 1e-3  #: each pmf mixed with this much of the uniform-by-length pmf before dividing
+
+        def problems(self):
+            if not 0.0 < self.channel_floor < 1.0:
+                yield "channel_floor", f"must be in (0, 1), got {self.channel_floor:g}"
+
+    def kernel(self, n_uavs: int) -> int | None:
+        return CHANNEL
+
+    def fuse(self, bank: ParticleBank, pmf: np.ndarray, msgs: Messages) -> np.ndarray:
+        return bank.fuse_inboxes(pmf, msgs.pmf, msgs.delivered, mode=CHANNEL)
 
 
 class NoFusion(FusionRule):
@@ -388,6 +417,7 @@ FUSION_RULES: Registry[type[FusionRule]] = Registry("fusion rule", "comms.fusion
 FUSION_RULES.register("hellinger", Hellinger, aliases=("sequential",))
 FUSION_RULES.register("hellinger_joint", HellingerJoint, aliases=("joint",))
 FUSION_RULES.register("geometric", Geometric)
+FUSION_RULES.register("channel", Channel)
 FUSION_RULES.register("measurements", Measurements)
 FUSION_RULES.register("centralized", Centralized)
 FUSION_RULES.register("none", NoFusion)

@@ -13,7 +13,7 @@ from cosim.common.structs import KernelStruct, Proxy, declare
 FILTER_FIELDS = ("edge", "s", "v", "w", "resamples", "collapses", "vmax", "refresh_p", "threshold", "prior_cum",
                  "prior_len", "sight_on", "sight_h", "sight_x0", "sight_y0", "sight_inv", "hidden", "bin_on", "bin_ptr",
                  "bin_inv", "bin_last", "bin_edge", "bin_start", "bin_len", "turn_cum", "dest", "nh_next", "nh_cum",
-                 "u_edge", "stop_p", "stop_mean", "wait", "tau", "speed_sd")
+                 "u_edge", "stop_p", "stop_mean", "wait", "tau", "speed_sd", "lacc")
 
 
 class FilterArraysType(KernelStruct):
@@ -34,7 +34,9 @@ class FilterArrays(Proxy):
     (``filter.speed = "street"``, :mod:`cosim.belief.motion`): each edge's street speed ``u_edge``, the stop
     probability ``stop_p`` and mean wait ``stop_mean`` at its end junction (E,) each, each particle's remaining
     wait ``wait`` (U, N), the speed's relaxation time ``tau`` and spread ``speed_sd`` (a share of the street's
-    speed) (``u_edge`` empty and ``wait`` (U, 0): the paper's speeds)."""
+    speed) (``u_edge`` empty and ``wait`` (U, 0): the paper's speeds); and for the ``channel`` fusion rule each
+    particle's log factors since the last exchange with each team mate ``lacc`` (U, U, N) (:mod:`cosim.belief.channel`;
+    (U, 0, N) without the rule)."""
 
 
 declare(FilterArraysType, FilterArrays, FILTER_FIELDS)
@@ -61,7 +63,7 @@ class Look(Proxy):
 declare(LookType, Look, LOOK_FIELDS)
 
 #: the fields of :class:`FuseScratch`, in order
-FUSE_FIELDS = ("sqrt_payload", "fused", "victims", "new_e", "moved", "ok", "got")
+FUSE_FIELDS = ("sqrt_payload", "fused", "victims", "new_e", "moved", "ok", "got", "floor")
 
 
 class FuseScratchType(KernelStruct):
@@ -69,9 +71,9 @@ class FuseScratchType(KernelStruct):
 
 
 class FuseScratch(Proxy):
-    """A comms tick's working arrays: the senders' square-root pmfs and the fused pmfs (U, E), the relocation's
-    victims and their new edges (U, N), and per receiver the particles moved, whether the row kept weight and
-    whether it got anything (U,)."""
+    """A comms tick's working arrays: the senders' square-root pmfs (with the ``channel`` rule: their pmfs) and the
+    fused pmfs (U, E), the relocation's victims and their new edges (U, N), per receiver the particles moved,
+    whether the row kept weight and whether it got anything (U,), and the ``channel`` rule's floor ε π (E,)."""
 
 
 declare(FuseScratchType, FuseScratch, FUSE_FIELDS)

@@ -9,6 +9,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.channel import channel_observed
 from cosim.world.buildings import sight_clear
 from cosim.world.network import lut_point
 
@@ -28,6 +29,8 @@ def observe_row(i, F, near, net, look, k_look, cos_yaw, sin_yaw):  # pragma: no 
     cx, cy, half_along, half_across = look.xy[q, 0], look.xy[q, 1], look.half_along[q], look.half_across[q]
     lk_in, lk_out, cz = look.lk_in[q], look.lk_out[q], look.cz[q]
     edge, s, w, bbox = F.edge, F.s, F.w, net.bbox
+    channels = F.lacc.shape[1] > 0  # the channel rule's log factors (cosim.belief.channel)
+    log_ratio = math.log(max(lk_in, 1e-300) / max(lk_out, 1e-300)) if channels else 0.0
     sight_on, hidden, sh, sx0, sy0, sinv = F.sight_on, F.hidden, F.sight_h, F.sight_x0, F.sight_y0, F.sight_inv
     N = edge.shape[1]
     r = math.sqrt(half_along * half_along + half_across * half_across) * (1.0 + 1e-9) + 1e-9
@@ -54,6 +57,8 @@ def observe_row(i, F, near, net, look, k_look, cos_yaw, sin_yaw):  # pragma: no 
         m_all += w0
         if inside:
             m_in += w0
+            if channels:
+                channel_observed(i, k, F, log_ratio)
         ww = w0 * (lk_in if inside else lk_out)
         w[i, k] = ww
         acc += ww

@@ -35,7 +35,7 @@ from numba.extending import intrinsic
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.belief.bank import ParticleBank
-from cosim.belief.frames import FOLD, JOINT, frame_row, fuse_row
+from cosim.belief.frames import CHANNEL, FOLD, JOINT, frame_row, fuse_row
 from cosim.belief.structs import FILTER_FIELDS, FUSE_FIELDS, LOOK_FIELDS
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.network import NET_FIELDS
@@ -221,7 +221,8 @@ def _row(phase, i, gens, job):  # pragma: no cover
             hist_pre[i, e] = hist[i, e]
             q = np.float32(hist[i, e])
             payload[i, e] = q
-            sqrt_payload[i, e] = math.sqrt(np.float64(q))  # (as sqrt_senders: only senders' rows are read)
+            # (as senders_pmfs: only senders' rows are read; the channel rule reads the pmfs themselves)
+            sqrt_payload[i, e] = np.float64(q) if mode == CHANNEL else math.sqrt(np.float64(q))
     else:
         acc = np.empty(hist.shape[1])
         fuse_row(gen, i, mode, F, net, hist, delivered, X, acc)
@@ -412,14 +413,14 @@ class BeliefWorker:
     may touch the bank between a post and the wait. :meth:`close` (or garbage collection) releases the thread.
     """
 
-    def __init__(self, bank: ParticleBank, frame_dt: float, observe: bool, joint: bool = False):
+    def __init__(self, bank: ParticleBank, frame_dt: float, observe: bool, joint: bool = False, mode: int | None = None):
         U, E = bank.U, bank.n_bins
         self.bank = bank
         self.hist = np.zeros((U, E))
         self.hist_pre = np.zeros((U, E))
         self.delivered = np.zeros((U, U), dtype=np.bool_)
         payload = np.zeros((U, E), dtype=np.float32)
-        _, _, _, _, self.moved, self.ok, self.got = bank.scratch_arrays
+        self.moved, self.ok, self.got = bank.scratch_arrays[4:7]
         #: what the rows of a job read and write (:func:`_row`): the bank, the network, the frame's footprints
         #: (the bank's, filled by post_frame), the pmfs before and after fusion, the payload, the fusion's
         #: scratch, who got whose message, the fusion's mode, the frame's length and speed noise, whether the
@@ -428,7 +429,8 @@ class BeliefWorker:
         # (the structs by value: see FilterByValue)
         self.job = (FilterByValue(*bank.arrays_fields), NetByValue(*bank.net.arrays_fields),
                     LookByValue(*bank.look_arrays), self.hist, self.hist_pre, payload,
-                    FuseByValue(*bank.scratch_arrays), self.delivered, JOINT if joint else FOLD, float(frame_dt),
+                    FuseByValue(*bank.scratch_arrays), self.delivered,
+                    (JOINT if joint else FOLD) if mode is None else int(mode), float(frame_dt),
                     bank.sigma_sqrt(frame_dt), bool(observe))
         self._args = (bank.gens, self.job)
         self._box = make_job_box(bank.gens, self.job)  # (the same, for the waits: see JobBox)
@@ -509,9 +511,9 @@ class BeliefWorker:
 def compile_kernels(net) -> None:
     """Compile (or load from numba's cache) the worker's loop and its hand-off calls on a two-UAV bank over
     ``net``, both fusion modes; draws nothing from any generator the caller owns."""
-    for joint in (False, True):  # the loop itself, on this thread: asked to stop, it returns at once
-        bank = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0))
-        w = BeliefWorker(bank, 0.1, True, joint)
+    for mode in (FOLD, JOINT, CHANNEL):  # the loop itself, on this thread: asked to stop, it returns at once
+        bank = ParticleBank(net, 2, 2, max_speed_mps=1.0, rng=np.random.default_rng(0), channels=mode == CHANNEL)
+        w = BeliefWorker(bank, 0.1, True, mode=mode)
         w._ctrl[STOP] = 1
         _serve(w._ctrl, 1, *w._args)
         _help_boxed(w._ctrl, 0, 1, w._box)

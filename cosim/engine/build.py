@@ -189,21 +189,23 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         buildings, grid = load_buildings(sc, net)
         if sc.camera.occlusion:
             occlusion = Occlusion(net, grid, buildings.hidden_edges(net))
+    m = sc.comms
+    rule = make_fusion_rule(m.fusion, sc, base_dir=sc.base_dir, file=sc.source)
     bank = None  # the filters (and so fusion) run only when some UAV's planner uses its belief
     if any(pl.uses_belief for pl in planners):
         f = sc.filter
+        channels = bool(getattr(rule, "channels", False))  # (the channel rule's per-link log factors)
         bank = ParticleBank(net, U, f.particles, max_speed_mps=sc.target.max_speed_mps,
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters,
                             bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net),
-                            next_hop=motion_next_hop(sc, net), street=motion_street(sc, net))
+                            next_hop=motion_next_hop(sc, net), street=motion_street(sc, net), channels=channels,
+                            channel_floor=getattr(m.settings, "channel_floor", 1e-3) if channels else 1e-3)
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
-    m = sc.comms
     radio = Radio(U, comm_radius, m.loss_prob, st.radio, model=m.model, grid=grid,
                   params={k: getattr(m, k) for k in ("tx_power_dbm", "ref_loss_db", "path_loss_exponent",
                                                       "wall_loss_db", "metre_loss_db", "rx_threshold_dbm")})
-    rule = make_fusion_rule(m.fusion, sc, base_dir=sc.base_dir, file=sc.source)
     if bank is not None:
         rule.setup(FusionContext(net=net, n_uavs=U, rng=st.fusion, bank=bank, frame_period_s=frame_dt, scenario=sc,
                                  settings=m.settings))

@@ -130,13 +130,14 @@ class Sample(NamedTuple):
     wait: np.ndarray
     tau: float
     speed_sd: float
+    lacc: np.ndarray  # (1, 0, M): no channel-rule factors to carry
 
 
 def make_sample(edge: np.ndarray, s: np.ndarray, v: np.ndarray, vmax: float) -> Sample:
     """A :class:`Sample` of the look-ahead particles ``edge, s, v`` (1, M) for a target of top speed ``vmax``."""
     return Sample(edge, s, v, np.zeros((1, 0), dtype=np.int32), float(vmax), 0.0, NO_TURN_MODEL,
                   np.zeros((0, 0), dtype=np.int32), NO_TURN_MODEL, NO_TURN_MODEL, NO_TURN_MODEL, NO_TURN_MODEL,
-                  np.zeros((1, 0)), 1.0, 0.0)
+                  np.zeros((1, 0)), 1.0, 0.0, np.zeros((1, 0, 0)))
 
 
 @numba.njit(cache=True)

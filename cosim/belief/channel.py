@@ -1,0 +1,131 @@
+"""The channel filter: belief fusion that divides out what two UAVs already share (the ``channel`` fusion rule;
+docs/method.md, "Fusion without rumour").
+
+The paper's rule (eq. 13, 27-28) averages beliefs. Averaged again and again between team mates, a UAV's own
+fresh evidence enters the team's belief with a weight of about 1/U, and what it hears back from its team mates
+is partly its own old belief: a street it has just seen empty is refilled by the team's consensus (rumour, the
+data incest of distributed fusion; docs/results.md measures what it does to calibration). The paper names the
+exact remedy, eq. 5: r ∝ p_i · p_j / p_ij, with p_ij the information the two already have in common (a channel
+filter, Grime & Durrant-Whyte 1994), and approximates it. This module computes it.
+
+What UAV i and UAV j had in common at their last exchange is the belief they both held then; since then that
+common belief has moved with the car's motion model, and i's belief has also taken in i's own camera frames and
+what others told it. UAV i carries the common part with its *own particles*: every particle keeps, for each team
+mate j, the log of the factors its weight took since the last exchange with j (``lacc[i, j, k]``: the camera
+updates, as the log likelihood ratio inside the footprint; the reweighting by fusion with others), so that the
+weights w_k / exp(lacc[i, j, k]) are the common belief moved on by the same motion as the particles. At a comms
+tick receiver i fuses, over the cells (edges, or ``comms.bins_m`` bins), with every team mate j it heard:
+
+    r_i(e) ∝ p̃_i(e) · Π_j q̃_j(e) / c̃_ij(e),      x̃ = (1 − ε) x + ε π   (π: the cells by length, ε = channel_floor)
+
+then eq. 28 (relocation and scaling) as the other rules do; the link's log factors restart at 0 for the senders
+it heard (their common belief is now the fused one) and take the fusion's factor for the others. Exact on a
+connected team that exchanges at every tick (the common belief is the last fused one); an approximation where
+links come and go (a team mate that heard a different set of UAVs at the same tick shares less than assumed).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+
+#: the log factor a particle whose weight vanished takes (its share of the common belief is then nothing)
+LOG_VANISHED = 700.0
+
+
+@numba.njit(cache=True)
+def channel_row(i, F, pmf, q, delivered, fused, floor, cell, c):  # pragma: no cover
+    """Receiver i's fused pmf (module docstring) into ``fused[i]``: its own pmf ``pmf[i]``, the senders' ``q``
+    (U, B) as the radio carried them, the floor ``floor`` = ε π (B,); ``cell`` holds the row's particles' cells,
+    ``c`` is scratch of B floats. True if it heard anyone."""
+    U, B = pmf.shape
+    w, lacc = F.w, F.lacc
+    N = w.shape[1]
+    eps = 0.0
+    for e in range(B):
+        eps += floor[e]
+    row = fused[i]
+    for e in range(B):
+        row[e] = math.log((1.0 - eps) * pmf[i, e] + floor[e])
+    got = False
+    for j in range(U):
+        if j == i or not delivered[j, i]:
+            continue
+        got = True
+        top = -np.inf  # the common belief with j: the weights divided by the factors since the last exchange
+        for k in range(N):
+            if w[i, k] > 0.0:
+                x = math.log(w[i, k]) - lacc[i, j, k]
+                if x > top:
+                    top = x
+        for e in range(B):
+            c[e] = 0.0
+        tot = 0.0
+        if top > -np.inf:
+            for k in range(N):
+                if w[i, k] > 0.0:
+                    x = math.exp(math.log(w[i, k]) - lacc[i, j, k] - top)
+                    c[cell[k]] += x
+                    tot += x
+        for e in range(B):
+            ce = c[e] / tot if tot > 0.0 else 0.0
+            row[e] += math.log((1.0 - eps) * q[j, e] + floor[e]) - math.log((1.0 - eps) * ce + floor[e])
+    if not got:
+        for e in range(B):
+            row[e] = pmf[i, e]
+        return False
+    top = -np.inf
+    for e in range(B):
+        if row[e] > top:
+            top = row[e]
+    tot = 0.0
+    for e in range(B):
+        row[e] = math.exp(row[e] - top)
+        tot += row[e]
+    for e in range(B):
+        row[e] /= tot
+    return True
+
+
+@numba.njit(cache=True)
+def channel_after(i, F, delivered, w_before):  # pragma: no cover
+    """Row i's log factors after its fusion: 0 for the team mates it heard (the fused belief is now what they
+    share), plus the fusion's factor w_after / w_before for the others (with the relocated particles, whose mass
+    is new to them)."""
+    U = delivered.shape[0]
+    w, lacc = F.w, F.lacc
+    N = w.shape[1]
+    for j in range(U):
+        if j == i:
+            continue
+        if delivered[j, i]:
+            for k in range(N):
+                lacc[i, j, k] = 0.0
+        else:
+            for k in range(N):
+                wb, wa = w_before[k], w[i, k]
+                if wb > 0.0 and wa > 0.0:
+                    lacc[i, j, k] += math.log(wa / wb)
+                elif wa > 0.0:
+                    lacc[i, j, k] = LOG_VANISHED
+
+
+@numba.njit(cache=True, inline="always")
+def channel_observed(i, k, F, log_ratio):  # pragma: no cover
+    """Particle k of row i was inside its camera's footprint: its weight took the factor exp(``log_ratio``) =
+    lk_in / lk_out relative to the particles outside; every link's log factor takes it too."""
+    lacc = F.lacc
+    for j in range(lacc.shape[1]):
+        lacc[i, j, k] += log_ratio
+
+
+@numba.njit(cache=True, inline="always")
+def channel_reset(i, k, F):  # pragma: no cover
+    """Particle k of row i re-appeared (the refresh) or the row restarted: it is common prior mass."""
+    lacc = F.lacc
+    for j in range(lacc.shape[1]):
+        lacc[i, j, k] = 0.0
