@@ -66,7 +66,21 @@ def _add_import(sub) -> None:
     p.add_argument("--timeout", type=float, default=120.0, help="download timeout, seconds")
     p.add_argument("--max-mb", type=float, default=64.0, help="download size cap, MB")
     p.add_argument("--lefthand", action="store_true", help="left-hand traffic")
-    p.add_argument("--keep-tls", action="store_true", help="keep traffic lights (default: discard)")
+    p.add_argument("--keep-tls", action="store_true",
+                   help="keep OSM's traffic lights (netconvert --tls.guess-signals: signal nodes around a junction "
+                        "become its light; default: discard them)")
+    p.add_argument("--guess-tls", action="store_true",
+                   help="let netconvert guess traffic lights from the road layout (--tls.guess: junctions whose "
+                        "incoming lanes x speed limits sum to at least --tls-threshold and no road faster than "
+                        "79 km/h), for extracts without signal tags")
+    p.add_argument("--tls-threshold", type=float, default=None, metavar="MPS",
+                   help="with --guess-tls: the least sum of lanes x speed limit (m/s) over a junction's incoming "
+                        "roads (netconvert's default 69.44 m/s; 27.7 puts a light on every crossing of two "
+                        "one-lane 50 km/h streets)")
+    p.add_argument("--typemap", action="append", default=None, metavar="NAME",
+                   help="an extra netconvert typemap (a file, or a name in SUMO's data/typemap, e.g. "
+                        "osmNetconvertUrbanDe.typ.xml: 50 km/h on roads without maxspeed); repeatable, after the "
+                        "default osmNetconvert.typ.xml (or the recipe's)")
     p.add_argument("--no-buildings", action="store_true",
                    help="skip the building footprints and heights (NAME.buildings.npz, for camera.occlusion and "
                         "comms.model = \"obstacle\")")

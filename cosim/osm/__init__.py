@@ -12,7 +12,8 @@ The pipeline, one module a step (see ``docs/import.md`` for the reasons behind e
    netconvert runs again until only the largest strongly connected component is left, then
    ``NAME.meta.json`` and ``NAME.net.xml`` are written.
 
-Network recipes (``networks/NAME.toml``) are read and built by :mod:`cosim.osm.recipe`.
+Network recipes (``networks/NAME.toml``) are read and built by :mod:`cosim.osm.recipe`; the sample cities they
+import ship in ``networks/osm/`` beside them (:func:`sample_osm_dir`).
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ from cosim.osm.pipeline import ImportResult, import_osm
 from cosim.osm.prepare import prepare_osm
 from cosim.osm.recipe import Recipe, import_recipe, load_recipe
 from cosim.osm.source import (ATTRIBUTION, DEFAULT_OVERPASS_URL, BBox, download_overpass, find_osm_file,
-                              osm_search_path, parse_bbox)
+                              osm_search_path, parse_bbox, sample_osm_dir)
 
 __all__ = [
     "ATTRIBUTION", "BBox", "DEFAULT_OVERPASS_URL", "ImportResult", "Recipe", "download_overpass", "find_osm_file",
-    "import_osm", "import_recipe", "load_recipe", "osm_search_path", "parse_bbox", "prepare_osm", "strip_header",
+    "import_osm", "import_recipe", "load_recipe", "osm_search_path", "parse_bbox", "prepare_osm", "sample_osm_dir",
+    "strip_header",
 ]

@@ -31,8 +31,17 @@ BASE_OPTIONS: tuple[str, ...] = (
 )
 #: Traffic lights. Default: none at all (the paper's target never waits at a red light).
 TLS_DISCARD: tuple[str, ...] = ("--tls.discard-loaded",)
-#: With --keep-tls: SUMO's recommended OSM signal handling.
+#: With --keep-tls: SUMO's recommended OSM signal handling. ``--tls.guess-signals`` turns OSM's signal nodes
+#: (``highway=traffic_signals``) that stand on every incoming road within 25 m of a junction into one light at
+#: that junction; it needs node tags, so an extract without them (the Dallas file) gets no light from it.
 TLS_KEEP: tuple[str, ...] = ("--tls.guess-signals", "--tls.discard-simple", "--tls.join")
+#: With --guess-tls: netconvert guesses lights from the road layout alone. ``--tls.guess`` puts a light on
+#: every junction not yet controlled that has at least 3 incoming edges, no edge at it faster than 79 km/h,
+#: and a sum over its incoming edges of (lanes x speed limit) of at least ``--tls.guess.threshold``
+#: (netconvert's default 69.44 m/s = 250 km/h).
+TLS_GUESS: tuple[str, ...] = ("--tls.guess",)
+#: netconvert's default ``--tls.guess.threshold``, m/s
+TLS_GUESS_THRESHOLD_MPS = 250 / 3.6
 
 
 # --------------------------------------------------------------------------- netconvert
@@ -66,10 +75,20 @@ def sumo_version() -> str:
         return "unknown"
 
 
-def netconvert_options(*, keep_tls: bool = False, lefthand: bool = False,
+def netconvert_options(*, keep_tls: bool = False, lefthand: bool = False, guess_tls: bool = False,
+                       guess_threshold_mps: float | None = None,
                        extra: tuple[str, ...] | list[str] = ()) -> list[str]:
-    """The netconvert options of an OSM import, without input/output/typemap file names."""
+    """The netconvert options of an OSM import, without input/output/typemap file names.
+
+    ``keep_tls``: OSM's own signals (:data:`TLS_KEEP`), else none are loaded (:data:`TLS_DISCARD`);
+    ``guess_tls``: netconvert guesses lights at large junctions as well (:data:`TLS_GUESS`), with
+    ``guess_threshold_mps`` as ``--tls.guess.threshold`` (default: netconvert's).
+    """
     opts = list(BASE_OPTIONS) + list(TLS_KEEP if keep_tls else TLS_DISCARD)
+    if guess_tls:
+        opts += list(TLS_GUESS)
+        if guess_threshold_mps is not None:
+            opts += ["--tls.guess.threshold", f"{guess_threshold_mps:g}"]
     if lefthand:
         opts.append("--lefthand")
     opts += list(extra)
@@ -99,4 +118,5 @@ def strip_header(text: str) -> str:
     return re.sub(r"<!--.*?-->", "", text, count=1, flags=re.S)
 
 
-__all__ = ["BASE_OPTIONS", "TLS_DISCARD", "TLS_KEEP", "netconvert_options", "strip_header", "sumo_version"]
+__all__ = ["BASE_OPTIONS", "TLS_DISCARD", "TLS_GUESS", "TLS_GUESS_THRESHOLD_MPS", "TLS_KEEP", "netconvert_options",
+           "strip_header", "sumo_version"]

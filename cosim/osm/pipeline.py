@@ -34,7 +34,7 @@ from pathlib import Path
 from cosim import __version__
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
-from cosim.osm.convert import net_counts, netconvert_options, run_netconvert, sumo_version
+from cosim.osm.convert import TLS_GUESS_THRESHOLD_MPS, net_counts, netconvert_options, run_netconvert, sumo_version
 from cosim.osm.prepare import DEFAULT_TYPEMAPS, drivable_highways, prepare_osm, typemap_path
 from cosim.osm.source import ATTRIBUTION, DEFAULT_OVERPASS_URL, BBox, download_overpass, overpass_query
 from cosim.world.cache import network_path, sumo_binary
@@ -54,7 +54,7 @@ class ImportResult:
         ln = m.get("edge_length_m", {})
         ext = m.get("extent_m") or [0.0, 0.0]
         dropped = m.get("scc", {}).get("dropped_edges", 0)
-        tls = "kept" if m.get("keep_tls") else "discarded"
+        tls = tls_summary(m)
         text = (f"Imported network {self.name!r} into {self.net_path}: {c.get('edges')} edges, "
                 f"{c.get('junctions')} junctions, {ln.get('total', 0) / 1000:.1f} km of road "
                 f"(median edge {ln.get('median', 0):.0f} m), {ext[0]:.0f} x {ext[1]:.0f} m; "
@@ -64,6 +64,15 @@ class ImportResult:
         if m.get("attribution"):
             text += f" {m['attribution']}."
         return text
+
+
+def tls_summary(meta: dict) -> str:
+    """How an import's traffic lights came about, for its summary: discarded, kept from OSM, guessed."""
+    keep, guess = bool(meta.get("keep_tls")), bool(meta.get("guess_tls"))
+    if not guess:
+        return "kept from OSM" if keep else "discarded"
+    how = f"guessed by netconvert's --tls.guess, threshold {meta.get('tls_guess_threshold_mps', 0):.1f} m/s"
+    return f"OSM's kept, the others {how}" if keep else f"{how}; OSM's discarded"
 
 
 def _sha256(path: Path) -> str:
@@ -93,7 +102,8 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                keep_tls: bool = False, overpass_url: str | None = None, timeout_s: float = 120.0,
                max_mb: float = 64.0, typemaps: tuple[str, ...] | list[str] = DEFAULT_TYPEMAPS,
                extra_options: tuple[str, ...] | list[str] = (), recipe: str | None = None,
-               margin_m: float = 0.0, buildings: bool = True) -> ImportResult:
+               margin_m: float = 0.0, buildings: bool = True, guess_tls: bool = False,
+               guess_threshold_mps: float | None = None) -> ImportResult:
     """Import a local OSM file (``osm``, optionally cropped to ``crop``) or download ``bbox``.
 
     With ``margin_m > 0`` the crop (or download) box is the *search area*: the network is built over
@@ -101,6 +111,11 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
     their loops through the margin and stay in the strongly connected part; the search area is
     recorded in the meta (``search_area``: the box in degrees and in network metres, and the edges
     and length inside it), where :func:`cosim.world.network.load_network` finds it.
+
+    Traffic lights: none by default; ``keep_tls`` keeps OSM's signals; ``guess_tls`` has netconvert guess lights
+    at large junctions from the road layout (``--tls.guess``, ``guess_threshold_mps`` its threshold: the sum of
+    lanes x speed limit over a junction's incoming edges; default netconvert's 69.44 m/s), for extracts without
+    signal tags; both together keep OSM's and guess the rest (:mod:`cosim.osm.convert`).
 
     Writes ``NAME.net.xml``, ``NAME.meta.json`` and (unless ``buildings=False``) ``NAME.buildings.npz`` —
     footprints, heights and tunnel edges, :mod:`cosim.osm.buildings` — into ``out_dir`` (default: the
@@ -133,7 +148,13 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
     typemaps = tuple(typemaps)
     type_files = [str(typemap_path(t)) for t in typemaps]
     drivable = drivable_highways(typemaps)
-    options = netconvert_options(keep_tls=keep_tls, lefthand=lefthand, extra=extra_options)
+    if guess_threshold_mps is not None:
+        if not guess_tls:
+            raise UserError("a traffic-light threshold needs --guess-tls", key="--tls-threshold")
+        if not (math.isfinite(guess_threshold_mps) and guess_threshold_mps >= 0):
+            raise UserError(f"must be a speed sum >= 0 in m/s, got {guess_threshold_mps:g}", key="--tls-threshold")
+    options = netconvert_options(keep_tls=keep_tls, lefthand=lefthand, guess_tls=guess_tls,
+                                 guess_threshold_mps=guess_threshold_mps, extra=extra_options)
     nc = sumo_binary("netconvert")
     prepare_parent(net_path, key="--out")
     work = Path(tempfile.mkdtemp(prefix=f".{name}.import-", dir=net_path.parent))
@@ -171,7 +192,7 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
                 net = load_network(current)
             except UserError as exc:
                 raise UserError(f"imported network is unusable: {exc.message}", file=str(src_path)) from None
-            extra_tls = tls if not keep_tls else []
+            extra_tls = tls if not (keep_tls or guess_tls) else []
             if n_edges == net.n_edges and not extra_tls:
                 break
             dropped_total += n_edges - net.n_edges
@@ -204,6 +225,9 @@ def import_osm(osm: str | os.PathLike | None = None, *, name: str, bbox: BBox | 
             "search_area": _search_area(net, search, margin_m) if search is not None else None,
             "crop_size_m": [round(v, 1) for v in crop.size_m()] if crop else None,
             "keep_tls": keep_tls,
+            "guess_tls": guess_tls,
+            "tls_guess_threshold_mps": (TLS_GUESS_THRESHOLD_MPS if guess_threshold_mps is None
+                                        else float(guess_threshold_mps)) if guess_tls else None,
             "lefthand": lefthand,
             "typemaps": list(typemaps),
             "netconvert_options": options,
@@ -258,4 +282,4 @@ def _search_area(net, box: BBox, margin_m: float) -> dict:
             "length_total_m": round(float(net.length.sum()), 1), "rule": "an edge is inside when its midpoint is"}
 
 
-__all__ = ["ImportResult", "import_osm"]
+__all__ = ["ImportResult", "import_osm", "tls_summary"]

@@ -39,13 +39,15 @@ class Recipe:
     grid: str | None = None
     lefthand: bool = False
     keep_tls: bool = False
+    guess_tls: bool = False  # netconvert's --tls.guess (lights from the road layout)
+    tls_guess_threshold_mps: float | None = None  # its --tls.guess.threshold (None: netconvert's 69.44 m/s)
     typemaps: tuple[str, ...] = DEFAULT_TYPEMAPS
     netconvert_args: tuple[str, ...] = ()
 
 
 _RECIPE_KEYS = {"name", "kind", "description", "attribution", "source", "crop", "margin_m", "grid", "options"}
 _SOURCE_KEYS = {"file", "bbox", "overpass_url"}
-_OPTION_KEYS = {"lefthand", "keep_tls", "typemaps", "netconvert_args"}
+_OPTION_KEYS = {"lefthand", "keep_tls", "guess_tls", "tls_guess_threshold_mps", "typemaps", "netconvert_args"}
 
 
 def load_recipe(path: str | os.PathLike) -> Recipe:
@@ -77,11 +79,20 @@ def load_recipe(path: str | os.PathLike) -> Recipe:
     if kind not in ("osm", "grid"):
         raise UserError(f"expected 'osm' or 'grid', got {kind!r}", file=f, key="kind")
     r = Recipe(path=p, name=name, kind=kind, description=str(data.get("description", "")))
-    for k in ("lefthand", "keep_tls"):
+    for k in ("lefthand", "keep_tls", "guess_tls"):
         if k in opts:
             if not isinstance(opts[k], bool):
                 raise UserError("expected true or false", file=f, key=f"options.{k}")
             setattr(r, k, opts[k])
+    if "tls_guess_threshold_mps" in opts:
+        v = opts["tls_guess_threshold_mps"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1e4:
+            raise UserError(f"must be a speed sum in m/s, >= 0, got {v!r}", file=f,
+                            key="options.tls_guess_threshold_mps")
+        if not r.guess_tls:
+            raise UserError("a threshold for guessed traffic lights needs options.guess_tls = true", file=f,
+                            key="options.tls_guess_threshold_mps")
+        r.tls_guess_threshold_mps = float(v)
     for k in ("typemaps", "netconvert_args"):
         if k in opts:
             v = opts[k]
@@ -121,11 +132,16 @@ def load_recipe(path: str | os.PathLike) -> Recipe:
 def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: str | os.PathLike | None = None,
                   crop: BBox | None = None, lefthand: bool = False, keep_tls: bool = False,
                   overpass_url: str | None = None, timeout_s: float = 120.0, max_mb: float = 64.0,
-                  margin_m: float | None = None, buildings: bool = True) -> ImportResult:
-    """Build the network a recipe describes. Keyword arguments override (or add to) the recipe."""
+                  margin_m: float | None = None, buildings: bool = True, guess_tls: bool = False,
+                  guess_threshold_mps: float | None = None, typemaps: tuple[str, ...] = ()) -> ImportResult:
+    """Build the network a recipe describes. Keyword arguments override (or add to) the recipe: ``typemaps``
+    come after the recipe's, a ``guess_threshold_mps`` replaces the recipe's threshold."""
     r = load_recipe(path)
     name = name or r.name
     if r.kind == "grid":
+        if guess_tls or typemaps or guess_threshold_mps is not None:
+            raise UserError("traffic-light guessing and typemaps go with OSM imports, not a built-in grid",
+                            file=str(r.path), key="kind")
         t0 = time.perf_counter()
         out = output_path(name, out_dir)
         build_grid(BUILTIN_GRIDS[r.grid], out)
@@ -148,9 +164,13 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
                      "import_time_s": round(time.perf_counter() - t0, 3)})
         write_text(meta_file, json.dumps(meta, indent=2) + "\n")
         return ImportResult(name, out, meta_file, meta)
+    guess = guess_tls or r.guess_tls
     common = dict(name=name, out_dir=out_dir, lefthand=lefthand or r.lefthand, keep_tls=keep_tls or r.keep_tls,
-                  timeout_s=timeout_s, max_mb=max_mb, typemaps=r.typemaps, extra_options=r.netconvert_args,
-                  recipe=str(r.path), margin_m=r.margin_m if margin_m is None else margin_m, buildings=buildings)
+                  timeout_s=timeout_s, max_mb=max_mb, typemaps=tuple(r.typemaps) + tuple(typemaps),
+                  extra_options=r.netconvert_args, recipe=str(r.path),
+                  margin_m=r.margin_m if margin_m is None else margin_m, buildings=buildings, guess_tls=guess,
+                  guess_threshold_mps=guess_threshold_mps if guess_threshold_mps is not None
+                  else r.tls_guess_threshold_mps)
     if r.file is not None:
         return import_osm(find_osm_file(r.file, recipe=str(r.path)), crop=crop or r.crop, **common)
     return import_osm(bbox=r.bbox, crop=crop or r.crop, overpass_url=overpass_url or r.overpass_url, **common)

@@ -2,7 +2,8 @@
 
 Either a local OSM XML file, or a bounding box **downloaded** from an Overpass API endpoint
 (:func:`download_overpass`: timeout, size cap, partial download deleted). A recipe's
-``source.file`` is looked up by :func:`find_osm_file` in the folders of :func:`osm_search_path`.
+``source.file`` is looked up by :func:`find_osm_file` in the folders of :func:`osm_search_path`: beside
+the recipe, in its ``osm/`` folder (the sample cities of ``networks/osm/``), then ``COSIM_OSM_PATH``.
 Reading the file (plain, gzip or bzip2) is the next step, :mod:`cosim.osm.prepare`.
 
 Bounding boxes are ``south,west,north,east`` in degrees everywhere (:class:`BBox`, :func:`parse_bbox`).
@@ -207,40 +208,59 @@ def repo_root() -> Path | None:
     return root if (root / "pyproject.toml").is_file() else None
 
 
-def osm_search_path() -> list[Path]:
-    """Folders searched for a recipe's OSM file: ``COSIM_OSM_PATH`` or ``../shared/osm`` then ``.``.
+def osm_search_path(recipe: str | os.PathLike | None = None) -> list[Path]:
+    """Folders searched for a recipe's OSM file, in order.
 
-    Relative entries are resolved against the repository root and against the current folder.
+    With ``recipe`` (a recipe file): its own folder, then that folder's ``osm/`` (the sample cities that ship
+    in ``networks/osm/``); then the folders of ``COSIM_OSM_PATH`` (``os.pathsep``-separated), by default the
+    current folder. Relative entries of ``COSIM_OSM_PATH`` are resolved against the repository root (when
+    cosim runs from a checkout) and against the current folder.
     """
-    env = os.environ.get("COSIM_OSM_PATH")
-    entries = [e for e in env.split(os.pathsep) if e] if env else ["../shared/osm", "."]
-    bases = [b for b in (repo_root(), Path.cwd()) if b is not None]
     out: list[Path] = []
+
+    def add(c: Path) -> None:
+        c = Path(os.path.normpath(c))
+        if c not in out:
+            out.append(c)
+
+    if recipe is not None:
+        here = Path(recipe).expanduser().resolve().parent
+        add(here)
+        add(here / "osm")
+    env = os.environ.get("COSIM_OSM_PATH")
+    entries = [e for e in env.split(os.pathsep) if e] if env else ["."]
+    bases = [b for b in (repo_root(), Path.cwd()) if b is not None]
     for e in entries:
         p = Path(e).expanduser()
-        cands = [p] if p.is_absolute() else [b / p for b in bases]
-        for c in cands:
-            c = Path(os.path.normpath(c))
-            if c not in out:
-                out.append(c)
+        for c in ([p] if p.is_absolute() else [b / p for b in bases]):
+            add(c)
     return out
 
 
+def sample_osm_dir() -> Path | None:
+    """The repository's sample cities (``networks/osm/``), when cosim runs from a checkout."""
+    root = repo_root()
+    d = root / "networks" / "osm" if root is not None else None
+    return d if d is not None and d.is_dir() else None
+
+
 def find_osm_file(filename: str, *, recipe: str | None = None) -> Path:
+    """A recipe's ``source.file``: an absolute path, or a name looked up in :func:`osm_search_path`."""
     p = Path(filename).expanduser()
     if p.is_absolute():
         if p.is_file():
             return p
         raise UserError(f"OSM file {filename} not found", file=recipe, key="source.file")
-    folders = osm_search_path()
+    folders = osm_search_path(recipe)
     for d in folders:
         if (d / p).is_file():
             return d / p
     raise UserError(f"OSM file {filename!r} not found in {os.pathsep.join(map(str, folders))} "
-                    "(set COSIM_OSM_PATH)", file=recipe, key="source.file")
+                    "(beside the recipe, in its osm/ folder, then COSIM_OSM_PATH; set COSIM_OSM_PATH to the folder "
+                    "holding it)", file=recipe, key="source.file")
 
 
 __all__ = [
     "ATTRIBUTION", "BBox", "DEFAULT_OVERPASS_URL", "MAX_BBOX_DEG2", "download_overpass", "find_osm_file",
-    "osm_search_path", "overpass_query", "parse_bbox", "repo_root",
+    "osm_search_path", "overpass_query", "parse_bbox", "repo_root", "sample_osm_dir",
 ]
