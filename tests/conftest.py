@@ -68,36 +68,41 @@ def _split_the_first_compile(lab_net):
     buildings.compile_kernels(lab_net)
 
 
-@pytest.fixture(scope="session")
-def aguascalientes_centro(cosim_cache):
-    """The Aguascalientes stand-in imported once per session from ../shared/osm (skips without it)."""
-    from pathlib import Path
-
-    from cosim.osm import import_recipe, osm_search_path
-
-    if not any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path()):
-        pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
-    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_centro.toml")
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: the sample cities that ship with the repository (networks/osm/, ODbL): every city test reads them from here
+SAMPLE_OSM = os.path.join(REPO, "networks", "osm")
 
 
-@pytest.fixture(scope="session")
-def aguascalientes_downtown(aguascalientes_centro):
-    """The downtown city (800 x 500 m search area + 150 m margin, same extract), imported once per session."""
+def _recipe(name: str):
     from pathlib import Path
 
     from cosim.osm import import_recipe
 
-    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "aguascalientes_downtown.toml")
+    return import_recipe(Path(REPO) / "networks" / f"{name}.toml")
+
+
+@pytest.fixture(scope="session")
+def aguascalientes_centro(cosim_cache):
+    """The Aguascalientes stand-in (networks/aguascalientes_centro.toml), imported once per session."""
+    return _recipe("aguascalientes_centro")
+
+
+@pytest.fixture(scope="session")
+def aguascalientes_downtown(cosim_cache):
+    """The downtown city (800 x 500 m search area + 150 m margin, same extract), imported once per session."""
+    return _recipe("aguascalientes_downtown")
+
+
+@pytest.fixture(scope="session")
+def aguascalientes_full(cosim_cache):
+    """The whole Aguascalientes extract (networks/aguascalientes_full.toml), imported once per session."""
+    return _recipe("aguascalientes_full")
 
 
 def _import_osm_file(cosim_cache, name: str, **kw):
-    from cosim.osm import import_osm, osm_search_path
+    from cosim.osm import import_osm
 
-    for d in osm_search_path():
-        f = d / f"{name}.osm.xml.gz"
-        if f.is_file():
-            return import_osm(f, name=name, **kw)
-    pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
+    return import_osm(os.path.join(SAMPLE_OSM, f"{name}.osm.xml.gz"), name=name, **kw)
 
 
 @pytest.fixture(scope="session")
@@ -109,13 +114,13 @@ def west_oakland(cosim_cache):
 @pytest.fixture(scope="session")
 def monaco(cosim_cache):
     """Monaco with its buildings (networks/monaco.toml), imported once per session."""
-    from pathlib import Path
+    return _recipe("monaco")
 
-    from cosim.osm import import_recipe, osm_search_path
 
-    if not any((d / "monaco.osm.xml.gz").is_file() for d in osm_search_path()):
-        pytest.skip("../shared/osm (real OSM extracts) not found beside the repository; set COSIM_OSM_PATH")
-    return import_recipe(Path(__file__).resolve().parents[1] / "networks" / "monaco.toml")
+@pytest.fixture(scope="session")
+def dallas_signals(cosim_cache):
+    """Downtown Dallas offline with netconvert's guessed traffic lights (networks/dallas_downtown_signals.toml)."""
+    return _recipe("dallas_downtown_signals")
 
 
 def layout_problems(fig, *, min_pt: float = 8.0, min_fill: tuple[float, float] = (0.75, 0.5)) -> list[str]:

@@ -3,7 +3,7 @@
 Hand-made geometry (one box building) checks a blocked and a clear ray and a message lost behind the
 building and delivered over it; the lab grid under one huge building (or with every edge in a tunnel)
 checks that a hidden target is never seen; a hand-made OSM file checks what the import keeps, skips and
-counts; Monaco (../shared/osm) imports with its buildings and runs with occlusion and the obstacle radio.
+counts; Monaco (networks/osm/) imports with its buildings and runs with occlusion and the obstacle radio.
 """
 
 from __future__ import annotations

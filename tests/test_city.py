@@ -11,24 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from cosim.osm import import_recipe, osm_search_path
 from cosim.config.scenario import load_scenario
 from cosim import run_trial
 
 REPO = Path(__file__).resolve().parents[1]
-HAVE_OSM = any((d / "aguascalientes_centro.osm.xml.gz").is_file() for d in osm_search_path())
-pytestmark = pytest.mark.skipif(not HAVE_OSM, reason="../shared/osm (real OSM extracts) not found beside the "
-                                                     "repository; set COSIM_OSM_PATH")
 
 
 def _rerun() -> str:
     exe = Path(sys.executable).parent / "rerun"
     return str(exe) if exe.exists() else "rerun"
-
-
-@pytest.fixture(scope="module")
-def centro(cosim_cache):
-    return import_recipe(REPO / "networks" / "aguascalientes_centro.toml")
 
 
 def test_paper_scenario_on_aguascalientes_captures_with_geo_recording(aguascalientes_downtown, tmp_path):
@@ -84,7 +75,7 @@ def test_downtown_search_area_holds_the_start_the_prior_and_the_uavs(aguascalien
             assert not net.in_area[st.particles.edge].all()
 
 
-def test_city_trials_are_deterministic(centro):
+def test_city_trials_are_deterministic(aguascalientes_centro):
     sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml",
                        ["sim.max_time_s=60", "agents.count=2", "network.name=aguascalientes_centro"])
     a = run_trial(sc, seed=8)
@@ -96,7 +87,7 @@ def test_city_trials_are_deterministic(centro):
 
 @pytest.mark.parametrize("per_read", [1, 5])
 @pytest.mark.parametrize("recipe", ["aguascalientes_centro", "aguascalientes_full"])
-def test_target_never_leaves_a_real_city(recipe, per_read, cosim_cache):
+def test_target_never_leaves_a_real_city(recipe, per_read, request):
     """OSM nets have edges shorter than one step's travel (0.2 m), and SUMO lanes much shorter than
     our junction-to-junction edges: the target must cross them and keep going along a valid
     successor chain, never vanishing from SUMO, also when its pose is read (and its route kept up)
@@ -106,7 +97,7 @@ def test_target_never_leaves_a_real_city(recipe, per_read, cosim_cache):
     from cosim.world.network import load_network
     from cosim.world.traffic import Traffic
 
-    net = load_network(import_recipe(REPO / "networks" / f"{recipe}.toml").net_path)
+    net = load_network(request.getfixturevalue(recipe).net_path)  # imported once per session (conftest)
     for seed in range(6):
         with Traffic(net, 0.05) as tr:
             tr.keep_sequence = True
@@ -120,12 +111,11 @@ def test_target_never_leaves_a_real_city(recipe, per_read, cosim_cache):
             assert all(b in net.successors(a) for a, b in zip(seq, seq[1:]))
 
 
-def test_the_trial_whose_target_once_reached_its_route_end(cosim_cache):
+def test_the_trial_whose_target_once_reached_its_route_end(aguascalientes_full):
     """A 300 s trial on aguascalientes_full where the first version of batched SUMO steps kept the
     route by the edge the car was seen on: every read near 298 s fell on junctions around edges whose
     SUMO lanes are far shorter than our junction-to-junction edges, the car drove off the end of its
     route and was reinserted. The route is kept by SUMO's route index now."""
-    import_recipe(REPO / "networks" / "aguascalientes_full.toml")
     sc = load_scenario(REPO / "scenarios" / "aguascalientes_paper.toml",
                        ["network.name=aguascalientes_full", "sim.max_time_s=300", "camera.enabled=false"])
     s = run_trial(sc, seed=0)
@@ -133,7 +123,7 @@ def test_the_trial_whose_target_once_reached_its_route_end(cosim_cache):
     assert s["target_reinsertions"] == 0
 
 
-def test_mi_planner_with_fusion_beats_random_search_on_the_city(centro):
+def test_mi_planner_with_fusion_beats_random_search_on_the_city(aguascalientes_centro):
     """The paper's claim on the stand-in city: two UAVs with the MI planner and full-radius fusion
     (A2D100P3 of sweeps/paper_fig7.toml) acquire the target significantly faster than the random
     search of the same team (A2Rand): the first 60 of the study's trials (master seed 2017, common world

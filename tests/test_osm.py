@@ -1,13 +1,13 @@
 """OSM import: real netconvert, real files, local HTTP servers on 127.0.0.1 (no mocks).
 
-The real extracts are read from ``../shared/osm`` beside the repository (or ``COSIM_OSM_PATH``);
-tests that need them are skipped with a reason when that folder is absent. Nothing derived from OSM
-data is written outside the per-test temporary folders.
+The real extracts are the sample cities that ship in ``networks/osm/``; nothing here skips for want of a
+city. Nothing derived from OSM data is written outside the per-test temporary folders.
 """
 
 from __future__ import annotations
 
 import gzip
+import hashlib
 import http.server
 import json
 import os
@@ -22,24 +22,14 @@ from cosim import cli
 from cosim.world.cache import BUILTIN_GRIDS, resolve_network
 from cosim.common.errors import UserError
 from cosim.world.network import load_network
-from cosim.osm import (BBox, download_overpass, import_osm, import_recipe, load_recipe, osm_search_path, parse_bbox,
-                       prepare_osm, strip_header)
+from cosim.osm import (BBox, download_overpass, find_osm_file, import_osm, import_recipe, load_recipe,
+                       osm_search_path, parse_bbox, prepare_osm, sample_osm_dir, strip_header)
 
 REPO = Path(__file__).resolve().parents[1]
 RECIPES = REPO / "networks"
-
-
-def _shared_osm_dir() -> Path | None:
-    for d in osm_search_path():
-        if (d / "aguascalientes_centro.osm.xml.gz").is_file():
-            return d
-    return None
-
-
-OSM_DIR = _shared_osm_dir()
-SHARED_FILES = sorted(OSM_DIR.glob("*.osm*")) if OSM_DIR else []
-needs_shared = pytest.mark.skipif(OSM_DIR is None, reason="../shared/osm (real OSM extracts) not found beside "
-                                                          "the repository; set COSIM_OSM_PATH")
+SAMPLES = RECIPES / "osm"
+#: the sample extracts no recipe imports (every other one is imported by its recipes in test_offline_clone.py)
+WHOLE_ONLY = ["osnabrueck_martini.osm.xml.gz", "west_oakland.osm.xml.gz"]
 
 
 @pytest.fixture(autouse=True)
@@ -139,6 +129,73 @@ def test_fixture_keep_tls_and_lefthand(city, tmp_path):
     assert re.search(r'<net [^>]*lefthand="true"', text)
 
 
+def test_guessed_traffic_lights(city, tmp_path, capsys):
+    """--guess-tls: netconvert's --tls.guess lights junctions by lanes x speed of their incoming roads (the hand
+    city: one-lane 50 km/h streets, 27.8 m/s at a crossing of two), reported in the summary and the meta;
+    OSM's signal (junction 22) is dropped unless --keep-tls, and the lights survive the strongly connected pass."""
+    def run(*extra):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        assert cli.main(["import-osm", "--osm", str(city), "--name", "hand", "--out", str(out), *extra]) == 0
+        line = capsys.readouterr().out
+        return json.loads((out / "hand.meta.json").read_text()), line, (out / "hand.net.xml").read_text()
+
+    meta, line, _ = run()
+    assert meta["counts"]["traffic_lights"] == 0 and "0 traffic lights (discarded)" in line
+    assert not meta["guess_tls"] and meta["tls_guess_threshold_mps"] is None
+    meta, line, _ = run("--guess-tls")  # netconvert's default 69.44 m/s: no junction of the hand city is that big
+    assert meta["counts"]["traffic_lights"] == 0 and meta["tls_guess_threshold_mps"] == pytest.approx(69.444, abs=1e-3)
+    assert "0 traffic lights (guessed by netconvert's --tls.guess, threshold 69.4 m/s; OSM's discarded)" in line
+    meta, line, text = run("--guess-tls", "--tls-threshold", "20")
+    n = meta["counts"]["traffic_lights"]
+    assert n >= 3 and f"{n} traffic lights (guessed by netconvert's --tls.guess, threshold 20.0 m/s;" in line
+    assert text.count("<tlLogic ") == n and "--tls.guess" in meta["netconvert_options"]
+    assert meta["prepared"]["signal_tags_removed"] == 1
+    meta, line, _ = run("--guess-tls", "--tls-threshold", "20", "--keep-tls")
+    assert meta["counts"]["traffic_lights"] >= n and "(OSM's kept, the others guessed" in line
+    assert meta["prepared"]["signal_tags_removed"] == 0
+    assert cli.main(["import-osm", "--osm", str(city), "--tls-threshold", "20"]) == 2
+    assert capsys.readouterr().err.strip() == "cosim: error: --tls-threshold: goes with --guess-tls"
+    assert cli.main(["import-osm", "--recipe", str(RECIPES / "lab_grid.toml"), "--guess-tls"]) == 2
+    assert "not a built-in grid" in capsys.readouterr().err
+
+
+def test_guessed_lights_stop_a_trips_target_at_red(dallas_signals):
+    """Downtown Dallas offline has no signal tags; networks/dallas_downtown_signals.toml guesses lights at its
+    crossings (74), and a ``trips`` target then waits at red ones like a car: asked through libsumo, the light
+    ahead of the standing car is red (or amber), and it drives through green ones."""
+    import libsumo
+
+    from cosim.world.traffic import TARGET_ID, Traffic
+
+    meta = dallas_signals.meta
+    assert meta["guess_tls"] and meta["counts"]["traffic_lights"] >= 50 and meta["counts"]["junctions"] <= 100
+    net = load_network(dallas_signals.net_path)
+    dt = 0.5
+    red_s, green_s, stops = 0.0, 0.0, 0
+    tr = Traffic(net, dt)
+    try:
+        tr.lookahead_s = dt
+        tr.start(seed=5, rng=np.random.default_rng(5), max_speed_mps=13.9, behaviour="trips", max_time_s=900)
+        standing = False
+        for _ in range(int(900 / dt)):
+            p = tr.step()
+            ahead = libsumo.vehicle.getNextTLS(TARGET_ID)
+            near = ahead[0] if ahead and ahead[0][2] < 12.0 else None
+            now = p.speed < 0.1 and near is not None
+            if now:
+                assert near[3] in "rRyYu", f"standing {near[2]:.1f} m before light {near[0]} at state {near[3]!r}"
+                red_s += dt
+                stops += not standing
+            elif near is not None and near[3] in "gG" and p.speed > 3.0:
+                green_s += dt
+            standing = now
+        assert tr.trip_counters()["trips_done"] >= 2
+    finally:
+        tr.close()
+    assert stops >= 3 and red_s >= 30.0, (stops, red_s)
+    assert green_s > 0, "and it drives through the green ones"
+
+
 def test_crop_cuts_ways_at_the_border(tmp_path):
     # way 1 runs inside -> outside -> inside: two pieces; way 2 has one node inside: dropped
     nodes = [_node(1, 10.0, 10.0), _node(2, 10.0, 10.001), _node(3, 10.0, 10.005), _node(4, 10.0, 10.002),
@@ -155,18 +212,30 @@ def test_crop_cuts_ways_at_the_border(tmp_path):
     assert again.read_text() == text, "cropping is deterministic"
 
 
-@needs_shared
-@pytest.mark.parametrize("src", SHARED_FILES, ids=lambda p: p.name.split(".")[0])
-def test_shared_extracts(src, tmp_path):
+def test_every_sample_city_is_listed_checked_and_used():
+    """networks/osm/ holds what its README and SHA256SUMS list, byte for byte, and every file is either a
+    recipe's source or imported whole below (so each one is imported by some test)."""
+    files = sorted(p.name for p in SAMPLES.glob("*.osm*"))
+    assert sample_osm_dir() == SAMPLES and len(files) >= 5
+    sums = dict(reversed(line.split()) for line in (SAMPLES / "SHA256SUMS").read_text().splitlines())
+    assert sorted(sums) == files
+    for name in files:
+        assert hashlib.sha256((SAMPLES / name).read_bytes()).hexdigest() == sums[name], name
+    readme = (SAMPLES / "README.md").read_text()
+    assert "© OpenStreetMap contributors, ODbL 1.0" in readme and all(f"`{n}`" in readme for n in files)
+    used = {load_recipe(r).file for r in RECIPES.glob("*.toml")} - {None}
+    assert set(files) == used | set(WHOLE_ONLY), "a sample city that nothing imports"
+
+
+@pytest.mark.parametrize("name", WHOLE_ONLY, ids=lambda n: n.split(".")[0])
+def test_sample_extracts_no_recipe_uses(name, tmp_path):
+    src = SAMPLES / name
     res = import_osm(src, name=src.name.split(".")[0], out_dir=tmp_path / "out")
     net, meta = _check_net(res)
     assert net.has_geo and meta["proj"].startswith("+proj=utm")
     assert meta["counts"]["traffic_lights"] == 0
     assert meta["source"]["sha256"] and meta["netconvert_options"]
-    if src.name.startswith("aguascalientes"):
-        assert net.n_edges > 1000  # the README's options give 1 342; we drop U-turns and non-SCC parts
-    else:
-        assert net.n_edges >= 20
+    assert net.n_edges >= 20
     # lon/lat round trip on a real city, < 1 cm
     i = np.linspace(0, len(net.shape_xy) - 1, 50).astype(int)
     x, y = net.shape_xy[i, 0], net.shape_xy[i, 1]
@@ -183,9 +252,8 @@ def test_shared_extracts(src, tmp_path):
         assert abs(float(lo_lat) - float(m.group(1))) < 0.01 and abs(float(lo_lon) - float(m.group(2))) < 0.02
 
 
-@needs_shared
-def test_recipe_aguascalientes_centro_crop(tmp_path):
-    res = import_recipe(RECIPES / "aguascalientes_centro.toml")
+def test_recipe_aguascalientes_centro_crop(aguascalientes_centro):
+    res = aguascalientes_centro  # imported once per session (conftest)
     net, meta = _check_net(res)
     w, h = meta["crop_size_m"]
     assert 760 < w < 850 and 470 < h < 530, "the crop box is the paper's ~800 x 500 m"
@@ -193,7 +261,7 @@ def test_recipe_aguascalientes_centro_crop(tmp_path):
     assert ew <= w + 30 and eh <= h + 30, "nothing outside the crop box"
     assert ew > 0.6 * w and eh > 0.6 * h
     assert meta["recipe"].endswith("aguascalientes_centro.toml")
-    assert resolve_network("aguascalientes_centro") == res.net_path
+    assert meta["source"]["path"] == str(SAMPLES / "aguascalientes_centro.osm.xml.gz"), "found beside the recipe"
 
 
 def test_recipe_lab_grid_anchor():
@@ -209,11 +277,18 @@ def test_recipe_lab_grid_anchor():
 
 def test_recipes_parse():
     names = {p.stem for p in RECIPES.glob("*.toml")}
-    assert {"dallas_downtown", "aguascalientes_centro", "aguascalientes_full", "lab_grid"} <= names
+    assert {"dallas_downtown", "dallas_downtown_signals", "aguascalientes_centro", "aguascalientes_full",
+            "lab_grid"} <= names
+    paper_box = BBox(32.7772, -96.8048, 32.7818, -96.7962)  # the paper's map of downtown Dallas
     dallas = load_recipe(RECIPES / "dallas_downtown.toml")
-    assert dallas.bbox == BBox(32.7772, -96.8048, 32.7818, -96.7962) and dallas.file is None
-    w, h = dallas.bbox.size_m()
+    assert dallas.crop == paper_box and dallas.file == "dallas_downtown.osm.xml.gz" and dallas.bbox is None
+    assert dallas.margin_m == 150 and not dallas.guess_tls
+    w, h = dallas.crop.size_m()
     assert 760 < w < 850 and 470 < h < 540
+    online = load_recipe(RECIPES / "online" / "dallas_downtown_online.toml")
+    assert online.bbox == paper_box and online.file is None and online.margin_m == 150
+    signals = load_recipe(RECIPES / "dallas_downtown_signals.toml")
+    assert signals.crop == paper_box and signals.guess_tls and signals.tls_guess_threshold_mps == 27.7
     assert load_recipe(RECIPES / "aguascalientes_full.toml").crop is None
 
 
@@ -348,8 +423,8 @@ def test_download_offline_and_partial_file_deleted(tmp_path):
     assert not dest.exists()
 
 
-def test_dallas_recipe_offline_is_one_line(tmp_path, capsys):
-    rc = cli.main(["import-osm", "--recipe", str(RECIPES / "dallas_downtown.toml"),
+def test_online_dallas_recipe_unreachable_is_one_line(tmp_path, capsys):
+    rc = cli.main(["import-osm", "--recipe", str(RECIPES / "online" / "dallas_downtown_online.toml"),
                    "--overpass-url", "http://127.0.0.1:9/api/interpreter", "--timeout", "2", "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err and "Overpass" in err
@@ -430,12 +505,38 @@ def test_osm_path_env(city, tmp_path, monkeypatch):
     assert json.loads(res.meta_path.read_text())["source"]["path"] == str(city.resolve())
 
 
-def test_search_path_finds_shared_osm_beside_the_checkout_from_any_folder(tmp_path, monkeypatch):
-    """From another folder the recipes still find ../shared/osm beside the repository (the checkout's
-    root, found from the package's own location)."""
+def test_recipes_find_their_city_beside_themselves_from_any_folder(tmp_path, monkeypatch):
+    """With COSIM_OSM_PATH unset, from another folder, a recipe's file is found in networks/osm/ beside it; the
+    default search path holds nothing but the repository root and the current folder (no ../shared/osm)."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("COSIM_OSM_PATH", raising=False)
-    assert Path(os.path.normpath(REPO / ".." / "shared" / "osm")) in osm_search_path()
+    for recipe in ("dallas_downtown", "aguascalientes_centro", "monaco"):
+        r = load_recipe(RECIPES / f"{recipe}.toml")
+        assert find_osm_file(r.file, recipe=str(r.path)) == SAMPLES / r.file
+    assert osm_search_path() == [REPO, tmp_path.resolve()]
+    assert osm_search_path(RECIPES / "monaco.toml")[:2] == [RECIPES, SAMPLES]
+    # a file beside the recipe wins over the sample of the same name; COSIM_OSM_PATH comes after both
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "r.toml").write_text('name = "r"\n[source]\nfile = "west_oakland.osm.xml.gz"\n', encoding="utf-8")
+    monkeypatch.setenv("COSIM_OSM_PATH", str(SAMPLES))
+    assert find_osm_file("west_oakland.osm.xml.gz", recipe=str(mine / "r.toml")) == SAMPLES / "west_oakland.osm.xml.gz"
+    (mine / "west_oakland.osm.xml.gz").write_bytes((SAMPLES / "west_oakland.osm.xml.gz").read_bytes())
+    assert find_osm_file("west_oakland.osm.xml.gz", recipe=str(mine / "r.toml")) == mine / "west_oakland.osm.xml.gz"
+
+
+def test_corrupt_file_of_a_recipe_names_the_file_and_the_recipe_key(tmp_path, capsys):
+    """A recipe whose file is truncated or is no OSM: exit 2, one line naming the recipe, source.file and the
+    file; nothing written."""
+    data = (SAMPLES / "west_oakland.osm.xml.gz").read_bytes()
+    (tmp_path / "cut.osm.xml.gz").write_bytes(data[: len(data) // 2])
+    (tmp_path / "track.osm").write_text('<?xml version="1.0"?><gpx><trk/></gpx>', encoding="utf-8")
+    for name in ("cut.osm.xml.gz", "track.osm"):
+        r = tmp_path / f"r_{name.split('.')[0]}.toml"
+        r.write_text(f'name = "r"\n[source]\nfile = "{name}"\n', encoding="utf-8")
+        err = _run_bad(capsys, ["import-osm", "--recipe", str(r), "--out", str(tmp_path / "out")])
+        assert err.startswith(f"cosim: error: {r}: source.file: {tmp_path / name}: "), err
+        assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
 
 
 def test_margin_needs_a_box_and_a_sane_value(capsys, tmp_path):

@@ -172,7 +172,13 @@ def import_recipe(path: str | os.PathLike, *, name: str | None = None, out_dir: 
                   guess_threshold_mps=guess_threshold_mps if guess_threshold_mps is not None
                   else r.tls_guess_threshold_mps)
     if r.file is not None:
-        return import_osm(find_osm_file(r.file, recipe=str(r.path)), crop=crop or r.crop, **common)
+        src = find_osm_file(r.file, recipe=str(r.path))
+        try:
+            return import_osm(src, crop=crop or r.crop, **common)
+        except UserError as exc:  # a corrupt or unusable file: name the recipe and its key as well
+            if exc.file != str(src) or exc.key is not None:
+                raise
+            raise UserError(f"{src}: {exc.message}", file=str(r.path), key="source.file") from None
     return import_osm(bbox=r.bbox, crop=crop or r.crop, overpass_url=overpass_url or r.overpass_url, **common)
 
 

@@ -162,9 +162,10 @@ RECIPES_DIR = Path(__file__).resolve().parents[2] / "networks"
 
 
 def recipe_path(name: str) -> Path | None:
-    """The recipe ``networks/NAME.toml`` in the current folder or in the repository, as a path to type (relative
-    to the current folder where it lies below it), or None."""
-    for folder in (Path.cwd() / "networks", RECIPES_DIR):
+    """The recipe ``networks/NAME.toml`` (or ``networks/online/NAME.toml``, the recipes that download) in the
+    current folder or in the repository, as a path to type (relative to the current folder where it lies below
+    it), or None."""
+    for folder in (Path.cwd() / "networks", Path.cwd() / "networks" / "online", RECIPES_DIR, RECIPES_DIR / "online"):
         p = folder / f"{name}.toml"
         if p.is_file():
             try:
