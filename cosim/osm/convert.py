@@ -36,9 +36,10 @@ TLS_DISCARD: tuple[str, ...] = ("--tls.discard-loaded",)
 #: that junction; it needs node tags, so an extract without them (the Dallas file) gets no light from it.
 TLS_KEEP: tuple[str, ...] = ("--tls.guess-signals", "--tls.discard-simple", "--tls.join")
 #: With --guess-tls: netconvert guesses lights from the road layout alone. ``--tls.guess`` puts a light on
-#: every junction not yet controlled that has at least 3 incoming edges, no edge at it faster than 79 km/h,
-#: and a sum over its incoming edges of (lanes x speed limit) of at least ``--tls.guess.threshold``
-#: (netconvert's default 69.44 m/s = 250 km/h).
+#: every junction not yet controlled and not a mere bend that has no edge faster than 79 km/h and a sum over
+#: its incoming edges of (lanes x speed limit) of at least ``--tls.guess.threshold`` (netconvert's default
+#: 69.44 m/s = 250 km/h); a guessed light at a junction without conflicting streams is removed again
+#: (``NBNodeCont::guessTLs`` / ``recheckGuessedTLS`` in SUMO's source).
 TLS_GUESS: tuple[str, ...] = ("--tls.guess",)
 #: netconvert's default ``--tls.guess.threshold``, m/s
 TLS_GUESS_THRESHOLD_MPS = 250 / 3.6
