@@ -309,7 +309,7 @@ def test_size_budget(net, tmp_path):
 
 def test_no_uav_is_drawn_in_the_target_red():
     """The target is red; no UAV colour is within a small distance of it (UAV 3 was (214, 39, 40))."""
-    from cosim.viz.recorder import _TARGET_RGB
+    from cosim.viz.colors import TARGET_RGB as _TARGET_RGB
 
     target = np.array(_TARGET_RGB, dtype=float)
     assert min(np.linalg.norm(uav_color(i).astype(float) - target) for i in range(20)) > 80
@@ -381,16 +381,22 @@ def _first_particle_colours(cli: str, path: Path) -> list[int]:
     """The packed RGBA colours of UAV 0's first logged particles (as ``rerun rrd print -vvv`` shows them)."""
     out = _run(cli, "rrd", "print", "-vvv", str(path))
     assert out.returncode == 0, out.stderr
-    chunk = out.stdout[out.stdout.index(" - /world/uav/0/particles - "):]
-    row = re.search(r"^│ │ row_\S+\s+┆ \S+\s+┆ \[([0-9, ]+)", chunk, flags=re.M)
-    return [int(x) for x in row.group(1).split(",") if x.strip()][:-1]  # (the print cuts the last one short)
+    # every row of UAV 0's particle chunks, in the file's order: the first that the print shows with several
+    # colours (how Rerun batches rows into chunks depends on timing, and a narrow column can cut a row to one)
+    for part in out.stdout.split(" - /world/uav/0/particles - ")[1:]:
+        chunk = part.split("\nChunk(", 1)[0]
+        for row in re.finditer(r"^│ │ row_\S+\s+┆ \S+\s+┆ \[([0-9, ]+)", chunk, flags=re.M):
+            colours = [int(x) for x in row.group(1).split(",") if x.strip()][:-1]  # (the print cuts the last short)
+            if len(colours) >= 4:
+                return colours
+    return []
 
 
 def test_destinations_particles_are_coloured_by_where_they_go(tmp_path, rerun_cli):
     """Under filter.motion = "destinations" the particles are drawn in the colour of their destination's
     bearing sector (issue 26); otherwise by weight. Recording changes nothing."""
     import cosim
-    from cosim.viz.recorder import HEADING_SECTORS, _HEADING_RGB, heading_sector
+    from cosim.viz.colors import HEADING_RGB as _HEADING_RGB, HEADING_SECTORS, heading_sector
 
     assert [HEADING_SECTORS[k] for k in heading_sector(np.radians([0, 20, 25, 90, 180, 270, 359, -90]))] == \
         ["E", "E", "NE", "N", "W", "S", "E", "S"]

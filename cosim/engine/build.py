@@ -16,10 +16,12 @@ import numpy as np
 from cosim.agents.camera import Cameras, footprint_half_sizes
 from cosim.agents.occlusion import Occlusion
 from cosim.agents.radio import Radio
+from cosim.agents.sensor import Sensor, make_sensor
 from cosim.agents.uav import UAVTeam
 from cosim.belief.backend import BeliefBackend, threads_now
 from cosim.belief.bins import Bins
-from cosim.belief.particles import ParticleBank
+from cosim.belief.motion import street_speeds
+from cosim.belief.bank import ParticleBank
 from cosim.belief.rules import FusionContext, FusionRule, make_fusion_rule
 from cosim.common.errors import UserError
 from cosim.common.threads import CoreMonitor, set_threads
@@ -42,7 +44,7 @@ class TrialParts:
     team: UAVTeam  #: the UAVs' flight
     cameras: Cameras  #: footprints and detections
     planners: list[Planner]  #: one per UAV
-    c_opt: float  #: eq. 35-36 for the cameras' α, β
+    c_opt: float  #: eq. 35-36 for the cameras at cruise altitude (the sensor's :meth:`~Sensor.c_opt` there)
     comm_radius: float  #: r_d, m
     radio: Radio
     rule: FusionRule
@@ -50,6 +52,7 @@ class TrialParts:
     buildings: Buildings | None = None  #: with camera occlusion or the obstacle radio
     height_grid: HeightGrid | None = None
     occlusion: Occlusion | None = None  #: with ``camera.occlusion``
+    sensor: Sensor | None = None  #: the cameras' detector (``camera.sensor``), which planners and filters follow
 
 
 def check_start_positions(net: RoadNetwork, start: np.ndarray, source: str | None = None) -> None:
@@ -87,10 +90,10 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None, paralle
 
 def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: bool | None) -> None:
     from cosim.agents import camera, radio, uav
-    from cosim.belief import fusion, particles, worker
+    from cosim.belief import bank, calibration, fusion, worker
     from cosim.planning import team
 
-    particles.compile_kernels(net, parallel)
+    bank.compile_kernels(net, parallel)
     team.compile_kernels(net)
     if belief_worker or (belief_worker is None and threads_now() > 1):
         worker.compile_kernels(net)
@@ -98,6 +101,7 @@ def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: boo
     camera.compile_kernels()
     radio.compile_kernels()
     fusion.compile_kernels()
+    calibration.compile_kernels()
 
 
 def clear_kernel_cache() -> int:
@@ -112,12 +116,21 @@ def clear_kernel_cache() -> int:
     return n
 
 
-def planner_args(sc: Scenario, comm_radius_m: float) -> dict:
+def scenario_sensor(sc: Scenario) -> Sensor:
+    """The cameras' detector a scenario names (``camera.sensor`` with ``camera.alpha``, ``camera.beta`` and the
+    sensor's own settings)."""
+    c = sc.camera
+    return make_sensor(c.sensor, c.alpha, c.beta, c.settings, base_dir=sc.base_dir, file=sc.source)
+
+
+def planner_args(sc: Scenario, comm_radius_m: float, sensor: Sensor | None = None) -> dict:
     """What :func:`cosim.planning.make_planner` takes from a scenario besides the kind, the network, the UAV and
-    its stream: the camera, the team, the planner's settings, the target's and the filters' speeds."""
+    its stream: the camera and its detector (``sensor``; default: the scenario's), the team, the planner's
+    settings, the target's and the filters' speeds."""
     a, p = sc.agents, sc.planner
     along, across = footprint_half_sizes(a.altitude_m, tuple(sc.camera.fov_deg))
-    return dict(alpha=sc.camera.alpha, beta=sc.camera.beta, horizon_edges=p.horizon_edges, settings=p.settings,
+    return dict(alpha=sc.camera.alpha, beta=sc.camera.beta, sensor=scenario_sensor(sc) if sensor is None else sensor,
+                altitude_m=a.altitude_m, horizon_edges=p.horizon_edges, settings=p.settings,
                 n_uavs=a.count, collision_radius_m=a.collision_radius_m, comm_radius_m=comm_radius_m,
                 speed_mps=a.speed_mps, frame_period_s=sc.ticks(sc.camera.rate_hz) * sc.sim.dt,
                 half_along_m=float(along), half_across_m=float(across), target_max_speed_mps=sc.target.max_speed_mps,
@@ -165,10 +178,11 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
         check_start_positions(net, start, sc.source)
     team = UAVTeam(net, U, speed_mps=a.speed_mps, altitude_m=a.altitude_m, collision_radius_m=a.collision_radius_m,
                    avoidance_step_m=a.avoidance_step_m, climb_rate_mps=a.climb_rate_mps, start_xy=start)
-    cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera)
+    sensor = scenario_sensor(sc)
+    cameras = Cameras(sc.camera.alpha, sc.camera.beta, tuple(sc.camera.fov_deg), st.camera, sensor=sensor)
     comm_radius = sc.comm_radius(net.area_size_m)  # comms.radius_frac: of the search area's size
     frame_dt = sc.ticks(sc.camera.rate_hz) * sc.sim.dt
-    planners = [make_planner(sc.planner.kind, net, rng=st.planners[i], uav=i, **planner_args(sc, comm_radius))
+    planners = [make_planner(sc.planner.kind, net, rng=st.planners[i], uav=i, **planner_args(sc, comm_radius, sensor))
                 for i in range(U)]
     buildings = grid = occlusion = None
     if sc.camera.occlusion or sc.comms.model == "obstacle":
@@ -182,7 +196,7 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                             speed_noise_mps=f.speed_noise_mps, refresh_prob=f.refresh_prob,
                             resample_threshold=f.resample_threshold, rng=st.filters,
                             bins=Bins(net, sc.comms.bins_m), turn_cum=motion_turns(sc, net),
-                            next_hop=motion_next_hop(sc, net))
+                            next_hop=motion_next_hop(sc, net), street=motion_street(sc, net))
         if occlusion is not None:  # the UAVs know the building map: a particle their camera cannot see is outside
             bank.set_sight(grid, occlusion.hidden, default_z_m=a.altitude_m)
     m = sc.comms
@@ -198,7 +212,7 @@ def build(sc: Scenario, net: RoadNetwork, traffic: Traffic, seed: int, agent_see
                             rule_name=m.fusion)
     return TrialParts(traffic=traffic, pose=pose, streams=st, team=team, cameras=cameras, planners=planners,
                       c_opt=planners[0].ctx.c_opt, comm_radius=comm_radius, radio=radio, rule=rule, backend=backend,
-                      buildings=buildings, height_grid=grid, occlusion=occlusion)
+                      buildings=buildings, height_grid=grid, occlusion=occlusion, sensor=sensor)
 
 
 def motion_turns(sc, net) -> np.ndarray | None:
@@ -215,4 +229,13 @@ def motion_next_hop(sc, net):
     (:func:`cosim.world.routes.destinations`, built once per network and cached beside it), else None."""
     if sc.filter.motion == "destinations":
         return destinations(net, sc.filter.destinations_max)
+    return None
+
+
+def motion_street(sc, net):
+    """The filters' street speeds (``filter.speed = "street"``: :func:`cosim.belief.motion.street_speeds`), else
+    None (the paper's random walk)."""
+    if sc.filter.speed == "street":
+        f = sc.filter
+        return street_speeds(net, sc.target.max_speed_mps, f.junction_stop_prob, f.junction_wait_s)
     return None

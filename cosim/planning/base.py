@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from cosim.agents.sensor import Sensor
 from cosim.common.registry import Registry
 from cosim.world.network import RoadNetwork
 
@@ -26,14 +27,17 @@ from cosim.world.network import RoadNetwork
 @dataclass(frozen=True)
 class PlannerContext:
     """What a planner is built with: fixed for the trial. Its own settings (the keys its ``Settings`` dataclass
-    declares in ``[planner]``) come as ``settings``."""
+    declares in ``[planner]``) come as ``settings``. ``sensor`` is the cameras' detector
+    (:class:`~cosim.agents.sensor.Sensor`): a planner that weighs looks asks it for the rates, C_opt or the
+    expected information at the camera's height (``view.xyz[2]``; ``view.c_opt`` is its C_opt there);
+    ``alpha``, ``beta`` and ``c_opt`` are its values at the cruise altitude ``altitude_m``."""
 
     net: RoadNetwork
     uav: int  #: this planner's UAV id
     n_uavs: int
     rng: np.random.Generator  #: this UAV's planner stream (its own, independent of every other)
-    alpha: float  #: camera false-positive rate
-    beta: float  #: camera false-negative rate
+    alpha: float  #: camera false-positive rate (the sensor's at cruise altitude)
+    beta: float  #: camera false-negative rate (the sensor's at cruise altitude)
     c_opt: float  #: eq. 35-36 for (alpha, beta)
     horizon_edges: int  #: planner.horizon_edges
     collision_radius_m: float  #: r_c
@@ -47,11 +51,35 @@ class PlannerContext:
     speed_noise_mps: float = 1.0  #: the filters' speed random walk (filter.speed_noise_mps)
     team: str = "independent"  #: planner.team (:mod:`cosim.planning.team`)
     scenario: Any = None  #: the whole (validated) Scenario; a planner should not need it
+    sensor: Sensor | None = None  #: the cameras' detector (None only for a context made by hand: then α, β constant)
+    altitude_m: float = 20.0  #: the UAVs' cruise altitude (agents.altitude_m)
 
     @property
     def coordinate(self) -> bool:
         """Team mates send their plans (``planner.team = "sequential"``; ``PlanView.team_plans``)."""
         return self.team == "sequential"
+
+
+class Plan(NamedTuple):
+    """A planner's answer with more than edges (a planner may also return the edges alone, an int array).
+
+    ``edges``: the chain to fly. At a junction it starts there, as a plain path does; it may also start with the
+    UAV's current edge (it goes on along it: at a junction, to hover at its end), or on a two-way street with
+    that edge's reverse (it turns round where it is), or, in the middle of an edge, at the junction ahead (it
+    finishes the edge first). ``speed_mps``: the UAV's speed along it (at most ``agents.speed_mps``, the default;
+    0 hovers). ``hold_s``: hover over the point this many metres along ``edges[0]`` once there, never flying past
+    it. ``replan_s``: ask this planner again after that long, also in the middle of an edge (``view.at_junction``
+    is then False); None: at the next junction, as always. A plan that holds must give ``replan_s``.
+    ``fly_to``: instead of edges (give none), fly straight to this junction, over the roofs, and decide there;
+    ``over``: instead of edges, fly straight to the point (x, y), m, and hover over it (needs ``replan_s``). Off the
+    road graph a UAV's view has ``edge`` -1, ``at_junction`` False and ``node`` the junction nearest its goal."""
+
+    edges: np.ndarray
+    speed_mps: float | None = None
+    hold_s: float | None = None
+    replan_s: float | None = None
+    fly_to: int | None = None
+    over: tuple[float, float] | None = None
 
 
 class ParticleView(NamedTuple):
@@ -96,12 +124,16 @@ class PlanView:
                  kappa: Callable[[], np.ndarray], team_paths: Callable[[], dict[int, np.ndarray]],
                  particles: Callable[[], ParticleView | None] = lambda: None,
                  team_plans: Callable[[], dict[int, TeamPlan]] = dict, next_frame_s: float = 0.0,
-                 team: Callable[[], Any] = lambda: None):
+                 team: Callable[[], Any] = lambda: None, edge: int = -1, s: float = 0.0, at_junction: bool = True):
         self.uav = uav
         self.t = t
-        self.node = node
+        self.node = node  #: the junction the UAV is at, or (``at_junction`` False) the one at the end of its edge
+        self.edge = edge  #: the edge the UAV is on (-1 before its first), and how far along it, m
+        self.s = s
+        #: the UAV reached the end of its edge (a junction decision); False: its plan's ``replan_s`` ran out mid-edge
+        self.at_junction = at_junction
         self.net = net
-        self.c_opt = c_opt
+        self.c_opt = c_opt  #: C_opt (eq. 35-36) of the UAV's camera at its height now (the sensor's)
         self.pmf = pmf  #: float (E,) the UAV's own edge pmf, or None when no filter runs
         self.xyz = xyz  #: (3,) the UAV's position
         self.yaw = yaw  #: heading, rad

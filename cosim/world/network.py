@@ -20,7 +20,6 @@ restrictions) are ``node_out[node_out_ptr[v]:node_out_ptr[v+1]]``.
 
 from __future__ import annotations
 
-import json
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -50,7 +49,7 @@ class PositionTable(NamedTuple):
     y: np.ndarray
 
 
-def _csr(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+def csr_lists(lists: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
     ptr = np.zeros(len(lists) + 1, dtype=np.int64)
     ptr[1:] = np.cumsum([len(x) for x in lists])
     flat = np.fromiter((v for x in lists for v in x), dtype=np.int32, count=int(ptr[-1]))
@@ -259,6 +258,51 @@ class RoadNetwork:
     def successors(self, e: int) -> np.ndarray:
         return self.succ[self.succ_ptr[e]:self.succ_ptr[e + 1]]
 
+    @cached_property
+    def signals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Traffic lights: (bool (V,) the junctions with one, float (V,) its cycle, s), read from the net file's
+        ``<junction type="traffic_light">`` and ``<tlLogic>`` elements on first use (imported cities keep lights
+        only with ``--keep-tls`` or a guess: docs/import.md). A junction's light is the program named by its id
+        (SUMO's default); a light without a program has a 90 s cycle."""
+        lit = np.zeros(self.n_nodes, dtype=bool)
+        cycle = np.zeros(self.n_nodes)
+        index = {nid: i for i, nid in enumerate(self.node_ids)}
+        programs: dict[str, float] = {}
+        import gzip
+
+        opener = gzip.open if str(self.path).endswith(".gz") else open
+        with opener(self.path, "rb") as f:
+            tl, total = None, 0.0
+            for ev, el in ET.iterparse(f, events=("start", "end")):
+                if ev == "start" and el.tag == "tlLogic":
+                    tl, total = el.get("id"), 0.0
+                elif ev == "end" and el.tag == "phase" and tl is not None:
+                    total += float(el.get("duration", 0.0))
+                elif ev == "end" and el.tag == "tlLogic":
+                    programs.setdefault(tl, total)
+                    tl = None
+                elif ev == "end" and el.tag == "junction" and el.get("type") in ("traffic_light",
+                                                                                 "traffic_light_right_on_red"):
+                    i = index.get(el.get("id"))
+                    if i is not None:
+                        lit[i] = True
+                if ev == "end" and el.tag in ("edge", "junction", "connection"):
+                    el.clear()
+        for nid, i in index.items():
+            if lit[i]:
+                cycle[i] = programs.get(nid, 90.0) or 90.0
+        return lit, cycle
+
+    @cached_property
+    def reverse_edge(self) -> np.ndarray:
+        """int64 (E,): each edge's reverse, the edge from its end junction back to its start (a two-way street's
+        other direction; the shortest if there are several), or -1 (a one-way street)."""
+        best: dict[tuple[int, int], int] = {}
+        for e in np.argsort(self.length, kind="stable"):
+            best.setdefault((int(self.from_node[e]), int(self.to_node[e])), int(e))
+        return np.array([best.get((int(b), int(a)), -1) if a != b else -1
+                         for a, b in zip(self.from_node, self.to_node)], dtype=np.int64)
+
     def out_edges(self, v: int) -> np.ndarray:
         return self.node_out[self.node_out_ptr[v]:self.node_out_ptr[v + 1]]
 
@@ -290,9 +334,7 @@ class RoadNetwork:
         mask = np.zeros(self.n_edges, dtype=bool)
         if len(xy) == 0:
             return mask
-        a, ab, l2s, seg_edge = self._segments
-        g0x, g0y, inv, nx, ny, ptr, idx = self._segment_grid
-        _edges_near(xy, float(radius_m), a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask)
+        _edges_near(xy, float(radius_m), self._segments, self._segment_grid, mask)
         return mask
 
     @cached_property
@@ -355,6 +397,62 @@ class RoadNetwork:
         x, y = self._transformer(np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
         return np.asarray(x) + self.offset[0], np.asarray(y) + self.offset[1]
 
+    # -------------------------------------------------------------- shortest paths
+    @cached_property
+    def _junction_graph(self):
+        """The junction graph for shortest paths: a scipy CSR matrix of arc lengths (junction -> junction) and,
+        sorted by the arcs' key ``from * V + to``, the keys and the edge of each arc: where several edges join
+        the same two junctions, the shortest (the lowest index among equals)."""
+        from scipy.sparse import csr_matrix
+
+        V = self.n_nodes
+        key = self.from_node.astype(np.int64) * V + self.to_node.astype(np.int64)
+        order = np.lexsort((np.arange(self.n_edges), self.length, key))  # by key, then length, then index
+        keys, first = np.unique(key[order], return_index=True)
+        edge = order[first].astype(np.int32)
+        # csgraph reads an explicit 0 as "no arc": a zero-length edge weighs a nanometre instead
+        w = np.maximum(self.length[edge], 1e-9)
+        return csr_matrix((w, (keys // V, keys % V)), shape=(V, V)), keys, edge
+
+    def shortest_path_lengths(self, from_node: int) -> np.ndarray:
+        """The length of a shortest path from junction ``from_node`` to every junction (``float64[V]``, m; inf
+        where none leads), flown as :meth:`shortest_path` flies it."""
+        from scipy.sparse.csgraph import dijkstra
+
+        self._check_node(from_node)
+        return dijkstra(self._junction_graph[0], directed=True, indices=int(from_node))
+
+    def shortest_path(self, from_node: int, to_node: int) -> np.ndarray:
+        """The edges of a shortest path by length from junction ``from_node`` to junction ``to_node``: ``int32``, a
+        chain (each edge leaves the junction the one before it reaches; empty when the two are one junction).
+
+        As a UAV flies (:meth:`out_edges`: any edge leaving a junction, no turn restrictions; cars follow
+        :meth:`successors`). Where several edges join the same two junctions the path takes the shortest (the
+        lowest index among equals). scipy's Dijkstra from ``from_node`` on the junction graph (built on first use;
+        a call costs one search, about a millisecond on a few thousand edges). ``ValueError`` for a junction
+        that is not in the network or, off the largest strongly connected part, one no path reaches.
+        """
+        from scipy.sparse.csgraph import dijkstra
+
+        a, b = self._check_node(from_node), self._check_node(to_node)
+        if a == b:
+            return np.zeros(0, dtype=np.int32)
+        graph, keys, edge = self._junction_graph
+        dist, pred = dijkstra(graph, directed=True, indices=a, return_predecessors=True)
+        if not np.isfinite(dist[b]):
+            raise ValueError(f"no path from junction {a} to junction {b}")
+        nodes = [b]
+        while nodes[-1] != a:
+            nodes.append(int(pred[nodes[-1]]))
+        nodes.reverse()
+        arcs = np.asarray(nodes[:-1], dtype=np.int64) * self.n_nodes + np.asarray(nodes[1:], dtype=np.int64)
+        return edge[np.searchsorted(keys, arcs)]
+
+    def _check_node(self, v) -> int:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 0 <= v < self.n_nodes:
+            raise ValueError(f"not a junction of this network (0..{self.n_nodes - 1}): {v!r}")
+        return int(v)
+
     # -------------------------------------------------------------- networkx
     def digraph(self):
         """networkx ``DiGraph`` of junctions; arc attribute ``edge`` (index) and ``length``.
@@ -377,135 +475,24 @@ def area_mask(net: "RoadNetwork", box) -> np.ndarray:
     return (mid[:, 0] >= x0) & (mid[:, 0] <= x1) & (mid[:, 1] >= y0) & (mid[:, 1] <= y1)
 
 
-def _read_meta(path: Path) -> dict:
-    meta = path.with_name(path.name.replace(".net.xml", ".meta.json"))
-    if meta.exists():
-        try:
-            return json.loads(meta.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return {}
-    return {}
-
-
 def load_network(path: str | Path) -> RoadNetwork:
-    """Load a SUMO ``.net.xml`` (optionally gzipped) into a :class:`RoadNetwork`.
+    """Load a SUMO ``.net.xml`` (optionally gzipped) into a :class:`RoadNetwork` (:func:`cosim.world.netfile.read_network`).
 
     Raises :class:`UserError` for a missing, truncated or non-SUMO file, or one without a strongly
     connected set of passenger edges.
     """
-    path = Path(path)
-    if not path.exists():
-        raise UserError("network file does not exist", file=str(path))
-    import sumolib
+    from cosim.world.netfile import read_network
 
-    try:
-        net = sumolib.net.readNet(str(path), withInternal=False, withPrograms=False, withLatestPrograms=False)
-    except (ET.ParseError, Exception) as exc:  # sumolib raises xml.sax errors or others
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UserError(f"not a readable SUMO network ({msg})", file=str(path)) from None
-    edges = [e for e in net.getEdges(withInternal=False) if e.getFunction() != "internal" and e.allows(VCLASS)]
-    if not edges:
-        raise UserError("the network has no edges that passenger cars may use", file=str(path))
-    pos = {e.getID(): i for i, e in enumerate(edges)}
-    succ_lists: list[list[int]] = []
-    for e in edges:
-        nxt = []
-        for o, conns in e.getOutgoing().items():
-            j = pos.get(o.getID())
-            if j is None:
-                continue
-            if any(c.getFromLane().allows(VCLASS) and c.getToLane().allows(VCLASS) for c in conns):
-                nxt.append(j)
-        succ_lists.append(sorted(set(nxt)))
-
-    # largest strongly connected component of the edge successor graph
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    ptr, flat = _csr(succ_lists)
-    adj = csr_matrix((np.ones(len(flat)), flat, ptr), shape=(len(edges), len(edges)))
-    ncomp, labels = connected_components(adj, directed=True, connection="strong")
-    sizes = np.bincount(labels, minlength=ncomp)
-    keep_label = int(np.argmax(sizes))
-    keep = [i for i in range(len(edges)) if labels[i] == keep_label]
-    if len(keep) < 2:
-        raise UserError("the network has no strongly connected set of passenger edges "
-                        "(a car could not drive around it)", file=str(path))
-    remap = {old: new for new, old in enumerate(keep)}
-    kept_edges = [edges[i] for i in keep]
-
-    node_index: dict[str, int] = {}
-    node_xy: list[tuple[float, float]] = []
-
-    def nid(node) -> int:
-        k = node.getID()
-        if k not in node_index:
-            node_index[k] = len(node_xy)
-            x, y = node.getCoord()[:2]
-            node_xy.append((float(x), float(y)))
-        return node_index[k]
-
-    from_node = np.empty(len(kept_edges), dtype=np.int32)
-    to_node = np.empty(len(kept_edges), dtype=np.int32)
-    shapes: list[np.ndarray] = []
-    speed = np.empty(len(kept_edges))
-    for i, e in enumerate(kept_edges):
-        from_node[i] = nid(e.getFromNode())
-        to_node[i] = nid(e.getToNode())
-        pts = [tuple(p[:2]) for p in e.getShape()]
-        a = node_xy[from_node[i]]
-        b = node_xy[to_node[i]]
-        if math.dist(a, pts[0]) > 1e-6:
-            pts.insert(0, a)
-        if math.dist(b, pts[-1]) > 1e-6:
-            pts.append(b)
-        arr = np.asarray(pts, dtype=np.float64)
-        # drop repeated points so every segment has positive length
-        keep_pt = np.concatenate([[True], np.hypot(*np.diff(arr, axis=0).T) > 1e-9])
-        arr = arr[keep_pt]
-        if len(arr) < 2:
-            arr = np.vstack([arr, arr[-1] + 1e-3])
-        shapes.append(arr)
-        speed[i] = e.getSpeed()
-    shape_ptr = np.zeros(len(shapes) + 1, dtype=np.int64)
-    shape_ptr[1:] = np.cumsum([len(s) for s in shapes])
-    shape_xy = np.vstack(shapes)
-    cums = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(s, axis=0).T))]) for s in shapes]
-    shape_cum = np.concatenate(cums)
-    length = np.array([c[-1] for c in cums])
-
-    succ_ptr, succ = _csr([[remap[j] for j in succ_lists[i] if j in remap] for i in keep])
-    n_nodes = len(node_xy)
-    out_lists: list[list[int]] = [[] for _ in range(n_nodes)]
-    for i in range(len(kept_edges)):
-        out_lists[from_node[i]].append(i)
-    node_out_ptr, node_out = _csr(out_lists)
-
-    proj = None
-    offset = (0.0, 0.0)
-    meta = _read_meta(path)
-    if net.hasGeoProj():
-        proj = net._location.get("projParameter")  # sumolib keeps the <location> attributes here
-        off = net.getLocationOffset()
-        offset = (float(off[0]), float(off[1]))
-    elif meta.get("proj"):
-        proj = meta["proj"]
-    area = (meta.get("search_area") or {}).get("bbox_xy")
-    search_bbox = tuple(float(v) for v in area) if area else None
-    ids = [None] * n_nodes
-    for k, v in node_index.items():
-        ids[v] = k
-    return RoadNetwork(
-        path=path, edge_ids=[e.getID() for e in kept_edges], from_node=from_node, to_node=to_node,
-        length=length, speed_limit=speed, shape_ptr=shape_ptr, shape_xy=shape_xy, shape_cum=shape_cum,
-        succ_ptr=succ_ptr, succ=succ, node_ids=ids, node_xy=np.asarray(node_xy), node_out_ptr=node_out_ptr,
-        node_out=node_out, proj=proj, offset=offset, dropped_edges=len(edges) - len(kept_edges),
-        search_bbox=search_bbox)
+    return read_network(path)
 
 
 @numba.njit(cache=True)
-def _edges_near(xy, r, a, ab, l2s, seg_edge, g0x, g0y, inv, nx, ny, ptr, idx, mask):  # pragma: no cover
-    """Mark in ``mask`` the edges of the segments within ``r`` of any point (the grid's cells in reach)."""
+def _edges_near(xy, r, segments, grid, mask):  # pragma: no cover
+    """Mark in ``mask`` the edges of the segments within ``r`` of any point (the grid's cells in reach);
+    ``segments`` = (a, ab, l2s, seg_edge), ``grid`` = (g0x, g0y, inv, nx, ny, ptr, idx) (:attr:`RoadNetwork._segments`,
+    :attr:`RoadNetwork._segment_grid`)."""
+    a, ab, l2s, seg_edge = segments
+    g0x, g0y, inv, nx, ny, ptr, idx = grid
     r2 = r * r
     for k in range(xy.shape[0]):
         px, py = xy[k, 0], xy[k, 1]
