@@ -297,15 +297,16 @@ def test_no_module_of_the_package_is_over_600_lines():
     assert not long, f"modules over {MAX_LINES} lines: {long}"
 
 
-def engine_imports() -> dict[str, set[str]]:
-    """module -> the engine modules it imports (every import: at module level, in functions, under TYPE_CHECKING)."""
+def package_imports(package: str = "engine") -> dict[str, set[str]]:
+    """module -> the modules of ``cosim/PACKAGE`` it imports (every import: at module level, in functions, under
+    TYPE_CHECKING)."""
     graph = {}
-    for p in sorted((PKG / "engine").glob("*.py")):
+    for p in sorted((PKG / package).glob("*.py")):
         if p.name == "__init__.py":
             continue
-        mod = f"cosim.engine.{p.stem}"
+        mod = f"cosim.{package}.{p.stem}"
         graph[mod] = {name for _, name in imports_of(p.read_text(encoding="utf-8"), mod)
-                      if name.startswith("cosim.engine.") and name != mod}
+                      if name.startswith(f"cosim.{package}.") and name != mod}
     return graph
 
 
@@ -336,9 +337,11 @@ def circle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def test_the_engine_imports_in_one_direction():
-    """No circle among cosim/engine's modules, counting type-only and function-level imports as arrows too."""
-    found = circle(engine_imports())
-    assert found is None, "engine modules import each other in a circle: " + " -> ".join(found)
+@pytest.mark.parametrize("package", ["engine", "osm"])
+def test_the_engine_and_the_osm_import_in_one_direction(package):
+    """No circle among cosim/engine's modules, nor cosim/osm's (source once imported prepare, which named source's
+    BBox under TYPE_CHECKING), counting type-only and function-level imports as arrows too."""
+    found = circle(package_imports(package))
+    assert found is None, f"{package} modules import each other in a circle: " + " -> ".join(found)
     assert circle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert circle({"a": {"b"}, "b": {"c"}, "c": set()}) is None

@@ -35,8 +35,8 @@ from cosim import __version__
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
 from cosim.osm.convert import TLS_GUESS_THRESHOLD_MPS, net_counts, netconvert_options, run_netconvert, sumo_version
-from cosim.osm.prepare import DEFAULT_TYPEMAPS, drivable_highways, prepare_osm, typemap_path
-from cosim.osm.source import ATTRIBUTION, DEFAULT_OVERPASS_URL, BBox, download_overpass, overpass_query
+from cosim.osm.prepare import DEFAULT_TYPEMAPS, BBox, drivable_highways, prepare_osm, typemap_path
+from cosim.osm.source import ATTRIBUTION, DEFAULT_OVERPASS_URL, download_overpass, overpass_query
 from cosim.world.cache import network_path, sumo_binary
 
 

@@ -7,7 +7,9 @@ bounding box (a node is kept when it lies inside; a way is cut into its runs of 
 nodes, runs of one node are dropped); without ``--keep-tls`` remove the traffic-signal tags.
 Malformed input (truncated XML, non-OSM XML, no drivable road) is a :class:`UserError` here,
 before netconvert runs. Which ``highway`` values are drivable comes from SUMO's typemaps
-(:func:`drivable_highways`).
+(:func:`drivable_highways`). The bounding box (:class:`BBox`, :func:`parse_bbox`) lives here, the lowest module
+of the import: :mod:`cosim.osm.source` downloads a box and imports it from here, and this module imports nothing
+of the others (no circle).
 """
 
 from __future__ import annotations
@@ -15,20 +17,91 @@ from __future__ import annotations
 import bz2
 import contextlib
 import gzip
+import math
+import re
 import zlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Iterator
+from typing import IO, Iterator
 from xml.sax.saxutils import quoteattr
 
 from cosim.common.errors import UserError
 
-if TYPE_CHECKING:  # annotations only: cosim.osm.source imports this module
-    from cosim.osm.source import BBox
-
 DEFAULT_TYPEMAPS = ("osmNetconvert.typ.xml",)
+MAX_BBOX_DEG2 = 0.25  # largest accepted bbox area, square degrees (about 50 x 55 km at 30 deg N)
 _SYNTHETIC_WAY_ID = 10**15  # ids of the extra pieces of a way that leaves and re-enters the crop box
+
+
+# --------------------------------------------------------------------------- bounding boxes
+@dataclass(frozen=True)
+class BBox:
+    """A geographic bounding box, degrees."""
+
+    south: float
+    west: float
+    north: float
+    east: float
+
+    def contains(self, lat: float, lon: float) -> bool:
+        return self.south <= lat <= self.north and self.west <= lon <= self.east
+
+    @property
+    def area_deg2(self) -> float:
+        return (self.north - self.south) * (self.east - self.west)
+
+    def size_m(self) -> tuple[float, float]:
+        """(east-west, north-south) extent in metres (spherical approximation)."""
+        lat = math.radians((self.south + self.north) / 2)
+        k = 6371008.8 * math.pi / 180
+        return (self.east - self.west) * k * math.cos(lat), (self.north - self.south) * k
+
+    def grown(self, margin_m: float) -> "BBox":
+        """This box with ``margin_m`` metres added on every side (spherical approximation)."""
+        k = 6371008.8 * math.pi / 180
+        dlat = margin_m / k
+        dlon = margin_m / (k * math.cos(math.radians((self.south + self.north) / 2)))
+        return BBox(self.south - dlat, self.west - dlon, self.north + dlat, self.east + dlon)
+
+    def as_list(self) -> list[float]:
+        return [self.south, self.west, self.north, self.east]
+
+    def overpass(self) -> str:
+        return f"{self.south:.7f},{self.west:.7f},{self.north:.7f},{self.east:.7f}"
+
+
+def parse_bbox(value, *, key: str = "--bbox", file: str | None = None) -> BBox:
+    """Parse and check ``south,west,north,east`` (a string or a sequence of 4 numbers)."""
+    if isinstance(value, str):
+        parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
+    elif isinstance(value, (list, tuple)):
+        parts = list(value)
+    else:
+        raise UserError(f"expected south,west,north,east in degrees, got {value!r}", file=file, key=key)
+    if len(parts) != 4:
+        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}", file=file, key=key)
+    try:
+        s, w, n, e = (float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}",
+                        file=file, key=key) from None
+    if not all(math.isfinite(v) for v in (s, w, n, e)):
+        raise UserError("bbox values must be finite numbers", file=file, key=key)
+    if not (-90 <= s <= 90 and -90 <= n <= 90):
+        raise UserError(f"latitudes must lie in [-90, 90] (got south={s:g}, north={n:g})", file=file, key=key)
+    if not (-180 <= w <= 180 and -180 <= e <= 180):
+        raise UserError(f"longitudes must lie in [-180, 180] (got west={w:g}, east={e:g})", file=file, key=key)
+    if s >= n:
+        raise UserError(f"south ({s:g}) must be less than north ({n:g}); the order is south,west,north,east",
+                        file=file, key=key)
+    if w >= e:
+        raise UserError(f"west ({w:g}) must be less than east ({e:g}); the order is south,west,north,east "
+                        "(boxes across the 180th meridian are not supported)", file=file, key=key)
+    box = BBox(s, w, n, e)
+    if box.area_deg2 > MAX_BBOX_DEG2:
+        raise UserError(f"bbox too large: {box.area_deg2:.3g} square degrees (at most {MAX_BBOX_DEG2}); "
+                        "import a city, not a region", file=file, key=key)
+    return box
 
 
 # --------------------------------------------------------------------------- typemaps
@@ -281,4 +354,5 @@ def _int_or_none(v):
         return None
 
 
-__all__ = ["DEFAULT_TYPEMAPS", "Prepared", "drivable_highways", "prepare_osm", "typemap_path"]
+__all__ = ["BBox", "DEFAULT_TYPEMAPS", "MAX_BBOX_DEG2", "Prepared", "drivable_highways", "parse_bbox", "prepare_osm",
+           "typemap_path"]

@@ -18,8 +18,8 @@ from cosim.common.atomic import write_text
 from cosim.common.errors import UserError
 from cosim.osm.convert import net_counts, sumo_version
 from cosim.osm.pipeline import ImportResult, import_osm, meta_path, output_path
-from cosim.osm.prepare import DEFAULT_TYPEMAPS
-from cosim.osm.source import BBox, find_osm_file, parse_bbox, repo_root
+from cosim.osm.prepare import DEFAULT_TYPEMAPS, BBox, parse_bbox
+from cosim.osm.source import find_osm_file, repo_root
 from cosim.world.cache import BUILTIN_GRIDS, build_grid
 
 

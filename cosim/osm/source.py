@@ -6,101 +6,30 @@ Either a local OSM XML file, or a bounding box **downloaded** from an Overpass A
 the recipe, in its ``osm/`` folder (the sample cities of ``networks/osm/``), then ``COSIM_OSM_PATH``.
 Reading the file (plain, gzip or bzip2) is the next step, :mod:`cosim.osm.prepare`.
 
-Bounding boxes are ``south,west,north,east`` in degrees everywhere (:class:`BBox`, :func:`parse_bbox`).
+Bounding boxes are ``south,west,north,east`` in degrees everywhere (:class:`BBox`, :func:`parse_bbox`, defined
+in :mod:`cosim.osm.prepare`, the lower module, which crops to them; re-exported here).
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import re
 import time
 import urllib.error
 import urllib.parse
 import urllib.request
-from dataclasses import dataclass
 from pathlib import Path
 
 from cosim import __version__
 from cosim.common.errors import UserError
-from cosim.osm.prepare import drivable_highways
+# BBox, parse_bbox and MAX_BBOX_DEG2 live in prepare (which crops to a box and imports nothing of this module);
+# imported here for the download and re-exported under their old address
+from cosim.osm.prepare import MAX_BBOX_DEG2, BBox, drivable_highways, parse_bbox
 
 DEFAULT_OVERPASS_URL = "https://overpass-api.de/api/interpreter"
-MAX_BBOX_DEG2 = 0.25  # largest accepted bbox area, square degrees (about 50 x 55 km at 30 deg N)
 ATTRIBUTION = "Data © OpenStreetMap contributors, ODbL"
 _CHUNK = 64 * 1024
-
-
-# --------------------------------------------------------------------------- bounding boxes
-@dataclass(frozen=True)
-class BBox:
-    """A geographic bounding box, degrees."""
-
-    south: float
-    west: float
-    north: float
-    east: float
-
-    def contains(self, lat: float, lon: float) -> bool:
-        return self.south <= lat <= self.north and self.west <= lon <= self.east
-
-    @property
-    def area_deg2(self) -> float:
-        return (self.north - self.south) * (self.east - self.west)
-
-    def size_m(self) -> tuple[float, float]:
-        """(east-west, north-south) extent in metres (spherical approximation)."""
-        lat = math.radians((self.south + self.north) / 2)
-        k = 6371008.8 * math.pi / 180
-        return (self.east - self.west) * k * math.cos(lat), (self.north - self.south) * k
-
-    def grown(self, margin_m: float) -> "BBox":
-        """This box with ``margin_m`` metres added on every side (spherical approximation)."""
-        k = 6371008.8 * math.pi / 180
-        dlat = margin_m / k
-        dlon = margin_m / (k * math.cos(math.radians((self.south + self.north) / 2)))
-        return BBox(self.south - dlat, self.west - dlon, self.north + dlat, self.east + dlon)
-
-    def as_list(self) -> list[float]:
-        return [self.south, self.west, self.north, self.east]
-
-    def overpass(self) -> str:
-        return f"{self.south:.7f},{self.west:.7f},{self.north:.7f},{self.east:.7f}"
-
-
-def parse_bbox(value, *, key: str = "--bbox", file: str | None = None) -> BBox:
-    """Parse and check ``south,west,north,east`` (a string or a sequence of 4 numbers)."""
-    if isinstance(value, str):
-        parts = [p for p in re.split(r"[,\s]+", value.strip()) if p]
-    elif isinstance(value, (list, tuple)):
-        parts = list(value)
-    else:
-        raise UserError(f"expected south,west,north,east in degrees, got {value!r}", file=file, key=key)
-    if len(parts) != 4:
-        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}", file=file, key=key)
-    try:
-        s, w, n, e = (float(p) for p in parts)
-    except (TypeError, ValueError):
-        raise UserError(f"expected 4 numbers south,west,north,east in degrees, got {value!r}",
-                        file=file, key=key) from None
-    if not all(math.isfinite(v) for v in (s, w, n, e)):
-        raise UserError("bbox values must be finite numbers", file=file, key=key)
-    if not (-90 <= s <= 90 and -90 <= n <= 90):
-        raise UserError(f"latitudes must lie in [-90, 90] (got south={s:g}, north={n:g})", file=file, key=key)
-    if not (-180 <= w <= 180 and -180 <= e <= 180):
-        raise UserError(f"longitudes must lie in [-180, 180] (got west={w:g}, east={e:g})", file=file, key=key)
-    if s >= n:
-        raise UserError(f"south ({s:g}) must be less than north ({n:g}); the order is south,west,north,east",
-                        file=file, key=key)
-    if w >= e:
-        raise UserError(f"west ({w:g}) must be less than east ({e:g}); the order is south,west,north,east "
-                        "(boxes across the 180th meridian are not supported)", file=file, key=key)
-    box = BBox(s, w, n, e)
-    if box.area_deg2 > MAX_BBOX_DEG2:
-        raise UserError(f"bbox too large: {box.area_deg2:.3g} square degrees (at most {MAX_BBOX_DEG2}); "
-                        "import a city, not a region", file=file, key=key)
-    return box
 
 
 # --------------------------------------------------------------------------- Overpass download
