@@ -385,7 +385,8 @@ class ParticleBank:
             floor = self.channel_floor * length / length.sum()
             self._scratch_arrays = (np.empty((U, E)), np.empty((U, E)), np.empty((U, N), dtype=np.int64),
                                     np.empty((U, N), dtype=self.edge.dtype), np.zeros(U, dtype=np.int64),
-                                    np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_), floor)
+                                    np.ones(U, dtype=np.bool_), np.zeros(U, dtype=np.bool_), floor,
+                                    np.zeros((U, U, E) if self.channels else (0, 0, 0)))
             self._scratch = make_fuse_scratch(self._scratch_arrays)
         return self._scratch
 

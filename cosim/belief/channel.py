@@ -37,14 +37,56 @@ import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys t
 LOG_VANISHED = 700.0
 
 
+#: a cell's log ratio is kept within ±this (a particle whose common weight vanished would make it infinite)
+LOG_RATIO_MAX = 700.0
+
+
 @numba.njit(cache=True)
-def channel_row(i, F, pmf, q, delivered, fused, floor, cell, c):  # pragma: no cover
-    """Receiver i's fused pmf (module docstring) into ``fused[i]``: its own pmf ``pmf[i]``, the senders' ``q``
-    (U, B) as the radio carried them, the floor ``floor`` = ε π (B,); ``cell`` holds the row's particles' cells,
-    ``c`` is scratch of B floats. True if it heard anyone."""
-    U, B = pmf.shape
+def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
+    """Sender j's news for each team mate i, from its own particles: the log ratio, per cell, of its belief to what
+    it shares with i, ``ratio[j, i, e]`` = log Σ_{k in e} w_jk − log Σ_{k in e} w_jk exp(−λ_jik) (0 where j has
+    no particle: nothing new). Numerator and denominator come from the same particles, so a cell j's cameras
+    did not see since the exchange with i reads exactly 0 and one they saw reads the looks' likelihood ratio,
+    with no Monte Carlo noise of two particle sets. ``cell`` holds row j's particles' cells, ``c`` and ``cw`` are
+    scratch of B floats."""
+    U = ratio.shape[1]
+    B = ratio.shape[2]
     w, lacc = F.w, F.lacc
     N = w.shape[1]
+    for e in range(B):
+        cw[e] = 0.0
+    for k in range(N):
+        cw[cell[k]] += w[j, k]
+    for i in range(U):
+        if i == j:
+            continue
+        top = -np.inf  # the common weights' largest log, for a sum without overflow
+        for k in range(N):
+            if w[j, k] > 0.0 and -lacc[j, i, k] > top:
+                top = -lacc[j, i, k]
+        for e in range(B):
+            c[e] = 0.0
+        if top > -np.inf:
+            for k in range(N):
+                if w[j, k] > 0.0:
+                    c[cell[k]] += w[j, k] * math.exp(-lacc[j, i, k] - top)
+        out = ratio[j, i]
+        for e in range(B):
+            if cw[e] > 0.0 and c[e] > 0.0:
+                x = math.log(cw[e]) - math.log(c[e]) - top
+                out[e] = min(max(x, -LOG_RATIO_MAX), LOG_RATIO_MAX)
+            elif cw[e] > 0.0:
+                out[e] = LOG_RATIO_MAX
+            else:
+                out[e] = 0.0
+
+
+@numba.njit(cache=True)
+def channel_row(i, pmf, ratio, delivered, fused, floor):  # pragma: no cover
+    """Receiver i's fused pmf (module docstring) into ``fused[i]``: its own pmf ``pmf[i]`` (with the floor
+    ``floor`` = ε π (B,)) times every heard team mate j's news ``exp(ratio[j, i])`` (:func:`channel_out`, computed
+    at the sender). True if it heard anyone."""
+    U, B = pmf.shape
     eps = 0.0
     for e in range(B):
         eps += floor[e]
@@ -56,24 +98,9 @@ def channel_row(i, F, pmf, q, delivered, fused, floor, cell, c):  # pragma: no c
         if j == i or not delivered[j, i]:
             continue
         got = True
-        top = -np.inf  # the common belief with j: the weights divided by the factors since the last exchange
-        for k in range(N):
-            if w[i, k] > 0.0:
-                x = math.log(w[i, k]) - lacc[i, j, k]
-                if x > top:
-                    top = x
+        news = ratio[j, i]
         for e in range(B):
-            c[e] = 0.0
-        tot = 0.0
-        if top > -np.inf:
-            for k in range(N):
-                if w[i, k] > 0.0:
-                    x = math.exp(math.log(w[i, k]) - lacc[i, j, k] - top)
-                    c[cell[k]] += x
-                    tot += x
-        for e in range(B):
-            ce = c[e] / tot if tot > 0.0 else 0.0
-            row[e] += math.log((1.0 - eps) * q[j, e] + floor[e]) - math.log((1.0 - eps) * ce + floor[e])
+            row[e] += news[e]
     if not got:
         for e in range(B):
             row[e] = pmf[i, e]

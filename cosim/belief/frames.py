@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
-from cosim.belief.channel import channel_after, channel_row
+from cosim.belief.channel import channel_after, channel_out, channel_row
 from cosim.belief.estimate import estimate_row
 from cosim.belief.fusion import fold_row, joint_row, sqrt_senders
 from cosim.belief.motion import predict_row, prior_row
@@ -38,8 +38,8 @@ def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
         got[i] = fold_row(i, pmf, X.sqrt_payload, delivered, fused)
     elif mode == JOINT:
         got[i] = joint_row(i, pmf, X.sqrt_payload, delivered, fused, acc)
-    elif mode == CHANNEL:  # (X.sqrt_payload holds the senders' pmfs themselves)
-        got[i] = channel_row(i, F, pmf, X.sqrt_payload, delivered, fused, X.floor, row_cells(F, i, cells), acc)
+    elif mode == CHANNEL:  # (X.ratio holds the senders' news, channel_out)
+        got[i] = channel_row(i, pmf, X.ratio, delivered, fused, X.floor)
     moved[i] = 0
     ok[i] = True
     if got[i]:
@@ -52,23 +52,25 @@ def fuse_row(gen, i, mode, F, net, pmf, delivered, X, acc):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def senders_pmfs(mode, payload, delivered, X):  # pragma: no cover
-    """What the rows of a comms tick read of the senders into ``X.sqrt_payload``: their square roots (FOLD, JOINT),
-    their pmfs as float64 (CHANNEL), nothing (GIVEN)."""
+def senders_pmfs(mode, F, payload, delivered, X):  # pragma: no cover
+    """What the rows of a comms tick read of the senders: their pmfs' square roots into ``X.sqrt_payload`` (FOLD,
+    JOINT), each sender's news for each team mate into ``X.ratio`` (CHANNEL, :func:`channel_out`), nothing
+    (GIVEN). Before any row fuses: the senders as they were when they sent."""
     if mode == FOLD or mode == JOINT:
         sqrt_senders(payload, delivered, X.sqrt_payload)
     elif mode == CHANNEL:
-        out = X.sqrt_payload
+        B = payload.shape[1]
+        cells = np.empty(F.edge.shape[1], dtype=F.edge.dtype)
+        c, cw = np.empty(B), np.empty(B)
         for j in range(payload.shape[0]):
-            for e in range(payload.shape[1]):
-                out[j, e] = np.float64(payload[j, e])
+            channel_out(j, F, X.ratio, row_cells(F, j, cells), c, cw)
 
 
 @numba.njit(cache=True)
 def fuse_rows(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no cover
     """:func:`fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT; CHANNEL:
     their pmfs)."""
-    senders_pmfs(mode, payload, delivered, X)
+    senders_pmfs(mode, F, payload, delivered, X)
     acc = np.empty(pmf.shape[1])
     for i in range(F.edge.shape[0]):
         fuse_row(gens[i], i, mode, F, net, pmf, delivered, X, acc)
@@ -79,7 +81,7 @@ def fuse_rows_par(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no
     """:func:`fuse_rows` with rows in parallel threads: row i reads the shared square roots and its own row,
     writes only its own slices and draws only from ``gens[i]``, so the result is the same for any thread
     count."""
-    senders_pmfs(mode, payload, delivered, X)
+    senders_pmfs(mode, F, payload, delivered, X)
     for q in numba.prange(F.edge.shape[0]):
         i = np.int64(q)
         acc = np.empty(pmf.shape[1])

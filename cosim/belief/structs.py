@@ -63,7 +63,7 @@ class Look(Proxy):
 declare(LookType, Look, LOOK_FIELDS)
 
 #: the fields of :class:`FuseScratch`, in order
-FUSE_FIELDS = ("sqrt_payload", "fused", "victims", "new_e", "moved", "ok", "got", "floor")
+FUSE_FIELDS = ("sqrt_payload", "fused", "victims", "new_e", "moved", "ok", "got", "floor", "ratio")
 
 
 class FuseScratchType(KernelStruct):
@@ -73,7 +73,8 @@ class FuseScratchType(KernelStruct):
 class FuseScratch(Proxy):
     """A comms tick's working arrays: the senders' square-root pmfs (with the ``channel`` rule: their pmfs) and the
     fused pmfs (U, E), the relocation's victims and their new edges (U, N), per receiver the particles moved,
-    whether the row kept weight and whether it got anything (U,), and the ``channel`` rule's floor ε π (E,)."""
+    whether the row kept weight and whether it got anything (U,), and the ``channel`` rule's floor ε π (E,) and its
+    senders' news ``ratio`` (U, U, E: sender, receiver, cell; (0, 0, 0) without the rule)."""
 
 
 declare(FuseScratchType, FuseScratch, FUSE_FIELDS)

@@ -36,7 +36,8 @@ from numba.extending import intrinsic
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.belief.bank import ParticleBank
 from cosim.belief.frames import CHANNEL, FOLD, JOINT, frame_row, fuse_row
-from cosim.belief.structs import FILTER_FIELDS, FUSE_FIELDS, LOOK_FIELDS
+from cosim.belief.channel import channel_out
+from cosim.belief.structs import FILTER_FIELDS, FUSE_FIELDS, LOOK_FIELDS, row_cells
 from cosim.common.structs import KernelStruct, Proxy, declare
 from cosim.world.network import NET_FIELDS
 
@@ -221,8 +222,12 @@ def _row(phase, i, gens, job):  # pragma: no cover
             hist_pre[i, e] = hist[i, e]
             q = np.float32(hist[i, e])
             payload[i, e] = q
-            # (as senders_pmfs: only senders' rows are read; the channel rule reads the pmfs themselves)
-            sqrt_payload[i, e] = np.float64(q) if mode == CHANNEL else math.sqrt(np.float64(q))
+            # (as senders_pmfs: only senders' rows are read)
+            sqrt_payload[i, e] = math.sqrt(np.float64(q))
+        if mode == CHANNEL:  # the row's news for each team mate, from its particles as it sends them
+            B = hist.shape[1]
+            cells = np.empty(F.edge.shape[1], dtype=F.edge.dtype)
+            channel_out(i, F, X.ratio, row_cells(F, i, cells), np.empty(B), np.empty(B))
     else:
         acc = np.empty(hist.shape[1])
         fuse_row(gen, i, mode, F, net, hist, delivered, X, acc)
