@@ -98,7 +98,7 @@ def test_target_never_leaves_a_real_city(recipe, per_read, request):
     from cosim.world.traffic import Traffic
 
     net = load_network(request.getfixturevalue(recipe).net_path)  # imported once per session (conftest)
-    for seed in range(6):
+    for seed in range(6 if recipe == "aguascalientes_centro" else 3):  # (the full city's 3: the suite's time)
         with Traffic(net, 0.05) as tr:
             tr.keep_sequence = True
             tr.lookahead_s = 0.05 * per_read

@@ -225,23 +225,45 @@ def test_hour_long_trial_keeps_memory_flat():
     assert max(samples[len(samples) // 5:]) < 1.10 * warm, (warm, max(samples))
 
 
-def test_500_trial_sweep_leaks_no_files_or_processes(tmp_path):
+def test_a_long_sweep_leaks_no_files_or_processes(tmp_path):
+    """240 short trials on two workers: the sweep's open files stay flat from its first fifth to its end (a leak
+    of one descriptor per trial would add about a hundred), and nothing it started outlives it."""
     sweep = tmp_path / "many.toml"
-    sweep.write_text('name = "many"\ntrials = 250\nseed = 1\n[set]\n"sim.max_time_s" = 3.0\n'
+    sweep.write_text('name = "many"\ntrials = 120\nseed = 1\n[set]\n"sim.max_time_s" = 3.0\n'
                      '"filter.particles" = 200\n[configs.MI]\n"planner.kind" = "mi"\n'
                      '[configs.R]\n"planner.kind" = "random"\n')
     db = tmp_path / "many.db"
-    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(sweep), "--db", str(db), "--quiet",
-                           "--workers", "2"], capture_output=True, text=True, timeout=3600)
-    assert proc.returncode == 0, proc.stderr
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "sweep", str(sweep), "--db", str(db), "--quiet",
+                             "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     import sqlite3
 
+    fds: list[tuple[int, int]] = []  # (trials stored, the sweep's and its workers' open descriptors)
+    try:
+        while proc.poll() is None:
+            time.sleep(0.5)
+            try:
+                kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+                n = sum(len(os.listdir(f"/proc/{p}/fd")) for p in [str(proc.pid), *kids])
+                if not db.exists():
+                    continue
+                with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
+                    done = con.execute("select count(*) from trials").fetchone()[0]
+            except (OSError, sqlite3.Error):
+                continue
+            fds.append((done, n))
+        _, err = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
     with sqlite3.connect(db) as con:
-        assert con.execute("select count(*) from trials").fetchone()[0] == 500
-    fds = len(os.listdir("/proc/self/fd"))
+        assert con.execute("select count(*) from trials").fetchone()[0] == 240
+    early = [n for done, n in fds if 24 <= done < 72]
+    late = [n for done, n in fds if done >= 192]
+    assert early and late, fds
+    assert max(late) <= max(early) + 8, (max(early), max(late))
     children = subprocess.run(["pgrep", "-f", str(sweep)], capture_output=True, text=True).stdout.split()
     assert children == []
-    assert fds < 200
 
 
 def test_sandbox_refuses_paths_that_escape(tmp_path, lab_net, capsys):
