@@ -26,7 +26,11 @@ rtf_team                  {net: {mode: {rtf, vs_independent}}}  A4D100P3 with ea
                           bins (comms.bins_m = 25, independent); rows rtf_team_<mode>, rtf_bins_25
 rtf_motion                {net: {model: {rtf, vs_random_turns}}}  A4D100P3 with the target on SUMO-routed trips
                           (target.behaviour = "trips") and each filter.motion model (random_turns, turn_model,
-                          destinations), beside the paper's random-turns target; rows rtf_motion_<model>
+                          destinations, and destinations with street speeds), beside the paper's random-turns
+                          target; rows rtf_motion_<model>
+rtf_track                 {net: {label: {rtf, vs_search}}}  A4D100P3 in a search, and in track mode (sim.mission =
+                          "track", run to the limit) with mi and with the follow planner (street speeds, trips
+                          target); rows rtf_track_mi, rtf_track_follow (target >= 500x)
 next_hop                  {net: {build_s, load_s, table_mb, destinations, sampled, dest_mb_per_uav}}  the
                           destinations model's next-hop table on aguascalientes_downtown and grid30: built afresh
                           (SUMO's router included), read from its cache, its size, and each filter's destinations

@@ -15,7 +15,7 @@ from pathlib import Path
 #: the keys of the JSON (and of ``--only``), in the report's order
 KEYS = ("filter_step_us", "reference_filter_step_us", "fusion_us", "plan_us", "rtf", "time_share", "rtf_rrd",
         "rrd_mb_per_uav_min", "trials_per_min", "peak_rss_mb", "scale", "rtf_fusion", "rtf_planner", "rtf_team",
-        "rtf_motion", "next_hop", "los_us", "rtf_canyon", "threads", "users")
+        "rtf_motion", "rtf_track", "next_hop", "los_us", "rtf_canyon", "threads", "users")
 #: the maps of the users' rows (``users``): scenario file and network
 USER_MAPS = {"grid9": ("paper_sim_grid9.toml", "grid9"),
              "aguascalientes_downtown": ("aguascalientes_paper.toml", "aguascalientes_downtown"),
@@ -37,12 +37,17 @@ CANYON_NET = "monaco"
 CANYON_CONFIGS = {"plain": [], "occlusion": ["camera.occlusion=true"], "obstacle": ["comms.model=obstacle"],
                   "both": ["camera.occlusion=true", "comms.model=obstacle"]}
 PLANNER_CONFIGS = {"mi": [], "eig": ["planner.kind=eig"], "eig_coord": ["planner.kind=eig", "planner.coordinate=true"]}
-FUSION_RULES = ("hellinger", "hellinger_joint", "geometric", "measurements", "centralized", "none")
+FUSION_RULES = ("hellinger", "hellinger_joint", "geometric", "channel", "measurements", "centralized", "none")
 TEAM_CONFIGS = {**{mode: [f"planner.team={mode}"] for mode in ("independent", "sequential", "partition")},
                 "bins_25": ["comms.bins_m=25"]}
 MOTION_CONFIGS = {"random_turns": [], "trips_random_turns": ['target.behaviour="trips"'],
                   "trips_turn_model": ['target.behaviour="trips"', 'filter.motion="turn_model"'],
-                  "trips_destinations": ['target.behaviour="trips"', 'filter.motion="destinations"']}
+                  "trips_destinations": ['target.behaviour="trips"', 'filter.motion="destinations"'],
+                  "trips_street": ['target.behaviour="trips"', 'filter.motion="destinations"', 'filter.speed="street"']}
+#: search and track (issue 35): the paper's team and the follow planner run to the limit after the acquisition
+TRACK_CONFIGS = {"search": [], "track_mi": ['sim.mission="track"'],
+                 "track_follow": ['sim.mission="track"', 'planner.kind="follow"', 'filter.speed="street"',
+                                  'target.behaviour="trips"']}
 #: the paper's settings, where scenarios/aguascalientes_paper.toml is missing
 PAPER_OVERRIDES = ["camera.alpha=0.01", "camera.beta=0.05", "agents.speed_mps=10.0", "target.max_speed_mps=4.0",
                    "agents.altitude_m=40.0"]

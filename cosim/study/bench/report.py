@@ -108,6 +108,12 @@ def report(out: dict, extra: dict, notes: list[str] = ()) -> None:
             rows.append((f"rtf_motion_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
                          f"{fmt(rel)} x the random-turns target" + ("" if label == "random_turns" else
                                                                    f" (target >= 300x: {'met' if row['rtf'] >= 300 else 'NOT met'})")))
+    for net, d in (out.get("rtf_track") or {}).items():
+        for label, row in (d or {}).items():
+            rel = row.get("vs_search")
+            rows.append((f"rtf_{label}", f"{net} A4D100P3", fmt(row["rtf"], "x"),
+                         f"{fmt(rel)} x search" + ("" if label == "search" else
+                                                   f" (target >= 500x: {'met' if row['rtf'] >= 500 else 'NOT met'})")))
     for net, d in (out.get("next_hop") or {}).items():
         if d:
             rows.append(("next_hop", net, fmt(d["build_s"], " s"),

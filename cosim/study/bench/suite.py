@@ -7,7 +7,7 @@ import tempfile
 import time
 
 from .context import (CANYON_CONFIGS, CANYON_NET, FUSION_NET, FUSION_RULES, KEYS, MICRO_NETS, MOTION_CONFIGS,
-                      PLANNER_CONFIGS, TEAM_CONFIGS, TRIAL_CONFIGS, TRIAL_NET, Bench, log)
+                      PLANNER_CONFIGS, TEAM_CONFIGS, TRACK_CONFIGS, TRIAL_CONFIGS, TRIAL_NET, Bench, log)
 from .kernels import bench_filter, bench_fusion, bench_los, bench_plan
 from .scale import bench_scale, bench_threads
 from .sweeps import bench_rss, bench_sweep
@@ -127,6 +127,8 @@ def config_rows(b: Bench, only: set[str], res: dict) -> None:
         rows("rtf_team", TEAM_CONFIGS, "independent", ["planner.team=partition", "comms.bins_m=25"])
     if "rtf_motion" in only:
         rows("rtf_motion", MOTION_CONFIGS, "random_turns", MOTION_CONFIGS["trips_destinations"])
+    if "rtf_track" in only:
+        rows("rtf_track", TRACK_CONFIGS, "search", TRACK_CONFIGS["track_follow"])
 
 
 def next_hop(b: Bench) -> dict:
