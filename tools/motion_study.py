@@ -1,9 +1,9 @@
 """A target that drives like a car, and filters that know where cars go (docs/results.md; issue 26, in part):
 the trials of a sweep file (sweeps/motion_trips.toml) re-run with a tracing observer. Per configuration: the
 acquisition time (censored at sim.max_time_s), the mass the filters put on the target's true edge (× the uniform
-value, mean over frames and UAVs), the share of trials localised before capture and the filters' calibration (on
-every 4th frame, each UAV's belief mass inside its footprint, C(S), against the share of those frames with the target
-in that footprint: equal means for calibrated beliefs); then the paired comparisons fixed in the sweep file.
+value, mean over frames and UAVs), the share of trials localised before capture and the filters' calibration (the
+summary's exact measure, ``belief.calibration``: predicted mass under the footprints against sightings, each UAV up
+to its first positive; docs/method.md, "Calibration"); then the paired comparisons fixed in the sweep file.
 
     python tools/motion_study.py sweeps/motion_trips.toml [--set network.name=monaco] [--trials 120] [--workers 2]
     python tools/motion_study.py sweeps/motion_trips.toml --oracle-destination --configs TripsDM_mi TripsDM_eig
@@ -29,6 +29,7 @@ from scipy.stats import wilcoxon
 from tqdm import tqdm
 
 import cosim
+from cosim.belief.calibration import interval
 from cosim.report import hl_interval, hodges_lehmann
 from cosim.report.tables import markdown
 from cosim.study.sweep import agent_seed, load_sweep, world_seed
@@ -44,34 +45,16 @@ PAIRS = (("TripsTM_mi", "TripsRT_mi", "turn model vs uniform turns, trips target
          ("TurnsDM_mi", "TurnsRT_mi", "destinations vs uniform turns, random-turns target (the wrong model), mi"),
          ("TripsRT_mi", "TurnsRT_mi", "trips vs random-turns target, uniform-turn filters, mi"))
 
-#: the calibration probe looks at every CALIBRATION_EVERY-th camera frame (both of its columns on the same frames)
-CALIBRATION_EVERY = 4
-
-
 class Belief(cosim.Observer):
-    """Per camera frame: the filters' mass on the target's edge (× uniform); on every CALIBRATION_EVERY-th frame
-    the calibration probe of docs/results.md: each UAV's belief mass inside its own footprint (C(S)) and whether
-    the target is in that footprint."""
+    """Per camera frame: the filters' mass on the target's edge (× uniform)."""
 
     def __init__(self):
-        self.mass, self.c, self.inside, self.n = [], [], [], 0
+        self.mass = []
 
     def on_camera(self, sim, fr):
         st = sim.state
         if st.pmf is not None:
             self.mass.append(float(st.pmf[:, st.target_edge].mean()) * int(sim.net.in_area.sum()))
-        self.n += 1
-        p = st.particles
-        if p is None or self.n % CALIBRATION_EVERY:
-            return
-        pts = sim.net.positions(np.asarray(p.edge), np.asarray(p.s))
-        cos, sin = np.cos(fr.yaw), np.sin(fr.yaw)
-        dx, dy = pts[..., 0] - np.asarray(fr.xy)[:, None, 0], pts[..., 1] - np.asarray(fr.xy)[:, None, 1]
-        u, v = dx * cos[:, None] + dy * sin[:, None], -dx * sin[:, None] + dy * cos[:, None]
-        ins = (np.abs(u) <= np.asarray(fr.half_along).reshape(-1, 1)) & \
-              (np.abs(v) <= np.asarray(fr.half_across).reshape(-1, 1))
-        self.c.append(float((np.asarray(p.w) * ins).sum(axis=1).mean()))
-        self.inside.append(float(np.mean(st.in_footprint)))
 
 
 class OracleDestination(cosim.Observer):
@@ -96,7 +79,7 @@ class OracleDestination(cosim.Observer):
 
 def _chunk(job):
     """Trials ``k0 .. k1 - 1`` of one configuration: their times, masses and localisations in trial order, and the
-    calibration probe's sums (C(S), target inside, frames)."""
+    calibration sums of the summaries (predicted, seen, variance)."""
     path, overrides, cfg, k0, k1, oracle, oracle_speed = job
     sw = load_sweep(path, overrides)
     sc = sw.scenario(cfg)
@@ -112,7 +95,8 @@ def _chunk(job):
             times.append(s["acquisition_time_s"] if s["captured"] else T)
             mass.append(np.mean(ob.mass) if ob.mass else np.nan)
             loc.append(s["localized_time_s"] is not None and (not s["captured"] or s["localized_time_s"] <= s["acquisition_time_s"]))
-            cal += (sum(ob.c), sum(ob.inside), len(ob.c))
+            c = (s.get("belief") or {}).get("calibration") or {}
+            cal += (c.get("predicted", 0.0), c.get("seen", 0), c.get("variance", 0.0))
     return cfg, k0, times, mass, loc, cal
 
 
@@ -153,12 +137,13 @@ def main(argv=None) -> int:
         got = [parts[cfg, k0] for k0 in range(0, n, a.chunk)]
         t, m, l = (np.concatenate([g[i] for g in got]) for i in range(3))
         c = sum(g[3] for g in got)
-        res[cfg] = (t, m, l.astype(bool), (c[0] / c[2], c[1] / c[2]) if c[2] else (np.nan, np.nan))
-    rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %", f"{cal[0]:.5f}",
-             f"{cal[1]:.5f}", f"{cal[0] / cal[1]:.2f}" if cal[1] > 0 else "-"]
+        res[cfg] = (t, m, l.astype(bool), interval(*c))
+    rows = [[cfg, n, f"{np.median(t):.1f}", f"{np.nanmean(m):.2f}×", f"{100 * l.mean():.0f} %", f"{cal['predicted']:.1f}",
+             f"{cal['seen']:.0f}", "-" if cal["ratio"] is None else
+             f"{cal['ratio']:.2f} [{cal['ratio_lo']:.2f}, {cal['ratio_hi']:.2f}]"]
             for cfg, (t, m, l, cal) in res.items()]
     print(markdown(["configuration", "trials", "median s", "mass on the true edge (× uniform)", "localised before capture",
-                    "C(S) per frame", "target in the footprint", "C(S) / actual"], rows, right=range(1, 8)))
+                    "predicted P", "seen S", "P / S [95 %]"], rows, right=range(1, 8)))
     print()
     out = []
     for A, B, what in PAIRS:

@@ -8,7 +8,11 @@ re-run with a tracing observer (nothing changes the trials it watches). Per conf
 - ``uturn``: share of plans whose first edge leads straight back to where the UAV came from;
 - ``revisit``: share of plans whose first edge this UAV flew in the last 60 s (either direction);
 - ``cover``: distinct undirected roads flown per UAV per 100 s;
-- ``c_frame``: the mean mass of the UAV's own belief inside its footprint per frame (C(S), eq. 34);
+- ``c_frame``: the mean mass of the UAV's own belief inside its footprint per frame (C(S), eq. 34; compare it
+  with ``exposed`` only as a description: summed over whole trials the two are not a calibration test, false
+  positives do not end a trial);
+- ``calib``: the exact calibration of the beliefs, P / S of the summaries' ``belief.calibration`` (predicted mass
+  under the footprints against sightings, each UAV up to its first positive; docs/method.md, "Calibration");
 - ``exposed``: share of frames with the target in some footprint, ``missed``: target in a footprint and
   no detection (the β misses), both up to the acquisition;
 - ``first_look``: median time to the first frame with the target in a footprint, and the median
@@ -29,7 +33,7 @@ from cosim.study.sweep import agent_seed, load_sweep, world_seed
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = TextTable((("config", 10, ""), ("uturn", 6, ".3f"), ("revisit", 7, ".3f"), ("cover", 6, ".2f"),
                    ("c_frame", 8, ".4f"), ("exposed", 7, ".4f"), ("missed", 6, ".3f"), ("first_look", 10, ".1f"),
-                   ("acq", 6, ".1f")))
+                   ("acq", 6, ".1f"), ("calib", 6, ".2f")))
 
 
 class Flight(cosim.Observer):
@@ -94,7 +98,7 @@ def main(argv=None) -> int:
         for cfg in names:
             sc = sw.scenario(cfg)
             tot = dict(plans=0, uturns=0, revisits=0, frames=0, exposed=0, missed=0)
-            cover, c, first, acq = [], [], [], []
+            cover, c, first, acq, cal = [], [], [], [], np.zeros(2)
             for k in range(a.trials):
                 ob = Flight()
                 s = r.run(sc, world_seed(sw.seed, k), agent_seed(sw.seed, k, cfg), observers=[ob])
@@ -105,9 +109,12 @@ def main(argv=None) -> int:
                 c.extend(ob.c)
                 first.append(ob.first_look if ob.first_look is not None else np.inf)
                 acq.append(s["acquisition_time_s"] if s["acquisition_time_s"] is not None else np.inf)
+                b = (s.get("belief") or {}).get("calibration") or {}
+                cal += (b.get("predicted", 0.0), b.get("seen", 0))
             print(TABLE.row(cfg, tot["uturns"] / max(tot["plans"], 1), tot["revisits"] / max(tot["plans"], 1),
                             np.mean(cover), np.mean(c) if c else float("nan"), tot["exposed"] / max(tot["frames"], 1),
-                            tot["missed"] / max(tot["exposed"], 1), np.median(first), np.median(acq)), flush=True)
+                            tot["missed"] / max(tot["exposed"], 1), np.median(first), np.median(acq),
+                            cal[0] / cal[1] if cal[1] else float("nan")), flush=True)
     return 0
 
 
