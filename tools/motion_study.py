@@ -43,7 +43,10 @@ PAIRS = (("TripsTM_mi", "TripsRT_mi", "turn model vs uniform turns, trips target
          ("TripsDM_eig", "TripsTM_eig", "destinations vs turn model, trips target, eig"),
          ("TurnsTM_mi", "TurnsRT_mi", "turn model vs uniform turns, random-turns target (the wrong model), mi"),
          ("TurnsDM_mi", "TurnsRT_mi", "destinations vs uniform turns, random-turns target (the wrong model), mi"),
-         ("TripsRT_mi", "TurnsRT_mi", "trips vs random-turns target, uniform-turn filters, mi"))
+         ("TripsRT_mi", "TurnsRT_mi", "trips vs random-turns target, uniform-turn filters, mi"),
+         ("TripsDS_mi", "TripsRT_mi", "destinations + street speeds vs uniform turns + paper speeds, trips target, mi"),
+         ("TripsDS_eig", "TripsRT_eig", "destinations + street speeds vs uniform turns + paper speeds, trips target, eig"),
+         ("TripsDS_mi", "TripsDM_mi", "street vs paper speeds, destinations filter, trips target, mi"))
 
 class Belief(cosim.Observer):
     """Per camera frame: the filters' mass on the target's edge (× uniform)."""
