@@ -1,5 +1,5 @@
 """``cosim report DB --out DIR`` (the report of a sweep's results store, written by :func:`cosim.report.report`)
-and ``cosim report DB --compare A B`` (one paired comparison, printed)."""
+and ``cosim report DB --compare A B [--metric time|custody|lost_time|error]`` (one paired comparison, printed)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,13 @@ def main_report(args) -> int:
         raise UserError("results store does not exist", file=str(db))
     if not args.out and not args.compare:
         raise UserError("give --out DIR (the report) or --compare A B", key="--out")
+    metric = getattr(args, "metric", "time") or "time"
+    if metric != "time":
+        from cosim.report.custody import metric as track_metric
+
+        track_metric(metric)  # an unknown name: exit 2 before anything is read
+        if not args.compare:
+            raise UserError("compares two configurations: give --compare A B", key="--metric")
     if args.compare:
         data = {c.name: c for c in load(db)}
         for name in args.compare:
@@ -27,7 +34,10 @@ def main_report(args) -> int:
             raise UserError("the two configurations' trials do not pair up (different master seeds or no trial "
                             "indices): compare them with the report's rank-sum test instead", file=str(db),
                             key="--compare")
-        print(format_compare(compare(a, b)))
+        if metric == "time":
+            print(format_compare(compare(a, b)))
+        else:
+            print(_compare_metric(db, args.compare, metric))
     k = int(getattr(args, "trajectories", 0) or 0)
     if k < 0:
         raise UserError(f"must be >= 0, got {k}", key="--trajectories")
@@ -50,3 +60,19 @@ def main_report(args) -> int:
         print(f"report: {len(figs)} trajectory figures -> {Path(args.out) / 'trajectories'}")
     return 0
 
+
+def _compare_metric(db: Path, names: list[str], name: str) -> str:
+    """``--compare A B --metric custody|lost_time|error``: the paired comparison on a track measure, as text."""
+    from cosim.report.custody import check_metric, compare_metric, metric
+    from cosim.report.loading import load_track
+    from cosim.report.tables import format_compare_metric
+
+    m = metric(name)
+    tracks = {td.name: td for td in load_track(db)}
+    a, b = (tracks[n] for n in names)
+    check_metric(db, m, [a, b])
+    r = compare_metric(a, b, m)
+    if r["n"] == 0:
+        raise UserError(f"no trial of {a.name!r} and {b.name!r} has it in both ({r['missing']} finished in both, "
+                        f"{r['dropped']} failed or timed out in one)", file=str(db), key=m.key)
+    return format_compare_metric(r)

@@ -24,13 +24,18 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cosim.common.atomic import prepare_parent, write_text
 from cosim.common.errors import UserError
+from cosim.report import custody as cu
 from cosim.report.estimators import BOOTSTRAP, RankTests, ks_rows, rank_tests, summary_rows
 from cosim.report import baseline as bl
-from cosim.report.figures import baseline_heatmap_figure, best_figure, plot_boxes, plot_km, plot_matrix, save_figure
-from cosim.report.loading import ConfigData, is_paired, load
-from cosim.report.tables import fmt, interval, ks_table, markdown, summary_table, write_csv
+from cosim.report.figures import (baseline_heatmap_figure, best_figure, custody_time_figure, loss_lengths_figure,
+                                  plot_boxes, plot_km, plot_matrix, save_figure)
+from cosim.report.loading import ConfigData, TrackData, is_paired, load, load_track
+from cosim.report.tables import (calibration_table, custody_table, fmt, interval, ks_table, markdown, summary_table,
+                                 write_csv)
 from cosim.study.store import ResultsStore
 
 TESTS = ("auto", "signed-rank", "rank-sum")
@@ -76,14 +81,25 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
                         f"{test_name} at 5 %, Holm's correction over {n * (n - 1)} ordered pairs")
     if base is not None:
         figs += _write_baseline(out, base)
+    track = load_track(db)
+    cust = cu.custody_rows(track)
+    cal = cu.calibration_rows(track)
+    if cust:
+        figs += _write_custody(out, track, cust)
+    if cal:
+        _write_rows(out / "calibration.csv", cal)
     with ResultsStore(db, create=False) as st:
         meta = st.meta()
     text = _markdown(db, meta, data, summ, rt, ks, bootstrap)
+    if cust:
+        text += _custody_markdown(track, cust)
+    if cal:
+        text += _calibration_markdown(cal)
     if base is not None:
         text += _baseline_markdown(base)
     write_text(out / "report.md", text)
     return {"names": names, "p": rt.p, "p_holm": rt.p_holm, "reject": rt.reject, "reject_holm": rt.reject_holm,
-            "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs,
+            "custody": cust, "calibration": cal, "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs,
             "baseline": None if base is None else base["rows"], "best": None if base is None else base["best"]}
 
 
@@ -164,6 +180,58 @@ def _baseline_markdown(base: dict[str, Any]) -> str:
                         if f"{s}_vs_reference_shift_of_b_median" in r else "—" for s in ("with", "without")]
             body.append(row)
         lines += [markdown(hdr, body, right=range(3, len(hdr))), "", "![best against best](best_vs_best.png)", ""]
+    return "\n".join(lines)
+
+
+def _write_custody(out: Path, track: list[TrackData], rows: list[dict[str, Any]]) -> list[Path]:
+    """custody.csv and the two figures of the track measures."""
+    _write_rows(out / "custody.csv", rows)
+    tracked = [td for td in track if td.has_track.any()]
+    curves = [(td.name, *cu.custody_curve(td)) for td in tracked]
+    figs = save_figure(custody_time_figure(curves), out, "custody_time")
+    loss_s = [float(np.nanmax(td.values["loss_s"])) for td in tracked if np.isfinite(td.values["loss_s"]).any()]
+    losses = [(td.name, np.concatenate([x for x in td.loss_lengths_s] or [np.zeros(0)]), int(td.acquired.sum()))
+              for td in tracked]
+    figs += save_figure(loss_lengths_figure(losses, min(loss_s) if len(set(loss_s)) == 1 else None), out,
+                        "loss_lengths")
+    return figs
+
+
+def _custody_markdown(track: list[TrackData], rows: list[dict[str, Any]]) -> str:
+    loss_s = sorted({float(x) for td in track for x in td.values["loss_s"][np.isfinite(td.values["loss_s"])]})
+    near = sorted({float(x) for td in track for x in td.values["near_m"][np.isfinite(td.values["near_m"])]})
+    lines = ["", "## Custody after the acquisition (`custody.csv`, `custody_time.png`, `loss_lengths.png`)", "",
+             "Track-mode trials (`sim.mission = \"track\"`): from the camera frame after the acquisition to the end "
+             "of the trial. `custody`: the share of frames with the car inside at least one footprint (and seen); "
+             "`detected`: with a true detection; `lost s`: the total length of the gaps longer than `track.loss_s` "
+             f"({', '.join(f'{x:g}' for x in loss_s) or '—'} s), `losses / trial` their mean count; `error m`: the "
+             "distance of the team's best belief estimate to the car, each trial's median, and `error p95 m` each "
+             "trial's 95th percentile, as medians over the trials; `mass near`: the best UAV's belief mass within "
+             f"`track.near_m` ({', '.join(f'{x:g}' for x in near) or '—'} m) of the car, mean over frames and trials "
+             "(docs/method.md, \"Custody\"). Medians and means are over the trials that acquired the car (column "
+             "`acquired` of `trials`); a trial without an acquisition has no custody measures and is left out "
+             "(`cosim report --compare A B --metric custody|lost_time|error` pairs the trials both acquired in).",
+             "", custody_table(rows), "",
+             "![custody against time since acquisition](custody_time.png)", "",
+             "![loss lengths](loss_lengths.png)", ""]
+    return "\n".join(lines)
+
+
+def _calibration_markdown(rows: list[dict[str, Any]]) -> str:
+    rule = {"first positive": "up to and including each UAV's first positive reading (search trials)",
+            "end": "to the fixed end of the trial (track trials)"}
+    found = {s for r in rows for s in r["stopping"].split("+") if s}
+    stops = [s for s in rule if s in found] + sorted(found - set(rule))
+    lines = ["", "## Calibration of the beliefs (`calibration.csv`)", "",
+             "Per configuration, summed over its trials and UAVs: `predicted`, each filter's mass inside its own "
+             "footprint before each frame's update (C(S) of eq. 34), against `seen`, the frames with the car inside "
+             "(and seen). A calibrated filter has E[seen] = E[predicted]; the ratio P/S > 1 is over-confidence. The "
+             "interval is P / (S ± 1.96 √V), V the summed C(1 − C); `calibrated`: it contains 1 "
+             "(`cosim.belief.calibration.interval`). The sums run "
+             + "; ".join(rule.get(s, s) for s in stops)
+             + ": a stopping time of each filter's own data, where the identity is exact; the acquisition is not one "
+             "when a false positive does not end the trial (docs/method.md, \"Calibration\").", "",
+             calibration_table(rows), ""]
     return "\n".join(lines)
 
 

@@ -334,3 +334,75 @@ def best_figure(rows: list[dict], baseline: str):
     ax.set_title("best team with against best team without, per context (95 % bootstrap intervals)", fontsize=9)
     fig.tight_layout()
     return fig
+
+
+# ---------------------------------------------------------------------- track measures
+def _line_colours(n: int) -> list:
+    import matplotlib
+
+    if n <= 10:
+        return [matplotlib.colormaps["tab10"](i) for i in range(n)]
+    cmap = matplotlib.colormaps["viridis"].resampled(n)
+    return [cmap(i) for i in range(n)]
+
+
+def custody_time_figure(curves: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]):
+    """The share of trials in custody against the time since the acquisition, one line per configuration
+    (``(name, seconds, share, running)`` of :func:`cosim.report.custody.custody_curve`), and below it the number
+    of trials still running at each second (a trial acquired late ends sooner after its acquisition)."""
+    fig = new_figure((7.0, 5.2))
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    colours = _line_colours(len(curves))
+    for (name, tau, share, running), colour in zip(curves, colours):
+        if tau.size == 0:
+            top.plot([], [], color=colour, label=f"{name} (no acquisition)")
+            continue
+        n = int(running[0])
+        top.step(tau, share, where="post", color=colour, lw=1.3, label=f"{name} ({n} trials)")
+        bottom.step(tau, running, where="post", color=colour, lw=1.2)
+    top.set_ylim(-0.02, 1.02)
+    top.set_ylabel("share of trials in custody")
+    top.grid(alpha=0.3)
+    top.legend(fontsize=8, ncol=2 if len(curves) > 6 else 1, frameon=True, framealpha=0.85, loc="best")
+    bottom.set_ylabel("trials running", fontsize=9)
+    bottom.set_xlabel("time since the acquisition (s)")
+    bottom.set_ylim(bottom=0)
+    bottom.grid(alpha=0.3)
+    bottom.yaxis.get_major_locator().set_params(integer=True)
+    _finish(fig, bottom, [], "custody at the first camera frame of each second after the acquisition (custody_1hz: "
+            "the car inside at least one footprint and seen), as a share of the trials still running at that "
+            "second; trials without an acquisition are left out")
+    return fig
+
+
+def loss_lengths_figure(losses: list[tuple[str, np.ndarray, int]], loss_s: float | None):
+    """The distribution of loss lengths, an empirical CDF per configuration over its trials' losses pooled
+    (``(name, lengths, trials acquired)``); ``loss_s``, the shortest gap that counts as a loss, dotted."""
+    fig = new_figure((7.0, 4.2))
+    ax = fig.subplots()
+    colours = _line_colours(len(losses))
+    top = max([float(np.max(x)) for _, x, _ in losses if len(x)] + [loss_s or 0.0])
+    right = top * 1.08 + 1.0
+    for (name, x, trials), colour in zip(losses, colours):
+        x = np.sort(np.asarray(x, dtype=float))
+        tr = f"{trials} trial{'s' if trials != 1 else ''}"
+        if x.size == 0:
+            ax.plot([], [], color=colour, label=f"{name}: no loss in {tr}")
+            continue
+        y = np.arange(1, x.size + 1) / x.size
+        ax.step(np.concatenate(([0.0], x, [right])), np.concatenate(([0.0], y, [1.0])), where="post", color=colour,
+                lw=1.3, label=f"{name}: {x.size} loss{'es' if x.size != 1 else ''} in {tr}")
+        ax.plot(x, y, ls="", marker="o", ms=3, color=colour)
+    if loss_s is not None:
+        ax.axvline(loss_s, color="0.4", lw=0.8, ls=":")
+    ax.set_xlim(0.0, right)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("loss length (s)")
+    ax.set_ylabel("share of losses no longer than")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=True, framealpha=0.85, loc="upper left")  # where an ECDF is not yet
+    _finish(fig, ax, [], "empirical CDF of the losses of every trial, pooled per configuration (dots: the losses); "
+            "a loss is a custody gap longer than track.loss_s"
+            + (f" (= {loss_s:g} s, dotted)" if loss_s is not None else "")
+            + "; a gap still open at the end of a trial counts with the length it reached")
+    return fig

@@ -8,10 +8,16 @@ timed-out trials enter the Kaplan-Meier samples as censored at the simulated tim
 
 Pairing. ``cosim sweep`` gives trial k of every configuration the same target (common random numbers):
 :func:`is_paired` says whether a store's trials pair up, :func:`pair_up` pairs two configurations' trials.
+
+Track measures. :func:`load_track` reads what the trials' summaries (the store's ``summary_json``) say beyond the
+acquisition: the ``track`` block of track-mode trials (custody, losses, localisation error, mass near the car;
+:mod:`cosim.engine.custody`) and the filters' ``belief.calibration`` sums, per configuration
+(:class:`TrackData`); :func:`pair_metric` pairs two configurations' trials on one of those measures.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -20,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cosim.study.store import read_outcomes
+from cosim.study.store import ResultsStore, read_outcomes
 
 #: the planner kinds that are random search (cosim.planning.baselines); every other kind plans on a belief
 RANDOM_SEARCH = ("random", "random_goal")
@@ -131,3 +137,115 @@ def pair_up(a: ConfigData, b: ConfigData) -> Pairs:
     every = np.union1d(np.union1d(a.trials, a.lost_trials), np.union1d(b.trials, b.lost_trials))
     return Pairs(a.times[ia], b.times[ib], common, int(every.size - common.size))
 
+
+# ---------------------------------------------------------------------- track measures
+#: the per-trial measures :func:`load_track` reads: name -> the summary's dotted key
+TRACK_KEYS = {"acquired_s": "track.acquired_s", "frames": "track.frames", "custody": "track.custody",
+              "detected_share": "track.detected_share", "lost_s": "track.lost_s", "losses": "track.losses",
+              "gaps": "track.gaps", "first_loss_s": "track.first_loss_s",
+              "error_median_m": "track.error_m.best.median", "error_p95_m": "track.error_m.best.p95",
+              "mass_near": "track.mass_near.best", "loss_s": "track.loss_s", "near_m": "track.near_m"}
+CALIBRATION_KEYS = ("predicted", "seen", "variance", "frames")
+
+
+@dataclass
+class TrackData:
+    """One configuration's track measures and calibration sums, one entry per finished (captured or censored)
+    trial, as loaded by :func:`load_track`. A value a trial does not have is NaN: every ``track`` measure of a
+    trial without a ``track`` block (a search) or without an acquisition (custody, losses and error are defined
+    after it: such a trial has none, rather than zeros), the error and mass of a trial whose
+    UAVs run no filter, the calibration sums of a trial whose filters did not look."""
+
+    name: str
+    trials: np.ndarray  # trial index of each entry
+    has_track: np.ndarray  # bool: the summary has a ``track`` block (a track-mode trial)
+    values: dict[str, np.ndarray]  # TRACK_KEYS name -> float per trial (NaN: none)
+    custody_1hz: list[str]  # per trial ("" when not acquired or not a track trial)
+    loss_lengths_s: list[np.ndarray]  # per trial: each loss's length, s
+    calibration: dict[str, np.ndarray]  # CALIBRATION_KEYS -> float per trial (NaN: no ``belief.calibration``)
+    stopping: list[str | None]  # per trial: the calibration's stopping rule ("first positive", "end") or None
+    lost_trials: np.ndarray  # trial indices of the rows that failed or timed out
+    master_seeds: tuple = ()
+
+    @property
+    def acquired(self) -> np.ndarray:
+        """bool per trial: a track-mode trial whose car was acquired (it has custody measures)."""
+        return self.has_track & np.isfinite(self.values["acquired_s"])
+
+    @property
+    def has_calibration(self) -> np.ndarray:
+        """bool per trial: the summary has ``belief.calibration``."""
+        return np.isfinite(self.calibration["predicted"])
+
+
+def _dig(d: Any, dotted: str) -> Any:
+    for k in dotted.split("."):
+        if not isinstance(d, dict):
+            return None
+        d = d.get(k)
+    return d
+
+
+def _float(v: Any) -> float:
+    return math.nan if v is None or isinstance(v, (dict, list, str)) else float(v)
+
+
+def load_track(db: str | os.PathLike) -> list[TrackData]:
+    """Per-configuration track measures and calibration sums from the trials' stored summaries, in the sweep's
+    order (the order of :func:`load`). Rows are streamed in batches; a summary that mentions neither a ``track``
+    block nor a calibration is not parsed."""
+    with ResultsStore(db, create=False) as st:
+        known = [c["name"] for c in st.configs()]
+        acc: dict[str, dict[str, list]] = {}
+        for batch in st.iter_rows(["config", "trial", "status", "master_seed", "summary_json"]):
+            for cfg, trial, status, master, text in batch:
+                a = acc.setdefault(cfg, {"rows": [], "lost": [], "seeds": set()})
+                a["seeds"].add(-1 if master is None else int(master))
+                if status in ("failed", "timeout"):
+                    a["lost"].append(-1 if trial is None else int(trial))
+                elif status in ("captured", "censored"):
+                    s = json.loads(text) if text and ('"track"' in text or '"calibration"' in text) else {}
+                    a["rows"].append((-1 if trial is None else int(trial), s))
+    names = [n for n in known if n in acc] + sorted(set(acc) - set(known))
+    out = []
+    for name in names:
+        rows = acc[name]["rows"]
+        tracks = [s.get("track") if isinstance(s.get("track"), dict) else None for _, s in rows]
+        # a track trial without an acquisition has no custody measures (its zeros, e.g. lost_s, are not measures)
+        acq = [t if t is not None and t.get("acquired_s") is not None else None for t in tracks]
+        cals = [_dig(s, "belief.calibration") for _, s in rows]
+        cals = [c if isinstance(c, dict) else None for c in cals]
+        values = {k: np.array([math.nan if t is None else _float(_dig({"track": t}, key)) for t in acq])
+                  for k, key in TRACK_KEYS.items()}
+        out.append(TrackData(
+            name=name, trials=np.array([k for k, _ in rows], dtype=np.int64),
+            has_track=np.array([t is not None for t in tracks], dtype=bool), values=values,
+            custody_1hz=[str((t or {}).get("custody_1hz") or "") for t in acq],
+            loss_lengths_s=[np.asarray((t or {}).get("loss_lengths_s") or [], dtype=float) for t in acq],
+            calibration={k: np.array([math.nan if c is None else _float(c.get(k)) for c in cals])
+                         for k in CALIBRATION_KEYS},
+            stopping=[None if c is None else c.get("stopping") for c in cals],
+            lost_trials=np.array(sorted(acc[name]["lost"]), dtype=np.int64),
+            master_seeds=tuple(sorted(acc[name]["seeds"]))))
+    return out
+
+
+@dataclass
+class MetricPairs:
+    """Two configurations' trials paired on one measure: ``a[k]`` and ``b[k]`` are trial ``trial[k]`` of each."""
+
+    a: np.ndarray
+    b: np.ndarray
+    trial: np.ndarray
+    dropped: int  # trials that failed or timed out in one configuration or both
+    missing: int  # trials finished in both but without the measure in one or both (e.g. not acquired)
+
+
+def pair_metric(a: TrackData, b: TrackData, name: str) -> MetricPairs:
+    """The trials both configurations finished with a value of the measure ``name`` (a key of
+    :data:`TRACK_KEYS`), paired by trial index; the others counted (failed or timed out; without the value)."""
+    common, ia, ib = np.intersect1d(a.trials, b.trials, assume_unique=True, return_indices=True)
+    every = np.union1d(np.union1d(a.trials, a.lost_trials), np.union1d(b.trials, b.lost_trials))
+    va, vb = a.values[name][ia], b.values[name][ib]
+    ok = np.isfinite(va) & np.isfinite(vb)
+    return MetricPairs(va[ok], vb[ok], common[ok], int(every.size - common.size), int((~ok).sum()))

@@ -116,3 +116,46 @@ def format_compare(r: dict[str, Any]) -> str:
         f"  Wilcoxon signed-rank: p = {r['p_a_faster']:.3g} (H1: {r['a']} faster), p = {r['p_two_sided']:.3g} "
         "(two-sided)",
     ])
+
+
+# ---------------------------------------------------------------------- track measures
+def custody_table(rows: list[dict[str, Any]]) -> str:
+    """report.md's custody table (the rows of :func:`cosim.report.custody.custody_rows`)."""
+    header = ["config", "trials", "acquired", "custody (median)", "detected", "lost s (median)", "losses / trial",
+              "error m (median)", "error p95 m", "mass near (mean)"]
+    return markdown(header, ([r["config"], r["trials"], r["acquired"], fmt(r["custody_median"], 3),
+                              fmt(r["detected_median"], 3), fmt(r["lost_s_median"]), fmt(r["losses_per_trial"], 2),
+                              fmt(r["error_median_m"]), fmt(r["error_p95_m"]), fmt(r["mass_near_mean"], 3)]
+                             for r in rows), right=range(1, len(header)))
+
+
+def calibration_table(rows: list[dict[str, Any]]) -> str:
+    """report.md's calibration table (the rows of :func:`cosim.report.custody.calibration_rows`)."""
+    def ratio(r):
+        if r["ratio"] is None:
+            return "— (nothing seen)"
+        hi = "∞" if r["ratio_hi"] is None or not math.isfinite(r["ratio_hi"]) else f"{r['ratio_hi']:.2f}"
+        return f"{r['ratio']:.2f} [{r['ratio_lo']:.2f}, {hi}]"
+
+    header = ["config", "trials", "frames", "predicted", "seen", "ratio P/S [95 %]", "z", "calibrated", "stopping"]
+    return markdown(header, ([r["config"], r["trials"], r["frames"], fmt(r["predicted"]), r["seen"], ratio(r),
+                              fmt(r["z_score"], 2), "yes" if r["calibrated"] else "no", r["stopping"]]
+                             for r in rows), right=range(1, 7))
+
+
+def format_compare_metric(r: dict[str, Any]) -> str:
+    """The paired comparison of :func:`cosim.report.custody.compare_metric` as a few lines of text."""
+    u = f" {r['unit']}" if r["unit"] else ""
+    nd = 3 if not r["unit"] else 2
+    pct = 100 * r["shift_of_b_median"]
+    side = ("higher" if r["hl_shift"] > 0 else "lower") if r["hl_shift"] != 0 else "level"
+    return "\n".join([
+        f"{r['a']} vs {r['b']} on {r['metric']} ({r['key']}): {r['n']} paired trials ({r['dropped']} dropped: failed "
+        f"or timed out in one of them; {r['missing']} without the measure in one of them: not acquired"
+        + (", or no filter" if r["metric"] == "error" else "") + ")",
+        f"  median {r['a']} {r['median_a']:.{nd}f}{u}, {r['b']} {r['median_b']:.{nd}f}{u}",
+        f"  Hodges-Lehmann shift {r['a']} - {r['b']}: {r['hl_shift']:+.{nd}f}{u}, 95 % bootstrap interval "
+        f"[{r['hl_lo']:+.{nd}f}, {r['hl_hi']:+.{nd}f}]{u} ({pct:+.0f} % of {r['b']}'s median: {r['a']} {side})",
+        f"  Wilcoxon signed-rank: p = {r['p_a_better']:.3g} (H1: {r['a']} {r['better']}), p = {r['p_two_sided']:.3g} "
+        "(two-sided)",
+    ])
