@@ -331,7 +331,7 @@ def test_viewer_layout_opens_close_with_legends_off_the_curves(net, tmp_path):
 
     rec = Recorder(net, n_uavs=2, rrd_path=tmp_path / "layout.rrd")
     try:
-        left, right = rec._blueprint().root_container.contents
+        left, right = rec.blueprint().root_container.contents
         eye = left.contents[0].properties["EyeControls3D"]
         pos = eye.position.as_arrow_array().to_pylist()[0]
         look = eye.look_target.as_arrow_array().to_pylist()[0]

@@ -4,8 +4,11 @@
 :class:`~cosim.engine.simulation.Simulation` records the trial: the map once, then on the scenario's
 ``viz.*`` periods the target, the UAVs, their footprints and radio links, a subsample of the particles,
 each UAV's edge pmf and the scalars (entropy, mass on the target's edge, disagreement Δ), plus paths at
-every plan and the events (detections, fusion partners, acquisition). It only reads ``sim.state`` and
-draws nothing, so recording cannot change a trial. A trial that fails leaves no file that looks whole.
+every plan and the events (detections, fusion partners, acquisition); in a track-mode trial also, at every camera
+frame after the acquisition, the losses of custody as events, each UAV's belief estimate beside the car and the
+custody and estimate-error series (:mod:`cosim.viz.track`). It only reads ``sim.state`` (and the trial's custody
+measure) and draws nothing, so recording cannot change a trial. A trial that fails leaves no file that looks
+whole.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from cosim.belief.fusion import disagreement, entropy
 from cosim.engine.observers import Observer
 from cosim.viz.colors import subsample_indices
 from cosim.viz.recorder import Recorder
+from cosim.viz.track import CustodyLog
 
 
 class RecorderObserver(Observer):
@@ -44,9 +48,11 @@ class RecorderObserver(Observer):
         self._idx = subsample_indices(sc.filter.particles, sc.viz.particle_subsample)
         self.recorder = Recorder(sim.net, n_uavs=sc.agents.count, rrd_path=self.rrd, spawn=self.spawn,
                                  connect=self.connect, canyon=sim.state.visible_road is not None,
+                                 track=sim.trial.custody is not None,
                                  recording_id=f"{sc.name}-{sim.seed}-{sim.agent_seed}",
                                  particle_subsample=sc.viz.particle_subsample, uav_altitude_m=sc.agents.altitude_m)
         self.recorder.log_map()
+        self._custody = CustodyLog(self.recorder) if sim.trial.custody is not None else None
         self._route_key = None  # (destination, first edge, length) of the target's route when last drawn (trips)
         self._trips = sc.target.behaviour == "trips"
         self._mid = None  # (E, 2) the edges' midpoints: the particles' destinations (filter.motion = destinations)
@@ -57,6 +63,8 @@ class RecorderObserver(Observer):
         self.recorder.log_paths(sim.state.t, uav, sim.state.paths[uav].tolist())
 
     def on_camera(self, sim, frame) -> None:
+        if self._custody is not None:
+            self._custody.frame(sim, frame)
         if not frame.z.any():
             return
         inside = sim.state.in_footprint
@@ -110,7 +118,9 @@ class RecorderObserver(Observer):
     def on_end(self, sim, summary: dict[str, Any]) -> None:
         if self.recorder is None:
             return
-        if summary["status"] == "captured":
+        if self._custody is not None:  # (a track-mode trial logged its acquisition when it happened)
+            self._custody.end(sim)
+        elif summary["status"] == "captured":
             t = summary["acquisition_time_s"]
             self.recorder.log_event(t, f"acquisition by UAV {summary['captured_by']} at {t:.2f} s", "WARN")
         self.recorder.close()

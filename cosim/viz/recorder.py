@@ -31,6 +31,9 @@ only gives it lon/lat.)
     scalars/entropy             Scalars, one series per UAV                      log_scalars
     scalars/true_edge_mass      Scalars, one series per UAV                      log_scalars
     scalars/disagreement        Scalars, Δ(k) of Prop. 3                         log_scalars
+    world/uav/{i}/estimate      Points3D, the UAV's belief estimate of the car   log_track (track)
+    scalars/custody             Scalars, 1 while the car is in some footprint    log_track (track)
+    scalars/estimate_error      Scalars, each estimate's distance to the car, m  log_track (track)
     events                      TextLog                                          log_event
 
 Size: styles (colours, radii, labels, the pmf strips' geometry) are logged once as static data, so a
@@ -48,7 +51,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import sys
 import time
@@ -64,19 +66,13 @@ from cosim.common.atomic import commit, discard, reserve_temp
 from cosim.common.errors import UserError
 from cosim.viz.colors import (ROAD_RGB, TARGET_RGB, heading_colors, margin_colors, pmf_colors,  # noqa: F401 - re-exported
                               subsample_indices, uav_color, weight_colors)
+from cosim.viz.layout import blueprint
 from cosim.world.cache import on_world_map
 
 TIMELINE = "sim_time"
 _FLUSH_TIMEOUT_S = 120.0
 VIEWER_PORT = 9876  # rerun's default gRPC port
 _log = logging.getLogger(__name__)
-
-def _map_zoom(size_m: float, lat_deg: float) -> float:
-    """Web-map zoom level that shows about ``size_m`` metres across a ~800 px view."""
-    size_m = max(size_m, 1.0)
-    metres_per_tile_z0 = 40_075_016.686 * math.cos(math.radians(lat_deg))
-    return float(min(19.0, max(1.0, math.log2(metres_per_tile_z0 * (800 / 256) / (1.3 * size_m)))))
-
 
 SPAWN_HINT = ("use --serve-web (Rerun's web viewer on 127.0.0.1, for a browser here or over ssh), or record "
               "with --rrd FILE and open it later with `cosim view FILE --web`")
@@ -166,6 +162,8 @@ class Recorder:
         At most this many particles per UAV per :meth:`log_particles` call (evenly strided).
     uav_altitude_m
         Height at which planned paths are drawn.
+    track
+        A track-mode trial: the belief estimates and the custody and error series (:meth:`log_track`).
 
     Raises
     ------
@@ -175,7 +173,7 @@ class Recorder:
     """
 
     def __init__(self, net, *, n_uavs: int, rrd_path: str | os.PathLike | None = None, spawn: bool = False,
-                 connect: str | None = None, canyon: bool = False, app_id: str = "cosim",
+                 connect: str | None = None, canyon: bool = False, track: bool = False, app_id: str = "cosim",
                  recording_id: str | None = None, geo: bool | None = None,
                  particle_subsample: int = 500, uav_altitude_m: float = 20.0, flush_s: float = 0.25) -> None:
         if rrd_path is None and not spawn and not connect:
@@ -192,6 +190,7 @@ class Recorder:
         self.rrd_path: Path | None = Path(rrd_path) if rrd_path is not None else None
         self.spawn = bool(spawn or connect)  # a live viewer (spawned, or a server at ``connect``)
         self.canyon = bool(canyon)  # camera occlusion: a series of the visible road under each footprint
+        self.track = bool(track)  # a track-mode trial: estimates, custody and error (log_track)
         self._tmp: Path | None = None
         self._closed = False
         self._map_logged = False
@@ -209,7 +208,7 @@ class Recorder:
             # RERUN=off in the environment: every call would be dropped and the file left empty
             raise RuntimeError("Rerun logging is disabled (environment variable RERUN=off); "
                                "unset it to record")
-        blueprint = self._blueprint()
+        layout = self.blueprint()
         try:
             if self.rrd_path is not None:
                 self._tmp = reserve_temp(self.rrd_path)
@@ -225,7 +224,7 @@ class Recorder:
             else:
                 self.rec.save(str(self._tmp))
             # default *and* active: a viewer that already knows app_id would otherwise keep its old layout
-            self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            self.rec.send_blueprint(layout, make_active=True, make_default=True)
             self._log_styles()
         except BaseException:
             self.abort()
@@ -306,44 +305,9 @@ class Recorder:
         lon, lat = self.net.xy_to_lonlat(xy[..., 0], xy[..., 1])
         return np.stack([np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)], axis=-1)
 
-    def _blueprint(self) -> rrb.Blueprint:
-        x0, y0, x1, y1 = self.net.bbox
-        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-        size = max(math.hypot(x1 - x0, y1 - y0), 10.0)
-        # the 3D view opens on the search area (the whole net without one), from the south, close enough that
-        # it fills the view (at 0.9 / 0.8 of the net's diagonal it filled about a third)
-        a0, b0, a1, b1 = getattr(self.net, "area_bbox", self.net.bbox)
-        ax, ay = (a0 + a1) / 2, (b0 + b1) / 2
-        asize = max(math.hypot(a1 - a0, b1 - b0), 10.0)
-        view3d = rrb.Spatial3DView(
-            origin="world", name="World 3D",
-            eye_controls=rrb.EyeControls3D(position=[ax, ay - 0.7 * asize, 0.6 * asize],
-                                           look_target=[ax, ay, 0.0], eye_up=[0.0, 0.0, 1.0]))
-        # no legends: they covered the curves, and the viewer (0.46) ignores a legend's corner; the series
-        # have the UAVs' colours (as labelled in the 3D view) and their names show on hover. The scalar axes open
-        # on each series' whole range (entropy 0..ln E nats, a mass 0..1, Δ 0..U(U-1)): auto-ranged axes change
-        # their labels' width as the data come in, and the viewer cut them (at 1400 x 900: "296" for 4.296)
-        U, E = self.n_uavs, self.net.n_edges
-
-        def plot(origin: str, name: str, top: float | None) -> rrb.TimeSeriesView:
-            return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.PlotLegend(visible=False),
-                                      axis_y=None if top is None else rrb.ScalarAxis(range=(0.0, top)))
-
-        series = rrb.Vertical(
-            plot("scalars/entropy", "Entropy of edge pmf (per UAV, nats)", math.ceil(10 * math.log(max(E, 2))) / 10),
-            plot("scalars/true_edge_mass", "Mass on the target's edge (per UAV)", 1.0),
-            plot("scalars/disagreement", "Team disagreement Δ(k)", float(max(1, U * (U - 1)))),
-            *([plot("scalars/visible_road", "Visible road under each footprint (m)", None)] if self.canyon else []),
-        )
-        left = rrb.Vertical(view3d, rrb.TextLogView(origin="events", name="Events"), row_shares=[3, 1])
-        if self.geo:
-            lat_lon = self._lat_lon(np.array([cx, cy]))
-            mapview = rrb.MapView(origin="map", name="City map", zoom=_map_zoom(size, float(lat_lon[0])),
-                                  background=rrb.MapProvider.OpenStreetMap)
-            right = rrb.Vertical(mapview, series, row_shares=[1, 1])
-        else:
-            right = series
-        return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]), collapse_panels=True)
+    def blueprint(self) -> rrb.Blueprint:
+        """The viewer's layout of this recording (:func:`cosim.viz.layout.blueprint`)."""
+        return blueprint(self.net, self.n_uavs, canyon=self.canyon, geo=self.geo, track=self.track)
 
     def _log_styles(self) -> None:
         """Static styles, so that timed calls only carry what changes."""
@@ -372,6 +336,12 @@ class Recorder:
         rec.log("scalars/disagreement", rr.SeriesLines(names=["Δ(k)"], colors=[(0, 0, 0)]), static=True)
         if self.canyon:
             rec.log("scalars/visible_road", rr.SeriesLines(names=names, colors=colors), static=True)
+        if self.track:
+            rec.log("scalars/custody", rr.SeriesLines(names=["custody"], colors=[TARGET_RGB]), static=True)
+            rec.log("scalars/estimate_error", rr.SeriesLines(names=names, colors=colors), static=True)
+            for i in range(U):  # a small disc in the UAV's colour on the road, where its belief puts the car
+                rec.log(f"world/uav/{i}/estimate", rr.Points3D.from_fields(colors=[colors[i]],
+                                                                           radii=rr.Radius.ui_points(6.0)), static=True)
         if self.geo:
             # the map view draws no text: class ids name the points (the viewer shows them on hover and in the
             # selection panel), and the target is drawn larger than any UAV
@@ -570,6 +540,18 @@ class Recorder:
         self._row("scalars/true_edge_mass", rr.Scalars, t, U,
                   scalars=np.asarray(true_edge_mass, dtype=np.float64).reshape(U))
         self._row("scalars/disagreement", rr.Scalars, t, 1, scalars=np.array([float(disagreement)]))
+
+    def log_track(self, t: float, estimates_xy, custody: bool, error_m) -> None:
+        """A frame of a track-mode trial after the acquisition: each UAV's belief estimate of the car ``(U, 2)``
+        metres (NaN: none), whether the car was in custody, and each estimate's distance to the car ``(U,)``, m."""
+        U = self.n_uavs
+        xy = np.asarray(estimates_xy, dtype=np.float32).reshape(U, 2)
+        for i in range(U):
+            ok = bool(np.isfinite(xy[i]).all())
+            pts = np.array([[xy[i, 0], xy[i, 1], 1.0]], np.float32) if ok else np.zeros((0, 3), np.float32)
+            self._row(f"world/uav/{i}/estimate", rr.Points3D, t, len(pts), positions=pts)
+        self._row("scalars/custody", rr.Scalars, t, 1, scalars=np.array([1.0 if custody else 0.0]))
+        self._row("scalars/estimate_error", rr.Scalars, t, U, scalars=np.asarray(error_m, dtype=np.float64).reshape(U))
 
     def log_visible_road(self, t: float, metres) -> None:
         """Per-UAV visible road length under the footprint at the last frame (camera occlusion), m."""
