@@ -8,7 +8,8 @@ From the camera frame after the acquisition to the end of the trial, per frame:
   the car in its footprint);
 - **gaps**: maximal runs of frames out of custody; a gap longer than ``track.loss_s`` is a **loss** (count, total
   lost time, each one's length, the time from the acquisition to the first loss's start); a gap still open at
-  the end counts with the length it reached;
+  the end counts with the length it reached; the **time to reacquire** of a loss that ended with the car back in
+  custody is its length (``reacquire_s``: those losses' lengths; a loss still open at the end has none);
 - **localisation error**: the distance (m) from each UAV's belief estimate (:mod:`cosim.belief.estimate`: the
   point on its mode cell at the particles' weighted mean distance along it) to the car, its median and 95th
   percentile per UAV and for the team's best UAV (the least error at each frame);
@@ -82,12 +83,14 @@ class Custody:
         """The summary's ``track`` block."""
         gaps = self.gaps + ([self.gap_frames * self.frame_dt] if self.gap_frames else [])
         losses = [g for g in gaps if g > self.loss_s]
+        closed = [g for g in self.gaps if g > self.loss_s]  # (the losses that ended with the car back in view)
         out: dict[str, Any] = {
             "acquired_s": self.t0, "frames": self.frames, "loss_s": self.loss_s, "near_m": self.near_m,
             "custody": self.in_view / self.frames if self.frames else None,
             "detected_share": self.detected / self.frames if self.frames else None,
             "gaps": len(gaps), "losses": len(losses), "lost_s": float(sum(losses)),
-            "loss_lengths_s": [float(g) for g in losses], "first_loss_s": self.first_loss,
+            "loss_lengths_s": [float(g) for g in losses], "reacquire_s": [float(g) for g in closed],
+            "first_loss_s": self.first_loss,
             "custody_1hz": "".join(self.series)}
         if self.errors:
             err = np.array(self.errors)  # (frames, U)

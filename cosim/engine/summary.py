@@ -67,6 +67,11 @@ def format_result(s: dict[str, Any], *, compiled_kernels: int | None = None) -> 
         head = f"Trial failed: {s.get('error')}"
     else:
         head = f"Trial {s['status']} at {s['sim_time_s']:.2f} s"
+    tr = s.get("track")  # a track-mode trial that acquired the car: its custody after the acquisition
+    if tr and tr.get("custody") is not None:
+        n = tr["losses"]
+        head += (f"; custody {tr['custody']:.0%} of the {tr['frames']} camera frames after it, {n} loss"
+                 f"{'es' if n != 1 else ''} ({tr['lost_s']:.1f} s lost, gaps > {tr['loss_s']:g} s)")
     loc = s.get("localized_time_s")  # said only when it happened (rare before capture: no news otherwise)
     loc_txt = f"first localized (>= 0.5 of a filter's mass on the target's edge) at {loc:.2f} s; " if loc is not None \
         else ""
