@@ -135,9 +135,10 @@ def _add_report(sub) -> None:
     p.add_argument("--compare", nargs=2, metavar=("A", "B"),
                    help="print the paired comparison of configuration A against B (no --out needed)")
     p.add_argument("--metric", default="time", metavar="METRIC",
-                   help="with --compare: the per-trial measure compared: time (to acquisition, the default), or in "
-                        "track-mode trials custody (track.custody), lost_time (track.lost_s) or error "
-                        "(track.error_m.best.median)")
+                   help="the per-trial measure compared by --compare (and with --out --baseline by the track "
+                        "measures' heat map): time (to acquisition, the default), or in track-mode trials custody "
+                        "(track.custody), lost_time (track.lost_s), losses (track.losses), reacquire (the mean of "
+                        "track.reacquire_s) or error (track.error_m.best.median)")
     p.add_argument("--test", choices=("auto", "signed-rank", "rank-sum"), default="auto",
                    help="the Fig. 8 matrix's test: signed-rank on the paired trials when they pair up (auto)")
     p.add_argument("--trajectories", type=int, default=0, metavar="K",

@@ -1,5 +1,6 @@
 """``cosim report DB --out DIR`` (the report of a sweep's results store, written by :func:`cosim.report.report`)
-and ``cosim report DB --compare A B [--metric time|custody|lost_time|error]`` (one paired comparison, printed)."""
+and ``cosim report DB --compare A B [--metric time|custody|lost_time|losses|reacquire|error]`` (one paired
+comparison, printed; with ``--out --baseline`` the metric of the track measures' heat map)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,6 @@ def main_report(args) -> int:
         from cosim.report.custody import metric as track_metric
 
         track_metric(metric)  # an unknown name: exit 2 before anything is read
-        if not args.compare:
-            raise UserError("compares two configurations: give --compare A B", key="--metric")
     if args.compare:
         data = {c.name: c for c in load(db)}
         for name in args.compare:
@@ -50,7 +49,7 @@ def main_report(args) -> int:
         by = [k.strip() for k in (getattr(args, "best_by", None) or "").split(",") if k.strip()]
         res = report(db, args.out, test=getattr(args, "test", "auto"), baseline=getattr(args, "baseline", None),
                      across=getattr(args, "across", None), best_by=by, exclude=getattr(args, "exclude", []),
-                     reference=getattr(args, "reference", []))
+                     reference=getattr(args, "reference", []), metric=metric)
         print(f"report: {len(res['names'])} configurations ({'paired signed-rank' if res['paired'] else 'rank-sum'} "
               f"tests) -> {Path(args.out) / 'report.md'}")
     if k:
@@ -62,7 +61,8 @@ def main_report(args) -> int:
 
 
 def _compare_metric(db: Path, names: list[str], name: str) -> str:
-    """``--compare A B --metric custody|lost_time|error``: the paired comparison on a track measure, as text."""
+    """``--compare A B --metric custody|lost_time|losses|reacquire|error``: the paired comparison on a track
+    measure, as text."""
     from cosim.report.custody import check_metric, compare_metric, metric
     from cosim.report.loading import load_track
     from cosim.report.tables import format_compare_metric

@@ -131,16 +131,16 @@ def group_keys(described: list[Described], varying: list[str], key: str) -> list
     return [k for k in rest if k in kept]
 
 
-def baseline_rows(described: list[Described], varying: list[str], key: str, value: Any, *,
-                  B: int = 2000, unmatched: list | None = None) -> list[dict[str, Any]]:
-    """Every configuration against its group's baseline (module docstring); Holm over the table. The names of
-    configurations whose group has no baseline are appended to ``unmatched``."""
+def baseline_pairs(described: list[Described], varying: list[str], key: str, value: Any, *,
+                   unmatched: list | None = None) -> tuple[list[tuple[Described, Described]], list[str]]:
+    """Each configuration without ``key = value`` with its group's baseline (module docstring), and the keys that
+    define the groups. The names of configurations whose group has no baseline are appended to ``unmatched``."""
     check_key(key, described, "--baseline")
     group_keys_ = group_keys(described, varying, key)
     base = {tuple(_value(d, k) for k in group_keys_): d for d in described if same(d.values.get(key), value)}
     if not base:
         raise UserError(f"no configuration has {key} = {value!r}", key="--baseline")
-    rows = []
+    pairs = []
     for d in described:
         if same(d.values.get(key), value):
             continue
@@ -149,6 +149,17 @@ def baseline_rows(described: list[Described], varying: list[str], key: str, valu
             if unmatched is not None:
                 unmatched.append(d.data.name)
             continue
+        pairs.append((d, b))
+    return pairs, group_keys_
+
+
+def baseline_rows(described: list[Described], varying: list[str], key: str, value: Any, *,
+                  B: int = 2000, unmatched: list | None = None) -> list[dict[str, Any]]:
+    """Every configuration against its group's baseline (module docstring); Holm over the table. The names of
+    configurations whose group has no baseline are appended to ``unmatched``."""
+    pairs, group_keys_ = baseline_pairs(described, varying, key, value, unmatched=unmatched)
+    rows = []
+    for d, b in pairs:
         r = compare(d.data, b.data, B=B)
         rows.append({"config": d.data.name, "baseline": b.data.name, "group": label(d.values, group_keys_),
                      key: d.values.get(key), **{k: d.values.get(k) for k in group_keys_}, **r})

@@ -34,8 +34,8 @@ from cosim.report import baseline as bl
 from cosim.report.figures import (baseline_heatmap_figure, best_figure, custody_time_figure, loss_lengths_figure,
                                   plot_boxes, plot_km, plot_matrix, save_figure)
 from cosim.report.loading import ConfigData, TrackData, is_paired, load, load_track
-from cosim.report.tables import (calibration_table, custody_table, fmt, interval, ks_table, markdown, summary_table,
-                                 write_csv)
+from cosim.report.tables import (calibration_table, custody_baseline_table, custody_table, fmt, interval, ks_table,
+                                 markdown, summary_table, write_csv)
 from cosim.study.store import ResultsStore
 
 TESTS = ("auto", "signed-rank", "rank-sum")
@@ -44,7 +44,7 @@ TESTS = ("auto", "signed-rank", "rank-sum")
 def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BOOTSTRAP,
            test: str = "auto", baseline: str | None = None, across: str | None = None,
            best_by: list[str] | None = None, exclude: list[str] = (), reference: list[str] = (),
-           interval_bootstrap: int = 2000) -> dict[str, Any]:
+           interval_bootstrap: int = 2000, metric: str = "time") -> dict[str, Any]:
     """Write every table and figure of the report into ``out``; returns what was computed.
 
     ``test``: ``"auto"`` (the signed-rank test on the paired trials when the store's trials pair up,
@@ -54,6 +54,10 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
     context the best configuration with another value against the best with it, candidates matching an
     ``exclude`` pair left out, and both against the configuration matching every ``reference`` pair; their HL
     shifts' 95 % intervals from ``interval_bootstrap`` paired resamples (``bootstrap`` is the KS tests').
+
+    Track-mode trials add the custody section (:mod:`cosim.report.custody`): the custody table, its figures, every
+    track measure against the baseline (each group's with ``baseline``, else the first track configuration) and,
+    with ``baseline``, the heat map of the measure ``metric`` names (``custody`` when it is ``time``).
     """
     if test not in TESTS:
         raise UserError(f"unknown test {test!r}; expected auto, signed-rank or rank-sum", key="--test")
@@ -65,6 +69,13 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
         raise UserError("needs --baseline KEY=VALUE (the side the best is compared with)", key="--best-by")
     base = (_baseline_parts(db, data, baseline, across, best_by, exclude, reference, interval_bootstrap)
             if baseline else None)
+    track = load_track(db)
+    cust = cu.custody_rows(track)
+    cal = cu.calibration_rows(track)
+    m = cu.metric(metric) if metric != "time" else None
+    if m is not None and not cust:
+        raise UserError("no track-mode trial in this store (sim.mission = \"track\")", file=str(db), key=m.key)
+    cbase = _custody_baseline(db, data, track, baseline, across, interval_bootstrap, m) if cust else None
     prepare_parent(out / "report.md", key="--out")  # only now: a failed report leaves no empty folder
     names = [c.name for c in data]
     n = len(data)
@@ -81,25 +92,23 @@ def report(db: str | os.PathLike, out: str | os.PathLike, *, bootstrap: int = BO
                         f"{test_name} at 5 %, Holm's correction over {n * (n - 1)} ordered pairs")
     if base is not None:
         figs += _write_baseline(out, base)
-    track = load_track(db)
-    cust = cu.custody_rows(track)
-    cal = cu.calibration_rows(track)
     if cust:
-        figs += _write_custody(out, track, cust)
+        figs += _write_custody(out, track, cust, cbase)
     if cal:
         _write_rows(out / "calibration.csv", cal)
     with ResultsStore(db, create=False) as st:
         meta = st.meta()
     text = _markdown(db, meta, data, summ, rt, ks, bootstrap)
     if cust:
-        text += _custody_markdown(track, cust)
+        text += _custody_markdown(track, cust, cbase)
     if cal:
         text += _calibration_markdown(cal)
     if base is not None:
         text += _baseline_markdown(base)
     write_text(out / "report.md", text)
     return {"names": names, "p": rt.p, "p_holm": rt.p_holm, "reject": rt.reject, "reject_holm": rt.reject_holm,
-            "custody": cust, "calibration": cal, "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs,
+            "custody": cust, "custody_baseline": None if cbase is None else cbase["rows"], "calibration": cal,
+            "summary": summ, "paired": rt.paired, "p_ranksum": rt.p_ranksum, "ks": ks, "figures": figs,
             "baseline": None if base is None else base["rows"], "best": None if base is None else base["best"]}
 
 
@@ -183,12 +192,40 @@ def _baseline_markdown(base: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _write_custody(out: Path, track: list[TrackData], rows: list[dict[str, Any]]) -> list[Path]:
-    """custody.csv and the two figures of the track measures."""
+def _custody_baseline(db, data, track, baseline, across, B, m) -> dict[str, Any] | None:
+    """The track measures against the baseline (before anything is written): None without a pair to compare."""
+    scenarios = None
+    if baseline:
+        with ResultsStore(db, create=False) as st:
+            scenarios = {c["name"]: c.get("scenario_json") for c in st.configs()}
+    try:
+        pairs, what = cu.baseline_pairs(track, data, scenarios, baseline, across)
+    except UserError as exc:  # (the search configurations may have the baseline; a note says why there is none)
+        return {"rows": [], "what": "", "note": str(exc), "metric": m, "key": None, "across": across}
+    if not pairs:
+        return None
+    key = bl.parse_pair(baseline, "--baseline")[0] if baseline else None
+    return {"rows": cu.baseline_rows(track, pairs, B=B), "what": what, "note": "", "key": key, "across": across,
+            "metric": m or cu.METRICS["custody"]}
+
+
+def _write_custody(out: Path, track: list[TrackData], rows: list[dict[str, Any]],
+                   cbase: dict[str, Any] | None) -> list[Path]:
+    """custody.csv, custody_baseline.csv and the figures of the track measures."""
     _write_rows(out / "custody.csv", rows)
+    figs = []
+    if cbase is not None and cbase["rows"]:
+        _write_rows(out / "custody_baseline.csv", cbase["rows"])
+        if cbase["key"]:  # (the heat map's rows are the baseline key's values)
+            m = cbase["metric"]
+            sel = [r for r in cbase["rows"] if r["metric"] == m.name and r["n"] > 0]
+            if sel:
+                figs += save_figure(baseline_heatmap_figure(sel, cbase["key"], cbase["across"], "baseline",
+                                                            blue=f"lower {m.name}", what=m.name),
+                                    out, "custody_baseline_heatmap")
     tracked = [td for td in track if td.has_track.any()]
     curves = [(td.name, *cu.custody_curve(td)) for td in tracked]
-    figs = save_figure(custody_time_figure(curves), out, "custody_time")
+    figs += save_figure(custody_time_figure(curves), out, "custody_time")
     loss_s = [float(np.nanmax(td.values["loss_s"])) for td in tracked if np.isfinite(td.values["loss_s"]).any()]
     losses = [(td.name, np.concatenate([x for x in td.loss_lengths_s] or [np.zeros(0)]), int(td.acquired.sum()))
               for td in tracked]
@@ -197,24 +234,49 @@ def _write_custody(out: Path, track: list[TrackData], rows: list[dict[str, Any]]
     return figs
 
 
-def _custody_markdown(track: list[TrackData], rows: list[dict[str, Any]]) -> str:
+def _custody_markdown(track: list[TrackData], rows: list[dict[str, Any]], cbase: dict[str, Any] | None) -> str:
     loss_s = sorted({float(x) for td in track for x in td.values["loss_s"][np.isfinite(td.values["loss_s"])]})
     near = sorted({float(x) for td in track for x in td.values["near_m"][np.isfinite(td.values["near_m"])]})
     lines = ["", "## Custody after the acquisition (`custody.csv`, `custody_time.png`, `loss_lengths.png`)", "",
              "Track-mode trials (`sim.mission = \"track\"`): from the camera frame after the acquisition to the end "
              "of the trial. `custody`: the share of frames with the car inside at least one footprint (and seen); "
              "`detected`: with a true detection; `lost s`: the total length of the gaps longer than `track.loss_s` "
-             f"({', '.join(f'{x:g}' for x in loss_s) or '—'} s), `losses / trial` their mean count; `error m`: the "
+             f"({', '.join(f'{x:g}' for x in loss_s) or '—'} s), `losses / trial` their mean count, `reacquire s` "
+             "each trial's mean time to reacquire (the length of a loss that ended with the car back in custody; "
+             "the median over the trials with one); `error m`: the "
              "distance of the team's best belief estimate to the car, each trial's median, and `error p95 m` each "
              "trial's 95th percentile, as medians over the trials; `mass near`: the best UAV's belief mass within "
              f"`track.near_m` ({', '.join(f'{x:g}' for x in near) or '—'} m) of the car, mean over frames and trials "
              "(docs/method.md, \"Custody\"). Medians and means are over the trials that acquired the car (column "
              "`acquired` of `trials`); a trial without an acquisition has no custody measures and is left out "
-             "(`cosim report --compare A B --metric custody|lost_time|error` pairs the trials both acquired in).",
+             "(`cosim report --compare A B --metric custody|lost_time|losses|reacquire|error` pairs the trials both "
+             "acquired in).",
              "", custody_table(rows), "",
              "![custody against time since acquisition](custody_time.png)", "",
              "![loss lengths](loss_lengths.png)", ""]
+    if cbase is not None:
+        lines += _custody_baseline_markdown(cbase)
     return "\n".join(lines)
+
+
+def _custody_baseline_markdown(cbase: dict[str, Any]) -> list[str]:
+    head = ["### Against the baseline (`custody_baseline.csv`"
+            + (", `custody_baseline_heatmap.png`)" if cbase["key"] and cbase["rows"] else ")"), ""]
+    if not cbase["rows"]:
+        return head + [f"No track configuration to compare: {cbase['note']}", ""]
+    m = cbase["metric"]
+    lines = head + [
+        f"Each track configuration against {cbase['what']}, on the trials both acquired the car in (paired by "
+        "trial index): the Hodges-Lehmann shift config − baseline with its 95 % bootstrap interval and the pairs "
+        "(n), `**` where the two-sided signed-rank p < 0.05 after Holm's correction over the table's comparisons "
+        "of that measure, `*` uncorrected only. Higher custody is better; less lost time, fewer losses, a "
+        "shorter time to reacquire and a smaller error are. `reacquire` pairs only the trials with a loss that "
+        "ended in both.", "", custody_baseline_table(cbase["rows"]), ""]
+    if cbase["key"] and any(r["metric"] == m.name and r["n"] > 0 for r in cbase["rows"]):
+        lines += [f"The heat map shows {m.name} (`--metric` chooses it): {m.what}, its shift as % of the "
+                  "baseline's median.", "", "![track measure against the baseline](custody_baseline_heatmap.png)",
+                  ""]
+    return lines
 
 
 def _calibration_markdown(rows: list[dict[str, Any]]) -> str:

@@ -1,6 +1,8 @@
 """The track measures of a store, per configuration: the custody table, the share of trials in custody against
 the time since the acquisition, the loss lengths, the calibration sums, and paired comparisons on a track
-measure (``cosim report --compare A B --metric custody|lost_time|error``).
+measure: every track configuration against a baseline (:func:`baseline_rows`: the group's with ``--baseline
+KEY=VALUE``, else the store's first track configuration) and one pair (``cosim report --compare A B --metric
+custody|lost_time|losses|reacquire|error``).
 
 Trials without an acquisition. Custody, losses, localisation error and mass near the car are defined after the
 acquisition (docs/method.md, "Custody"); a trial whose team never acquired the car has none of them. The
@@ -20,7 +22,8 @@ import numpy as np
 
 from cosim.belief.calibration import interval
 from cosim.common.errors import UserError
-from cosim.report.estimators import hl_interval, hodges_lehmann, signed_rank_p
+from cosim.report import baseline as bl
+from cosim.report.estimators import hl_interval, hodges_lehmann, holm, signed_rank_p
 from cosim.report.loading import TRACK_KEYS, TrackData, pair_metric
 
 
@@ -45,6 +48,9 @@ METRICS = {m.name: m for m in (
     Metric("custody", "custody", "higher", "", "the share of camera frames after the acquisition with the car in "
                                                "custody"),
     Metric("lost_time", "lost_s", "lower", "s", "the total length of the custody gaps longer than track.loss_s"),
+    Metric("losses", "losses", "lower", "", "the number of losses (custody gaps longer than track.loss_s)"),
+    Metric("reacquire", "reacquire_s", "lower", "s", "the mean time to reacquire of the losses that ended with the "
+                                                     "car back in custody"),
     Metric("error", "error_median_m", "lower", "m", "the median distance of the team's best belief estimate to the "
                                                     "car"))}
 #: every --metric value
@@ -108,9 +114,9 @@ def _mean(x: np.ndarray) -> float:
 def custody_rows(tracks: list[TrackData]) -> list[dict[str, Any]]:
     """One row per configuration with track-mode trials (the rows of ``custody.csv``): the trial counts, and over
     the trials that acquired the car the median custody (with its quartiles), the median share with a true
-    detection, the median lost time, the mean number of losses per trial, the medians of each trial's best
-    error median and 95th percentile (over the trials with an estimate), and the mean of the best mass near the
-    car."""
+    detection, the median lost time, the mean number of losses per trial, the median of each trial's mean time
+    to reacquire (over the trials with a loss that ended), the medians of each trial's best error median and
+    95th percentile (over the trials with an estimate), and the mean of the best mass near the car."""
     rows = []
     for td in tracks:
         if not td.has_track.any():
@@ -123,7 +129,8 @@ def custody_rows(tracks: list[TrackData]) -> list[dict[str, Any]]:
             "custody_q75": _quantile(v["custody"], 0.75), "detected_median": _median(v["detected_share"]),
             "lost_s_median": _median(v["lost_s"]), "losses_per_trial": _mean(v["losses"]),
             "error_median_m": _median(v["error_median_m"]), "error_p95_m": _median(v["error_p95_m"]),
-            "mass_near_mean": _mean(v["mass_near"]),
+            "mass_near_mean": _mean(v["mass_near"]), "reacquire_s_median": _median(v["reacquire_s"]),
+            "with_reacquire": int(np.isfinite(v["reacquire_s"]).sum()),
             "acquired_s_median": _median(v["acquired_s"]),
             "losses": int(sum(x.size for x in td.loss_lengths_s))})
     return rows
@@ -165,3 +172,43 @@ def calibration_rows(tracks: list[TrackData]) -> list[dict[str, Any]]:
                      "calibrated": bool(iv["calibrated"]),
                      "stopping": "+".join(sorted({s for s, o in zip(td.stopping, ok) if o and s}))})
     return rows
+
+
+def baseline_rows(tracks: list[TrackData], pairs: list[dict[str, Any]], *, B: int = 2000) -> list[dict[str, Any]]:
+    """Every track measure of :data:`METRICS` for each pair of ``pairs`` (:func:`baseline_pairs`: ``config``,
+    ``baseline`` and the scenario values that describe them), paired on the trials both acquired in
+    (:func:`compare_metric`), with Holm's correction of the two-sided p-values over the table's comparisons of
+    each measure; a pair with no common trial holding the measure has ``n`` 0 and no test (NaN p)."""
+    by = {td.name: td for td in tracks}
+    rows = []
+    for m in METRICS.values():
+        part = [{**pr, **{k: v for k, v in compare_metric(by[pr["config"]], by[pr["baseline"]], m, B=B).items()
+                          if k not in ("a", "b")}} for pr in pairs]
+        ok = [r for r in part if r["n"] > 0 and math.isfinite(r["p_two_sided"])]
+        for r, p in zip(ok, holm(np.array([r["p_two_sided"] for r in ok], dtype=float))):
+            r["p_holm"] = float(p)
+        for r in part:
+            r.setdefault("p_holm", math.nan)
+        rows += part
+    return rows
+
+
+def baseline_pairs(tracks: list[TrackData], data: Any = None, scenarios: dict[str, str] | None = None,
+                   baseline: str | None = None, across: str | None = None) -> tuple[list[dict[str, Any]], str]:
+    """The track configurations each with its baseline (``config``, ``baseline``, ``group`` and with ``baseline``
+    the values of its key and of ``across``), and what the baseline is, in words: with ``baseline``
+    (``"KEY=VALUE"``) each configuration's group's (:func:`cosim.report.baseline.baseline_pairs` on ``data``'s
+    track configurations, described by their ``scenarios``), else the store's first track configuration."""
+    names = [td.name for td in tracks if td.has_track.any()]
+    if baseline is None:
+        if len(names) < 2:
+            return [], ""
+        return ([{"config": n, "baseline": names[0], "group": "all"} for n in names[1:]],
+                f"the store's first track configuration, `{names[0]}`")
+    key, value = bl.parse_pair(baseline, "--baseline")
+    track = set(names)
+    described, varying = bl.describe([c for c in data if c.name in track], scenarios)
+    pairs, keys = bl.baseline_pairs(described, varying, key, value)
+    return ([{"config": d.data.name, "baseline": b.data.name, "group": bl.label(d.values, keys),
+              key: d.values.get(key), **({across: d.values.get(across)} if across else {})} for d, b in pairs],
+            f"each group's configuration with `{key} = {value}`")

@@ -222,17 +222,22 @@ def hodges_lehmann(d: np.ndarray) -> float:
 
 
 def bootstrap_interval(d: np.ndarray, statistic: Callable[[np.ndarray], float], *, level: float = 0.95,
-                       B: int = 2000, seed: int = 0) -> tuple[float, float]:
+                       B: int = 2000, seed: int = 0,
+                       batch: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[float, float]:
     """Percentile bootstrap interval of ``statistic`` over the paired differences ``d`` (resampled with
-    replacement, ``B`` times, from a generator seeded with ``seed``); NaNs for an empty ``d``."""
+    replacement, ``B`` times, from a generator seeded with ``seed``); NaNs for an empty ``d``. ``batch``, the
+    same statistic of each row of a (B, n) array at once, gives the same interval faster (the same draws)."""
     d = np.asarray(d, dtype=float)
     n = d.size
     if n == 0:
         return math.nan, math.nan
     rng = np.random.default_rng(seed)
-    est = np.empty(B)
-    for b in range(B):
-        est[b] = statistic(d[rng.integers(0, n, n)])
+    if batch is not None:  # (one draw of n per resample, as below: the same stream)
+        est = batch(d[np.stack([rng.integers(0, n, n) for _ in range(B)])])
+    else:
+        est = np.empty(B)
+        for b in range(B):
+            est[b] = statistic(d[rng.integers(0, n, n)])
     lo, hi = np.quantile(est, [(1 - level) / 2, 1 - (1 - level) / 2])
     return float(lo), float(hi)
 
@@ -240,7 +245,10 @@ def bootstrap_interval(d: np.ndarray, statistic: Callable[[np.ndarray], float], 
 def hl_interval(d: np.ndarray, *, level: float = 0.95, B: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap interval of :func:`hodges_lehmann` (pairs resampled with replacement)."""
     i, j = np.triu_indices(np.asarray(d).size)
-    return bootstrap_interval(d, lambda x: np.median((x[i] + x[j]) / 2.0), level=level, B=B, seed=seed)
+    # few pairs: the resamples' medians at once (faster up to ~1 000 Walsh averages, ~45 pairs; slower beyond)
+    batch = (lambda x: np.median((x[:, i] + x[:, j]) / 2.0, axis=1)) if i.size <= 1024 else None
+    return bootstrap_interval(d, lambda x: np.median((x[i] + x[j]) / 2.0), level=level, B=B, seed=seed,
+                              batch=batch)
 
 
 def mean_difference(a: ConfigData, b: ConfigData, *, B: int = 2000, seed: int = 0) -> tuple[float, float, float]:

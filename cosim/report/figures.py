@@ -264,9 +264,11 @@ def _fmt_value(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def baseline_heatmap_figure(rows: list[dict], key: str, across: str | None, baseline: str):
+def baseline_heatmap_figure(rows: list[dict], key: str, across: str | None, baseline: str, *, blue: str = "faster",
+                            what: str = ""):
     """The shift of each configuration against its group's baseline, as % of the baseline's median: one row per
-    (``key`` value, the group's other keys but ``across``), one column per value of ``across``; blue is faster.
+    (``key`` value, the group's other keys but ``across``), one column per value of ``across``; blue is
+    ``blue`` (a negative shift: faster, for the acquisition time; ``what`` names another measure).
     ``**`` marks p < 0.05 after Holm's correction over the table, ``*`` p < 0.05 uncorrected."""
     cols = sorted({r.get(across) for r in rows}, key=lambda v: (str(type(v)), v)) if across else [None]
     def row_label(r):
@@ -295,7 +297,8 @@ def baseline_heatmap_figure(rows: list[dict], key: str, across: str | None, base
     ax.set_yticklabels(labels, fontsize=8)
     ax.set_xlabel(across or "", fontsize=9)
     cb = fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02)
-    cb.set_label(f"HL shift against {baseline}, % of its median (blue: faster)", fontsize=8)
+    cb.set_label(f"HL shift{' of ' + what if what else ''} against {baseline}, % of its median (blue: {blue})",
+                 fontsize=8)
     cb.ax.tick_params(labelsize=8)
     ax.set_title(f"each configuration against its group's {baseline} (same trials)\n** Holm p < 0.05, "
                  "* uncorrected", fontsize=9)

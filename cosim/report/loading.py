@@ -144,7 +144,10 @@ TRACK_KEYS = {"acquired_s": "track.acquired_s", "frames": "track.frames", "custo
               "detected_share": "track.detected_share", "lost_s": "track.lost_s", "losses": "track.losses",
               "gaps": "track.gaps", "first_loss_s": "track.first_loss_s",
               "error_median_m": "track.error_m.best.median", "error_p95_m": "track.error_m.best.p95",
-              "mass_near": "track.mass_near.best", "loss_s": "track.loss_s", "near_m": "track.near_m"}
+              "mass_near": "track.mass_near.best", "loss_s": "track.loss_s", "near_m": "track.near_m",
+              "reacquire_s": "track.reacquire_s"}
+#: the measures of TRACK_KEYS that are a trial's mean over a list in its summary (NaN for an empty list)
+TRACK_MEANS = ("reacquire_s",)
 CALIBRATION_KEYS = ("predicted", "seen", "variance", "frames")
 
 
@@ -159,7 +162,7 @@ class TrackData:
     name: str
     trials: np.ndarray  # trial index of each entry
     has_track: np.ndarray  # bool: the summary has a ``track`` block (a track-mode trial)
-    values: dict[str, np.ndarray]  # TRACK_KEYS name -> float per trial (NaN: none)
+    values: dict[str, np.ndarray]  # TRACK_KEYS name -> float per trial (NaN: none; TRACK_MEANS: the list's mean)
     custody_1hz: list[str]  # per trial ("" when not acquired or not a track trial)
     loss_lengths_s: list[np.ndarray]  # per trial: each loss's length, s
     calibration: dict[str, np.ndarray]  # CALIBRATION_KEYS -> float per trial (NaN: no ``belief.calibration``)
@@ -190,6 +193,12 @@ def _float(v: Any) -> float:
     return math.nan if v is None or isinstance(v, (dict, list, str)) else float(v)
 
 
+def _value(v: Any, mean: bool) -> float:
+    if mean:
+        return float(np.mean(v)) if isinstance(v, list) and v else math.nan
+    return _float(v)
+
+
 def load_track(db: str | os.PathLike) -> list[TrackData]:
     """Per-configuration track measures and calibration sums from the trials' stored summaries, in the sweep's
     order (the order of :func:`load`). Rows are streamed in batches; a summary that mentions neither a ``track``
@@ -215,8 +224,8 @@ def load_track(db: str | os.PathLike) -> list[TrackData]:
         acq = [t if t is not None and t.get("acquired_s") is not None else None for t in tracks]
         cals = [_dig(s, "belief.calibration") for _, s in rows]
         cals = [c if isinstance(c, dict) else None for c in cals]
-        values = {k: np.array([math.nan if t is None else _float(_dig({"track": t}, key)) for t in acq])
-                  for k, key in TRACK_KEYS.items()}
+        values = {k: np.array([math.nan if t is None else _value(_dig({"track": t}, key), k in TRACK_MEANS)
+                               for t in acq]) for k, key in TRACK_KEYS.items()}
         out.append(TrackData(
             name=name, trials=np.array([k for k, _ in rows], dtype=np.int64),
             has_track=np.array([t is not None for t in tracks], dtype=bool), values=values,

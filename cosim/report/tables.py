@@ -122,11 +122,33 @@ def format_compare(r: dict[str, Any]) -> str:
 def custody_table(rows: list[dict[str, Any]]) -> str:
     """report.md's custody table (the rows of :func:`cosim.report.custody.custody_rows`)."""
     header = ["config", "trials", "acquired", "custody (median)", "detected", "lost s (median)", "losses / trial",
-              "error m (median)", "error p95 m", "mass near (mean)"]
+              "reacquire s (median)", "error m (median)", "error p95 m", "mass near (mean)"]
     return markdown(header, ([r["config"], r["trials"], r["acquired"], fmt(r["custody_median"], 3),
                               fmt(r["detected_median"], 3), fmt(r["lost_s_median"]), fmt(r["losses_per_trial"], 2),
-                              fmt(r["error_median_m"]), fmt(r["error_p95_m"]), fmt(r["mass_near_mean"], 3)]
+                              fmt(r["reacquire_s_median"]), fmt(r["error_median_m"]), fmt(r["error_p95_m"]),
+                              fmt(r["mass_near_mean"], 3)]
                              for r in rows), right=range(1, len(header)))
+
+
+def custody_baseline_table(rows: list[dict[str, Any]]) -> str:
+    """report.md's table of the track measures against the baseline (the rows of
+    :func:`cosim.report.custody.baseline_rows`): per configuration, each measure's Hodges-Lehmann shift with its
+    95 % interval and the pairs it rests on, ``**`` where Holm's p < 0.05, ``*`` where only the uncorrected is."""
+    metrics = list(dict.fromkeys(r["metric"] for r in rows))
+    configs = list(dict.fromkeys((r["config"], r["baseline"]) for r in rows))
+    by = {(r["config"], r["baseline"], r["metric"]): r for r in rows}
+
+    def cell(r):
+        if r["n"] == 0:
+            return "— (n 0)"
+        nd = 3 if r["metric"] == "custody" else 1
+        mark = "**" if r["p_holm"] < 0.05 else ("*" if r["p_two_sided"] < 0.05 else "")
+        return f"{interval(r['hl_shift'], r['hl_lo'], r['hl_hi'], nd)}{mark} (n {r['n']})"
+
+    units = {r["metric"]: r["unit"] for r in rows}
+    header = ["config", "baseline"] + [m + (f" ({units[m]})" if units[m] else "") for m in metrics]
+    return markdown(header, ([c, b] + [cell(by[c, b, m]) for m in metrics] for c, b in configs),
+                    right=range(2, len(header)))
 
 
 def calibration_table(rows: list[dict[str, Any]]) -> str:
