@@ -17,6 +17,11 @@ edge of each UAV at a junction comes from outside. See docs/api.md (the env sect
 - Reward, every agent, every step: ``-time_penalty_per_s`` × the simulated seconds the step took, plus
   ``capture_bonus`` at acquisition. ``terminations`` at acquisition, ``truncations`` at
   ``sim.max_time_s``.
+- Track mode (``sim.mission = "track"``): the episode runs to ``sim.max_time_s`` (no termination at the
+  acquisition, a truncation at the end). ``reward="custody"`` (an option; the default ``"search"`` is the reward
+  above) keeps the search part until the acquisition and the bonus at it, then pays ``custody_reward_per_s`` ×
+  the seconds of the step's camera frames with the car in custody (inside some footprint and seen): over an
+  episode that part sums to ``custody_reward_per_s`` × ``track.custody`` × ``track.frames`` × the camera period.
 - ``reset(seed=s)`` sets the world seed and the agent seed to ``s`` (``options={"agent_seed": a}`` sets
   the second apart).
 - libsumo runs one simulation per process: a second live env in one process is an error. Run several

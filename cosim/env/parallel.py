@@ -20,6 +20,9 @@ from cosim.engine import Simulation
 from cosim.world.cache import scenario_network
 from cosim.world.network import load_network
 
+#: the env's rewards (``reward=``): "search" (the default: time to the acquisition) | "custody" (track mode)
+REWARDS = ("search", "custody")
+
 
 class CosimParallelEnv(ParallelEnv):
     """UAVs as PettingZoo agents: each chooses its next edge at a junction (the engine's external decider)."""
@@ -27,13 +30,23 @@ class CosimParallelEnv(ParallelEnv):
     metadata = {"name": "cosim_search_v0", "render_modes": []}
 
     def __init__(self, scenario: Scenario | str | None = None, *, overrides: list[str] = (),
-                 time_penalty_per_s: float = 1.0, capture_bonus: float = 100.0, seed: int = 0):
+                 time_penalty_per_s: float = 1.0, capture_bonus: float = 100.0, seed: int = 0,
+                 reward: str = "search", custody_reward_per_s: float = 1.0):
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario, list(overrides))
         if isinstance(scenario, Scenario) and overrides:
             raise ValueError("give overrides with a scenario file or None, not with a Scenario object")
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; expected one of {', '.join(REWARDS)}")
+        if reward == "custody" and sc.sim.mission != "track":
+            raise ValueError('reward="custody" needs a track-mode scenario (sim.mission = "track"), got '
+                             f"sim.mission = {sc.sim.mission!r}")
         self.scenario = sc
+        self.reward = reward
         self.time_penalty_per_s = float(time_penalty_per_s)
         self.capture_bonus = float(capture_bonus)
+        self.custody_reward_per_s = float(custody_reward_per_s)
+        self.acquired = False  #: the car was acquired in this episode
+        self.in_view = 0  #: the custody measure's frames in custody at the last step
         self.possible_agents = [f"uav_{i}" for i in range(sc.agents.count)]
         self.agents: list[str] = []
         self.sim: Simulation | None = None
@@ -73,6 +86,9 @@ class CosimParallelEnv(ParallelEnv):
         self.sim.reset()
         self.agents = list(self.possible_agents)
         self.pause(self.sim.decide() or ())
+        cus = self.sim.trial.custody
+        self.acquired = self.sim.record.acquisition is not None
+        self.in_view = 0 if cus is None else cus.in_view
         return self.observations(), self.infos()
 
     def pause(self, deciding: tuple[int, ...]) -> None:
@@ -101,16 +117,29 @@ class CosimParallelEnv(ParallelEnv):
         t0 = sim.state.t
         self.pause(sim.decide() or ())
         dt = sim.state.t - t0
-        captured = sim.status == "captured"
-        ended = sim.done
-        reward = -self.time_penalty_per_s * dt + (self.capture_bonus if captured else 0.0)
+        reward = self.step_reward(dt)  # (once a step: it counts what happened since the last)
         rewards = {a: reward for a in self.agents}
-        terminations = {a: captured for a in self.agents}
+        ended = sim.done
+        captured = ended and sim.status == "captured" and sim.scenario.sim.mission == "search"
+        terminations = {a: captured for a in self.agents}  # (a track-mode episode always runs to its time limit)
         truncations = {a: ended and not captured for a in self.agents}
         obs, infos = self.observations(), self.infos()
         if ended:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
+
+    def step_reward(self, dt: float) -> float:
+        """Every agent's reward for a step of ``dt`` simulated seconds (see the package docstring): until the
+        acquisition ``-time_penalty_per_s * dt``, at it ``+capture_bonus``; with ``reward="custody"``, after it
+        ``+custody_reward_per_s`` times the seconds of the step's camera frames with the car in custody (the
+        frames the summary's ``track.custody`` counts, each worth a camera period)."""
+        acquired = self.sim.record.acquisition is not None
+        new, self.acquired = acquired and not self.acquired, acquired
+        if self.reward == "search" or not acquired or new:
+            return -self.time_penalty_per_s * dt + (self.capture_bonus if new else 0.0)
+        cus = self.sim.trial.custody
+        held, self.in_view = cus.in_view - self.in_view, cus.in_view
+        return self.custody_reward_per_s * held * cus.frame_dt
 
     def close(self) -> None:
         if self.sim is not None:
@@ -146,5 +175,6 @@ def parallel_env(scenario: Scenario | str | None = None, **options) -> CosimPara
     """The PettingZoo ParallelEnv of ``scenario`` (a Scenario, a file, or None for the built-in lab grid).
 
     ``options``: ``overrides`` (``--set`` strings), ``time_penalty_per_s`` (1.0), ``capture_bonus`` (100.0),
-    ``seed`` (the default seed of ``reset()``)."""
+    ``seed`` (the default seed of ``reset()``), ``reward`` (``"search"``, the default, or ``"custody"`` in a
+    track-mode scenario) and ``custody_reward_per_s`` (1.0)."""
     return CosimParallelEnv(scenario, **options)
