@@ -51,6 +51,20 @@ def test_a_custody_reward_needs_a_track_mode_scenario():
         parallel_env(None, overrides=TRACK, reward="time")
 
 
+def test_a_planner_policy_of_a_planner_that_flies_more_than_edges_is_a_clear_error():
+    """The follow planner answers with plans that hover and replan mid-edge: no env action says that."""
+    from cosim.env import PlannerPolicy
+
+    env = parallel_env(None, overrides=["sim.mission=track", "sim.max_time_s=10", "planner.kind=follow"],
+                       reward="custody")
+    try:
+        obs, _ = env.reset(seed=1)
+        with pytest.raises(ValueError, match="answered with a plan the env's actions .* cannot express"):
+            env.step(PlannerPolicy(env)(obs))
+    finally:
+        env.close()
+
+
 def test_the_track_env_passes_the_pettingzoo_api_test():
     from pettingzoo.test import parallel_api_test
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from cosim.env.parallel import CosimParallelEnv
+from cosim.planning.base import Plan
 
 
 class PlannerPolicy:
@@ -35,7 +36,15 @@ class PlannerPolicy:
             if self.agents is not None and agent not in self.agents:
                 continue
             out = env.net.out_edges(env.nodes[i])
-            path = np.asarray(sim.plan_pending(i))
+            plan = sim.plan_pending(i)
+            if isinstance(plan, Plan):
+                if any(getattr(plan, k) is not None for k in ("speed_mps", "hold_s", "replan_s", "fly_to", "over")) \
+                        or len(plan.edges) == 0:
+                    raise ValueError(f"planner {env.scenario.planner.kind!r} of {agent} answered with a plan the env's "
+                                     "actions (an out-edge at a junction) cannot express (a speed, hovering, a "
+                                     "replan time or straight flight): run it with cosim run or the Simulation API")
+                plan = plan.edges
+            path = np.asarray(plan)
             acts[agent] = int(np.flatnonzero(out == path[0])[0])
         return acts
 
