@@ -1,4 +1,4 @@
-"""What a filter's belief says about where the car is, for the track measures (docs/method.md, "Custody"): the
+"""What a filter's belief says about where the car is, for the track measures (docs/method.md, "Search and track"): the
 belief's point estimate and its mass near the car, computed in the frame kernel after the update (so the
 belief worker computes them too, with no extra hand-off).
 

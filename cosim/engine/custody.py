@@ -1,5 +1,5 @@
 """Custody of the car after the first sighting: the track measures of a track-mode trial (docs/method.md,
-"Custody"), the summary's ``track`` block.
+"Search and track"), the summary's ``track`` block.
 
 From the camera frame after the acquisition to the end of the trial, per frame:
 

@@ -5,7 +5,7 @@ KEY=VALUE``, else the store's first track configuration) and one pair (``cosim r
 custody|lost_time|losses|reacquire|error``).
 
 Trials without an acquisition. Custody, losses, localisation error and mass near the car are defined after the
-acquisition (docs/method.md, "Custody"); a trial whose team never acquired the car has none of them. The
+acquisition (docs/method.md, "Search and track"); a trial whose team never acquired the car has none of them. The
 custody table counts such trials (column ``acquired``) and summarises the others; a paired comparison on a
 track measure uses the trials both configurations acquired in and counts the pairs it leaves out. (Scoring a
 trial without an acquisition as custody 0 would mix the search into the tracking measure; the search is what
