@@ -1,12 +1,16 @@
 """Tables of a fusion-rule study (sweeps/fusion_*.toml) for docs/results.md.
 
-    python tools/fusion_study.py out/fusion_downtown.db
+    python tools/fusion_study.py out/fusion_downtown.db [out/fusion_channel_downtown.db ...]
+
+Several stores of the same worlds (the same master seed and base: sweeps/fusion_channel_*.toml beside
+sweeps/fusion_*.toml) are read as one: trial k pairs with trial k across them.
 
 Per configuration: paired trials, capture rate, median and quartiles of the time to acquisition
 (censored at sim.max_time_s), the median first localisation, messages and bytes per UAV; then, per comm
 radius, every rule against ``none`` on the paired trials: the Hodges-Lehmann shift with its bootstrap
 95 % interval, as a fraction of none's median, and the one-tailed signed-rank p (rule faster), with
-Holm's correction over the non-centralised rules.
+Holm's correction over the non-centralised rules; and each configuration's exact calibration (P / S of
+``belief.calibration``, tools/calibration_table.py).
 """
 
 from __future__ import annotations
@@ -16,11 +20,13 @@ import json
 
 import numpy as np
 
+from calibration_table import sums
+from cosim.belief.calibration import interval as calibration_interval
 from cosim.report import compare, holm, load
 from cosim.report.tables import interval, markdown, quartile_range
 from cosim.study.store import ResultsStore
 
-RULES = {"Hel": "hellinger", "HelJ": "hellinger_joint", "Geo": "geometric", "Meas": "measurements",
+RULES = {"Hel": "hellinger", "HelJ": "hellinger_joint", "Geo": "geometric", "Chan": "channel", "Meas": "measurements",
          "Cent": "centralized", "None": "none"}
 NAN = float("nan")
 
@@ -47,20 +53,29 @@ def extras(db: str) -> dict[str, dict[str, float]]:
             for k, v in out.items()}
 
 
+def _ratio(iv) -> str:
+    if not iv or iv["ratio"] is None:
+        return "—"
+    return f"{iv['ratio']:.2f} [{iv['ratio_lo']:.2f}, {iv['ratio_hi']:.2f}]"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("db")
+    ap.add_argument("db", nargs="+")
     args = ap.parse_args(argv)
-    data = {c.name: c for c in load(args.db)}
-    ex = extras(args.db)
+    data = {c.name: c for db in args.db for c in load(db)}
+    ex = {k: v for db in args.db for k, v in extras(db).items()}
+    cal = {k: calibration_interval(v["P"], v["S"], v["V"]) for k, v in sums(args.db).items()}
     rows = []
     for name, c in data.items():
         e = ex.get(name, {})
         rows.append([name, c.times.size, f"{100 * c.captured.mean():.0f} %", *quartile_range(c.times),
                      f"{100 * e.get('localized_frac', NAN):.0f} %", f"{e.get('localized_median_s', NAN):.1f}",
-                     f"{e.get('messages_per_uav', NAN):.0f}", f"{e.get('kbytes_per_uav', NAN):.0f}"])
+                     f"{e.get('messages_per_uav', NAN):.0f}", f"{e.get('kbytes_per_uav', NAN):.0f}",
+                     _ratio(cal.get(name))])
     print(markdown(["configuration", "n", "captured", "median s", "q25–q75 s", "localized (≥ 0.5 on the true edge)",
-                    "median first localisation s", "messages / UAV", "kB / UAV"], rows, right=range(1, 9)))
+                    "median first localisation s", "messages / UAV", "kB / UAV", "calibration P / S [95 %]"], rows,
+                   right=range(1, 10)))
     for radius in sorted({n.split("P")[0] for n in data if "None" in n}):
         none = data.get(f"{radius}P3None")
         if none is None:
