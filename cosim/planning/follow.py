@@ -110,7 +110,7 @@ class FollowPlanner(Planner):
         # a look that finds nothing there moves the mode to the next)
         rt = self.st.follow_target_m
         close = near & (((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= rt * rt)
-        if not close.any():
+        if not (wm[close].sum() > 0):  # (none there, or only particles a fusion left without weight)
             close = near
         later = net.positions(em[None, close], np.minimum(sm[close] + v[m][close] * self.horizon,
                                                           net.length[em[close]])[None, :])[0]
