@@ -247,7 +247,7 @@ def _custody_markdown(track: list[TrackData], rows: list[dict[str, Any]], cbase:
              "distance of the team's best belief estimate to the car, each trial's median, and `error p95 m` each "
              "trial's 95th percentile, as medians over the trials; `mass near`: the best UAV's belief mass within "
              f"`track.near_m` ({', '.join(f'{x:g}' for x in near) or '—'} m) of the car, mean over frames and trials "
-             "(docs/method.md, \"Custody\"). Medians and means are over the trials that acquired the car (column "
+             "(docs/method.md, \"Search and track\"). Medians and means are over the trials that acquired the car (column "
              "`acquired` of `trials`); a trial without an acquisition has no custody measures and is left out "
              "(`cosim report --compare A B --metric custody|lost_time|losses|reacquire|error` pairs the trials both "
              "acquired in).",
