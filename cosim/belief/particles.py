@@ -45,7 +45,8 @@ motion model and the prior), :mod:`cosim.belief.update` (the camera update), :mo
 (:class:`ParticleBank`).
 """
 
-from cosim.belief.bank import ParticleBank, compile_kernels
+from cosim.belief.bank import ParticleBank
+from cosim.belief.warmup import compile_kernels
 from cosim.belief.frames import (FOLD, GIVEN, JOINT, PARALLEL_MIN_UAVS, frame, frame_par, frame_row, fuse_row, fuse_rows,
                                  fuse_rows_par, parallel_rows, predict)
 from cosim.belief.fusion import SHARED_SUMS_MIN_UAVS

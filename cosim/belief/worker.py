@@ -20,8 +20,6 @@ and the next post wakes it.
 from __future__ import annotations
 
 import math
-import os
-import platform
 import threading
 import time
 import weakref
@@ -29,11 +27,13 @@ from collections import namedtuple
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba.core import cgutils, types
-from numba.extending import intrinsic
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.atomics import atomic_cas as _cas
+from cosim.belief.atomics import atomic_load as _load
+from cosim.belief.atomics import atomic_store as _store
+from cosim.belief.atomics import backoff as _backoff
+from cosim.belief.atomics import fetch_add as _fetch_add
 from cosim.belief.bank import ParticleBank
 from cosim.belief.frames import CHANNEL, FOLD, JOINT, frame_row, fuse_row
 from cosim.belief.channel import channel_out
@@ -86,107 +86,6 @@ IDLE_S = 0.002
 #: teams split their rows over the threads (:func:`~cosim.belief.particles.parallel_rows`): at 50 UAVs the two
 #: were even, and the worker's copies of the pmfs grow with U·E (docs/benchmarks.md)
 WORKER_MAX_UAVS = 32
-
-_X86 = platform.machine().lower() in ("x86_64", "amd64", "i686", "x86")
-
-
-def _item_ptr(context, builder, signature, args):
-    """The address of ``arr[idx]``, the first two arguments of an intrinsic below."""
-    aty = signature.args[0]
-    ary = context.make_array(aty)(context, builder, args[0])
-    return cgutils.get_item_pointer(context, builder, aty, ary, [args[1]])
-
-
-@intrinsic
-def _load(typingctx, arr, idx):
-    """``arr[idx]`` as a sequentially consistent atomic load (int64 array)."""
-    sig = types.int64(arr, types.intp)
-
-    def codegen(context, builder, signature, args):
-        ptr = _item_ptr(context, builder, signature, args)
-        return builder.load_atomic(ptr, "seq_cst", 8)
-
-    return sig, codegen
-
-
-@intrinsic
-def _cas(typingctx, arr, idx, expected, new):
-    """Compare-and-swap ``arr[idx]`` (int64 array): True if it held ``expected`` and now holds ``new``."""
-    sig = types.boolean(arr, types.intp, types.int64, types.int64)
-
-    def codegen(context, builder, signature, args):
-        ptr = _item_ptr(context, builder, signature, args)
-        res = builder.cmpxchg(ptr, args[2], args[3], "seq_cst", "seq_cst")
-        return builder.extract_value(res, 1)
-
-    return sig, codegen
-
-
-def _rmw(op: str, doc: str):
-    """An intrinsic ``(arr, idx, val) -> old arr[idx]`` doing LLVM's sequentially consistent ``atomicrmw op``
-    on an int64 array's element."""
-
-    @intrinsic
-    def rmw(typingctx, arr, idx, val):
-        sig = types.int64(arr, types.intp, types.int64)
-
-        def codegen(context, builder, signature, args):
-            return builder.atomic_rmw(op, _item_ptr(context, builder, signature, args), args[2], "seq_cst")
-
-        return sig, codegen
-
-    rmw.__doc__ = doc
-    return rmw
-
-
-_store = _rmw("xchg", "``arr[idx] = val`` atomically, sequentially consistent (the old value is returned).")
-_fetch_add = _rmw("add", "Atomically add ``val`` to ``arr[idx]``; returns the old value.")
-
-
-@intrinsic
-def _relax(typingctx):
-    """The CPU's spin-wait hint (``pause`` on x86; nothing elsewhere)."""
-    sig = types.void()
-
-    def codegen(context, builder, signature, args):
-        if _X86:
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), []),
-                                                "llvm.x86.sse2.pause")
-            builder.call(fn, [])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-_POSIX = os.name == "posix"
-
-
-@intrinsic
-def _sched_yield(typingctx):
-    """``sched_yield()``: let another runnable thread have this core (POSIX; nothing elsewhere)."""
-    sig = types.void()
-
-    def codegen(context, builder, signature, args):
-        if _POSIX:
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []), "sched_yield")
-            builder.call(fn, [])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-#: a spinning wait yields its core once every this many polls: on a free core ``sched_yield`` returns at once
-#: (~0.3 us), and when the two threads share a core with other work the thread we wait for gets to run
-YIELD_EVERY = 64
-
-
-@numba.njit(nogil=True, cache=True, inline="always")
-def _backoff(n):  # pragma: no cover
-    """Poll ``n`` of a spinning wait: the CPU's ``pause``, and every :data:`YIELD_EVERY` polls a ``sched_yield``."""
-    _relax()
-    if n % YIELD_EVERY == YIELD_EVERY - 1:
-        _sched_yield()
-
 
 @numba.njit(nogil=True, cache=True)
 def _post(ctrl, kind):  # pragma: no cover

@@ -90,10 +90,10 @@ def compile_kernels(net: RoadNetwork, belief_worker: bool | None = None, paralle
 
 def _compile_kernels(net: RoadNetwork, belief_worker: bool | None, parallel: bool | None) -> None:
     from cosim.agents import camera, radio, uav
-    from cosim.belief import bank, calibration, fusion, worker
+    from cosim.belief import calibration, fusion, warmup, worker
     from cosim.planning import team
 
-    bank.compile_kernels(net, parallel)
+    warmup.compile_kernels(net, parallel)
     team.compile_kernels(net)
     if belief_worker or (belief_worker is None and threads_now() > 1):
         worker.compile_kernels(net)
