@@ -1,5 +1,5 @@
 """The channel filter: belief fusion that divides out what two UAVs already share (the ``channel`` fusion rule;
-docs/method.md, "Fusion without rumour").
+docs/method.md, "Radio and fusion").
 
 The paper's rule (eq. 13, 27-28) averages beliefs. Averaged again and again between team mates, a UAV's own
 fresh evidence enters the team's belief with a weight of about 1/U, and what it hears back from its team mates
@@ -14,9 +14,15 @@ what others told it. UAV i carries the common part with its *own particles*: eve
 mate j, the log of the factors its weight took since the last exchange with j (``lacc[i, j, k]``: the camera
 updates, as the log likelihood ratio inside the footprint; the reweighting by fusion with others), so that the
 weights w_k / exp(lacc[i, j, k]) are the common belief moved on by the same motion as the particles. At a comms
-tick receiver i fuses, over the cells (edges, or ``comms.bins_m`` bins), with every team mate j it heard:
+tick each sender j divides its belief by what it shares with each team mate i, over the cells (edges, or
+``comms.bins_m`` bins), from its own particles (:func:`channel_out`: j's news for i, the likelihood ratio of what
+j learnt since their last exchange), and receiver i fuses with every team mate j it heard:
 
-    r_i(e) ∝ p̃_i(e) · Π_j q̃_j(e) / c̃_ij(e),      x̃ = (1 − ε) x + ε π   (π: the cells by length, ε = channel_floor)
+    r_i(e) ∝ p̃_i(e) · Π_j p_j(e) / c_ji(e),      p̃ = (1 − ε) p + ε π   (π: the cells by length, ε = channel_floor)
+
+(Dividing at the receiver, q_j / c_ij with c_ij from the receiver's particles, is the same in expectation but
+multiplies in the sampling noise of two particle sets at every exchange: a product of noisy estimates drifts
+towards a few cells, and at full comms that version read 4.99 times over-confident downtown, measured.)
 
 then eq. 28 (relocation and scaling) as the other rules do; the link's log factors restart at 0 for the senders
 it heard (their common belief is now the fused one) and take the fusion's factor for the others. Exact on a

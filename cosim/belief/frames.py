@@ -69,7 +69,7 @@ def senders_pmfs(mode, F, payload, delivered, X):  # pragma: no cover
 @numba.njit(cache=True)
 def fuse_rows(gens, mode, F, net, pmf, payload, delivered, X):  # pragma: no cover
     """:func:`fuse_row` for every row, one after another, after the senders' square roots (FOLD, JOINT; CHANNEL:
-    their pmfs)."""
+    their news, :func:`senders_pmfs`)."""
     senders_pmfs(mode, F, payload, delivered, X)
     acc = np.empty(pmf.shape[1])
     for i in range(F.edge.shape[0]):

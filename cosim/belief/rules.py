@@ -25,7 +25,7 @@ Built-ins (each with its equation in docs/method.md):
     takes (eq. 28) at every comms tick, whatever the radio delivers.
 ``channel``
     The channel filter of the paper's eq. 5, computed (:mod:`cosim.belief.channel`): the receiver's pmf times each
-    heard pmf divided by what the two already shared, carried by the receiver's particles; then eq. 28.
+    heard team mate's news, its belief divided by what the two already shared (from the sender's particles); then eq. 28.
 ``none``
     No belief exchange; the radio still carries poses (κ and the avoidance altitudes use them).
 
@@ -160,8 +160,8 @@ class HellingerJoint(Hellinger):
 
 class Channel(FusionRule):
     """The channel filter (:mod:`cosim.belief.channel`): each receiver multiplies its belief by every heard team
-    mate's belief divided by what the two already share (carried by the receiver's particles since their last
-    exchange), then eq. 28. Beliefs, not camera frames: it keeps a team mate's history across broken links, and
+    mate's news (the mate's belief divided by what the two already share, computed from the mate's particles),
+    then eq. 28. Beliefs, not camera frames: it keeps a team mate's history across broken links, and
     divides out what came back from the receiver itself."""
 
     #: the bank keeps each particle's log factors per team mate (ParticleBank(channels=True))

@@ -71,7 +71,7 @@ class FuseScratchType(KernelStruct):
 
 
 class FuseScratch(Proxy):
-    """A comms tick's working arrays: the senders' square-root pmfs (with the ``channel`` rule: their pmfs) and the
+    """A comms tick's working arrays: the senders' square-root pmfs (unused by the ``channel`` rule) and the
     fused pmfs (U, E), the relocation's victims and their new edges (U, N), per receiver the particles moved,
     whether the row kept weight and whether it got anything (U,), and the ``channel`` rule's floor ε π (E,) and its
     senders' news ``ratio`` (U, U, E: sender, receiver, cell; (0, 0, 0) without the rule)."""
