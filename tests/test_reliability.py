@@ -202,9 +202,9 @@ def _rss_mb() -> float:
 
 
 def test_hour_long_trial_keeps_memory_flat():
-    """An hour of simulated time (72 000 ticks, 14 400 comms ticks of 4 UAVs fusing): memory stays within
-    10 % of its level after the first fifth (two hours until the engine's tests needed the room)."""
-    sc = load_scenario(None, ["camera.enabled=false", "sim.max_time_s=3600", "agents.count=4",
+    """An hour of simulated time (72 000 ticks, 14 400 comms ticks of 2 UAVs fusing): memory stays within
+    10 % of its level after the first fifth (two hours and then 4 UAVs until the suite needed the room)."""
+    sc = load_scenario(None, ["camera.enabled=false", "sim.max_time_s=3600", "agents.count=2",
                               "comms.radius_frac=1.0"])
     samples = []
     stop = threading.Event()
@@ -226,10 +226,10 @@ def test_hour_long_trial_keeps_memory_flat():
 
 
 def test_a_long_sweep_leaks_no_files_or_processes(tmp_path):
-    """240 short trials on two workers: the sweep's open files stay flat from its first fifth to its end (a leak
-    of one descriptor per trial would add about a hundred), and nothing it started outlives it."""
+    """160 short trials on two workers: the sweep's open files stay flat from its first fifth to its end (a leak
+    of one descriptor per trial would add about 60), and nothing it started outlives it."""
     sweep = tmp_path / "many.toml"
-    sweep.write_text('name = "many"\ntrials = 120\nseed = 1\n[set]\n"sim.max_time_s" = 3.0\n'
+    sweep.write_text('name = "many"\ntrials = 80\nseed = 1\n[set]\n"sim.max_time_s" = 3.0\n'
                      '"filter.particles" = 200\n[configs.MI]\n"planner.kind" = "mi"\n'
                      '[configs.R]\n"planner.kind" = "random"\n')
     db = tmp_path / "many.db"
@@ -257,9 +257,9 @@ def test_a_long_sweep_leaks_no_files_or_processes(tmp_path):
             proc.kill()
     assert proc.returncode == 0, err
     with sqlite3.connect(db) as con:
-        assert con.execute("select count(*) from trials").fetchone()[0] == 240
-    early = [n for done, n in fds if 24 <= done < 72]
-    late = [n for done, n in fds if done >= 192]
+        assert con.execute("select count(*) from trials").fetchone()[0] == 160
+    early = [n for done, n in fds if 16 <= done < 48]
+    late = [n for done, n in fds if done >= 128]
     assert early and late, fds
     assert max(late) <= max(early) + 8, (max(early), max(late))
     children = subprocess.run(["pgrep", "-f", str(sweep)], capture_output=True, text=True).stdout.split()

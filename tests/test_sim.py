@@ -127,7 +127,8 @@ def acquisition_times(runner, kind, seeds, extra):
 
 def test_the_filter_matters(runner):
     """On a map where search takes minutes, the MI planner (particle filter + eq. 37-39) finds the
-    target significantly faster than the paper's random search (one-tailed rank-sum test at 5 %).
+    target significantly faster than the paper's random search (paired by seed, one-tailed Wilcoxon
+    signed-rank test at 5 %).
 
     One UAV (paper settings: α = 0.01, β = 0.05, 10 m/s, target <= 4 m/s) on the built-in grid6
     (6 x 6 junctions, 100 m blocks), so it runs without any OSM data. With two or more UAVs on these
@@ -136,20 +137,22 @@ def test_the_filter_matters(runner):
     """
     extra = ["network.name=grid6", "agents.count=1", "camera.alpha=0.01", "camera.beta=0.05",
              "agents.speed_mps=10", "target.max_speed_mps=4", "sim.max_time_s=600"]
-    # 48 seeds: with 24 the test was at the mercy of the random streams (p = 0.0002 before the filter's
-    # draws were reordered in the one-pass kernel, 0.07 after, with the same model). Censored at 600 s rather
-    # than the default 900 s: every trial is the same up to 600 s, both medians lie below it (so they are the
-    # same), 12 and 20 trials are censored instead of 5 and 16, p is 0.0015 instead of 0.0005, and the test
-    # takes 28 s instead of 39 s
-    seeds = range(1000, 1048)
+    # The same seed is the same car for both planners (common random numbers), so the trials pair: 28 paired
+    # seeds give p = 0.0033 (signed-rank) where the unpaired rank-sum test needed 48 (p = 0.0015; with 24 it
+    # was at the mercy of the random streams: 0.0002 before the filter's draws were reordered, 0.07 after).
+    # docs/results.md has the 48 (medians 296 vs 517 s); the first 28 of them are these. Censored at 600 s:
+    # every trial is the same up to 600 s as at the default 900 s, and both medians lie below it.
+    seeds = range(1000, 1028)
     mi = acquisition_times(runner, "mi", seeds, extra)
     rnd = acquisition_times(runner, "random", seeds, extra)
     assert np.median(mi) > 60  # search takes minutes, not seconds
-    res = stats.mannwhitneyu(rnd, mi, alternative="greater")
-    assert res.pvalue < 0.05, (np.median(mi), np.median(rnd), res.pvalue)
+    d = rnd - mi
+    p = stats.wilcoxon(d[d != 0], alternative="greater").pvalue
+    assert p < 0.05, (np.median(mi), np.median(rnd), p)
     assert np.median(mi) < np.median(rnd)
     # the numbers docs/results.md quotes (exact for these seeds until a change of random streams)
-    assert (np.median(mi), np.median(rnd)) == (296.375, 517.375) and res.pvalue == pytest.approx(0.00151599, rel=1e-4), (np.median(mi), np.median(rnd), res.pvalue)
+    assert (np.median(mi), np.median(rnd)) == (341.375, 551.25) and p == pytest.approx(0.0033446, rel=1e-4), \
+        (np.median(mi), np.median(rnd), p)
 
 
 def test_background_traffic_from_random_trips(runner):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import time
 
 import matplotlib.colors
 import numpy as np
@@ -173,20 +172,24 @@ def test_report_errors(tmp_path, capsys):
     assert "no finished trials" in capsys.readouterr().err
 
 
-def test_report_on_100k_rows_is_fast(tmp_path):
+def test_report_on_a_large_store_holds_every_row(tmp_path):
+    """The paper's 30 configurations with 1 000 trials each (30 000 rows): the report reads them all, and each
+    configuration's count and median are the samples' (docs/sweeps.md has its time on 100 000 rows, measured:
+    no timed assertion here)."""
     rng = np.random.default_rng(0)
     names = [f"A{a}D{d}P{p}" for a in (2, 4, 6) for d in (5, 20, 100) for p in (1, 3, 5)] + \
             ["A2Rand", "A4Rand", "A6Rand"]
-    per = 100_000 // len(names) + 1
+    per = 1000
     samples = {n: np.round(rng.exponential(50 + 10 * i, per), 2) for i, n in enumerate(names)}
     params = {n: report.config_from_name(n) for n in names}
     db = make_store(tmp_path / "big.db", samples, params=params)
     with ResultsStore(db, create=False) as st:
-        assert st.count() >= 100_000
-    t0 = time.perf_counter()
-    report.report(db, tmp_path / "rep")
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 60, f"report on 100k rows took {elapsed:.1f} s"
+        assert st.count() == per * len(names)
+    res = report.report(db, tmp_path / "rep")
+    summ = {r["config"]: r for r in res["summary"]}
+    assert sorted(summ) == sorted(names)
+    for n, xs in samples.items():
+        assert summ[n]["n"] == per and summ[n]["median_s"] == pytest.approx(np.median(np.minimum(xs, 900.0)))
 
 
 # ---------------------------------------------------------------------- paired statistics

@@ -372,11 +372,21 @@ def _count(db) -> int:
         return 0
 
 
-def test_sigkill_then_rerun_equals_uninterrupted_run(tmp_path):
-    f = write(tmp_path / "kill.toml", KILL_SWEEP)
-    ref = tmp_path / "ref.db"
+@pytest.fixture(scope="module")
+def kill_ref(tmp_path_factory) -> tuple[Path, dict]:
+    """KILL_SWEEP's file and the rows of its uninterrupted local run (two workers): what a killed sweep must end
+    with, whoever killed it."""
+    d = tmp_path_factory.mktemp("kill")
+    f = write(d / "kill.toml", KILL_SWEEP)
+    ref = d / "ref.db"
     assert cli_main(["sweep", str(f), "--db", str(ref), "--workers", "2", "--quiet"]) == 0
-    assert len(rows(ref)) == 10
+    got = rows(ref)
+    assert len(got) == 10
+    return f, got
+
+
+def test_sigkill_then_rerun_equals_uninterrupted_run(kill_ref, tmp_path):
+    f, ref_rows = kill_ref
     db = tmp_path / "killed.db"
     cmd = [sys.executable, "-m", "cosim.cli", "sweep", str(f), "--db", str(db), "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -392,7 +402,33 @@ def test_sigkill_then_rerun_equals_uninterrupted_run(tmp_path):
     assert 3 <= partial < 10, f"sweep was not killed mid-run ({partial} rows)"
     assert proc.returncode == -signal.SIGKILL
     assert cli_main(["sweep", str(f), "--db", str(db), "--workers", "2", "--quiet"]) == 0
-    assert rows(db) == rows(ref)
+    assert rows(db) == ref_rows
+
+
+def test_dask_worker_killed_mid_sweep_is_retried_and_the_sweep_completes(kill_ref, tmp_path):
+    """SIGKILL one Dask worker process while trials run: the nanny restarts it, the scheduler runs the
+    lost trial again elsewhere, and every row equals an uninterrupted local run."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    f, ref_rows = kill_ref
+    db = tmp_path / "dask_killed.db"
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address=None) as cluster, Client(cluster) as client:
+        cmd = [sys.executable, "-m", "cosim.cli", "sweep", str(f), "--db", str(db), "--scheduler",
+               cluster.scheduler_address, "--quiet"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while _count(db) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        pids = client.run(os.getpid)
+        os.kill(sorted(pids.values())[0], signal.SIGKILL)  # one worker process dies mid-run
+        at_kill = _count(db)
+        _, err = proc.communicate(timeout=300)
+    assert 2 <= at_kill < 10, f"the worker was not killed mid-sweep ({at_kill} rows)"
+    assert proc.returncode == 0, err
+    assert rows(db) == ref_rows
 
 
 LONG_SWEEP = """name = "long"
@@ -465,34 +501,6 @@ def test_one_worker_gives_the_same_rows_as_two(local_db, tmp_path):
     db = tmp_path / "one.db"
     assert cli_main(["sweep", str(SMOKE), "--db", str(db), "--workers", "1", "--quiet"]) == 0
     assert rows(db) == rows(local_db)
-
-
-def test_dask_worker_killed_mid_sweep_is_retried_and_the_sweep_completes(tmp_path):
-    """SIGKILL one Dask worker process while trials run: the nanny restarts it, the scheduler runs the
-    lost trial again elsewhere, and every row equals an uninterrupted local run."""
-    import dask
-    from distributed import Client, LocalCluster
-
-    f = write(tmp_path / "kill.toml", KILL_SWEEP)
-    ref = tmp_path / "ref.db"
-    assert cli_main(["sweep", str(f), "--db", str(ref), "--workers", "2", "--quiet"]) == 0
-    db = tmp_path / "dask_killed.db"
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
-            LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                         dashboard_address=None) as cluster, Client(cluster) as client:
-        cmd = [sys.executable, "-m", "cosim.cli", "sweep", str(f), "--db", str(db), "--scheduler",
-               cluster.scheduler_address, "--quiet"]
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 120
-        while _count(db) < 2 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        pids = client.run(os.getpid)
-        os.kill(sorted(pids.values())[0], signal.SIGKILL)  # one worker process dies mid-run
-        at_kill = _count(db)
-        _, err = proc.communicate(timeout=300)
-    assert 2 <= at_kill < 10, f"the worker was not killed mid-sweep ({at_kill} rows)"
-    assert proc.returncode == 0, err
-    assert rows(db) == rows(ref)
 
 
 def test_trial_timeout_is_recorded(tmp_path):
