@@ -17,7 +17,6 @@ asks it for every camera's rates at its height and draws and weighs the readings
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 from dataclasses import dataclass
 
 import numba
@@ -131,28 +130,29 @@ def _look(x, y, xyz, yaw, tan_along, tan_across, along, across, inside):  # prag
         inside[i] = _in_rect(x, y, xyz[i, 0], xyz[i, 1], yaw[i], along[i], across[i])
 
 
-#: a frame's camera constants and rates, per camera: the half-size factors (height × tan of half the field of
-#: view) and the sensor's α, β at each camera's height (arrays (U,))
-TakeArgs = namedtuple("TakeArgs", ("tan_along", "tan_across", "alpha", "beta"))
-#: a frame's outputs, per camera (U,): footprint centre (U, 2), heading, height, half sizes, the target inside,
-#: the readings z and their likelihood factors
-FrameOut = namedtuple("FrameOut", ("xy", "yaw", "alt", "along", "across", "inside", "z", "lk_in", "lk_out"))
-
-
 @numba.njit(cache=True)
-def _take(x, y, xyz, yaw, gens, enabled, cam, out):  # pragma: no cover
+def _take(x, y, xyz, yaw, gens, enabled, tan, rates, f, zi):  # pragma: no cover
     """A frame without occlusion in one pass: :func:`_look`, then the readings of :func:`_detect` (or, with the
-    cameras off, z = 0 without a draw), and the frame's copies of the UAVs' positions, headings and heights
-    (``cam``: :data:`TakeArgs`, ``out``: :data:`FrameOut`)."""
-    _look(x, y, xyz, yaw, cam.tan_along, cam.tan_across, out.along, out.across, out.inside)
+    cameras off, z = 0 without a draw), and the frame's copies of the UAVs' positions, headings and heights.
+    ``tan``: the half-size factors (along, across); ``rates`` (2, U): each camera's α, β. The outputs, per
+    camera, into two blocks (:meth:`Cameras.take` hands out their views): ``f`` float64 (8U,) holds xy (U, 2),
+    yaw, height, half sizes along and across, lk_in, lk_out; ``zi`` int8 (2U,) the readings z and whether the
+    target is inside. (Ten arguments: an argument costs the loop's thread more to pass than the frame costs
+    to compute.)"""
+    U = xyz.shape[0]
+    xy = f[:2 * U].reshape((U, 2))
+    yaw_out, alt, along, across = f[2 * U:3 * U], f[3 * U:4 * U], f[4 * U:5 * U], f[5 * U:6 * U]
+    lk_in, lk_out = f[6 * U:7 * U], f[7 * U:8 * U]
+    z, inside = zi[:U], zi[U:].view(np.bool_)
+    alpha, beta = rates[0], rates[1]
+    _look(x, y, xyz, yaw, tan[0], tan[1], along, across, inside)
     if enabled:
-        _detect(gens, out.inside, cam.alpha, cam.beta, out.z, out.lk_in, out.lk_out)
+        _detect(gens, inside, alpha, beta, z, lk_in, lk_out)
     else:
-        for i in range(out.inside.shape[0]):
-            out.z[i] = 0
-            out.lk_in[i], out.lk_out[i] = factors_nb(False, cam.alpha[i], cam.beta[i])
-    xy, yaw_out, alt = out.xy, out.yaw, out.alt
-    for i in range(xyz.shape[0]):
+        for i in range(U):
+            z[i] = 0
+            lk_in[i], lk_out[i] = factors_nb(False, alpha[i], beta[i])
+    for i in range(U):
         xy[i, 0] = xyz[i, 0]
         xy[i, 1] = xyz[i, 1]
         yaw_out[i] = yaw[i]
@@ -198,6 +198,8 @@ class Cameras:
         self._gens = None  # the generator as the kernels take it (a typed list), made on first use
         # the factors of footprint_half_sizes: half size = height * tan(half field of view)
         self._tan = (math.tan(math.radians(self.fov_deg[1]) / 2.0), math.tan(math.radians(self.fov_deg[0]) / 2.0))
+        self._tan_arr = np.array(self._tan)
+        self._rates: np.ndarray | None = None  # a constant sensor's rates (2, U), kept from the first frame
 
     def look(self, x: float, y: float, xyz: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The footprints at a frame and whether the ground point (x, y) is in each: ``(half_along, half_across,
@@ -231,12 +233,17 @@ class Cameras:
             if self._gens is None:
                 self._gens = numba.typed.List([self.rng])
             U = xyz.shape[0]
-            alpha, beta = self.sensor.rates(xyz[:, 2])
-            out = FrameOut(np.empty((U, 2)), np.empty(U), np.empty(U), np.empty(U), np.empty(U),
-                           np.empty(U, dtype=np.bool_), np.empty(U, dtype=np.int8), np.empty(U), np.empty(U))
+            rates = self._rates
+            if rates is None or rates.shape[1] != U or not self.sensor.constant:
+                rates = np.stack(self.sensor.rates(xyz[:, 2])).astype(np.float64)
+                if self.sensor.constant:
+                    self._rates = rates
+            f, zi = np.empty(8 * U), np.empty(2 * U, dtype=np.int8)
             _take(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._gens, bool(enabled),
-                  TakeArgs(self._tan[0], self._tan[1], alpha, beta), out)
-            xy, yaw_c, alt, along, across, inside, z, lk_in, lk_out = out
+                  self._tan_arr, rates, f, zi)
+            xy, yaw_c, alt, along, across = f[:2 * U].reshape(U, 2), f[2 * U:3 * U], f[3 * U:4 * U], f[4 * U:5 * U], \
+                f[5 * U:6 * U]
+            lk_in, lk_out, z, inside = f[6 * U:7 * U], f[7 * U:], zi[:U], zi[U:].view(np.bool_)
             seen = None
         fr = CameraFrame(t, _frozen(z), _frozen(xy), _frozen(yaw_c), _frozen(along), _frozen(across), _frozen(lk_in),
                          _frozen(lk_out), _frozen(alt))

@@ -165,6 +165,8 @@ class Sensor:
 
     #: the sensor's own ``[camera]`` keys, a dataclass validated at load (:mod:`cosim.common.settings`), or None
     Settings: type | None = None
+    #: True: :meth:`rates` is the same at every height (the cameras ask once, not at every frame)
+    constant: bool = False
 
     def __init__(self, alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None):
         check_rates(alpha, beta)
@@ -215,6 +217,8 @@ class Sensor:
 
 class BinarySensor(Sensor):
     """The paper's camera: the same α, β at every height (eq. 30-33)."""
+
+    constant = True
 
     def __init__(self, alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None):
         super().__init__(alpha, beta, settings)

@@ -35,19 +35,20 @@ import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys t
 
 
 @numba.njit(cache=True)
-def _add(c, inside, z, stop_at_positive, predicted, seen, variance, frames, open_):  # pragma: no cover
-    """One frame's terms for every UAV still summing; closes a UAV after its first positive (``stop_at_positive``).
-    Returns whether it closed any."""
+def _add(c, inside, z, stop_at_positive, sums, open_):  # pragma: no cover
+    """One frame's terms for every UAV still summing into ``sums`` (rows: predicted, variance, seen, frames; the
+    counts in float64, exact below 2**53); closes a UAV after its first positive (``stop_at_positive``). Returns
+    whether it closed any."""
     closed = False
     for i in range(c.shape[0]):
         if not open_[i]:
             continue
         ci = c[i]
-        predicted[i] += ci
-        variance[i] += ci * (1.0 - ci)
+        sums[0, i] += ci
+        sums[1, i] += ci * (1.0 - ci)
         if inside[i]:
-            seen[i] += 1
-        frames[i] += 1
+            sums[2, i] += 1.0
+        sums[3, i] += 1.0
         if stop_at_positive and z[i] == 1:
             open_[i] = False
             closed = True
@@ -60,20 +61,23 @@ class Calibration:
 
     def __init__(self, n_uavs: int, stop_at_positive: bool):
         self.stop_at_positive = bool(stop_at_positive)
-        self.predicted = np.zeros(n_uavs)  #: Σ C_t per UAV
-        self.seen = np.zeros(n_uavs, dtype=np.int64)  #: Σ I_t per UAV
-        self.variance = np.zeros(n_uavs)  #: Σ C_t (1 − C_t) per UAV
-        self.frames = np.zeros(n_uavs, dtype=np.int64)  #: frames summed per UAV
+        self._sums = np.zeros((4, n_uavs))  # the four sums below in one block: one kernel argument
+        self.predicted = self._sums[0]  #: Σ C_t per UAV
+        self.variance = self._sums[1]  #: Σ C_t (1 − C_t) per UAV
+        self.seen = self._sums[2]  #: Σ I_t per UAV (whole numbers)
+        self.frames = self._sums[3]  #: frames summed per UAV (whole numbers)
         self.open = np.ones(n_uavs, dtype=np.bool_)  #: still summing (not yet stopped)
+        self.any_open = True  #: some UAV still sums
         self.stopped_s = [None] * n_uavs  #: the time each UAV's sum stopped (its first positive), or None
 
     def add(self, t: float, c: np.ndarray, inside: np.ndarray, z: np.ndarray) -> None:
         """A camera frame at ``t``: each UAV's predicted mass ``c`` in its footprint, whether the car was in it (and
         seen), and its reading ``z``."""
-        if _add(c, inside, z, self.stop_at_positive, self.predicted, self.seen, self.variance, self.frames, self.open):
+        if self.any_open and _add(c, inside, z, self.stop_at_positive, self._sums, self.open):
             for i in np.flatnonzero(~self.open):
                 if self.stopped_s[int(i)] is None:
                     self.stopped_s[int(i)] = float(t)
+            self.any_open = bool(self.open.any())
 
     def summary(self) -> dict[str, Any]:
         """The summary's ``belief.calibration``: the team's sums, their ratio and interval, and each UAV's."""
