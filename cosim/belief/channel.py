@@ -63,6 +63,8 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
         cw[e] = 0.0
     for k in range(N):
         cw[cell[k]] += w[j, k]
+    for e in range(B):  # (its log, once for every team mate; -inf: no particle of j there)
+        cw[e] = math.log(cw[e]) if cw[e] > 0.0 else -np.inf
     for i in range(U):
         if i == j:
             continue
@@ -75,13 +77,15 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
         if top > -np.inf:
             for k in range(N):
                 if w[j, k] > 0.0:
-                    c[cell[k]] += w[j, k] * math.exp(-lacc[j, i, k] - top)
+                    x = -lacc[j, i, k] - top
+                    # (most particles took no factor since the exchange: exp(0) is 1 exactly, without the exp)
+                    c[cell[k]] += w[j, k] * (1.0 if x == 0.0 else math.exp(x))
         out = ratio[j, i]
         for e in range(B):
-            if cw[e] > 0.0 and c[e] > 0.0:
-                x = math.log(cw[e]) - math.log(c[e]) - top
+            if cw[e] > -np.inf and c[e] > 0.0:
+                x = cw[e] - math.log(c[e]) - top
                 out[e] = min(max(x, -LOG_RATIO_MAX), LOG_RATIO_MAX)
-            elif cw[e] > 0.0:
+            elif cw[e] > -np.inf:
                 out[e] = LOG_RATIO_MAX
             else:
                 out[e] = 0.0
