@@ -164,3 +164,59 @@ def test_the_summary_agrees_with_custody_recomputed_from_a_per_frame_trace():
         assert got == pytest.approx({"median": np.median(e), "p95": np.percentile(e, 95)})
     assert tr["mass_near"]["best"] == pytest.approx(mass.max(axis=1).mean())
     assert tr["mass_near"]["per_uav"] == pytest.approx(mass.mean(axis=0).tolist())
+
+
+def _locate_numpy(net, pmf, edge, s, v, w, r, rt, horizon):
+    """FollowPlanner.locate's formula as it was written in numpy (before its kernel): the reference."""
+    e = int(np.argmax(pmf))
+    on = edge == e
+    tot = float(w[on].sum())
+    s0 = float(np.dot(w[on], s[on]) / tot) if tot > 0 else float(net.length[e]) / 2
+    x, y = (float(c) for c in net.positions(np.array([[e]]), np.array([[s0]]))[0, 0])
+    bb = net.lut_bbox
+    gx = np.maximum(np.maximum(bb[:, 0] - x, 0.0), x - bb[:, 2])
+    gy = np.maximum(np.maximum(bb[:, 1] - y, 0.0), y - bb[:, 3])
+    m = np.flatnonzero((gx * gx + gy * gy <= r * r)[edge])
+    if m.size == 0:
+        return 0.0, x, y, x, y, e
+    em, sm, wm = edge[m], s[m], w[m]
+    now = net.positions(em[None, :], sm[None, :])[0]
+    near = ((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= r * r
+    mass = float(wm[near].sum())
+    if mass <= 0:
+        return 0.0, x, y, x, y, e
+    close = near & (((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= rt * rt)
+    if not (wm[close].sum() > 0):
+        close = near
+    later = net.positions(em[None, close], np.minimum(sm[close] + v[m][close] * horizon, net.length[em[close]])[None, :])[0]
+    wc = wm[close]
+    px, py = (float(c) for c in (wc @ later) / float(wc.sum()))
+    return mass, x, y, px, py, e
+
+
+def test_the_follow_planners_compiled_estimate_is_its_numpy_formula(lab_net):
+    """The follow planner's estimate (mode edge, its point, the mass near it, the point it flies to) from its kernel
+    equals the numpy formula it replaced, to rounding, on beliefs concentrated on one street, spread over the
+    grid, with no weight near the mode, and with no particle near it at all."""
+    from cosim.common.arrays import readonly
+    from cosim.planning.follow import _locate
+
+    net, rng = lab_net, np.random.default_rng(5)
+    N, E = 2000, lab_net.n_edges
+    for case in range(40):
+        spread = case % 4
+        edge = (rng.integers(0, E, N) if spread else np.full(N, rng.integers(E))).astype(np.int32)
+        if spread == 1:  # most mass on two edges
+            edge[: N // 2] = int(edge[0])
+        s = rng.uniform(0, 1, N) * net.length[edge]
+        v = rng.uniform(0, 4, N)
+        w = rng.exponential(1, N)
+        w /= w.sum()
+        pmf = np.bincount(edge, weights=w, minlength=E)
+        if spread == 3:  # the mode's own particles without weight: its point is the edge's middle
+            w[edge == int(np.argmax(pmf))] = 0.0
+        r, rt = (40.0, 15.0) if case % 5 else (1e-3, 1e-3)
+        got = _locate(net.arrays, readonly(pmf), readonly(edge), readonly(s), readonly(v), readonly(w), r, rt, 1.0)
+        want = _locate_numpy(net, pmf, edge, s, v, w, r, rt, 1.0)
+        assert got[5] == want[5], case
+        np.testing.assert_allclose(got[:5], want[:5], rtol=1e-9, atol=1e-9, err_msg=str(case))

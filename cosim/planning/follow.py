@@ -28,12 +28,76 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.planning.base import Plan, Planner, PlannerContext, PlanView
+from cosim.world.network import RoadNetwork, lut_point
 
 SEARCHERS = ("mi", "eig")
 NO_EDGES = np.zeros(0, dtype=np.int64)
+
+
+@numba.njit(cache=True)
+def _locate(net, pmf, edge, s, v, w, r, rt, horizon):  # pragma: no cover
+    """:meth:`FollowPlanner.locate` in one pass over the particles (``net``: the network's
+    :class:`~cosim.world.network.NetArrays`): ``(mass, x, y, px, py, ê)``."""
+    e = 0
+    top = -np.inf
+    for b in range(pmf.shape[0]):  # (the first of equal maxima, as numpy's argmax)
+        if pmf[b] > top:
+            top = pmf[b]
+            e = b
+    tot, ws = 0.0, 0.0
+    for k in range(edge.shape[0]):
+        if edge[k] == e:
+            tot += w[k]
+            ws += w[k] * s[k]
+    s0 = ws / tot if tot > 0 else net.length[e] / 2
+    x, y = lut_point(net, e, s0)
+    bbox, r2, rt2 = net.bbox, r * r, rt * rt
+    mass, any_near = 0.0, False
+    wn = wc = 0.0  # the weights near and close, and their later positions' weighted sums
+    nx = ny = cx = cy = 0.0
+    for k in range(edge.shape[0]):
+        ek = edge[k]
+        gx = max(bbox[ek, 0] - x, 0.0, x - bbox[ek, 2])
+        gy = max(bbox[ek, 1] - y, 0.0, y - bbox[ek, 3])
+        if gx * gx + gy * gy > r2:
+            continue
+        any_near = True
+        qx, qy = lut_point(net, ek, s[k])
+        d2 = (qx - x) * (qx - x) + (qy - y) * (qy - y)
+        if d2 > r2:
+            continue
+        wk = w[k]
+        mass += wk
+        lx, ly = lut_point(net, ek, min(s[k] + v[k] * horizon, net.length[ek]))
+        wn += wk
+        nx += wk * lx
+        ny += wk * ly
+        if d2 <= rt2:
+            wc += wk
+            cx += wk * lx
+            cy += wk * ly
+    if not any_near or mass <= 0:
+        return 0.0, x, y, x, y, e
+    if not (wc > 0):  # (none close, or only particles a fusion left without weight): every particle near
+        return mass, x, y, nx / wn, ny / wn, e
+    return mass, x, y, cx / wc, cy / wc, e
+
+
+def compile_kernels(net: RoadNetwork) -> None:
+    """Compile (or load from numba's cache) the follow planner's kernel on tiny inputs."""
+    from cosim.common.arrays import readonly
+
+    z = readonly(np.zeros(1))  # (the views a planner sees are read-only, a type of their own to numba)
+    _locate(net.arrays, readonly(np.ones(net.n_edges)), readonly(np.zeros(1, dtype=np.int32)), z, z,
+            readonly(np.ones(1)), 1.0, 1.0, 1.0)
+
+
+_compiled = False
 
 
 class FollowPlanner(Planner):
@@ -77,6 +141,10 @@ class FollowPlanner(Planner):
         self.searcher = (MIPlanner if st.follow_search == "mi" else EIGPlanner)(sub)
         self._search_rest: list[int] = []  #: the rest of the last search path (to go on with mid-edge)
         self.following = False  #: the last decision followed the car (else it searched)
+        global _compiled
+        if not _compiled:  # the first follow planner of a process pays the compilation as set-up, not loop time
+            compile_kernels(self.net)
+            _compiled = True
 
     # ------------------------------------------------------------------ the estimate
     def locate(self, view: PlanView) -> tuple[float, float, float, float, float, int]:
@@ -85,38 +153,11 @@ class FollowPlanner(Planner):
         of (x, y) (straight line), and (px, py) those particles' weighted mean position ``follow_horizon_s``
         ahead, each moved along its edge at its speed (so particles on both directions of a street, which a
         camera cannot tell apart, pull the prediction to the street, not along one of its directions)."""
-        net, pmf, part = self.net, view.pmf, view.particles
-        e = int(np.argmax(pmf))
-        edge, s, v, w = np.asarray(part.edge), np.asarray(part.s), np.asarray(part.v), np.asarray(part.w)
-        on = edge == e
-        tot = float(w[on].sum())
-        s0 = float(np.dot(w[on], s[on]) / tot) if tot > 0 else float(net.length[e]) / 2
-        x, y = (float(c) for c in net.positions(np.array([[e]]), np.array([[s0]]))[0, 0])
-        r = self.st.follow_radius_m
-        bb = net.lut_bbox
-        gx = np.maximum(np.maximum(bb[:, 0] - x, 0.0), x - bb[:, 2])
-        gy = np.maximum(np.maximum(bb[:, 1] - y, 0.0), y - bb[:, 3])
-        m = np.flatnonzero((gx * gx + gy * gy <= r * r)[edge])
-        if m.size == 0:
-            return 0.0, x, y, x, y, e
-        em, sm, wm = edge[m], s[m], w[m]
-        now = net.positions(em[None, :], sm[None, :])[0]
-        near = ((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= r * r
-        mass = float(wm[near].sum())
-        if mass <= 0:
-            return 0.0, x, y, x, y, e
-        # the point to look at: the particles within follow_target_m of (x, y), follow_horizon_s ahead (a tight
-        # cluster round the mode: where the belief splits at a junction the UAV looks down its likeliest branch, and
-        # a look that finds nothing there moves the mode to the next)
-        rt = self.st.follow_target_m
-        close = near & (((now[:, 0] - x) ** 2 + (now[:, 1] - y) ** 2) <= rt * rt)
-        if not (wm[close].sum() > 0):  # (none there, or only particles a fusion left without weight)
-            close = near
-        later = net.positions(em[None, close], np.minimum(sm[close] + v[m][close] * self.horizon,
-                                                          net.length[em[close]])[None, :])[0]
-        wc = wm[close]
-        px, py = (float(c) for c in (wc @ later) / float(wc.sum()))
-        return mass, x, y, px, py, e
+        part, st = view.particles, self.st
+        mass, x, y, px, py, e = _locate(self.net.arrays, np.ascontiguousarray(view.pmf, dtype=np.float64),
+                                        part.edge, part.s, part.v, part.w, float(st.follow_radius_m),
+                                        float(st.follow_target_m), self.horizon)
+        return float(mass), float(x), float(y), float(px), float(py), int(e)
 
     # -------------------------------------------------------------------- the plan
     def plan(self, view: PlanView):
