@@ -98,3 +98,28 @@ def test_look_and_detect_equal_the_numpy_steps():
             for got, want in zip((lk_in, lk_out), b.factors(z_ref)):
                 np.testing.assert_array_equal(got, want)
         assert a.rng.random() == b.rng.random()  # the same draws in all
+
+
+def test_the_cameras_keep_only_a_constant_sensors_rates():
+    """The frame kernel keeps the rates of a sensor whose rates are constant (the paper's BinarySensor) and asks
+    any other at every frame: a BinarySensor subclass with rates of its own is not constant, and its frames follow
+    the cameras' heights from one frame to the next."""
+    import numpy as np
+
+    from cosim.agents.camera import Cameras
+    from cosim.agents.sensor import BinarySensor
+
+    class Higher(BinarySensor):  # β grows with height
+        def rates(self, alt_m):
+            alt = np.asarray(alt_m, dtype=float)
+            return np.full(alt.shape, self.alpha), np.minimum(self.beta + alt / 1000.0, 0.9)
+
+    assert BinarySensor(0.01, 0.05).constant and not Higher(0.01, 0.05).constant
+    far = (1e6, 1e6)  # the target outside every footprint: z = 0 unless a false positive (α tiny)
+    for sensor, betas in ((BinarySensor(1e-9, 0.05), (0.05, 0.05)), (Higher(1e-9, 0.05), (0.07, 0.09))):
+        cams = Cameras(1e-9, 0.05, (64.0, 50.0), np.random.default_rng(0), sensor=sensor)
+        for h, beta in zip((20.0, 40.0), betas):
+            xyz = np.array([[0.0, 0.0, h], [10.0, 0.0, h]])
+            fr, inside, _ = cams.take(0.0, *far, 0, xyz, np.zeros(2))
+            assert not inside.any() and (fr.z == 0).all()
+            np.testing.assert_allclose(fr.lk_in, beta)  # p(z = 0 | inside) = β at this frame's height

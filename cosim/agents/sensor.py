@@ -218,7 +218,10 @@ class Sensor:
 class BinarySensor(Sensor):
     """The paper's camera: the same α, β at every height (eq. 30-33)."""
 
-    constant = True
+    @property
+    def constant(self) -> bool:
+        """True unless a subclass gives :meth:`rates` of its own (then its rates may vary)."""
+        return type(self).rates is BinarySensor.rates
 
     def __init__(self, alpha: float = DEFAULT_ALPHA, beta: float = DEFAULT_BETA, settings: Any = None):
         super().__init__(alpha, beta, settings)

@@ -57,8 +57,8 @@ def _locate(net, pmf, edge, s, v, w, r, rt, horizon):  # pragma: no cover
     s0 = ws / tot if tot > 0 else net.length[e] / 2
     x, y = lut_point(net, e, s0)
     bbox, r2, rt2 = net.bbox, r * r, rt * rt
-    mass, any_near = 0.0, False
-    wn = wc = 0.0  # the weights near and close, and their later positions' weighted sums
+    any_near = False
+    wn = wc = 0.0  # the weights near (the mass) and close, and their later positions' weighted sums
     nx = ny = cx = cy = 0.0
     for k in range(edge.shape[0]):
         ek = edge[k]
@@ -72,7 +72,6 @@ def _locate(net, pmf, edge, s, v, w, r, rt, horizon):  # pragma: no cover
         if d2 > r2:
             continue
         wk = w[k]
-        mass += wk
         lx, ly = lut_point(net, ek, min(s[k] + v[k] * horizon, net.length[ek]))
         wn += wk
         nx += wk * lx
@@ -81,11 +80,11 @@ def _locate(net, pmf, edge, s, v, w, r, rt, horizon):  # pragma: no cover
             wc += wk
             cx += wk * lx
             cy += wk * ly
-    if not any_near or mass <= 0:
+    if not any_near or wn <= 0:
         return 0.0, x, y, x, y, e
     if not (wc > 0):  # (none close, or only particles a fusion left without weight): every particle near
-        return mass, x, y, nx / wn, ny / wn, e
-    return mass, x, y, cx / wc, cy / wc, e
+        return wn, x, y, nx / wn, ny / wn, e
+    return wn, x, y, cx / wc, cy / wc, e
 
 
 def compile_kernels(net: RoadNetwork) -> None:
