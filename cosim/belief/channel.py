@@ -75,11 +75,13 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
         for e in range(B):
             c[e] = 0.0
         if top > -np.inf:
+            # (most particles took no factor since the exchange: for them -lacc - top is -top exactly, so one exp
+            # serves them all)
+            e0 = math.exp(-top)
             for k in range(N):
                 if w[j, k] > 0.0:
-                    x = -lacc[j, i, k] - top
-                    # (most particles took no factor since the exchange: exp(0) is 1 exactly, without the exp)
-                    c[cell[k]] += w[j, k] * (1.0 if x == 0.0 else math.exp(x))
+                    lk = lacc[j, i, k]
+                    c[cell[k]] += w[j, k] * (e0 if lk == 0.0 else math.exp(-lk - top))
         out = ratio[j, i]
         for e in range(B):
             if cw[e] > -np.inf and c[e] > 0.0:
