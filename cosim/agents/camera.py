@@ -200,6 +200,7 @@ class Cameras:
         self._tan = (math.tan(math.radians(self.fov_deg[1]) / 2.0), math.tan(math.radians(self.fov_deg[0]) / 2.0))
         self._tan_arr = np.array(self._tan)
         self._rates: np.ndarray | None = None  # a constant sensor's rates (2, U), kept from the first frame
+        self._constant = bool(self.sensor.constant)  # (asked once: the frame is the loop's hot path)
 
     def look(self, x: float, y: float, xyz: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The footprints at a frame and whether the ground point (x, y) is in each: ``(half_along, half_across,
@@ -234,9 +235,9 @@ class Cameras:
                 self._gens = numba.typed.List([self.rng])
             U = xyz.shape[0]
             rates = self._rates
-            if rates is None or rates.shape[1] != U or not self.sensor.constant:
+            if rates is None or rates.shape[1] != U or not self._constant:
                 rates = np.stack(self.sensor.rates(xyz[:, 2])).astype(np.float64)
-                if self.sensor.constant:
+                if self._constant:
                     self._rates = rates
             f, zi = np.empty(8 * U), np.empty(2 * U, dtype=np.int8)
             _take(float(x), float(y), xyz, np.ascontiguousarray(yaw, dtype=np.float64), self._gens, bool(enabled),
