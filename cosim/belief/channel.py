@@ -68,21 +68,49 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
     for i in range(U):
         if i == j:
             continue
+        out = ratio[j, i]
+        # (a team mate whose link took the same factors as an earlier one's, particle for particle, gets the same
+        # news: the same numbers through the same arithmetic, copied. At full comms every link is reset at each
+        # exchange and takes the same camera factors, so one computation serves all of j's team mates)
+        same = -1
+        for h in range(i):
+            if h != j and _same_factors(lacc, j, h, i):
+                same = h
+                break
+        if same >= 0:
+            prev = ratio[j, same]
+            for e in range(B):
+                out[e] = prev[e]
+            continue
         top = -np.inf  # the common weights' largest log, for a sum without overflow
+        low = np.inf  # and their smallest
         for k in range(N):
-            if w[j, k] > 0.0 and -lacc[j, i, k] > top:
-                top = -lacc[j, i, k]
+            if w[j, k] > 0.0:
+                top = max(top, -lacc[j, i, k])
+                low = min(low, -lacc[j, i, k])
+        if top == 0.0 and low == 0.0:
+            # (no particle took a factor since the exchange: the sums below would equal j's own, addition for
+            # addition, and every log ratio read exactly 0)
+            for e in range(B):
+                out[e] = 0.0
+            continue
         for e in range(B):
             c[e] = 0.0
         if top > -np.inf:
             # (most particles took no factor since the exchange: for them -lacc - top is -top exactly, so one exp
-            # serves them all)
+            # serves them all; and the others mostly took the same factors, a frame's look, so the last exp is kept)
             e0 = math.exp(-top)
+            l_last, f_last = 0.0, e0
             for k in range(N):
                 if w[j, k] > 0.0:
                     lk = lacc[j, i, k]
-                    c[cell[k]] += w[j, k] * (e0 if lk == 0.0 else math.exp(-lk - top))
-        out = ratio[j, i]
+                    if lk == 0.0:
+                        c[cell[k]] += w[j, k] * e0
+                    else:
+                        if lk != l_last:
+                            l_last = lk
+                            f_last = math.exp(-lk - top)
+                        c[cell[k]] += w[j, k] * f_last
         for e in range(B):
             if cw[e] > -np.inf and c[e] > 0.0:
                 x = cw[e] - math.log(c[e]) - top
@@ -91,6 +119,16 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
                 out[e] = LOG_RATIO_MAX
             else:
                 out[e] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _same_factors(lacc, j, h, i):  # pragma: no cover
+    """Whether row j's links to team mates h and i hold the same log factor for every particle."""
+    a, b = lacc[j, h], lacc[j, i]
+    for k in range(a.shape[0]):
+        if a[k] != b[k]:
+            return False
+    return True
 
 
 @numba.njit(cache=True)
