@@ -48,21 +48,26 @@ LOG_RATIO_MAX = 700.0
 
 
 @numba.njit(cache=True)
-def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
+def channel_out(j, F, ratio, cell, c, cw, sums):  # pragma: no cover
     """Sender j's news for each team mate i, from its own particles: the log ratio, per cell, of its belief to what
     it shares with i, ``ratio[j, i, e]`` = log Σ_{k in e} w_jk − log Σ_{k in e} w_jk exp(−λ_jik) (0 where j has
     no particle: nothing new). Numerator and denominator come from the same particles, so a cell j's cameras
     did not see since the exchange with i reads exactly 0 and one they saw reads the looks' likelihood ratio,
     with no Monte Carlo noise of two particle sets. ``cell`` holds row j's particles' cells, ``c`` and ``cw`` are
-    scratch of B floats."""
+    scratch of B floats; ``sums``, if of B floats, is row j's histogram Σ_{k in e} w_jk as the frame summed it
+    (:func:`cosim.belief.frames.frame_row`: the same additions in the same order), else empty."""
     U = ratio.shape[1]
     B = ratio.shape[2]
     w, lacc = F.w, F.lacc
     N = w.shape[1]
-    for e in range(B):
-        cw[e] = 0.0
-    for k in range(N):
-        cw[cell[k]] += w[j, k]
+    if sums.shape[0] == B:
+        for e in range(B):
+            cw[e] = sums[e]
+    else:
+        for e in range(B):
+            cw[e] = 0.0
+        for k in range(N):
+            cw[cell[k]] += w[j, k]
     for e in range(B):  # (its log, once for every team mate; -inf: no particle of j there)
         cw[e] = math.log(cw[e]) if cw[e] > 0.0 else -np.inf
     for i in range(U):
@@ -125,8 +130,12 @@ def channel_out(j, F, ratio, cell, c, cw):  # pragma: no cover
 def _same_factors(lacc, j, h, i):  # pragma: no cover
     """Whether row j's links to team mates h and i hold the same log factor for every particle."""
     a, b = lacc[j, h], lacc[j, i]
-    for k in range(a.shape[0]):
-        if a[k] != b[k]:
+    n = a.shape[0]
+    for k0 in range(0, n, 512):  # (in blocks without an exit inside, which the compiler vectorises)
+        diff = False
+        for k in range(k0, min(k0 + 512, n)):
+            diff |= a[k] != b[k]
+        if diff:
             return False
     return True
 

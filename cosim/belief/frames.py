@@ -63,7 +63,7 @@ def senders_pmfs(mode, F, payload, delivered, X):  # pragma: no cover
         cells = np.empty(F.edge.shape[1], dtype=F.edge.dtype)
         c, cw = np.empty(B), np.empty(B)
         for j in range(payload.shape[0]):
-            channel_out(j, F, X.ratio, row_cells(F, j, cells), c, cw)
+            channel_out(j, F, X.ratio, row_cells(F, j, cells), c, cw, c[:0])
 
 
 @numba.njit(cache=True)

@@ -123,10 +123,10 @@ def _row(phase, i, gens, job):  # pragma: no cover
             payload[i, e] = q
             # (as senders_pmfs: only senders' rows are read)
             sqrt_payload[i, e] = math.sqrt(np.float64(q))
-        if mode == CHANNEL:  # the row's news for each team mate, from its particles as it sends them
-            B = hist.shape[1]
+        if mode == CHANNEL:  # the row's news for each team mate, from its particles as it sends them (and the
+            B = hist.shape[1]  # frame's histogram: their sums per cell)
             cells = np.empty(F.edge.shape[1], dtype=F.edge.dtype)
-            channel_out(i, F, X.ratio, row_cells(F, i, cells), np.empty(B), np.empty(B))
+            channel_out(i, F, X.ratio, row_cells(F, i, cells), np.empty(B), np.empty(B), hist[i])
     else:
         acc = np.empty(hist.shape[1])
         fuse_row(gen, i, mode, F, net, hist, delivered, X, acc)
