@@ -71,8 +71,11 @@ def test_worker_frames_and_fusion_equal_the_banks_own_calls(lab_net, joint):
 
 # (count, overrides, worker on two threads): Hellinger fused on the worker, at full and partial range, the
 # joint rule, a comms rate below the camera's, plans in the messages, radio loss (drawn when the tick is
-# posted); without it (no kernel: the rows split): another rule
+# posted), the channel rule (its news from the worker's frame histogram; at 20 % the links differ); without it
+# (no kernel: the rows split): another rule
 CASES = [(3, ["comms.fusion=hellinger", "comms.radius_frac=1.0"], True),
+         (4, ["comms.fusion=channel", "comms.radius_frac=1.0"], True),
+         (4, ["comms.fusion=channel", "comms.radius_frac=0.2"], True),
          (4, ["comms.fusion=hellinger", "comms.radius_frac=0.2"], True),
          (4, ["comms.fusion=hellinger_joint", "comms.radius_frac=1.0", "comms.rate_hz=1.0"], True),
          (3, ["comms.fusion=geometric", "comms.radius_frac=1.0"], False),
