@@ -38,6 +38,7 @@ import numba
 import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
+from cosim.belief.structs import row_sums
 
 #: the log factor a particle whose weight vanished takes (its share of the common belief is then nothing)
 LOG_VANISHED = 700.0
@@ -60,14 +61,7 @@ def channel_out(j, F, ratio, cell, c, cw, sums):  # pragma: no cover
     B = ratio.shape[2]
     w, lacc = F.w, F.lacc
     N = w.shape[1]
-    if sums.shape[0] == B:
-        for e in range(B):
-            cw[e] = sums[e]
-    else:
-        for e in range(B):
-            cw[e] = 0.0
-        for k in range(N):
-            cw[cell[k]] += w[j, k]
+    row_sums(F, j, cell, sums, cw)
     for e in range(B):  # (its log, once for every team mate; -inf: no particle of j there)
         cw[e] = math.log(cw[e]) if cw[e] > 0.0 else -np.inf
     for i in range(U):

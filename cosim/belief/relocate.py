@@ -10,7 +10,7 @@ import numpy as np
 
 import cosim.common.kernel_cache  # noqa: F401 - before the first kernel: keys the cache on every kernel source
 from cosim.belief.motion import draw_dest
-from cosim.belief.structs import bin_of
+from cosim.belief.structs import bin_of, row_sums
 
 @numba.njit(cache=True)
 def scale_to_pmf(i, F, fused, hist, own, cell):  # pragma: no cover
@@ -23,14 +23,7 @@ def scale_to_pmf(i, F, fused, hist, own, cell):  # pragma: no cover
     w = F.w
     N = w.shape[1]
     E = fused.shape[0]
-    if own.shape[0] == E:
-        for e in range(E):
-            hist[e] = own[e]
-    else:
-        for e in range(E):
-            hist[e] = 0.0
-        for k in range(N):
-            hist[cell[k]] += w[i, k]
+    row_sums(F, i, cell, own, hist[:E])
     for e in range(E):
         hist[e] = fused[e] / hist[e] if hist[e] > 0 else 0.0  # the ratio, per cell
     tot = 0.0

@@ -124,3 +124,20 @@ def row_cells(F, i, out):  # pragma: no cover
     for k in range(edge.shape[1]):
         out[k] = bin_of(F, edge[i, k], s[i, k])
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def row_sums(F, i, cell, given, out):  # pragma: no cover
+    """Row i's weight per cell, Σ_{k in e} w_ik, into ``out`` (B floats): ``given`` copied when it holds B floats
+    (the row's histogram as a frame summed it: the same additions in the same order), else summed here over the
+    particles' cells ``cell`` (:func:`row_cells`)."""
+    B = out.shape[0]
+    if given.shape[0] == B:
+        for e in range(B):
+            out[e] = given[e]
+        return
+    for e in range(B):
+        out[e] = 0.0
+    w = F.w
+    for k in range(w.shape[1]):
+        out[cell[k]] += w[i, k]
