@@ -125,7 +125,7 @@ def _same_factors(lacc, j, h, i):  # pragma: no cover
     """Whether row j's links to team mates h and i hold the same log factor for every particle."""
     a, b = lacc[j, h], lacc[j, i]
     n = a.shape[0]
-    for k0 in range(0, n, 512):  # (in blocks without an exit inside, which the compiler vectorises)
+    for k0 in range(0, n, 512):  # (in blocks with no exit inside, so that the compiler may vectorise them)
         diff = False
         for k in range(k0, min(k0 + 512, n)):
             diff |= a[k] != b[k]
