@@ -213,7 +213,7 @@ class UAVTeam:
                     raise ValueError(f"plan of UAV {i}: over must be a point (x, y) in metres, got {over!r}")
                 if replan_s is None:
                     raise ValueError(f"plan of UAV {i} hovers over a point but never decides again (give replan_s)")
-                v, hover = int(net.nearest_nodes(goal)[0]), 0.0
+                v, hover = net.nearest_node(goal), 0.0
             self.edge[i], self.node[i], self.s[i], self.carry[i] = -1, v, 0.0, 0.0
             self.goal[i] = goal
             self.paths[i] = []
@@ -222,44 +222,45 @@ class UAVTeam:
         a = np.asarray(edges)
         if a.ndim != 1 or a.size == 0:
             raise ValueError(f"empty path for UAV {i}" if a.size == 0 else f"path of UAV {i} is not a list of edges")
-        if not np.issubdtype(a.dtype, np.integer):
+        if a.dtype.kind not in "iu":  # (numpy's integer kinds: signed, unsigned)
             raise ValueError(f"path of UAV {i} names edges that are not integers: {a.tolist()}")
-        if a.min() < 0 or a.max() >= net.n_edges:
-            raise ValueError(f"path of UAV {i} names an edge outside 0..{net.n_edges - 1}: {a.tolist()}")
-        broken = np.flatnonzero(net.to_node[a[:-1]] != net.from_node[a[1:]])
-        if broken.size:
-            k = int(broken[0])
-            raise ValueError(f"path of UAV {i} is not a chain of edges: {int(a[k])} does not lead to {int(a[k + 1])}")
+        path = a.tolist()  # (a plan is a few edges: Python's loop costs less than numpy's calls on them)
+        if min(path) < 0 or max(path) >= net.n_edges:
+            raise ValueError(f"path of UAV {i} names an edge outside 0..{net.n_edges - 1}: {path}")
+        to_node, from_node = net.to_node, net.from_node
+        for k in range(len(path) - 1):
+            if to_node[path[k]] != from_node[path[k + 1]]:
+                raise ValueError(f"path of UAV {i} is not a chain of edges: {path[k]} does not lead to {path[k + 1]}")
         if not plan:
-            if net.from_node[a[0]] != self.node[i]:
+            if net.from_node[path[0]] != self.node[i]:
                 raise ValueError(f"path of UAV {i} does not start at its junction {self.node[i]}")
             if not self.at_junction(i):  # (a decision in the middle of an edge: the edge is finished first; off the
-                self.paths[i] = a.tolist()  # edges, the UAV flies to that junction first)
+                self.paths[i] = path  # edges, the UAV flies to that junction first)
                 if self.edge[i] < 0:
                     self.goal[i] = net.node_xy[self.node[i]]
             else:
-                self.paths[i] = a.tolist()
+                self.paths[i] = path
                 self._begin_next(i)
             self.v[i], self.hold[i], self.replan_in[i] = self.speed, -1.0, np.inf
             return
         cur = int(self.edge[i])
         if hold_s is not None and replan_s is None:
             raise ValueError(f"plan of UAV {i} holds over a point but never decides again (give replan_s)")
-        if cur >= 0 and int(a[0]) == cur:  # on along the current edge, from where it is
-            self.paths[i] = a[1:].tolist()
+        if cur >= 0 and path[0] == cur:  # on along the current edge, from where it is
+            self.paths[i] = path[1:]
             self.carry[i] = 0.0
-        elif cur >= 0 and int(a[0]) == int(net.reverse_edge[cur]):  # turn round on a two-way street
-            rev = int(a[0])
+        elif cur >= 0 and path[0] == int(net.reverse_edge[cur]):  # turn round on a two-way street
+            rev = path[0]
             self.s[i] = (net.length[cur] - self.s[i]) * (net.length[rev] / net.length[cur])
             self.edge[i], self.node[i], self.carry[i] = rev, net.to_node[rev], 0.0
-            self.paths[i] = a[1:].tolist()
-        elif net.from_node[a[0]] == self.node[i]:
-            self.paths[i] = a.tolist()
+            self.paths[i] = path[1:]
+        elif net.from_node[path[0]] == self.node[i]:
+            self.paths[i] = path
             if self.at_junction(i):
                 self._begin_next(i)
             elif hold_s is not None:
                 raise ValueError(f"plan of UAV {i} holds over a point of an edge it has not reached yet "
-                                 f"({int(a[0])}; it is on {cur})")
+                                 f"({path[0]}; it is on {cur})")
         else:
             raise ValueError(f"path of UAV {i} does not start at its edge {cur}, its reverse or its junction "
                              f"{self.node[i]}")

@@ -308,8 +308,14 @@ class RoadNetwork:
 
     def nearest_nodes(self, xy: np.ndarray) -> np.ndarray:
         """Indices of junctions ordered by distance from point ``xy``."""
-        d = np.hypot(self.node_xy[:, 0] - xy[0], self.node_xy[:, 1] - xy[1])
-        return np.argsort(d, kind="stable")
+        return np.argsort(self._node_distances(xy), kind="stable")
+
+    def nearest_node(self, xy) -> int:
+        """The junction nearest to point ``xy`` (the first of :meth:`nearest_nodes`, without sorting them all)."""
+        return int(np.argmin(self._node_distances(xy)))
+
+    def _node_distances(self, xy) -> np.ndarray:
+        return np.hypot(self.node_xy[:, 0] - xy[0], self.node_xy[:, 1] - xy[1])
 
     def locate(self, xy: tuple[float, float], edge: int) -> float:
         """Arc length ``s`` on ``edge`` of the polyline point nearest to ``xy``."""
