@@ -43,6 +43,23 @@ def test_positions_interpolate_along_polylines(lab_net):
         assert s == pytest.approx(net.length[k] / 2, abs=1e-6)
 
 
+def test_nearest_node_is_the_first_of_the_junctions_by_distance(lab_net):
+    """``nearest_node`` (a plan that hovers over a point decides at that junction) is ``nearest_nodes``' first, ties
+    included: at a junction itself, at the middle of every street (two junctions equally far: the lower index, as
+    the stable sort gives), at the centre of every block (four) and at points of the grid's bounding box."""
+    net = lab_net
+    a, b = net.node_xy[net.from_node], net.node_xy[net.to_node]
+    x0, y0, x1, y1 = net.bbox
+    pts = [*net.node_xy, *(a + b) / 2, *np.stack(np.meshgrid(np.linspace(x0, x1, 9), np.linspace(y0, y1, 9)), -1).reshape(-1, 2)]
+    ties = 0
+    for p in pts:
+        order = net.nearest_nodes(p)
+        assert net.nearest_node(p) == int(order[0]), p
+        d = np.hypot(*(net.node_xy[order[:2]] - p).T)
+        ties += bool(d[0] == d[1])
+    assert ties > 0  # some points lie exactly halfway: the tie rule was tested
+
+
 def test_geo_anchor(lab_net):
     from cosim.world.cache import BUILTIN_GRIDS
 
