@@ -94,6 +94,69 @@ def test_the_channel_rule_counts_a_look_once_however_often_it_is_exchanged(lab_n
         assert masses[0, 1] > posterior + 0.05 and masses[-1, 0] > posterior + 0.05
 
 
+def _news_reference(bank, j, i):
+    """j's news for i in numpy: log Σ_{k in e} w_k − log Σ_{k in e} w_k e^{−λ_k} per cell, 0 where j has no mass."""
+    cell = bank.bins.of(bank.edge[j], bank.s[j])
+    w, lam = bank.w[j], bank.lacc[j, i]
+    top = (-lam[w > 0]).max()
+    num = np.bincount(cell, weights=w, minlength=bank.n_bins)
+    den = np.bincount(cell, weights=w * np.exp(-lam - top), minlength=bank.n_bins)
+    out = np.zeros(bank.n_bins)
+    has = num > 0
+    out[has] = np.log(num[has]) - np.log(den[has]) - top
+    return out
+
+
+def test_the_channel_news_are_the_likelihood_ratio_of_what_the_sender_learnt(lab_net):
+    """A sender's news for each team mate (``channel_out``) against numpy's sum over every particle: after frames and
+    exchanges at partial comms (links that differ), summed over the particles with a factor alone when every |λ|
+    is small, with exactly 0 on the other cells, and over every particle when a link's λ grew large (a link that
+    missed many exchanges)."""
+    from cosim.belief.channel import SPARSE_LOG_MAX, channel_out
+    from cosim.belief.frames import CHANNEL
+    from cosim.belief.structs import row_cells
+
+    U, N = 3, 3000
+    rng = np.random.default_rng(11)
+    bank = ParticleBank(lab_net, U, N, max_speed_mps=8.0, refresh_prob=0.0, rng=np.random.default_rng(3), channels=True)
+    x0, y0, x1, y1 = lab_net.bbox
+    B = bank.n_bins
+
+    def news():
+        ratio = np.zeros((U, U, B))
+        for j in range(U):
+            cell = row_cells(bank.arrays, j, np.empty(N, dtype=bank.edge.dtype))
+            channel_out(j, bank.arrays, ratio, cell, np.empty(B), np.empty(B), np.empty(0))
+        return ratio
+
+    checked = {"sparse": 0, "dense": 0}
+    for f in range(12):
+        xy = np.column_stack([rng.uniform(x0, x1, U), rng.uniform(y0, y1, U)])
+        z = (rng.random(U) < 0.3).astype(np.int8)
+        pmf = np.ascontiguousarray(bank.frame(0.25, likelihood_factors(z, 0.01, 0.05), xy, rng.uniform(-3, 3, U),
+                                              np.full(U, 30.0), np.full(U, 25.0)), dtype=np.float64)
+        if f == 9:  # link 0 -> 1 as if it had missed a dozen exchanges with looks in them
+            bank.lacc[0, 1, : N // 2] += 2.5 * SPARSE_LOG_MAX
+        ratio = news()
+        for j in range(U):
+            for i in range(U):
+                if i == j:
+                    continue
+                lam = bank.lacc[j, i][bank.w[j] > 0]
+                np.testing.assert_allclose(ratio[j, i], _news_reference(bank, j, i), rtol=0, atol=1e-9)
+                if np.abs(lam).max() <= SPARSE_LOG_MAX:
+                    checked["sparse"] += 1
+                    cell = bank.bins.of(bank.edge[j], bank.s[j])
+                    quiet = ~np.isin(np.arange(B), cell[(bank.lacc[j, i] != 0) & (bank.w[j] > 0)])
+                    assert np.all(ratio[j, i][quiet] == 0.0)  # a cell no look reached since: no news at all
+                else:
+                    checked["dense"] += 1
+        delivered = rng.random((U, U)) < 0.5
+        np.fill_diagonal(delivered, False)
+        bank.fuse_inboxes(pmf, pmf.astype(np.float32), delivered, mode=CHANNEL)
+    assert checked["sparse"] > 20 and checked["dense"] >= 1
+
+
 def test_measurements_under_full_comms_match_the_centralised_update_on_a_replayed_log(lab_net):
     """Identical particle sets, a fixed log of camera frames, no predict or resample between frames: each
     UAV's filter after its own frame and its team mates' relayed frames has the team filter's pmf."""

@@ -48,6 +48,10 @@ LOG_VANISHED = 700.0
 LOG_RATIO_MAX = 700.0
 
 
+#: a link whose largest |λ| among its particles with a factor is at most this takes the sparse news (below)
+SPARSE_LOG_MAX = 10.0
+
+
 @numba.njit(cache=True)
 def channel_out(j, F, ratio, cell, c, cw, sums):  # pragma: no cover
     """Sender j's news for each team mate i, from its own particles: the log ratio, per cell, of its belief to what
@@ -56,14 +60,20 @@ def channel_out(j, F, ratio, cell, c, cw, sums):  # pragma: no cover
     did not see since the exchange with i reads exactly 0 and one they saw reads the looks' likelihood ratio,
     with no Monte Carlo noise of two particle sets. ``cell`` holds row j's particles' cells, ``c`` and ``cw`` are
     scratch of B floats; ``sums``, if of B floats, is row j's histogram Σ_{k in e} w_jk as the frame summed it
-    (:func:`cosim.belief.frames.frame_row`: the same additions in the same order), else empty."""
+    (:func:`cosim.belief.frames.frame_row`: the same additions in the same order), else empty.
+
+    Only the particles with a factor since the exchange (λ ≠ 0: those a camera saw, or a fusion with another
+    team mate moved) make news, and at a tick after a full exchange they are the last frame's footprints, a
+    few per cent of the particles. Where every such |λ| ≤ :data:`SPARSE_LOG_MAX` the news is summed over them
+    alone (:func:`_sparse_news`: Σ_{k in e} w_k e^{−λ_k} = Σ_{k in e} w_k − Σ_{k in e, λ_k ≠ 0} w_k (1 − e^{−λ_k}),
+    relative error ≤ e^{λ} × 10⁻¹⁶ ≈ 2 × 10⁻¹²), and every other cell reads exactly 0; else over every particle,
+    in log space (:func:`_dense_news`, links that have not exchanged for many looks)."""
     U = ratio.shape[1]
-    B = ratio.shape[2]
     w, lacc = F.w, F.lacc
     N = w.shape[1]
     row_sums(F, j, cell, sums, cw)
-    for e in range(B):  # (its log, once for every team mate; -inf: no particle of j there)
-        cw[e] = math.log(cw[e]) if cw[e] > 0.0 else -np.inf
+    idx = np.empty(N, dtype=np.int64)
+    logs = cw[:0]  # (cw's logs, for the dense news: once, when a link first needs them)
     for i in range(U):
         if i == j:
             continue
@@ -78,46 +88,90 @@ def channel_out(j, F, ratio, cell, c, cw, sums):  # pragma: no cover
                 break
         if same >= 0:
             prev = ratio[j, same]
-            for e in range(B):
+            for e in range(out.shape[0]):
                 out[e] = prev[e]
             continue
-        top = -np.inf  # the common weights' largest log, for a sum without overflow
-        low = np.inf  # and their smallest
+        n, big = 0, 0.0  # the particles with weight and a factor since the exchange, and their largest |λ|
+        for k in range(N):
+            lk = lacc[j, i, k]
+            if lk != 0.0 and w[j, k] > 0.0:
+                idx[n] = k
+                n += 1
+                big = max(big, abs(lk))
+        if big <= SPARSE_LOG_MAX:
+            _sparse_news(j, i, F, ratio, cell, cw, c, idx[:n])
+        else:
+            if logs.shape[0] == 0:
+                logs = np.empty(cw.shape[0])
+                for e in range(cw.shape[0]):  # (-inf: no particle of j there)
+                    logs[e] = math.log(cw[e]) if cw[e] > 0.0 else -np.inf
+            _dense_news(j, i, F, ratio, cell, logs, c)
+
+
+@numba.njit(cache=True)
+def _sparse_news(j, i, F, ratio, cell, cw, d, idx):  # pragma: no cover
+    """:func:`channel_out`'s news of sender j for team mate i from the particles ``idx`` with a factor alone (every
+    |λ| ≤ :data:`SPARSE_LOG_MAX`); ``cw`` holds Σ_{k in e} w_jk, ``d`` is scratch of B floats."""
+    w, lacc = F.w, F.lacc
+    out = ratio[j, i]
+    for e in range(out.shape[0]):
+        out[e] = 0.0
+    for t in range(idx.shape[0]):
+        d[cell[idx[t]]] = 0.0
+    l_last, f_last = 0.0, 0.0  # (the particles mostly took the same factor, a frame's look: the last kept)
+    for t in range(idx.shape[0]):
+        k = idx[t]
+        lk = lacc[j, i, k]
+        if lk != l_last:
+            l_last = lk
+            f_last = -math.expm1(-lk)  # 1 − e^{−λ}
+        d[cell[k]] += w[j, k] * f_last
+    for t in range(idx.shape[0]):
+        e = cell[idx[t]]
+        if d[e] != d[e]:  # (NaN: this cell is done)
+            continue
+        x = 1.0 - d[e] / cw[e]  # Σ_{k in e} w_k e^{−λ_k} / Σ_{k in e} w_k
+        out[e] = min(max(-math.log(x), -LOG_RATIO_MAX), LOG_RATIO_MAX) if x > 0.0 else LOG_RATIO_MAX
+        d[e] = np.nan
+
+
+@numba.njit(cache=True)
+def _dense_news(j, i, F, ratio, cell, cw, c):  # pragma: no cover
+    """:func:`channel_out`'s news of sender j for team mate i over every particle, in log space (factors of any
+    size); ``cw`` holds log Σ_{k in e} w_jk (−inf: none), ``c`` is scratch of B floats."""
+    w, lacc = F.w, F.lacc
+    N = w.shape[1]
+    B = c.shape[0]
+    out = ratio[j, i]
+    top = -np.inf  # the common weights' largest log, for a sum without overflow
+    for k in range(N):
+        if w[j, k] > 0.0:
+            top = max(top, -lacc[j, i, k])
+    for e in range(B):
+        c[e] = 0.0
+    if top > -np.inf:
+        # (most particles took no factor since the exchange: for them -lacc - top is -top exactly, so one exp
+        # serves them all; and the others mostly took the same factors, a frame's look, so the last exp is kept)
+        e0 = math.exp(-top)
+        l_last, f_last = 0.0, e0
         for k in range(N):
             if w[j, k] > 0.0:
-                top = max(top, -lacc[j, i, k])
-                low = min(low, -lacc[j, i, k])
-        if top == 0.0 and low == 0.0:
-            # (no particle took a factor since the exchange: the sums below would equal j's own, addition for
-            # addition, and every log ratio read exactly 0)
-            for e in range(B):
-                out[e] = 0.0
-            continue
-        for e in range(B):
-            c[e] = 0.0
-        if top > -np.inf:
-            # (most particles took no factor since the exchange: for them -lacc - top is -top exactly, so one exp
-            # serves them all; and the others mostly took the same factors, a frame's look, so the last exp is kept)
-            e0 = math.exp(-top)
-            l_last, f_last = 0.0, e0
-            for k in range(N):
-                if w[j, k] > 0.0:
-                    lk = lacc[j, i, k]
-                    if lk == 0.0:
-                        c[cell[k]] += w[j, k] * e0
-                    else:
-                        if lk != l_last:
-                            l_last = lk
-                            f_last = math.exp(-lk - top)
-                        c[cell[k]] += w[j, k] * f_last
-        for e in range(B):
-            if cw[e] > -np.inf and c[e] > 0.0:
-                x = cw[e] - math.log(c[e]) - top
-                out[e] = min(max(x, -LOG_RATIO_MAX), LOG_RATIO_MAX)
-            elif cw[e] > -np.inf:
-                out[e] = LOG_RATIO_MAX
-            else:
-                out[e] = 0.0
+                lk = lacc[j, i, k]
+                if lk == 0.0:
+                    c[cell[k]] += w[j, k] * e0
+                else:
+                    if lk != l_last:
+                        l_last = lk
+                        f_last = math.exp(-lk - top)
+                    c[cell[k]] += w[j, k] * f_last
+    for e in range(B):
+        if cw[e] > -np.inf and c[e] > 0.0:
+            x = cw[e] - math.log(c[e]) - top
+            out[e] = min(max(x, -LOG_RATIO_MAX), LOG_RATIO_MAX)
+        elif cw[e] > -np.inf:
+            out[e] = LOG_RATIO_MAX
+        else:
+            out[e] = 0.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -143,9 +197,9 @@ def channel_row(i, pmf, ratio, delivered, fused, floor):  # pragma: no cover
     eps = 0.0
     for e in range(B):
         eps += floor[e]
-    row = fused[i]
+    row = fused[i]  # (first Σ_j n_ji(e), in logs: 0 on a cell no heard team mate has news of)
     for e in range(B):
-        row[e] = math.log((1.0 - eps) * pmf[i, e] + floor[e])
+        row[e] = 0.0
     got = False
     for j in range(U):
         if j == i or not delivered[j, i]:
@@ -158,13 +212,15 @@ def channel_row(i, pmf, ratio, delivered, fused, floor):  # pragma: no cover
         for e in range(B):
             row[e] = pmf[i, e]
         return False
-    top = -np.inf
+    top = 0.0  # (the news' largest log: every exponent below is ≤ 0; p̃ ≤ 1 needs no shift)
     for e in range(B):
         if row[e] > top:
             top = row[e]
+    e0 = math.exp(-top)
     tot = 0.0
     for e in range(B):
-        row[e] = math.exp(row[e] - top)
+        q = (1.0 - eps) * pmf[i, e] + floor[e]
+        row[e] = q * e0 if row[e] == 0.0 else q * math.exp(row[e] - top)
         tot += row[e]
     for e in range(B):
         row[e] /= tot
